@@ -1,0 +1,237 @@
+//! The built tree, in the canonical form both backends emit, and its checks and statistics.
+
+use crate::layout::{Aabb, GpuNode};
+use crate::mesh::TriangleMesh;
+use serde::Serialize;
+
+/// A BVH in canonical form.
+///
+/// - `nodes[0]` is the root; nodes are numbered level by level, left child before right.
+/// - An inner node's children are `child_or_first` and `child_or_first + 1`.
+/// - A leaf covers `prim_indices[first .. first + count]`, sorted ascending.
+/// - `prim_indices` holds triangle numbers (the order of faces in the input).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Bvh {
+    /// The nodes, 32 bytes each (see [`GpuNode`]).
+    pub nodes: Vec<GpuNode>,
+    /// Triangle numbers, leaf by leaf.
+    pub prim_indices: Vec<u32>,
+}
+
+/// Size and quality figures of a tree.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TreeStats {
+    /// Triangles referenced.
+    pub triangles: u32,
+    /// All nodes.
+    pub nodes: u32,
+    /// Leaf nodes.
+    pub leaves: u32,
+    /// Levels below the root of the deepest leaf (a single-leaf tree has depth 0).
+    pub depth: u32,
+    /// SAH cost with the given K_T, K_I, normalised by the root's surface area.
+    pub sah: f64,
+    /// Largest leaf.
+    pub max_leaf_size: u32,
+}
+
+/// A broken invariant, with the node it was found at.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("invalid tree at node {node}: {what}")]
+pub struct InvalidTree {
+    /// Node index.
+    pub node: u32,
+    /// What is wrong.
+    pub what: String,
+}
+
+impl Bvh {
+    /// Statistics; `k_t` and `k_i` weigh inner and leaf nodes in the SAH cost.
+    ///
+    /// SAH = (K_T * sum over inner nodes of SA(n) + K_I * sum over leaves of SA(n) * count(n))
+    /// / SA(root), in `f64` so that huge boxes do not overflow. When the root's area is zero
+    /// (all triangles on one point) every node counts with area ratio 1.
+    pub fn stats(&self, k_t: f64, k_i: f64) -> TreeStats {
+        let root_area = self.nodes[0].aabb().surface_area_f64();
+        let ratio = |n: &GpuNode| {
+            if root_area > 0.0 {
+                n.aabb().surface_area_f64() / root_area
+            } else {
+                1.0
+            }
+        };
+        let mut depth = vec![0u32; self.nodes.len()];
+        let (mut sah, mut leaves, mut max_depth, mut max_leaf) = (0.0, 0, 0, 0);
+        for (i, n) in self.nodes.iter().enumerate() {
+            if n.is_leaf() {
+                leaves += 1;
+                max_leaf = max_leaf.max(n.count);
+                max_depth = max_depth.max(depth[i]);
+                sah += k_i * ratio(n) * n.count as f64;
+            } else {
+                sah += k_t * ratio(n);
+                let l = n.child_or_first as usize;
+                if l + 1 < depth.len() {
+                    depth[l] = depth[i] + 1;
+                    depth[l + 1] = depth[i] + 1;
+                }
+            }
+        }
+        TreeStats {
+            triangles: self.prim_indices.len() as u32,
+            nodes: self.nodes.len() as u32,
+            leaves,
+            depth: max_depth,
+            sah,
+            max_leaf_size: max_leaf,
+        }
+    }
+
+    /// Checks every invariant of the canonical form against the mesh it was built from:
+    /// each triangle in exactly one leaf; leaf ranges tile `prim_indices` and are sorted; every
+    /// node reached exactly once, children numbered level by level after their parent; leaf
+    /// boxes equal the union of their triangles' boxes and inner boxes the union of their
+    /// children's (bounds are exact min/max, so equality, not mere containment); no leaf above
+    /// `max_leaf_size`.
+    pub fn validate(&self, mesh: &TriangleMesh, max_leaf_size: u32) -> Result<(), InvalidTree> {
+        let n = mesh.triangle_count();
+        let err = |node: usize, what: String| {
+            Err(InvalidTree {
+                node: node as u32,
+                what,
+            })
+        };
+        if self.nodes.is_empty() {
+            return err(0, "no nodes".into());
+        }
+        if self.prim_indices.len() != n as usize {
+            return err(0, format!("{} prim indices for {} triangles", self.prim_indices.len(), n));
+        }
+        let mut seen = vec![false; n as usize];
+        for &t in &self.prim_indices {
+            if t >= n || std::mem::replace(&mut seen[t as usize], true) {
+                return err(0, format!("triangle {t} out of range or referenced twice"));
+            }
+        }
+        let mut reached = vec![false; self.nodes.len()];
+        reached[0] = true;
+        let mut next_child = 1usize;
+        let mut next_first = 0u32;
+        // Canonical order means a BFS over the tree visits nodes in index order.
+        for (i, node) in self.nodes.iter().enumerate() {
+            if !reached[i] {
+                return err(i, "not reached from the root (or reached out of order)".into());
+            }
+            if node.is_leaf() {
+                if node.count > max_leaf_size {
+                    return err(i, format!("leaf of {} triangles > {max_leaf_size}", node.count));
+                }
+                // Leaves appear in BFS order, but their ranges need not: a leaf at a shallow
+                // level may cover references after a deeper leaf's. Check ranges separately.
+                let (f, c) = (node.child_or_first as usize, node.count as usize);
+                if f + c > self.prim_indices.len() {
+                    return err(i, format!("leaf range {f}+{c} out of bounds"));
+                }
+                let tris = &self.prim_indices[f..f + c];
+                if tris.windows(2).any(|w| w[0] >= w[1]) {
+                    return err(i, format!("leaf triangles not sorted: {tris:?}"));
+                }
+                let mut b = Aabb::EMPTY;
+                for &t in tris {
+                    b.merge(&mesh.triangle_aabb(t));
+                }
+                if b != node.aabb() {
+                    return err(i, format!("leaf box {:?} != union of its triangles {:?}", node.aabb(), b));
+                }
+                next_first += node.count;
+            } else {
+                let l = node.child_or_first as usize;
+                if l != next_child || l + 1 >= self.nodes.len() {
+                    return err(i, format!("left child {l}, expected {next_child} (canonical order)"));
+                }
+                next_child += 2;
+                reached[l] = true;
+                reached[l + 1] = true;
+                let u = self.nodes[l].aabb().union(&self.nodes[l + 1].aabb());
+                if u != node.aabb() {
+                    return err(i, format!("box {:?} != union of children {:?}", node.aabb(), u));
+                }
+            }
+        }
+        if next_child != self.nodes.len() {
+            return err(0, format!("{} nodes but children end at {next_child}", self.nodes.len()));
+        }
+        if next_first != n {
+            return err(0, format!("leaves cover {next_first} of {n} triangles"));
+        }
+        // Ranges tile [0, n): sort leaves by first and check contiguity.
+        let mut ranges: Vec<(u32, u32, usize)> = self
+            .nodes
+            .iter()
+            .enumerate()
+            .filter(|(_, x)| x.is_leaf())
+            .map(|(i, x)| (x.child_or_first, x.count, i))
+            .collect();
+        ranges.sort_unstable();
+        let mut at = 0;
+        for (f, c, i) in ranges {
+            if f != at {
+                return err(i, format!("leaf range starts at {f}, expected {at}"));
+            }
+            at += c;
+        }
+        Ok(())
+    }
+
+    /// A 64-bit FNV-1a hash of the canonical node array and `prim_indices`, as 16 hex digits.
+    /// Equal trees have equal hashes on every machine.
+    pub fn digest(&self) -> String {
+        let mut h = fnv::FnvHasher::default();
+        use std::hash::Hasher;
+        h.write(bytemuck::cast_slice(&self.nodes));
+        h.write(bytemuck::cast_slice(&self.prim_indices));
+        format!("{:016x}", h.finish())
+    }
+
+    /// The tree as `sahbvh-tree-v1` JSON (see the README); floats are written in their
+    /// shortest form that reads back to the identical `f32`.
+    pub fn to_json(&self) -> serde_json::Value {
+        use serde_json::json;
+        let nodes: Vec<serde_json::Value> = self
+            .nodes
+            .iter()
+            .map(|n| {
+                if n.is_leaf() {
+                    json!({"min": n.min, "max": n.max, "first": n.child_or_first, "count": n.count})
+                } else {
+                    json!({"min": n.min, "max": n.max, "left": n.child_or_first, "right": n.child_or_first + 1})
+                }
+            })
+            .collect();
+        json!({
+            "format": "sahbvh-tree-v1",
+            "triangle_count": self.prim_indices.len(),
+            "nodes": nodes,
+            "prim_indices": self.prim_indices,
+        })
+    }
+
+    /// Path from the root to node `i`, as `L`/`R` letters (empty for the root).
+    pub fn path_to(&self, i: u32) -> String {
+        let mut parent = vec![u32::MAX; self.nodes.len()];
+        for (p, n) in self.nodes.iter().enumerate() {
+            if !n.is_leaf() && (n.child_or_first as usize + 1) < self.nodes.len() {
+                parent[n.child_or_first as usize] = p as u32;
+                parent[n.child_or_first as usize + 1] = p as u32;
+            }
+        }
+        let mut path = Vec::new();
+        let mut at = i;
+        while at != 0 && (at as usize) < parent.len() && parent[at as usize] != u32::MAX {
+            let p = parent[at as usize];
+            path.push(if self.nodes[p as usize].child_or_first == at { 'L' } else { 'R' });
+            at = p;
+        }
+        path.iter().rev().collect()
+    }
+}

@@ -1,0 +1,227 @@
+//! Build parameters shared by both backends.
+
+use crate::rules::{MAX_BINS, MIN_BINS};
+use serde::{Deserialize, Serialize};
+
+/// Parameters of a binned SAH build. Every field changes the tree or the schedule; the same
+/// config on both backends gives the same tree.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BuildConfig {
+    /// Bins per axis (the paper: 16), in `2..=64`. All three axes are binned at once.
+    pub bins: u32,
+    /// Nodes with at most this many triangles become leaves (the paper: 4); `1..=32`.
+    pub leaf_size: u32,
+    /// A node with fewer triangles than this is in the small tier (the paper: 256): one work
+    /// group finishes its level step on-chip. At most `triangles_per_group` and at most 512
+    /// (the small kernel keeps the node's references in workgroup memory).
+    pub small_below: u32,
+    /// A node with more triangles than this is in the large tier (the paper: 32768) and gets a
+    /// two-stage bin reduction. Between `small_below` and this: the medium tier, one pass.
+    pub large_above: u32,
+    /// Triangles binned by one work group (the paper: 512): a node of `n` triangles in the
+    /// medium or large tier gets `ceil(n / triangles_per_group)` groups. `64..=4096`.
+    pub triangles_per_group: u32,
+    /// Work groups whose bins one partial reduction of the large tier merges.
+    pub reduction_fan_in: u32,
+    /// SAH cost of a traversal step, used in reported costs (the paper's K_T; default 1).
+    pub k_t: f32,
+    /// SAH cost of a triangle intersection, used in reported costs (the paper's K_I; default 1).
+    pub k_i: f32,
+}
+
+impl Default for BuildConfig {
+    fn default() -> Self {
+        BuildConfig::paper()
+    }
+}
+
+impl BuildConfig {
+    /// The paper's parameters: 16 bins, leaves of at most 4, tiers at 256 and 32K, 512
+    /// triangles per group, K_T = K_I = 1.
+    pub const fn paper() -> BuildConfig {
+        BuildConfig {
+            bins: 16,
+            leaf_size: 4,
+            small_below: 256,
+            large_above: 32768,
+            triangles_per_group: 512,
+            reduction_fan_in: 64,
+            k_t: 1.0,
+            k_i: 1.0,
+        }
+    }
+
+    /// Faster build, somewhat worse tree: 8 bins.
+    pub const fn fast() -> BuildConfig {
+        BuildConfig {
+            bins: 8,
+            ..BuildConfig::paper()
+        }
+    }
+
+    /// Slower build, better tree: 32 bins, leaves of at most 2.
+    pub const fn quality() -> BuildConfig {
+        BuildConfig {
+            bins: 32,
+            leaf_size: 2,
+            ..BuildConfig::paper()
+        }
+    }
+
+    /// The preset of that name (`paper`/`default`, `fast`, `quality`).
+    pub fn preset(name: &str) -> Option<BuildConfig> {
+        match name {
+            "paper" | "default" => Some(BuildConfig::paper()),
+            "fast" => Some(BuildConfig::fast()),
+            "quality" => Some(BuildConfig::quality()),
+            _ => None,
+        }
+    }
+
+    /// Checks every field; the error names the field, its value and the allowed range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field: &'static str, value: String, allowed: String| {
+            Err(ConfigError::OutOfRange {
+                field,
+                value,
+                allowed,
+            })
+        };
+        if !(MIN_BINS..=MAX_BINS).contains(&self.bins) {
+            return bad("bins", self.bins.to_string(), format!("{MIN_BINS}..={MAX_BINS}"));
+        }
+        if !(1..=32).contains(&self.leaf_size) {
+            return bad("leaf_size", self.leaf_size.to_string(), "1..=32".into());
+        }
+        if !(64..=4096).contains(&self.triangles_per_group) {
+            return bad(
+                "triangles_per_group",
+                self.triangles_per_group.to_string(),
+                "64..=4096".into(),
+            );
+        }
+        let small_max = self.triangles_per_group.min(512);
+        if self.small_below <= self.leaf_size || self.small_below > small_max {
+            return bad(
+                "small_below",
+                self.small_below.to_string(),
+                format!("{}..={small_max} (above leaf_size, at most triangles_per_group and 512)", self.leaf_size + 1),
+            );
+        }
+        if self.large_above < self.small_below {
+            return bad(
+                "large_above",
+                self.large_above.to_string(),
+                format!(">= small_below ({})", self.small_below),
+            );
+        }
+        if !(2..=1024).contains(&self.reduction_fan_in) {
+            return bad("reduction_fan_in", self.reduction_fan_in.to_string(), "2..=1024".into());
+        }
+        if !(self.k_t.is_finite() && self.k_t >= 0.0) {
+            return bad("k_t", self.k_t.to_string(), "finite, >= 0".into());
+        }
+        if !(self.k_i.is_finite() && self.k_i > 0.0) {
+            return bad("k_i", self.k_i.to_string(), "finite, > 0".into());
+        }
+        Ok(())
+    }
+
+    /// Parses a config string: a preset name and/or `key=value` pairs separated by commas or
+    /// spaces, e.g. `bins=8,leaf=4,small=256,large=32768` or `fast,leaf=2`. This is the
+    /// format `sahbvh tune` prints and `--config` accepts; [`BuildConfig::to_config_string`]
+    /// writes it.
+    pub fn parse(s: &str) -> Result<BuildConfig, ConfigError> {
+        let mut c = BuildConfig::paper();
+        for item in s.split([',', ' ']).filter(|t| !t.is_empty()) {
+            let Some((k, v)) = item.split_once('=') else {
+                c = BuildConfig::preset(item).ok_or_else(|| ConfigError::Syntax(format!(
+                    "unknown preset `{item}` (known: paper, fast, quality)"
+                )))?;
+                continue;
+            };
+            let int = || parse_count(v).ok_or_else(|| ConfigError::Syntax(format!("`{k}`: `{v}` is not a count")));
+            let float = || v.parse::<f32>().map_err(|_| ConfigError::Syntax(format!("`{k}`: `{v}` is not a number")));
+            match k {
+                "bins" => c.bins = int()?,
+                "leaf" | "leaf_size" => c.leaf_size = int()?,
+                "small" | "small_below" | "medium" => c.small_below = int()?,
+                "large" | "large_above" => c.large_above = int()?,
+                "group" | "triangles_per_group" => c.triangles_per_group = int()?,
+                "fan_in" | "reduction_fan_in" => c.reduction_fan_in = int()?,
+                "kt" | "k_t" => c.k_t = float()?,
+                "ki" | "k_i" => c.k_i = float()?,
+                _ => return Err(ConfigError::Syntax(format!("unknown key `{k}`"))),
+            }
+        }
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// The config as a string [`BuildConfig::parse`] reads back to the same value.
+    pub fn to_config_string(&self) -> String {
+        format!(
+            "bins={},leaf={},small={},large={},group={},fan_in={},kt={},ki={}",
+            self.bins,
+            self.leaf_size,
+            self.small_below,
+            self.large_above,
+            self.triangles_per_group,
+            self.reduction_fan_in,
+            self.k_t,
+            self.k_i
+        )
+    }
+}
+
+/// Parses a count with an optional `K`/`M` suffix (powers of 1024): `32K` = 32768.
+pub fn parse_count(v: &str) -> Option<u32> {
+    let v = v.trim();
+    let (digits, mul) = match v.chars().last()? {
+        'k' | 'K' => (&v[..v.len() - 1], 1024u64),
+        'm' | 'M' => (&v[..v.len() - 1], 1024 * 1024),
+        _ => (v, 1),
+    };
+    let n: u64 = digits.parse().ok()?;
+    u32::try_from(n.checked_mul(mul)?).ok()
+}
+
+/// A build configuration that cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// A field outside its allowed range.
+    #[error("invalid build parameter `{field}` = {value}: allowed {allowed}")]
+    OutOfRange {
+        /// Field name.
+        field: &'static str,
+        /// Value given.
+        value: String,
+        /// Allowed range, in words.
+        allowed: String,
+    },
+    /// A config string that does not parse.
+    #[error("invalid config string: {0}")]
+    Syntax(String),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_valid_and_round_trip() {
+        for name in ["paper", "fast", "quality"] {
+            let c = BuildConfig::preset(name).unwrap();
+            c.validate().unwrap();
+            assert_eq!(BuildConfig::parse(&c.to_config_string()).unwrap(), c);
+        }
+    }
+
+    #[test]
+    fn rejects_out_of_range() {
+        for s in ["bins=1", "bins=65", "leaf=0", "small=300,large=200", "small=4", "bogus=1", "nope"] {
+            assert!(BuildConfig::parse(s).is_err(), "{s}");
+        }
+        assert_eq!(BuildConfig::parse("large=128K").unwrap().large_above, 131072);
+    }
+}

@@ -1,0 +1,419 @@
+//! The exact decision rules of the build: how a centroid is binned, how a split is scored, how
+//! a reference is sent left or right. Both backends implement exactly these definitions (the
+//! CPU backend calls these functions; the WGSL templates mirror them line by line), which is
+//! why the two produce bit-identical trees.
+//!
+//! # Why these rules are immune to GPU float behaviour
+//! GPU compilers may contract `a * b + c` into one fused multiply-add, and may use approximate
+//! division; Rust does neither. So every float value that steers a decision is computed by a
+//! single correctly rounded operation (one `+`, `-` or `*`, which IEEE 754 and the Vulkan
+//! precision rules both require to be correctly rounded) whose result feeds a comparison, never
+//! an addition:
+//! - the quarter-space centroid `min * 0.25 + max * 0.25`: both products are exact (scaling by a
+//!   power of two), so a fused and an unfused evaluation round the same exact sum once;
+//! - bin thresholds `extent * F[k]` with `F[k] = fl(k / B)` computed on the host (Rust division
+//!   is correctly rounded) and baked into the kernels as constants;
+//! - the offset of a centroid `c - origin`, compared against a threshold;
+//! - SAH costs are integers: bin boxes are quantized to a 2^15 grid over the node's box by
+//!   comparisons against `extent * (j / 2^15)` (again one exact-input product), then areas and
+//!   `area * count` are computed in `u32`/`u64`, where arithmetic is exact.
+//!
+//! Approximations are used only to *guess* a bin or grid index, which is then corrected with
+//! the exact comparisons above, so the guess never changes the result.
+//!
+//! Known limit: a GPU that flushes subnormals to zero in float arithmetic can compute a
+//! different centroid for coordinates below `4 * f32::MIN_POSITIVE`; bounds themselves are merged
+//! as integer keys and are never affected.
+
+use crate::layout::{Aabb, Bin, SplitDecision};
+
+/// Fewest bins per axis a build may use.
+pub const MIN_BINS: u32 = 2;
+/// Most bins per axis a build may use.
+pub const MAX_BINS: u32 = 64;
+/// Resolution of the grid the SAH cost is evaluated on (per axis, over the node's box).
+pub const QUANT_LEVELS: u32 = 1 << 15;
+
+/// `1 / QUANT_LEVELS`, exact (a power of two).
+const INV_QUANT_LEVELS: f32 = 1.0 / QUANT_LEVELS as f32;
+
+/// The centroid of a triangle box, scaled by 1/2 ("quarter space": `(min + max) / 4`).
+///
+/// Scaling keeps every difference of two such values finite even for coordinates near
+/// `f32::MAX`, and the two products by 0.25 are exact, so fused and unfused evaluation agree.
+#[inline]
+pub fn centroid_quarter(b: &Aabb) -> [f32; 3] {
+    [
+        b.min[0] * 0.25 + b.max[0] * 0.25,
+        b.min[1] * 0.25 + b.max[1] * 0.25,
+        b.min[2] * 0.25 + b.max[2] * 0.25,
+    ]
+}
+
+/// The bin fractions `F[k] = fl(k / bins)` for `k = 0..bins`, correctly rounded.
+///
+/// These are the constants baked into the WGSL variants for a bin count.
+pub fn bin_fractions(bins: u32) -> Vec<f32> {
+    (0..bins).map(|k| k as f32 / bins as f32).collect()
+}
+
+/// Binning of one axis of one node.
+///
+/// Definition: with `d = c - origin` (one rounded subtraction) and thresholds
+/// `t[k] = extent * F[k]`, the bin of `c` is the number of `k` in `1..bins` with `d >= t[k]`.
+/// Thresholds are non-decreasing in `k`, so this is the last `k` whose threshold `d` reaches.
+#[derive(Clone, Debug)]
+pub struct AxisBinning {
+    origin: f32,
+    /// Guess factor only; never decides a bin.
+    scale: f32,
+    bins: u32,
+    /// `t[0..bins]`, with `t[0] = 0`.
+    thresholds: [f32; MAX_BINS as usize],
+}
+
+impl AxisBinning {
+    /// Binning over the centroid range `[cmin, cmax]` (quarter space) with the given fractions.
+    pub fn new(cmin: f32, cmax: f32, fractions: &[f32]) -> AxisBinning {
+        let bins = fractions.len() as u32;
+        let extent = cmax - cmin;
+        let mut thresholds = [0.0f32; MAX_BINS as usize];
+        for k in 1..bins as usize {
+            thresholds[k] = extent * fractions[k];
+        }
+        let scale = if extent > 0.0 {
+            bins as f32 / extent
+        } else {
+            0.0
+        };
+        AxisBinning {
+            origin: cmin,
+            scale,
+            bins,
+            thresholds,
+        }
+    }
+
+    /// Bin index of a quarter-space centroid coordinate.
+    #[inline]
+    pub fn bin(&self, c: f32) -> u32 {
+        let d = c - self.origin;
+        let t = &self.thresholds;
+        // Guess, then correct with the exact comparisons of the definition.
+        let mut k = ((d * self.scale) as u32).min(self.bins - 1);
+        while k + 1 < self.bins && d >= t[k as usize + 1] {
+            k += 1;
+        }
+        while k > 0 && d < t[k as usize] {
+            k -= 1;
+        }
+        k
+    }
+
+    /// True when a centroid goes left of the plane after bin `split` (its bin is `<= split`).
+    #[inline]
+    pub fn goes_left(&self, c: f32, split: u32) -> bool {
+        c - self.origin < self.thresholds[split as usize + 1]
+    }
+}
+
+/// The binning of all three axes of a node, from its quarter-space centroid bounds.
+#[derive(Clone, Debug)]
+pub struct NodeBinning {
+    /// Per axis.
+    pub axes: [AxisBinning; 3],
+}
+
+impl NodeBinning {
+    /// Binning for centroid bounds `cb` (quarter space) with the given fractions.
+    pub fn new(cb: &Aabb, fractions: &[f32]) -> NodeBinning {
+        NodeBinning {
+            axes: std::array::from_fn(|a| AxisBinning::new(cb.min[a], cb.max[a], fractions)),
+        }
+    }
+
+    /// Bin index on each axis of a triangle with box `b`.
+    #[inline]
+    pub fn bins_of(&self, b: &Aabb) -> [u32; 3] {
+        let c = centroid_quarter(b);
+        [
+            self.axes[0].bin(c[0]),
+            self.axes[1].bin(c[1]),
+            self.axes[2].bin(c[2]),
+        ]
+    }
+}
+
+/// Quantizer of coordinates onto the `QUANT_LEVELS` grid spanning a node's box, per axis.
+///
+/// Definition, per axis, in half space (`x * 0.5`, exact) so nothing overflows: with
+/// `u = x * 0.5 - min * 0.5` and grid thresholds `g[j] = extent * (j / 2^15)`, where
+/// `extent = max * 0.5 - min * 0.5`:
+/// - `lo(x)` = the largest `j` in `0..=2^15` with `g[j] <= u`;
+/// - `hi(x)` = the smallest `j` in `0..=2^15` with `g[j] >= u`.
+///
+/// An axis whose extent is not positive quantizes everything to 0.
+#[derive(Clone, Debug)]
+pub struct Quantizer {
+    origin_half: [f32; 3],
+    extent_half: [f32; 3],
+    /// Guess factors only.
+    scale: [f32; 3],
+}
+
+impl Quantizer {
+    /// Quantizer over the box `b`.
+    pub fn new(b: &Aabb) -> Quantizer {
+        let origin_half = b.min.map(|m| m * 0.5);
+        let extent_half: [f32; 3] = std::array::from_fn(|a| b.max[a] * 0.5 - origin_half[a]);
+        let scale = extent_half.map(|e| {
+            if e > 0.0 {
+                QUANT_LEVELS as f32 / e
+            } else {
+                0.0
+            }
+        });
+        Quantizer {
+            origin_half,
+            extent_half,
+            scale,
+        }
+    }
+
+    #[inline]
+    fn threshold(&self, a: usize, j: u32) -> f32 {
+        self.extent_half[a] * (j as f32 * INV_QUANT_LEVELS)
+    }
+
+    #[inline]
+    fn guess(&self, a: usize, u: f32) -> u32 {
+        ((u * self.scale[a]) as u32).min(QUANT_LEVELS)
+    }
+
+    /// Grid index at or below `x` on axis `a`.
+    #[inline]
+    pub fn lo(&self, a: usize, x: f32) -> u32 {
+        if !(self.extent_half[a] > 0.0) {
+            return 0;
+        }
+        let u = x * 0.5 - self.origin_half[a];
+        let mut j = self.guess(a, u);
+        while j < QUANT_LEVELS && self.threshold(a, j + 1) <= u {
+            j += 1;
+        }
+        while j > 0 && self.threshold(a, j) > u {
+            j -= 1;
+        }
+        j
+    }
+
+    /// Grid index at or above `x` on axis `a`.
+    #[inline]
+    pub fn hi(&self, a: usize, x: f32) -> u32 {
+        if !(self.extent_half[a] > 0.0) {
+            return 0;
+        }
+        let u = x * 0.5 - self.origin_half[a];
+        let mut j = self.guess(a, u);
+        while j > 0 && self.threshold(a, j - 1) >= u {
+            j -= 1;
+        }
+        while j < QUANT_LEVELS && self.threshold(a, j) < u {
+            j += 1;
+        }
+        j
+    }
+
+    /// The box of a non-empty bin on the grid: per axis `(lo(min), hi(max))`.
+    pub fn quantize(&self, b: &Aabb) -> QuantBox {
+        QuantBox {
+            lo: std::array::from_fn(|a| self.lo(a, b.min[a])),
+            hi: std::array::from_fn(|a| self.hi(a, b.max[a])),
+        }
+    }
+}
+
+/// A box on the quantization grid. Merging is integer min/max, so quantizing then merging
+/// equals merging then quantizing (both `lo` and `hi` are monotonic).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct QuantBox {
+    /// Lower grid indices.
+    pub lo: [u32; 3],
+    /// Upper grid indices.
+    pub hi: [u32; 3],
+}
+
+impl QuantBox {
+    /// The empty grid box.
+    pub const EMPTY: QuantBox = QuantBox {
+        lo: [u32::MAX; 3],
+        hi: [0; 3],
+    };
+
+    /// Grows to contain `o`.
+    #[inline]
+    pub fn merge(&mut self, o: &QuantBox) {
+        for a in 0..3 {
+            self.lo[a] = self.lo[a].min(o.lo[a]);
+            self.hi[a] = self.hi[a].max(o.hi[a]);
+        }
+    }
+
+    /// Half the surface area on the grid: `dx*dy + dy*dz + dz*dx`, at most `3 * 2^30` (fits u32).
+    #[inline]
+    pub fn half_area(&self) -> u32 {
+        let d: [u32; 3] = std::array::from_fn(|a| self.hi[a].saturating_sub(self.lo[a]));
+        d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+    }
+}
+
+/// Integer SAH cost of a candidate split: `area(L) * N_L + area(R) * N_R` on the grid.
+///
+/// `K_T` and `K_I` do not change which candidate is cheapest (every node is split until it
+/// holds at most `leaf_size` triangles), so they are left out of the comparison.
+#[inline]
+pub fn split_cost(left: &QuantBox, n_left: u32, right: &QuantBox, n_right: u32) -> u64 {
+    left.half_area() as u64 * n_left as u64 + right.half_area() as u64 * n_right as u64
+}
+
+/// Chooses the split of a node from its reduced bins.
+///
+/// `bins` holds `3 * B` bins, axis-major (`bins[axis * B + bin]`); `tri_bounds` is the node's
+/// triangle box (the quantization grid); `index_bits` is the OR over the node's triangles of
+/// `triangle ^ min_triangle` (for the fallback). The cheapest valid candidate wins (a candidate
+/// is valid when both sides are non-empty); ties go to the lower axis, then the lower bin.
+/// With no valid candidate (all centroids in one bin on every axis) the node is split on the
+/// highest bit in which its triangle numbers differ: deterministic, independent of reference
+/// order, and it always separates a node of two or more triangles.
+pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDecision {
+    let b = bins.len() / 3;
+    let q = Quantizer::new(tri_bounds);
+    let total: u32 = bins[..b].iter().map(|x| x.count).sum();
+    let mut best: Option<(u64, u32, u32, u32)> = None;
+    for axis in 0..3 {
+        let axis_bins = &bins[axis * b..(axis + 1) * b];
+        let qb: Vec<QuantBox> = axis_bins
+            .iter()
+            .map(|x| {
+                if x.count == 0 {
+                    QuantBox::EMPTY
+                } else {
+                    q.quantize(&x.aabb())
+                }
+            })
+            .collect();
+        // Suffix boxes: right side of the plane after bin s is bins s+1..B.
+        let mut right = vec![QuantBox::EMPTY; b];
+        let mut acc = QuantBox::EMPTY;
+        for s in (1..b).rev() {
+            acc.merge(&qb[s]);
+            right[s - 1] = acc;
+        }
+        let mut left = QuantBox::EMPTY;
+        let mut n_left = 0u32;
+        for s in 0..b - 1 {
+            left.merge(&qb[s]);
+            n_left += axis_bins[s].count;
+            let n_right = total - n_left;
+            if n_left == 0 || n_right == 0 {
+                continue;
+            }
+            let cost = split_cost(&left, n_left, &right[s], n_right);
+            if best.is_none_or(|(c, ..)| cost < c) {
+                best = Some((cost, axis as u32, s as u32, n_left));
+            }
+        }
+    }
+    match best {
+        Some((_, axis, split, n_left)) => SplitDecision {
+            axis,
+            split,
+            left_count: n_left,
+            right_count: total - n_left,
+        },
+        None => SplitDecision {
+            axis: SplitDecision::INDEX_BIT,
+            split: 31 - index_bits.max(1).leading_zeros(),
+            // Filled in by the partition, which counts the sides.
+            left_count: 0,
+            right_count: 0,
+        },
+    }
+}
+
+/// True when triangle number `triangle` goes left under an index-bit fallback split on `bit`.
+#[inline]
+pub fn index_bit_goes_left(triangle: u32, bit: u32) -> bool {
+    triangle & (1u32 << bit) == 0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn reference_bin(d: f32, extent: f32, fr: &[f32]) -> u32 {
+        (1..fr.len()).filter(|&k| d >= extent * fr[k]).count() as u32
+    }
+
+    proptest! {
+        #[test]
+        fn bin_matches_definition(cmin in -1e30f32..1e30, span in 0f32..1e30, t in 0f32..=1.0, bins in 2u32..=64) {
+            let cmax = cmin + span;
+            let c = cmin + (cmax - cmin) * t;
+            let c = c.clamp(cmin, cmax);
+            let fr = bin_fractions(bins);
+            let ab = AxisBinning::new(cmin, cmax, &fr);
+            let k = ab.bin(c);
+            prop_assert_eq!(k, reference_bin(c - cmin, cmax - cmin, &fr));
+            for s in 0..bins - 1 {
+                prop_assert_eq!(ab.goes_left(c, s), k <= s);
+            }
+        }
+
+        #[test]
+        fn quantizer_brackets(min in -1e30f32..1e30, span in 0f32..1e30, t0 in 0f32..=1.0, t1 in 0f32..=1.0) {
+            let max = min + span;
+            let b = Aabb { min: [min; 3], max: [max; 3] };
+            let q = Quantizer::new(&b);
+            let (x0, x1) = (min + span * t0.min(t1), min + span * t0.max(t1));
+            let (x0, x1) = (x0.clamp(min, max), x1.clamp(min, max));
+            let lo = q.lo(0, x0);
+            let hi = q.hi(0, x1);
+            prop_assert!(lo <= QUANT_LEVELS && hi <= QUANT_LEVELS);
+            if span > 0.0 && max * 0.5 - min * 0.5 > 0.0 {
+                prop_assert!(lo <= hi || x0 == x1);
+                // lo is the largest grid point not above x0: brute-check neighbours.
+                let u = x0 * 0.5 - min * 0.5;
+                prop_assert!(q.threshold(0, lo) <= u);
+                prop_assert!(lo == QUANT_LEVELS || q.threshold(0, lo + 1) > u);
+            }
+        }
+    }
+
+    #[test]
+    fn extreme_ranges_stay_finite() {
+        let b = Aabb {
+            min: [-f32::MAX; 3],
+            max: [f32::MAX; 3],
+        };
+        let c = centroid_quarter(&b);
+        assert!(c.iter().all(|x| x.is_finite()));
+        let q = Quantizer::new(&b);
+        assert_eq!(q.lo(0, -f32::MAX), 0);
+        assert_eq!(q.hi(0, f32::MAX), QUANT_LEVELS);
+        let ab = AxisBinning::new(-f32::MAX * 0.5, f32::MAX * 0.5, &bin_fractions(16));
+        assert_eq!(ab.bin(-f32::MAX * 0.5), 0);
+        assert_eq!(ab.bin(f32::MAX * 0.5), 15);
+    }
+
+    #[test]
+    fn fallback_splits_on_highest_differing_bit() {
+        let bins = vec![Bin::EMPTY; 3 * 4];
+        let d = choose_split(&bins, &Aabb::point([0.0; 3]), 0b1011);
+        assert_eq!(d.axis, SplitDecision::INDEX_BIT);
+        assert_eq!(d.split, 3);
+        assert!(index_bit_goes_left(0b0111, 3));
+        assert!(!index_bit_goes_left(0b1000, 3));
+    }
+}
