@@ -1,1 +1,24 @@
-//! placeholder
+//! # sahbvh-cpu: the CPU executor of the sahbvh schedule
+//!
+//! | module | what it is |
+//! |---|---|
+//! | [`binned`] | the paper's binned SAH builder, executing the shared level plans on rayon |
+//! | [`sweep`] | full-sweep SAH reference builder (exact SAH over all object splits) |
+//!
+//! The binned builder produces the same canonical tree as the GPU backend, bit for bit.
+
+pub mod binned;
+pub mod sweep;
+
+pub use binned::build;
+
+/// Why a CPU build could not run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BuildError {
+    /// The geometry is not buildable.
+    #[error(transparent)]
+    Mesh(#[from] sahbvh_kernels::MeshError),
+    /// The parameters are not usable.
+    #[error(transparent)]
+    Config(#[from] sahbvh_kernels::ConfigError),
+}

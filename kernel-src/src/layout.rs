@@ -36,6 +36,16 @@ pub const fn from_ordered_key(key: u32) -> f32 {
     f32::from_bits(bits)
 }
 
+/// `x`, except that `-0.0` becomes `+0.0` (by bit pattern, so no compiler can fold it away).
+#[inline]
+pub const fn positive_zero(x: f32) -> f32 {
+    if x.to_bits() == 0x8000_0000 {
+        0.0
+    } else {
+        x
+    }
+}
+
 /// Minimum of two floats in [`ordered_key`] order (exact, `-0.0 < +0.0`).
 #[inline]
 pub fn key_min(a: f32, b: f32) -> f32 {
@@ -78,12 +88,19 @@ impl Aabb {
         Aabb { min: p, max: p }
     }
 
-    /// Box of a triangle's three vertices.
+    /// Box of a triangle's three vertices, with `-0.0` corners written as `+0.0`.
+    ///
+    /// The same box mathematically; it lets hot loops merge boxes with plain float min/max,
+    /// which agrees with key order once no `-0.0` is present (NaN never is). The swap is an
+    /// integer test, not `x + 0.0`, which GPU compilers may fold away.
     pub fn of_triangle(v: &[[f32; 3]; 3]) -> Aabb {
         let mut b = Aabb::point(v[0]);
         b.grow_point(v[1]);
         b.grow_point(v[2]);
-        b
+        Aabb {
+            min: b.min.map(positive_zero),
+            max: b.max.map(positive_zero),
+        }
     }
 
     /// True when nothing was merged in yet.

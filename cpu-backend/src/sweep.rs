@@ -1,0 +1,1 @@
+//! Full-sweep SAH reference builder.
