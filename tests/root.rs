@@ -1,1 +1,2 @@
-
+//! The one integration-test binary: every test module of `tests/` is a `mod` here, so the
+//! workspace links one test executable instead of one per file.

@@ -1,1 +1,23 @@
-//! placeholder
+//! # sahbvh: SAH BVHs for fully dynamic triangle scenes, rebuilt every frame
+//!
+//! A GPU binned-SAH builder (wgpu/WGSL) and a CPU backend (rayon) that run the same breadth-first
+//! schedule and produce the same canonical tree, bit for bit.
+//!
+//! | module | what it is |
+//! |---|---|
+//! | [`scene`] | scenes: OBJ / OBJ.gz loading (tobj), materials, the bundled default scene |
+//! | [`procedural`] | seeded procedural scenes (sphere, soup, terrain, scaling series) |
+//! | [`backend`] | [`Backend`] selection and the one-call [`build`] API |
+//! | [`gpu`] | the wgpu executor of the schedule |
+//!
+//! The contract both backends share (layouts, [`BuildConfig`], split rules, planner, [`Bvh`])
+//! lives in [`sahbvh_kernels`], re-exported here.
+
+pub mod backend;
+pub mod gpu;
+pub mod procedural;
+pub mod scene;
+
+pub use backend::{build, Backend, BuildReport, Error};
+pub use sahbvh_kernels::{self as kernels, BuildConfig, Bvh, GpuNode, TreeStats, TriangleMesh};
+pub use scene::{Material, Scene, SceneError};

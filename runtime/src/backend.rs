@@ -1,0 +1,80 @@
+//! Backend selection and the one-call build API.
+
+use sahbvh_kernels::{BuildConfig, Bvh, ScheduleStats, TriangleMesh};
+use std::time::Instant;
+
+/// Which executor runs the schedule.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+pub enum Backend {
+    /// The rayon CPU executor.
+    Cpu,
+    /// The wgpu executor on a GPU adapter.
+    Gpu,
+    /// A GPU adapter when there is one, the CPU otherwise.
+    Auto,
+}
+
+/// Anything that stops a build or a scene load; every variant names its cause.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// Bad geometry.
+    #[error(transparent)]
+    Mesh(#[from] sahbvh_kernels::MeshError),
+    /// Bad parameters.
+    #[error(transparent)]
+    Config(#[from] sahbvh_kernels::ConfigError),
+    /// A scene that cannot be loaded.
+    #[error(transparent)]
+    Scene(#[from] crate::scene::SceneError),
+    /// A GPU problem (no adapter, limits, device lost, ...).
+    #[error(transparent)]
+    Gpu(#[from] crate::gpu::GpuError),
+}
+
+impl From<sahbvh_cpu::BuildError> for Error {
+    fn from(e: sahbvh_cpu::BuildError) -> Self {
+        match e {
+            sahbvh_cpu::BuildError::Mesh(m) => Error::Mesh(m),
+            sahbvh_cpu::BuildError::Config(c) => Error::Config(c),
+        }
+    }
+}
+
+/// A finished build and how it went.
+#[derive(Clone, Debug)]
+pub struct BuildReport {
+    /// The canonical tree.
+    pub bvh: Bvh,
+    /// What the schedule did.
+    pub schedule: ScheduleStats,
+    /// Build time in milliseconds, scene loading excluded.
+    pub build_ms: f64,
+    /// CPU threads used (rayon's pool), or 0 for a GPU build.
+    pub threads: usize,
+    /// Which backend built it, in words (`cpu (rayon)`, or the adapter name, backend, driver).
+    pub backend: String,
+}
+
+/// Builds the tree of `mesh` on the chosen backend.
+pub fn build(mesh: &TriangleMesh, config: &BuildConfig, backend: Backend) -> Result<BuildReport, Error> {
+    match backend {
+        Backend::Cpu => build_cpu(mesh, config),
+        Backend::Gpu | Backend::Auto => crate::gpu::build_with_fallback(mesh, config, backend == Backend::Auto),
+    }
+}
+
+/// Builds on the CPU backend.
+pub fn build_cpu(mesh: &TriangleMesh, config: &BuildConfig) -> Result<BuildReport, Error> {
+    mesh.check()?;
+    config.validate()?;
+    let start = Instant::now();
+    let (bvh, schedule) = sahbvh_cpu::build(mesh, config)?;
+    let build_ms = start.elapsed().as_secs_f64() * 1e3;
+    Ok(BuildReport {
+        bvh,
+        schedule,
+        build_ms,
+        threads: rayon::current_num_threads(),
+        backend: "cpu (rayon)".into(),
+    })
+}
