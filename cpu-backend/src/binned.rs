@@ -331,7 +331,7 @@ impl LevelExecutor for CpuExecutor<'_> {
 
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A seeded soup of `n` small triangles in the unit cube (xorshift; no extra dependency).

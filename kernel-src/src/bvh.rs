@@ -235,3 +235,78 @@ impl Bvh {
         path.iter().rev().collect()
     }
 }
+
+/// A node of a tree in any order, as a builder other than the binned one produces it.
+/// `count > 0`: a leaf over `prims[first .. first + count]`; otherwise children `left`, `right`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TreeNode {
+    /// The node's box.
+    pub aabb: Aabb,
+    /// Left child (inner nodes).
+    pub left: u32,
+    /// Right child (inner nodes).
+    pub right: u32,
+    /// First entry in the builder's primitive array (leaves).
+    pub first: u32,
+    /// Triangles in the leaf; 0 for an inner node.
+    pub count: u32,
+}
+
+impl Bvh {
+    /// The canonical form of any binary tree: nodes renumbered breadth-first (left before
+    /// right), leaf ranges laid out in left-to-right order (as the binned build's partition lays
+    /// them out), each leaf's triangles sorted. Lets every builder be compared and validated
+    /// with the same code.
+    pub fn from_tree(nodes: &[TreeNode], root: u32, prims: &[u32]) -> Bvh {
+        let mut order = Vec::with_capacity(nodes.len());
+        order.push(root);
+        let mut i = 0;
+        while i < order.len() {
+            let n = &nodes[order[i] as usize];
+            if n.count == 0 {
+                order.push(n.left);
+                order.push(n.right);
+            }
+            i += 1;
+        }
+        // Leaf offsets in left-to-right (depth-first) order.
+        let mut first_of = vec![0u32; nodes.len()];
+        let mut prim_indices = Vec::with_capacity(prims.len());
+        let mut stack = vec![root];
+        while let Some(at) = stack.pop() {
+            let n = &nodes[at as usize];
+            if n.count > 0 {
+                first_of[at as usize] = prim_indices.len() as u32;
+                let start = prim_indices.len();
+                prim_indices.extend_from_slice(&prims[n.first as usize..(n.first + n.count) as usize]);
+                prim_indices[start..].sort_unstable();
+            } else {
+                stack.push(n.right);
+                stack.push(n.left);
+            }
+        }
+        let mut next_child = 1u32;
+        let out = order
+            .iter()
+            .map(|&at| {
+                let n = &nodes[at as usize];
+                let (child_or_first, count) = if n.count > 0 {
+                    (first_of[at as usize], n.count)
+                } else {
+                    next_child += 2;
+                    (next_child - 2, 0)
+                };
+                GpuNode {
+                    min: n.aabb.min,
+                    child_or_first,
+                    max: n.aabb.max,
+                    count,
+                }
+            })
+            .collect();
+        Bvh {
+            nodes: out,
+            prim_indices,
+        }
+    }
+}
