@@ -12,3 +12,28 @@ pub fn shared_scenes() -> Option<PathBuf> {
 pub fn skip(what: &str, why: &str) {
     eprintln!("SKIPPED {what}: {why}");
 }
+
+/// The snapshot text of a tree, the same from every backend: node, leaf and depth figures, the
+/// SAH cost (K_T = K_I = 1, normalised by root area) to 6 significant digits, and
+/// [`Bvh::digest`](sahbvh_kernels::Bvh::digest), which pins the tree bit for bit.
+pub fn tree_digest(bvh: &sahbvh_kernels::Bvh) -> String {
+    let s = bvh.stats(1.0, 1.0);
+    format!(
+        "nodes {}\nleaves {}\ndepth {}\nmax_leaf_size {}\nsah {} (K_T=1, K_I=1, normalised by root area)\ndigest {}\n",
+        s.nodes,
+        s.leaves,
+        s.depth,
+        s.max_leaf_size,
+        significant(s.sah, 6),
+        bvh.digest()
+    )
+}
+
+/// `x` rounded to `digits` significant decimal digits, in plain notation.
+pub fn significant(x: f64, digits: i32) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return x.to_string();
+    }
+    let decimals = (digits - 1 - x.abs().log10().floor() as i32).max(0) as usize;
+    format!("{x:.decimals$}")
+}

@@ -20,4 +20,4 @@ pub mod scene;
 
 pub use backend::{build, Backend, BuildReport, Error};
 pub use sahbvh_kernels::{self as kernels, BuildConfig, Bvh, GpuNode, TreeStats, TriangleMesh};
-pub use scene::{Material, Scene, SceneError};
+pub use scene::{Material, Scene, SceneError, SceneSource};
