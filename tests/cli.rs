@@ -55,28 +55,64 @@ fn default_scene_text_report() {
         assert!(out.contains(expected), "missing `{expected}` in:\n{out}");
     }
     let digest = sahbvh_tests::tree_digest(
-        &sahbvh::build(&sahbvh::Scene::load("default").unwrap().mesh(), &sahbvh::BuildConfig::paper(), sahbvh::Backend::Cpu)
-            .unwrap()
-            .bvh,
+        &sahbvh::build(
+            &sahbvh::Scene::load("default").unwrap().mesh(),
+            &sahbvh::BuildConfig::paper(),
+            sahbvh::Backend::Cpu,
+        )
+        .unwrap()
+        .bvh,
     );
-    let digest = digest.lines().find_map(|l| l.strip_prefix("digest ")).unwrap();
+    let digest = digest
+        .lines()
+        .find_map(|l| l.strip_prefix("digest "))
+        .unwrap();
     assert!(out.contains(&format!("digest {digest}")), "{out}");
 }
 
 #[test]
 fn json_report_keys() {
-    let o = run(&["build", "sphere:2000", "--json", "--backend", "cpu", "--bins", "8", "--leaf-size", "2", "--repeat", "2"]);
+    let o = run(&[
+        "build",
+        "sphere:2000",
+        "--json",
+        "--backend",
+        "cpu",
+        "--bins",
+        "8",
+        "--leaf-size",
+        "2",
+        "--repeat",
+        "2",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
-    assert_eq!(out.lines().count(), 1, "one JSON object on one line:\n{out}");
+    assert_eq!(
+        out.lines().count(),
+        1,
+        "one JSON object on one line:\n{out}"
+    );
     let j: serde_json::Value = serde_json::from_str(&out).unwrap();
-    for key in ["backend", "triangles", "nodes", "leaves", "depth", "sah", "build_ms", "threads", "degenerate_triangles"] {
+    for key in [
+        "backend",
+        "triangles",
+        "nodes",
+        "leaves",
+        "depth",
+        "sah",
+        "build_ms",
+        "threads",
+        "degenerate_triangles",
+    ] {
         assert!(j.get(key).is_some(), "no `{key}` in {j}");
     }
     assert_eq!(j["triangles"], 2000);
     assert_eq!(j["backend"], "cpu (rayon)");
     assert_eq!(j["sah_cost_model"], "K_T=1, K_I=1, normalised by root area");
-    assert!(j["config"].as_str().unwrap().starts_with("bins=8,leaf=2,"), "--bins/--leaf-size override --config");
+    assert!(
+        j["config"].as_str().unwrap().starts_with("bins=8,leaf=2,"),
+        "--bins/--leaf-size override --config"
+    );
     assert_eq!(j["max_leaf_size"].as_u64().map(|n| n <= 2), Some(true));
     assert_eq!(j["build_ms_runs"].as_array().unwrap().len(), 2);
     assert!(j["build_ms"].as_f64().unwrap() > 0.0 && j["threads"].as_u64().unwrap() >= 1);
@@ -86,17 +122,34 @@ fn json_report_keys() {
 fn dump_tree_format() {
     let dir = tempfile::tempdir().unwrap();
     let dump = dir.path().join("tree.json");
-    let o = run(&["build", "terrain:512:seed=3", "--backend", "cpu", "--dump-tree", dump.to_str().unwrap(), "--json"]);
+    let o = run(&[
+        "build",
+        "terrain:512:seed=3",
+        "--backend",
+        "cpu",
+        "--dump-tree",
+        dump.to_str().unwrap(),
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&dump).unwrap()).unwrap();
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&dump).unwrap()).unwrap();
     let mut keys: Vec<&str> = j.as_object().unwrap().keys().map(String::as_str).collect();
     keys.sort_unstable();
     assert_eq!(keys, ["format", "nodes", "prim_indices", "triangle_count"]);
     assert_eq!(j["format"], "sahbvh-tree-v1");
     assert_eq!(j["triangle_count"], 512);
     let report: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    assert_eq!(j["nodes"].as_array().unwrap().len() as u64, report["nodes"].as_u64().unwrap());
-    let mut prims: Vec<u64> = j["prim_indices"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+    assert_eq!(
+        j["nodes"].as_array().unwrap().len() as u64,
+        report["nodes"].as_u64().unwrap()
+    );
+    let mut prims: Vec<u64> = j["prim_indices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
     prims.sort_unstable();
     assert!(prims.iter().copied().eq(0..512));
     let root = &j["nodes"][0];
@@ -110,8 +163,18 @@ fn sweep_builder() {
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(j["builder"], "sweep");
-    let o = run(&["build", "soup:3000", "--builder", "sweep", "--backend", "gpu"]);
-    assert_eq!(stderr(&o), "error: the sweep builder runs on the CPU only (use --backend cpu or auto)\n");
+    let o = run(&[
+        "build",
+        "soup:3000",
+        "--builder",
+        "sweep",
+        "--backend",
+        "gpu",
+    ]);
+    assert_eq!(
+        stderr(&o),
+        "error: the sweep builder runs on the CPU only (use --backend cpu or auto)\n"
+    );
 }
 
 #[test]
@@ -121,17 +184,38 @@ fn bad_input_is_one_error_line_and_a_failure_code() {
     std::fs::write(&bad, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 0\n").unwrap();
     let missing = dir.path().join("missing.obj");
     let cases = [
-        (vec!["build", bad.to_str().unwrap()], format!("error: {}:4: vertex index 0 in `0`: OBJ indices start at 1: `f 1 2 0`\n", bad.display())),
-        (vec!["build", missing.to_str().unwrap()], format!("error: {}: cannot read: ", missing.display())),
-        (vec!["build", "soup:0"], "error: scene spec `soup:0`: 0 triangles: soup takes 1 to 67108864\n".to_owned()),
-        (vec!["build", "--bins", "1"], "error: invalid build parameter `bins` = 1: allowed 2..=64\n".to_owned()),
-        (vec!["build", "--config", "bogus"], "error: invalid config string: unknown preset `bogus`".to_owned()),
+        (
+            vec!["build", bad.to_str().unwrap()],
+            format!(
+                "error: {}:4: vertex index 0 in `0`: OBJ indices start at 1: `f 1 2 0`\n",
+                bad.display()
+            ),
+        ),
+        (
+            vec!["build", missing.to_str().unwrap()],
+            format!("error: {}: cannot read: ", missing.display()),
+        ),
+        (
+            vec!["build", "soup:0"],
+            "error: scene spec `soup:0`: 0 triangles: soup takes 1 to 67108864\n".to_owned(),
+        ),
+        (
+            vec!["build", "--bins", "1"],
+            "error: invalid build parameter `bins` = 1: allowed 2..=64\n".to_owned(),
+        ),
+        (
+            vec!["build", "--config", "bogus"],
+            "error: invalid config string: unknown preset `bogus`".to_owned(),
+        ),
     ];
     for (args, expected) in cases {
         let o = run(&args);
         assert_eq!(o.status.code(), Some(1), "{args:?}");
         let err = stderr(&o);
-        assert!(err.starts_with(&expected), "{args:?}:\n got {err:?}\nwant {expected:?}");
+        assert!(
+            err.starts_with(&expected),
+            "{args:?}:\n got {err:?}\nwant {expected:?}"
+        );
         assert_eq!(err.lines().count(), 1, "{err}");
         assert!(stdout(&o).is_empty());
     }

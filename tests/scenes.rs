@@ -18,7 +18,10 @@ pub fn assert_tree_snapshot(name: &str, bvh: &Bvh) {
 pub fn build_and_validate(scene: &Scene) -> Bvh {
     let config = BuildConfig::paper();
     let report = sahbvh::build(&scene.mesh(), &config, Backend::Cpu).unwrap();
-    report.bvh.validate(&scene.mesh(), config.leaf_size).unwrap();
+    report
+        .bvh
+        .validate(&scene.mesh(), config.leaf_size)
+        .unwrap();
     report.bvh
 }
 
@@ -36,13 +39,23 @@ fn shared_scene(name: &str, s: Shared) {
     };
     let path = root.join(s.file);
     if !path.is_file() {
-        return skip(&format!("scene {name}"), &format!("{} is absent", path.display()));
+        return skip(
+            &format!("scene {name}"),
+            &format!("{} is absent", path.display()),
+        );
     }
     let scene = Scene::load(path.to_str().unwrap()).unwrap();
     assert_eq!(scene.triangle_count(), s.triangles, "{name}: triangles");
-    assert_eq!(scene.degenerate_triangles(), s.degenerate, "{name}: zero-area triangles");
+    assert_eq!(
+        scene.degenerate_triangles(),
+        s.degenerate,
+        "{name}: zero-area triangles"
+    );
     assert_eq!(scene.material_of.len(), s.triangles);
-    assert!(scene.material_of.iter().all(|&m| (m as usize) < scene.materials.len()));
+    assert!(scene
+        .material_of
+        .iter()
+        .all(|&m| (m as usize) < scene.materials.len()));
     // Every MTL the shared scenes name is there: nothing may fall back silently.
     assert!(scene.warnings.is_empty(), "{name}: {:?}", scene.warnings);
     let bvh = build_and_validate(&scene);
@@ -72,7 +85,12 @@ fn shared_cornell_box_is_the_bundled_box() {
     let Some(root) = shared_scenes() else {
         return skip("shared Cornell box", "../shared/scenes is absent");
     };
-    let shared = Scene::load(root.join("cornell-box/CornellBox-Original.obj.gz").to_str().unwrap()).unwrap();
+    let shared = Scene::load(
+        root.join("cornell-box/CornellBox-Original.obj.gz")
+            .to_str()
+            .unwrap(),
+    )
+    .unwrap();
     let bundled = Scene::load("default").unwrap();
     let box_positions = |s: &Scene| (0..36).map(|t| s.mesh().triangle(t)).collect::<Vec<_>>();
     assert_eq!(box_positions(&shared), box_positions(&bundled));
@@ -82,7 +100,10 @@ fn shared_cornell_box_is_the_bundled_box() {
 #[test]
 fn bundled_default_scene() {
     let scene = Scene::load("default").unwrap();
-    assert_eq!((scene.triangle_count(), scene.degenerate_triangles()), (4036, 0));
+    assert_eq!(
+        (scene.triangle_count(), scene.degenerate_triangles()),
+        (4036, 0)
+    );
     assert_tree_snapshot("default", &build_and_validate(&scene));
 }
 
@@ -118,19 +139,31 @@ fn tree_dump_floats_read_back_bit_for_bit() {
     let nodes = back["nodes"].as_array().unwrap();
     assert_eq!(nodes.len(), bvh.nodes.len());
     let floats = |v: &serde_json::Value| -> Vec<u32> {
-        v.as_array().unwrap().iter().map(|x| (x.as_f64().unwrap() as f32).to_bits()).collect()
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| (x.as_f64().unwrap() as f32).to_bits())
+            .collect()
     };
     for (n, j) in bvh.nodes.iter().zip(nodes) {
         assert_eq!(floats(&j["min"]), n.min.map(f32::to_bits));
         assert_eq!(floats(&j["max"]), n.max.map(f32::to_bits));
         if n.is_leaf() {
-            assert_eq!((j["first"].as_u64(), j["count"].as_u64()), (Some(n.child_or_first as u64), Some(n.count as u64)));
+            assert_eq!(
+                (j["first"].as_u64(), j["count"].as_u64()),
+                (Some(n.child_or_first as u64), Some(n.count as u64))
+            );
         } else {
             assert_eq!(j["left"].as_u64(), Some(n.child_or_first as u64));
             assert_eq!(j["right"].as_u64(), Some(n.child_or_first as u64 + 1));
         }
     }
-    let prims: Vec<u32> = back["prim_indices"].as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as u32).collect();
+    let prims: Vec<u32> = back["prim_indices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap() as u32)
+        .collect();
     assert_eq!(prims, bvh.prim_indices);
 }
 
@@ -140,5 +173,11 @@ fn obj_file_errors_from_disk() {
     let path = dir.path().join("bad.obj");
     std::fs::write(&path, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n").unwrap();
     let e = Scene::load(path.to_str().unwrap()).unwrap_err().to_string();
-    assert_eq!(e, format!("{}:4: vertex index 4 in `4` is out of range (the file has 3): `f 1 2 4`", path.display()));
+    assert_eq!(
+        e,
+        format!(
+            "{}:4: vertex index 4 in `4` is out of range (the file has 3): `f 1 2 4`",
+            path.display()
+        )
+    );
 }

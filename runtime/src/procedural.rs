@@ -36,7 +36,15 @@ pub const DEFAULT_SEED: u64 = 0;
 
 /// The triangle counts of the scaling series: 1K to 4M in steps of 4x (powers of two, so every
 /// generator hits them exactly).
-pub const SCALING_SERIES: [u32; 7] = [1 << 10, 1 << 12, 1 << 14, 1 << 16, 1 << 18, 1 << 20, 1 << 22];
+pub const SCALING_SERIES: [u32; 7] = [
+    1 << 10,
+    1 << 12,
+    1 << 14,
+    1 << 16,
+    1 << 18,
+    1 << 20,
+    1 << 22,
+];
 
 /// The procedural scene kinds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -93,7 +101,8 @@ pub struct Spec {
     pub seed: u64,
 }
 
-const SYNTAX: &str = "expected GENERATOR:TRIANGLES[:seed=SEED] with GENERATOR one of sphere, soup, terrain \
+const SYNTAX: &str =
+    "expected GENERATOR:TRIANGLES[:seed=SEED] with GENERATOR one of sphere, soup, terrain \
                       (e.g. sphere:20000, soup:1000000:seed=7, terrain:65536)";
 
 impl Spec {
@@ -117,7 +126,12 @@ impl Spec {
     /// Generates the scene.
     pub fn generate(&self) -> Scene {
         let mut scene = match self.generator {
-            Generator::Sphere => sphere(self.triangles, [0.0; 3], 1.0, Material::diffuse("sphere", [0.8; 3])),
+            Generator::Sphere => sphere(
+                self.triangles,
+                [0.0; 3],
+                1.0,
+                Material::diffuse("sphere", [0.8; 3]),
+            ),
             Generator::Soup => soup(self.triangles, self.seed),
             Generator::Terrain => terrain(self.triangles, self.seed),
         };
@@ -136,25 +150,45 @@ impl FromStr for Spec {
         };
         let mut parts = s.split(':');
         let head = parts.next().unwrap_or_default();
-        let generator = Generator::from_name(head).ok_or_else(|| bad(format!("unknown generator `{head}`; {SYNTAX}")))?;
-        let count = parts.next().ok_or_else(|| bad(format!("no triangle count; {SYNTAX}")))?;
-        let triangles = sahbvh_kernels::config::parse_count(count)
-            .ok_or_else(|| bad(format!("`{count}` is not a triangle count (digits, optionally with K or M = x1024)")))?;
+        let generator = Generator::from_name(head)
+            .ok_or_else(|| bad(format!("unknown generator `{head}`; {SYNTAX}")))?;
+        let count = parts
+            .next()
+            .ok_or_else(|| bad(format!("no triangle count; {SYNTAX}")))?;
+        let triangles = sahbvh_kernels::config::parse_count(count).ok_or_else(|| {
+            bad(format!(
+                "`{count}` is not a triangle count (digits, optionally with K or M = x1024)"
+            ))
+        })?;
         let (min, max) = (generator.minimum_triangles(), MAX_TRIANGLES);
         if !(min..=max).contains(&triangles) {
-            return Err(bad(format!("{triangles} triangles: {} takes {min} to {max}", generator.name())));
+            return Err(bad(format!(
+                "{triangles} triangles: {} takes {min} to {max}",
+                generator.name()
+            )));
         }
         let mut spec = Spec::new(generator, triangles);
         let mut seen_seed = false;
         for option in parts {
             match option.split_once('=') {
                 Some(("seed", v)) if generator.is_random() && !seen_seed => {
-                    spec.seed = v.parse().map_err(|_| bad(format!("seed `{v}` is not a u64")))?;
+                    spec.seed = v
+                        .parse()
+                        .map_err(|_| bad(format!("seed `{v}` is not a u64")))?;
                     seen_seed = true;
                 }
                 Some(("seed", _)) if seen_seed => return Err(bad("seed given twice".into())),
-                Some(("seed", _)) => return Err(bad(format!("{} is not random: it takes no seed", generator.name()))),
-                _ => return Err(bad(format!("unknown option `{option}` (the only option is seed=SEED)"))),
+                Some(("seed", _)) => {
+                    return Err(bad(format!(
+                        "{} is not random: it takes no seed",
+                        generator.name()
+                    )))
+                }
+                _ => {
+                    return Err(bad(format!(
+                        "unknown option `{option}` (the only option is seed=SEED)"
+                    )))
+                }
             }
         }
         Ok(spec)
@@ -173,7 +207,10 @@ impl fmt::Display for Spec {
 
 /// The scaling series of `generator`: one spec per count of [`SCALING_SERIES`], default seed.
 pub fn scaling_series(generator: Generator) -> Vec<Spec> {
-    SCALING_SERIES.iter().map(|&n| Spec::new(generator, n)).collect()
+    SCALING_SERIES
+        .iter()
+        .map(|&n| Spec::new(generator, n))
+        .collect()
 }
 
 /// A stream of uniform floats in `[0, 1)`, keyed by `seed`.
@@ -223,7 +260,13 @@ fn grid_for(cells: u32, aspect: f64, min_b: u32) -> (u32, u32) {
 /// `2 * slices * (bands - 1)` triangles, wound counter-clockwise seen from outside, one
 /// material. The poles are single vertices with a triangle fan each, so no triangle is
 /// degenerate.
-pub fn uv_sphere(slices: u32, bands: u32, center: [f32; 3], radius: f32, material: Material) -> Scene {
+pub fn uv_sphere(
+    slices: u32,
+    bands: u32,
+    center: [f32; 3],
+    radius: f32,
+    material: Material,
+) -> Scene {
     let (slices, bands) = (slices.max(3), bands.max(2));
     let rings = bands - 1;
     let point = |theta: f64, phi: f64| {
@@ -236,7 +279,10 @@ pub fn uv_sphere(slices: u32, bands: u32, center: [f32; 3], radius: f32, materia
     for r in 1..=rings {
         let theta = std::f64::consts::PI * r as f64 / bands as f64;
         for s in 0..slices {
-            positions.push(point(theta, std::f64::consts::TAU * s as f64 / slices as f64));
+            positions.push(point(
+                theta,
+                std::f64::consts::TAU * s as f64 / slices as f64,
+            ));
         }
     }
     let south = positions.len() as u32;
@@ -279,7 +325,9 @@ pub fn soup(triangles: u32, seed: u64) -> Scene {
             positions.push([0, 1, 2].map(|k| c[k] + (u.next() - 0.5) * size));
         }
     }
-    let tris = (0..triangles).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
+    let tris = (0..triangles)
+        .map(|t| [3 * t, 3 * t + 1, 3 * t + 2])
+        .collect();
     single_material(positions, tris, Material::diffuse("soup", [0.8; 3]))
 }
 
@@ -306,7 +354,11 @@ pub fn terrain(triangles: u32, seed: u64) -> Scene {
             tris.push([b, c, d]);
         }
     }
-    single_material(positions, tris, Material::diffuse("terrain", [0.45, 0.6, 0.35]))
+    single_material(
+        positions,
+        tris,
+        Material::diffuse("terrain", [0.45, 0.6, 0.35]),
+    )
 }
 
 /// Fractal value noise on `[0, 1]^2`: octave `o` is a `(4 * 2^o + 1)^2` lattice of random
@@ -353,7 +405,11 @@ impl ValueNoise {
     }
 }
 
-fn single_material(positions: Vec<[f32; 3]>, triangles: Vec<[u32; 3]>, material: Material) -> Scene {
+fn single_material(
+    positions: Vec<[f32; 3]>,
+    triangles: Vec<[u32; 3]>,
+    material: Material,
+) -> Scene {
     Scene {
         name: material.name.clone(),
         material_of: vec![0; triangles.len()],
@@ -370,17 +426,33 @@ mod tests {
 
     fn normal(s: &Scene, t: usize) -> [f32; 3] {
         let [a, b, c] = s.mesh().triangle(t as u32);
-        let (u, v) = ([0, 1, 2].map(|k| b[k] - a[k]), [0, 1, 2].map(|k| c[k] - a[k]));
-        [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+        let (u, v) = (
+            [0, 1, 2].map(|k| b[k] - a[k]),
+            [0, 1, 2].map(|k| c[k] - a[k]),
+        );
+        [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ]
     }
 
     #[test]
     fn spec_syntax() {
         let s: Spec = "soup:1000000:seed=7".parse().unwrap();
-        assert_eq!((s.generator, s.triangles, s.seed), (Generator::Soup, 1_000_000, 7));
+        assert_eq!(
+            (s.generator, s.triangles, s.seed),
+            (Generator::Soup, 1_000_000, 7)
+        );
         assert_eq!("terrain:64K".parse::<Spec>().unwrap().triangles, 65536);
-        assert_eq!("sphere:20000".parse::<Spec>().unwrap().to_string(), "sphere:20000");
-        assert_eq!("soup:10:seed=0".parse::<Spec>().unwrap().to_string(), "soup:10");
+        assert_eq!(
+            "sphere:20000".parse::<Spec>().unwrap().to_string(),
+            "sphere:20000"
+        );
+        assert_eq!(
+            "soup:10:seed=0".parse::<Spec>().unwrap().to_string(),
+            "soup:10"
+        );
         for (bad, why) in [
             ("soup", "no triangle count"),
             ("soup:", "is not a triangle count"),
@@ -396,7 +468,10 @@ mod tests {
             ("cube:10", "unknown generator"),
         ] {
             let e = bad.parse::<Spec>().unwrap_err().to_string();
-            assert!(e.contains(why) && e.starts_with(&format!("scene spec `{bad}`")), "{bad}: {e}");
+            assert!(
+                e.contains(why) && e.starts_with(&format!("scene spec `{bad}`")),
+                "{bad}: {e}"
+            );
         }
         assert!(Spec::parse_if_spec("cube:10").is_none());
         assert!(Spec::parse_if_spec("scenes/soup.obj").is_none());
@@ -407,20 +482,40 @@ mod tests {
     fn counts_are_exact_on_the_series_and_at_most_n_elsewhere() {
         for g in Generator::ALL {
             for spec in scaling_series(g).into_iter().take(5) {
-                assert_eq!(spec.generate().triangle_count(), spec.triangles as usize, "{spec}");
+                assert_eq!(
+                    spec.generate().triangle_count(),
+                    spec.triangles as usize,
+                    "{spec}"
+                );
             }
             for n in [g.minimum_triangles(), 7, 99, 1001, 20000, 65536] {
                 let s = Spec::new(g, n).generate();
                 let got = s.triangle_count() as u32;
-                assert!(got <= n && got >= g.minimum_triangles(), "{g:?} {n} -> {got}");
+                assert!(
+                    got <= n && got >= g.minimum_triangles(),
+                    "{g:?} {n} -> {got}"
+                );
                 // No worse than one row of cells short.
-                assert!(n - got <= 2 * (n as f64).sqrt() as u32 + 2, "{g:?} {n} -> {got}");
+                assert!(
+                    n - got <= 2 * (n as f64).sqrt() as u32 + 2,
+                    "{g:?} {n} -> {got}"
+                );
                 s.mesh().check().unwrap();
                 assert_eq!(s.material_of.len(), s.triangle_count());
             }
         }
-        assert_eq!(Spec::new(Generator::Sphere, 20000).generate().triangle_count(), 20000);
-        assert_eq!(Spec::new(Generator::Terrain, 65536).generate().triangle_count(), 65536);
+        assert_eq!(
+            Spec::new(Generator::Sphere, 20000)
+                .generate()
+                .triangle_count(),
+            20000
+        );
+        assert_eq!(
+            Spec::new(Generator::Terrain, 65536)
+                .generate()
+                .triangle_count(),
+            65536
+        );
     }
 
     #[test]
@@ -431,7 +526,9 @@ mod tests {
         for t in 0..s.triangle_count() {
             let tri = s.mesh().triangle(t as u32);
             let n = normal(&s, t);
-            let out: f32 = (0..3).map(|k| n[k] * ((tri[0][k] + tri[1][k] + tri[2][k]) / 3.0 - [1.0, 2.0, 3.0][k])).sum();
+            let out: f32 = (0..3)
+                .map(|k| n[k] * ((tri[0][k] + tri[1][k] + tri[2][k]) / 3.0 - [1.0, 2.0, 3.0][k]))
+                .sum();
             assert!(out > 0.0, "triangle {t} faces inward");
             for p in tri {
                 let r = ((p[0] - 1.0).powi(2) + (p[1] - 2.0).powi(2) + (p[2] - 3.0).powi(2)).sqrt();
@@ -448,7 +545,10 @@ mod tests {
             assert!(normal(&s, t)[1] > 0.0);
         }
         let b = s.mesh().bounds();
-        assert!(b.min[1] >= 0.0 && b.max[1] < 0.25 && b.max[1] > 0.1, "{b:?}");
+        assert!(
+            b.min[1] >= 0.0 && b.max[1] < 0.25 && b.max[1] > 0.1,
+            "{b:?}"
+        );
         assert_eq!(b.max[0].max(b.max[2]), 1.0);
     }
 
@@ -483,7 +583,14 @@ mod tests {
             fingerprint(&terrain(1000, 7)),
             fingerprint(&sphere(1000, [0.0; 3], 1.0, Material::default_material())),
         ];
-        assert_eq!(got, [0x01b7_5773_fcf6_63a9, 0xce8e_9389_5fbe_5f78, 0x3dff_9dd4_8d09_00b9]);
+        assert_eq!(
+            got,
+            [
+                0x01b7_5773_fcf6_63a9,
+                0xce8e_9389_5fbe_5f78,
+                0x3dff_9dd4_8d09_00b9
+            ]
+        );
     }
 
     #[test]

@@ -54,7 +54,10 @@ pub enum Builder {
 
 /// The SAH cost's model, said wherever a cost is printed.
 fn cost_model(config: &BuildConfig) -> String {
-    format!("K_T={}, K_I={}, normalised by root area", config.k_t, config.k_i)
+    format!(
+        "K_T={}, K_I={}, normalised by root area",
+        config.k_t, config.k_i
+    )
 }
 
 /// Runs `sahbvh build`.
@@ -97,7 +100,13 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         runs.push(build_ms);
         match &tree {
             Some(first) if *first != bvh => {
-                return Err(format!("build {} gave a different tree than build 1 (digest {} vs {})", run + 1, bvh.digest(), first.digest()).into());
+                return Err(format!(
+                    "build {} gave a different tree than build 1 (digest {} vs {})",
+                    run + 1,
+                    bvh.digest(),
+                    first.digest()
+                )
+                .into());
             }
             Some(_) => {}
             None => tree = Some(bvh),
@@ -163,7 +172,12 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         );
         println!("SAH cost    {:.4} ({})", stats.sah, cost_model(&config));
         let spread = if runs.len() > 1 {
-            format!(" (median of {} builds; min {:.3} ms, max {:.3} ms)", runs.len(), sorted[0], sorted[sorted.len() - 1])
+            format!(
+                " (median of {} builds; min {:.3} ms, max {:.3} ms)",
+                runs.len(),
+                sorted[0],
+                sorted[sorted.len() - 1]
+            )
         } else {
             String::new()
         };

@@ -42,8 +42,20 @@ pub fn bundled_scene() -> Scene {
     };
     // The floor is y = 0 and the short box's top y = 0.6 around (0.33, 0.37) in x, z; the tall
     // box stands behind the mirror sphere (z < 0.1), the open side of the box faces +z.
-    scene.append(uv_sphere(SPHERE_SLICES, SPHERE_BANDS, [-0.45, 0.3, 0.45], 0.3, mirror));
-    scene.append(uv_sphere(SPHERE_SLICES, SPHERE_BANDS, [0.33, 0.85, 0.37], 0.25, glass));
+    scene.append(uv_sphere(
+        SPHERE_SLICES,
+        SPHERE_BANDS,
+        [-0.45, 0.3, 0.45],
+        0.3,
+        mirror,
+    ));
+    scene.append(uv_sphere(
+        SPHERE_SLICES,
+        SPHERE_BANDS,
+        [0.33, 0.85, 0.37],
+        0.25,
+        glass,
+    ));
     scene.name = BUNDLED_NAME.to_owned();
     scene
 }
@@ -62,13 +74,30 @@ mod tests {
         let names: Vec<&str> = s.materials.iter().map(|m| m.name.as_str()).collect();
         assert_eq!(
             names,
-            ["leftWall", "rightWall", "floor", "ceiling", "backWall", "shortBox", "tallBox", "light", "mirror", "glass"]
+            [
+                "leftWall",
+                "rightWall",
+                "floor",
+                "ceiling",
+                "backWall",
+                "shortBox",
+                "tallBox",
+                "light",
+                "mirror",
+                "glass"
+            ]
         );
         let of = |t: usize| &s.materials[s.material_of[t] as usize];
         assert_eq!(of(35).name, "light");
         assert_eq!(of(35).emission, [17.0, 12.0, 4.0]);
-        assert_eq!((of(36).name.as_str(), of(2035).name.as_str()), ("mirror", "mirror"));
-        assert_eq!((of(2036).name.as_str(), of(4035).name.as_str()), ("glass", "glass"));
+        assert_eq!(
+            (of(36).name.as_str(), of(2035).name.as_str()),
+            ("mirror", "mirror")
+        );
+        assert_eq!(
+            (of(2036).name.as_str(), of(4035).name.as_str()),
+            ("glass", "glass")
+        );
         assert!(of(36).reflectivity > 0.5 && of(2036).transparency > 0.5 && of(2036).ior == 1.5);
         // The spheres stay within the box's bounds.
         let b = s.mesh().bounds();

@@ -69,13 +69,22 @@ impl Material {
 
     /// The Whitted view of an MTL entry (see the type's documentation for the mapping).
     pub fn from_mtl(m: &tobj::Material) -> Material {
-        let unit = |v: f32| if v.is_finite() { v.clamp(0.0, 1.0) } else { 0.0 };
+        let unit = |v: f32| {
+            if v.is_finite() {
+                v.clamp(0.0, 1.0)
+            } else {
+                0.0
+            }
+        };
         let illum = m.illumination_model.unwrap_or(2);
         let reflectivity = match (illum, m.specular) {
             (3..=7 | 9, Some(ks)) => unit(ks[0].max(ks[1]).max(ks[2])),
             _ => 0.0,
         };
-        let tr = m.unknown_param.get("Tr").and_then(|v| v.trim().parse::<f32>().ok());
+        let tr = m
+            .unknown_param
+            .get("Tr")
+            .and_then(|v| v.trim().parse::<f32>().ok());
         let mut transparency = match (m.dissolve, tr) {
             (Some(d), _) => unit(1.0 - d),
             (None, Some(tr)) => unit(tr),
@@ -153,7 +162,10 @@ impl Scene {
     /// components is exact there, so a component is zero exactly when its two products are
     /// equal, and no tiny-but-valid triangle is miscounted through underflow.
     pub fn degenerate_triangles(&self) -> usize {
-        self.triangles.iter().filter(|t| self.is_degenerate(t)).count()
+        self.triangles
+            .iter()
+            .filter(|t| self.is_degenerate(t))
+            .count()
     }
 
     fn is_degenerate(&self, t: &[u32; 3]) -> bool {
@@ -170,8 +182,10 @@ impl Scene {
         let vertex_base = self.positions.len() as u32;
         let material_base = self.materials.len() as u32;
         self.positions.extend(other.positions);
-        self.triangles.extend(other.triangles.iter().map(|t| t.map(|i| i + vertex_base)));
-        self.material_of.extend(other.material_of.iter().map(|m| m + material_base));
+        self.triangles
+            .extend(other.triangles.iter().map(|t| t.map(|i| i + vertex_base)));
+        self.material_of
+            .extend(other.material_of.iter().map(|m| m + material_base));
         self.materials.extend(other.materials);
         self.warnings.extend(other.warnings);
     }
@@ -303,9 +317,15 @@ fn at(file: &str, line: Option<usize>) -> String {
 
 /// The name a report uses for a scene file: its file name without `.gz` and `.obj`.
 fn scene_name(path: &Path) -> String {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let name = name.strip_suffix(".gz").unwrap_or(&name);
-    let name = name.strip_suffix(".obj").or_else(|| name.strip_suffix(".OBJ")).unwrap_or(name);
+    let name = name
+        .strip_suffix(".obj")
+        .or_else(|| name.strip_suffix(".OBJ"))
+        .unwrap_or(name);
     name.to_owned()
 }
 
@@ -315,12 +335,32 @@ mod tests {
 
     #[test]
     fn sources_parse() {
-        assert_eq!("default".parse::<SceneSource>().unwrap(), SceneSource::Bundled);
-        assert_eq!("./default".parse::<SceneSource>().unwrap(), SceneSource::File("./default".into()));
-        assert_eq!("a/b.obj.gz".parse::<SceneSource>().unwrap(), SceneSource::File("a/b.obj.gz".into()));
-        assert!(matches!("soup:100".parse::<SceneSource>().unwrap(), SceneSource::Procedural(_)));
-        assert!(matches!("soup:x".parse::<SceneSource>(), Err(SceneError::Spec { .. })));
-        for s in ["default", "sphere:20000", "soup:1000:seed=7", "terrain:65536"] {
+        assert_eq!(
+            "default".parse::<SceneSource>().unwrap(),
+            SceneSource::Bundled
+        );
+        assert_eq!(
+            "./default".parse::<SceneSource>().unwrap(),
+            SceneSource::File("./default".into())
+        );
+        assert_eq!(
+            "a/b.obj.gz".parse::<SceneSource>().unwrap(),
+            SceneSource::File("a/b.obj.gz".into())
+        );
+        assert!(matches!(
+            "soup:100".parse::<SceneSource>().unwrap(),
+            SceneSource::Procedural(_)
+        ));
+        assert!(matches!(
+            "soup:x".parse::<SceneSource>(),
+            Err(SceneError::Spec { .. })
+        ));
+        for s in [
+            "default",
+            "sphere:20000",
+            "soup:1000:seed=7",
+            "terrain:65536",
+        ] {
             assert_eq!(s.parse::<SceneSource>().unwrap().to_string(), s);
         }
     }
@@ -328,7 +368,12 @@ mod tests {
     #[test]
     fn degenerate_triangles_are_counted_exactly() {
         let scene = Scene {
-            positions: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 1e-30, 0.0]],
+            positions: vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [2.0, 0.0, 0.0],
+                [0.0, 1e-30, 0.0],
+            ],
             // Collinear, repeated vertex, and a tiny but valid one (its f32 cross product
             // would underflow to zero).
             triangles: vec![[0, 1, 2], [0, 0, 1], [0, 1, 3], [1, 3, 2]],
@@ -359,7 +404,9 @@ mod tests {
             optical_density: Some(1.5),
             ..Default::default()
         };
-        glass.unknown_param.insert("Tf".into(), "0.5 0.5 0.2".into());
+        glass
+            .unknown_param
+            .insert("Tf".into(), "0.5 0.5 0.2".into());
         let m = Material::from_mtl(&glass);
         assert_eq!((m.reflectivity, m.transparency, m.ior), (0.2, 0.4, 1.5));
         let plain = tobj::Material {

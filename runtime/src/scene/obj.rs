@@ -33,13 +33,21 @@ pub fn load_obj_file(path: &Path) -> Result<Scene, SceneError> {
             message: format!("{e}{hint}"),
         }
     })?;
-    let gz_name = path.extension().is_some_and(|x| x.eq_ignore_ascii_case("gz"));
-    let bytes = if raw.starts_with(&[0x1f, 0x8b]) || gz_name { gunzip(&file, &raw)? } else { raw };
+    let gz_name = path
+        .extension()
+        .is_some_and(|x| x.eq_ignore_ascii_case("gz"));
+    let bytes = if raw.starts_with(&[0x1f, 0x8b]) || gz_name {
+        gunzip(&file, &raw)?
+    } else {
+        raw
+    };
     let text = utf8(&file, &bytes)?;
     let dir = path.parent().unwrap_or(Path::new("")).to_path_buf();
     let mut scene = load_obj_text(&file, text, |name| {
         let p = dir.join(name);
-        std::fs::read(&p).map(|b| (p.display().to_string(), b)).map_err(|e| format!("{}: {e}", p.display()))
+        std::fs::read(&p)
+            .map(|b| (p.display().to_string(), b))
+            .map_err(|e| format!("{}: {e}", p.display()))
     })?;
     scene.name = scene_name(path);
     Ok(scene)
@@ -58,7 +66,10 @@ pub fn load_obj_text(
     let parsed_text = if pre.polylines > 0 {
         warn(
             &mut warnings,
-            format!("{file}: ignored {} polyline (`l`) elements: they are not surfaces", pre.polylines),
+            format!(
+                "{file}: ignored {} polyline (`l`) elements: they are not surfaces",
+                pre.polylines
+            ),
         );
         without_polylines = blank_polylines(text);
         &without_polylines
@@ -68,16 +79,14 @@ pub fn load_obj_text(
 
     let mtl_warnings = RefCell::new(Vec::new());
     let mtl_loaded = RefCell::new(false);
-    let load_mtl = |p: &Path| {
-        match load_mtl(file, &p.to_string_lossy(), &read_mtl) {
-            Ok(parsed) => {
-                *mtl_loaded.borrow_mut() = true;
-                parsed
-            }
-            Err(why) => {
-                mtl_warnings.borrow_mut().push(why);
-                Err(tobj::LoadError::OpenFileFailed)
-            }
+    let load_mtl = |p: &Path| match load_mtl(file, &p.to_string_lossy(), &read_mtl) {
+        Ok(parsed) => {
+            *mtl_loaded.borrow_mut() = true;
+            parsed
+        }
+        Err(why) => {
+            mtl_warnings.borrow_mut().push(why);
+            Err(tobj::LoadError::OpenFileFailed)
         }
     };
     let options = tobj::LoadOptions {
@@ -95,7 +104,10 @@ pub fn load_obj_text(
         tobj::load_obj_buf(&mut reader, &options, load_mtl)
     }));
     for w in mtl_warnings.into_inner() {
-        warn(&mut warnings, format!("{w}; its faces get the default material"));
+        warn(
+            &mut warnings,
+            format!("{w}; its faces get the default material"),
+        );
     }
     let (models, mtl_materials) = match parsed {
         Ok(Ok((models, materials))) => (models, materials.unwrap_or_default()),
@@ -126,7 +138,9 @@ pub fn load_obj_text(
 
     let mut materials: Vec<Material> = mtl_materials.iter().map(Material::from_mtl).collect();
     let known = materials.len();
-    let needs_default = models.iter().any(|m| m.mesh.material_id.is_none_or(|i| i >= known));
+    let needs_default = models
+        .iter()
+        .any(|m| m.mesh.material_id.is_none_or(|i| i >= known));
     let default_index = materials.len() as u32;
     if needs_default {
         materials.push(Material::default_material());
@@ -140,7 +154,9 @@ pub fn load_obj_text(
     for model in &models {
         let mesh = &model.mesh;
         let base = scene.positions.len() as u32;
-        scene.positions.extend(mesh.positions.chunks_exact(3).map(|p| [p[0], p[1], p[2]]));
+        scene
+            .positions
+            .extend(mesh.positions.chunks_exact(3).map(|p| [p[0], p[1], p[2]]));
         let material = match mesh.material_id {
             Some(i) if i < known => i as u32,
             _ => default_index,
@@ -149,8 +165,14 @@ pub fn load_obj_text(
         if material == default_index {
             defaulted += count;
         }
-        scene.triangles.extend(mesh.indices.chunks_exact(3).map(|t| [t[0] + base, t[1] + base, t[2] + base]));
-        scene.material_of.extend(std::iter::repeat_n(material, count));
+        scene.triangles.extend(
+            mesh.indices
+                .chunks_exact(3)
+                .map(|t| [t[0] + base, t[1] + base, t[2] + base]),
+        );
+        scene
+            .material_of
+            .extend(std::iter::repeat_n(material, count));
     }
     if defaulted > 0 && *mtl_loaded.borrow() {
         warn(
@@ -172,7 +194,9 @@ pub fn load_obj_text(
         });
     }
     if scene.triangles.is_empty() {
-        return Err(SceneError::Empty { file: file.to_owned() });
+        return Err(SceneError::Empty {
+            file: file.to_owned(),
+        });
     }
     if let Err(e) = scene.mesh().check() {
         return Err(geometry_error(file, text, e));
@@ -187,14 +211,16 @@ fn warn(warnings: &mut Vec<String>, message: String) {
 
 fn gunzip(file: &str, raw: &[u8]) -> Result<Vec<u8>, SceneError> {
     let mut out = Vec::with_capacity(raw.len() * 4);
-    flate2::read::MultiGzDecoder::new(raw).read_to_end(&mut out).map_err(|e| SceneError::Gzip {
-        file: file.to_owned(),
-        message: if e.kind() == std::io::ErrorKind::UnexpectedEof {
-            "the data ends early (truncated file?)".to_owned()
-        } else {
-            e.to_string()
-        },
-    })?;
+    flate2::read::MultiGzDecoder::new(raw)
+        .read_to_end(&mut out)
+        .map_err(|e| SceneError::Gzip {
+            file: file.to_owned(),
+            message: if e.kind() == std::io::ErrorKind::UnexpectedEof {
+                "the data ends early (truncated file?)".to_owned()
+            } else {
+                e.to_string()
+            },
+        })?;
     Ok(out)
 }
 
@@ -216,21 +242,32 @@ fn load_mtl(
     name: &str,
     read_mtl: &impl Fn(&str) -> Result<(String, Vec<u8>), String>,
 ) -> Result<tobj::MTLLoadResult, String> {
-    let (mtl_file, bytes) = read_mtl(name).map_err(|why| format!("{obj_file}: material library `{name}`: {why}"))?;
+    let (mtl_file, bytes) =
+        read_mtl(name).map_err(|why| format!("{obj_file}: material library `{name}`: {why}"))?;
     let text = std::str::from_utf8(&bytes).map_err(|e| {
-        let line = bytes[..e.valid_up_to()].iter().filter(|&&b| b == b'\n').count() + 1;
+        let line = bytes[..e.valid_up_to()]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count()
+            + 1;
         format!("{mtl_file}:{line}: not UTF-8 text")
     })?;
     for (i, line) in text.lines().enumerate() {
         let mut words = line.split_whitespace();
         if let Some(key @ ("Ka" | "Kd" | "Ks" | "Ke")) = words.next() {
             if words.take(3).filter(|w| w.parse::<f32>().is_ok()).count() < 3 {
-                return Err(format!("{mtl_file}:{}: `{key}` needs 3 numbers: `{}`", i + 1, line.trim()));
+                return Err(format!(
+                    "{mtl_file}:{}: `{key}` needs 3 numbers: `{}`",
+                    i + 1,
+                    line.trim()
+                ));
             }
         }
     }
     let parsed = tobj::load_mtl_buf(&mut text.as_bytes());
-    parsed.as_ref().map_err(|e| format!("{mtl_file}: malformed MTL: {e}"))?;
+    parsed
+        .as_ref()
+        .map_err(|e| format!("{mtl_file}: malformed MTL: {e}"))?;
     Ok(parsed)
 }
 
@@ -255,7 +292,10 @@ fn prescan(file: &str, text: &str) -> Result<Prescan, SceneError> {
                     return Err(SceneError::Obj {
                         file: file.to_owned(),
                         line: Some(i + 1),
-                        message: format!("a face needs at least 3 vertices, this one has {n}: `{}`", excerpt(line)),
+                        message: format!(
+                            "a face needs at least 3 vertices, this one has {n}: `{}`",
+                            excerpt(line)
+                        ),
                     });
                 }
                 pre.triangles += n as u64 - 2;
@@ -272,7 +312,13 @@ fn blank_polylines(text: &str) -> String {
     let mut out = String::with_capacity(text.len());
     for line in text.split_inclusive('\n') {
         if line.split_whitespace().next() == Some("l") {
-            out.push_str(if line.ends_with("\r\n") { "\r\n" } else if line.ends_with('\n') { "\n" } else { "" });
+            out.push_str(if line.ends_with("\r\n") {
+                "\r\n"
+            } else if line.ends_with('\n') {
+                "\n"
+            } else {
+                ""
+            });
         } else {
             out.push_str(line);
         }
@@ -337,12 +383,17 @@ fn diagnose(text: &str, e: tobj::LoadError) -> Option<(usize, String)> {
         let mut words = line.split_whitespace();
         let Some(key) = words.next() else { continue };
         let args: Vec<&str> = words.collect();
-        let numbers = |n: usize| args.len() >= n && args[..n].iter().all(|a| a.parse::<f32>().is_ok());
+        let numbers =
+            |n: usize| args.len() >= n && args[..n].iter().all(|a| a.parse::<f32>().is_ok());
         let found = match (key, problem) {
-            ("v", Problem::Position) if !numbers(3) => Some("a vertex needs 3 numbers (x y z)".to_owned()),
+            ("v", Problem::Position) if !numbers(3) => {
+                Some("a vertex needs 3 numbers (x y z)".to_owned())
+            }
             ("v", Problem::Position) => match args.len() {
                 3 | 6 => None,
-                4 if args[3].parse::<f32>().is_err() => Some("the weight w is not a number".to_owned()),
+                4 if args[3].parse::<f32>().is_err() => {
+                    Some("the weight w is not a number".to_owned())
+                }
                 4 if args[3].parse::<f32>() == Ok(0.0) => Some("the weight w is zero".to_owned()),
                 4 => None,
                 n => Some(format!(
@@ -352,13 +403,22 @@ fn diagnose(text: &str, e: tobj::LoadError) -> Option<(usize, String)> {
             ("v", Problem::VertexColor) if coloured && args.len() != 6 => {
                 Some("this vertex has no colour, but others have (all or none must)".to_owned())
             }
-            ("vt", Problem::Texcoord) if !numbers(2) => Some("a texture coordinate needs 2 numbers".to_owned()),
+            ("vt", Problem::Texcoord) if !numbers(2) => {
+                Some("a texture coordinate needs 2 numbers".to_owned())
+            }
             ("vn", Problem::Normal) if !numbers(3) => Some("a normal needs 3 numbers".to_owned()),
-            ("usemtl", Problem::Material) if args.is_empty() => Some("`usemtl` needs a material name".to_owned()),
+            ("usemtl", Problem::Material) if args.is_empty() => {
+                Some("`usemtl` needs a material name".to_owned())
+            }
             ("f", Problem::FaceSyntax) => args.iter().find_map(|a| {
                 let parts: Vec<&str> = a.split('/').collect();
-                let ok = parts.len() <= 3 && parts.iter().all(|p| p.is_empty() || p.parse::<isize>().is_ok());
-                (!ok).then(|| format!("`{a}` is not a face vertex (v, v/vt, v//vn or v/vt/vn, integers)"))
+                let ok = parts.len() <= 3
+                    && parts
+                        .iter()
+                        .all(|p| p.is_empty() || p.parse::<isize>().is_ok());
+                (!ok).then(|| {
+                    format!("`{a}` is not a face vertex (v, v/vt, v//vn or v/vt/vn, integers)")
+                })
             }),
             ("f", Problem::FaceVertex | Problem::FaceTexcoord | Problem::FaceNormal) => {
                 let (slot, so_far, total, what) = match problem {
@@ -456,11 +516,21 @@ fn locate_corner(text: &str, triangle: u32, corner: u32) -> Option<Corner> {
                     let fan = triangle as u64 - first;
                     let token = args[[0, fan as usize + 1, fan as usize + 2][corner as usize % 3]];
                     let x: i64 = token.split('/').next()?.parse().ok()?;
-                    let vertex = if x < 0 { v_lines.len() as i64 + x + 1 } else { x };
+                    let vertex = if x < 0 {
+                        v_lines.len() as i64 + x + 1
+                    } else {
+                        x
+                    };
                     // The vertex may come later in the file: keep counting `v` lines.
                     let rest = text.lines().enumerate().skip(i + 1);
-                    let later = rest.filter(|(_, l)| l.split_whitespace().next() == Some("v")).map(|(j, _)| j + 1);
-                    let vertex_line = v_lines.iter().copied().chain(later).nth(usize::try_from(vertex - 1).ok()?)?;
+                    let later = rest
+                        .filter(|(_, l)| l.split_whitespace().next() == Some("v"))
+                        .map(|(j, _)| j + 1);
+                    let vertex_line = v_lines
+                        .iter()
+                        .copied()
+                        .chain(later)
+                        .nth(usize::try_from(vertex - 1).ok()?)?;
                     return Some(Corner {
                         face_line: i + 1,
                         fan,
@@ -481,7 +551,9 @@ mod tests {
     use super::*;
 
     fn load(text: &str) -> Result<Scene, SceneError> {
-        load_obj_text("t.obj", text, |name| Err(format!("no file `{name}` in this test")))
+        load_obj_text("t.obj", text, |name| {
+            Err(format!("no file `{name}` in this test"))
+        })
     }
 
     fn err(text: &str) -> String {
@@ -506,7 +578,15 @@ mod tests {
             Ok(("m.mtl".into(), mtl.as_bytes().to_vec()))
         })
         .unwrap();
-        let v = |i: usize| [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]][i - 1];
+        let v = |i: usize| {
+            [
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [1.0, 1.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [0.0, 0.0, 1.0],
+            ][i - 1]
+        };
         let expected = [
             [1, 2, 3],
             [1, 3, 4],
@@ -521,8 +601,15 @@ mod tests {
         for (t, e) in expected.iter().enumerate() {
             assert_eq!(s.mesh().triangle(t as u32), e.map(v), "triangle {t}");
         }
-        let names: Vec<&str> = s.material_of.iter().map(|&m| s.materials[m as usize].name.as_str()).collect();
-        assert_eq!(names, ["red", "red", "blue", "blue", "red", "red", "red", "default"]);
+        let names: Vec<&str> = s
+            .material_of
+            .iter()
+            .map(|&m| s.materials[m as usize].name.as_str())
+            .collect();
+        assert_eq!(
+            names,
+            ["red", "red", "blue", "blue", "red", "red", "red", "default"]
+        );
         assert_eq!(s.materials[1].reflectivity, 1.0);
         assert_eq!(s.warnings.len(), 1, "{:?}", s.warnings);
         assert!(s.warnings[0].contains("1 triangles name no material"));
@@ -533,13 +620,23 @@ mod tests {
         let s = load(&format!("mtllib gone.mtl\n{QUAD}usemtl x\nf 1 2 3\n")).unwrap();
         assert_eq!(s.materials, [Material::default_material()]);
         assert_eq!(s.material_of, [0]);
-        assert!(s.warnings[0].contains("material library `gone.mtl`: no file"), "{:?}", s.warnings);
+        assert!(
+            s.warnings[0].contains("material library `gone.mtl`: no file"),
+            "{:?}",
+            s.warnings
+        );
         // tobj 4.0.5 panics on a colour with 2 numbers: screened, a warning naming the line.
-        let s = load_obj_text("t.obj", &format!("mtllib m.mtl\n{QUAD}usemtl a\nf 1 2 3\n"), |_| {
-            Ok(("m.mtl".into(), b"newmtl a\nKd 1 1\n".to_vec()))
-        })
+        let s = load_obj_text(
+            "t.obj",
+            &format!("mtllib m.mtl\n{QUAD}usemtl a\nf 1 2 3\n"),
+            |_| Ok(("m.mtl".into(), b"newmtl a\nKd 1 1\n".to_vec())),
+        )
         .unwrap();
-        assert!(s.warnings[0].starts_with("m.mtl:2: `Kd` needs 3 numbers"), "{:?}", s.warnings);
+        assert!(
+            s.warnings[0].starts_with("m.mtl:2: `Kd` needs 3 numbers"),
+            "{:?}",
+            s.warnings
+        );
         assert_eq!(s.materials, [Material::default_material()]);
     }
 
@@ -591,18 +688,31 @@ mod tests {
         let s = load(&format!("{QUAD}l 1 2 3\np 1\nf 1 2 3\nf 1 1 2\n")).unwrap();
         assert_eq!(s.triangle_count(), 2);
         assert_eq!(s.degenerate_triangles(), 1);
-        assert!(s.warnings[0].contains("ignored 1 polyline"), "{:?}", s.warnings);
-        assert_eq!(s.mesh().triangle(0), [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]]);
+        assert!(
+            s.warnings[0].contains("ignored 1 polyline"),
+            "{:?}",
+            s.warnings
+        );
+        assert_eq!(
+            s.mesh().triangle(0),
+            [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]]
+        );
     }
 
     #[test]
     fn crlf_comments_weights_and_colours() {
         let s = load("# c\r\nv 0 0 0\r\nv 2 0 0 2\r\nv 0 1 0\r\nf 1 2 3\r\n").unwrap();
         // w divides (OBJ semantics).
-        assert_eq!(s.mesh().triangle(0), [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]);
+        assert_eq!(
+            s.mesh().triangle(0),
+            [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+        );
         // Colours are not coordinates; tobj wants them on all vertices or none.
         let s = load("v 0 0 0 1 0 0\nv 1 0 0 1 0 0\nv 0 1 0 1 0 0\nf 1 2 3\n").unwrap();
-        assert_eq!(s.mesh().triangle(0), [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]);
+        assert_eq!(
+            s.mesh().triangle(0),
+            [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+        );
         assert_eq!(
             err("v 0 0 0 1 0 0\nv 1 0 0\nv 0 1 0 1 0 0\nf 1 2 3\n"),
             "t.obj:2: this vertex has no colour, but others have (all or none must): `v 1 0 0`"
@@ -614,7 +724,11 @@ mod tests {
         use std::io::Write;
         let dir = tempfile::tempdir().unwrap();
         let obj = format!("mtllib box.mtl\n{QUAD}usemtl a\nf 1 2 3 4\n");
-        std::fs::write(dir.path().join("box.mtl"), "newmtl a\nKd 0.5 0.5 0.5\nKe 1 2 3\n").unwrap();
+        std::fs::write(
+            dir.path().join("box.mtl"),
+            "newmtl a\nKd 0.5 0.5 0.5\nKe 1 2 3\n",
+        )
+        .unwrap();
         let plain = dir.path().join("box.obj");
         std::fs::write(&plain, &obj).unwrap();
         let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
@@ -632,13 +746,19 @@ mod tests {
         let show = |p: &Path| load_obj_file(p).unwrap_err().to_string();
         let truncated = dir.path().join("cut.obj.gz");
         std::fs::write(&truncated, &gz[..gz.len() - 12]).unwrap();
-        assert!(show(&truncated).ends_with("cut.obj.gz: corrupt or truncated gzip data: the data ends early (truncated file?)"));
+        assert!(show(&truncated).ends_with(
+            "cut.obj.gz: corrupt or truncated gzip data: the data ends early (truncated file?)"
+        ));
         let mut bad = gz.clone();
         let n = bad.len();
         bad[n - 6] ^= 0xff; // the CRC
         let corrupt = dir.path().join("crc.obj.gz");
         std::fs::write(&corrupt, &bad).unwrap();
-        assert!(show(&corrupt).contains("crc.obj.gz: corrupt or truncated gzip data: "), "{}", show(&corrupt));
+        assert!(
+            show(&corrupt).contains("crc.obj.gz: corrupt or truncated gzip data: "),
+            "{}",
+            show(&corrupt)
+        );
         let not_gz = dir.path().join("plain.obj.gz");
         std::fs::write(&not_gz, &obj).unwrap();
         assert!(show(&not_gz).contains("plain.obj.gz: corrupt or truncated gzip data"));
@@ -653,8 +773,11 @@ mod tests {
     #[test]
     fn random_garbage_never_panics() {
         // A cheap fuzz over OBJ-like tokens: every input loads or fails with a message.
-        let tokens = ["v", "vt", "vn", "f", "l", "p", "g", "o", "usemtl", "mtllib", "1", "-1", "0", "2/1", "1//1",
-            "3/1/2", "nan", "1e40", "x", "/", "//", "-9", "4", "\n", "\n", "\n", " ", "\t", "\r\n", "#"];
+        let tokens = [
+            "v", "vt", "vn", "f", "l", "p", "g", "o", "usemtl", "mtllib", "1", "-1", "0", "2/1",
+            "1//1", "3/1/2", "nan", "1e40", "x", "/", "//", "-9", "4", "\n", "\n", "\n", " ", "\t",
+            "\r\n", "#",
+        ];
         let mut state = 0x2545_f491_4f6c_dd1du64;
         for _ in 0..3000 {
             let mut text = String::new();
