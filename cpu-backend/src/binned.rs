@@ -9,16 +9,20 @@ use rayon::prelude::*;
 use sahbvh_kernels::plan::{LevelExecutor, LevelPlan};
 use sahbvh_kernels::rules::{self, centroid_quarter, NodeBinning};
 use sahbvh_kernels::{
-    run_schedule, Aabb, Bin, BuildConfig, Bvh, GpuNode, NodeRecord, PrimRef, ScheduleStats,
+    run_schedule, Bin, BuildConfig, Bvh, GpuNode, NodeRecord, PrimRef, ScheduleStats,
     SplitDecision, Tier, TriangleMesh,
 };
 
 /// Builds the canonical binned-SAH tree of `mesh` on the CPU (rayon's global pool).
-pub fn build(mesh: &TriangleMesh, config: &BuildConfig) -> Result<(Bvh, ScheduleStats), crate::BuildError> {
+pub fn build(
+    mesh: &TriangleMesh,
+    config: &BuildConfig,
+) -> Result<(Bvh, ScheduleStats), crate::BuildError> {
     mesh.check()?;
     config.validate()?;
     let mut exec = CpuExecutor::new(mesh, config);
-    let stats = run_schedule(&mut exec, mesh.triangle_count(), config).unwrap_or_else(|e: std::convert::Infallible| match e {});
+    let stats = run_schedule(&mut exec, mesh.triangle_count(), config)
+        .unwrap_or_else(|e: std::convert::Infallible| match e {});
     Ok((exec.into_bvh(), stats))
 }
 
@@ -35,24 +39,137 @@ pub struct CpuExecutor<'m> {
     prim_indices: Vec<u32>,
 }
 
-/// What the binning of one work group (or one small node) produces.
-struct GroupBins {
-    bins: Vec<Bin>,
-    index_bits: u32,
+/// Branch-free [`sahbvh_kernels::layout::ordered_key`] for the hot loops.
+#[inline(always)]
+fn key(x: f32) -> u32 {
+    let bits = x.to_bits();
+    bits ^ (((bits as i32) >> 31) as u32 | 0x8000_0000)
 }
 
-impl GroupBins {
-    fn empty(bins: usize) -> GroupBins {
-        GroupBins {
-            bins: vec![Bin::EMPTY; 3 * bins],
-            index_bits: 0,
-        }
+/// Adds a reference's box to a bin. Plain float min/max equals key order here: reference boxes
+/// never hold `-0.0` (see `Aabb::of_triangle`) nor NaN, so the bits are those the GPU gets.
+#[inline(always)]
+fn bin_add(bin: &mut Bin, r: &PrimRef) {
+    for a in 0..3 {
+        bin.min[a] = if r.min[a] < bin.min[a] {
+            r.min[a]
+        } else {
+            bin.min[a]
+        };
+        bin.max[a] = if r.max[a] > bin.max[a] {
+            r.max[a]
+        } else {
+            bin.max[a]
+        };
     }
-    fn merge(&mut self, o: &GroupBins) {
-        for (a, b) in self.bins.iter_mut().zip(&o.bins) {
-            a.merge(b);
+    bin.count += 1;
+}
+
+/// Merges bin `o` into `bin` (same argument as [`bin_add`]).
+#[inline(always)]
+fn bin_merge(bin: &mut Bin, o: &Bin) {
+    for a in 0..3 {
+        bin.min[a] = if o.min[a] < bin.min[a] {
+            o.min[a]
+        } else {
+            bin.min[a]
+        };
+        bin.max[a] = if o.max[a] > bin.max[a] {
+            o.max[a]
+        } else {
+            bin.max[a]
+        };
+    }
+    bin.count += o.count;
+}
+
+/// Bins `refs` into `out` (`3 * B` bins, axis-major); returns the OR of `triangle ^ min_triangle`.
+fn bin_refs(binning: &NodeBinning, min_triangle: u32, refs: &[PrimRef], out: &mut [Bin]) -> u32 {
+    let b = out.len() / 3;
+    let mut bits = 0;
+    for r in refs {
+        let k = binning.bins_of(&r.aabb());
+        bin_add(&mut out[k[0] as usize], r);
+        bin_add(&mut out[b + k[1] as usize], r);
+        bin_add(&mut out[2 * b + k[2] as usize], r);
+        bits |= r.triangle ^ min_triangle;
+    }
+    bits
+}
+
+/// Bounds of one side of a partition, accumulated as the partition writes it (the GPU merges
+/// the same values with atomics; min/max makes the order irrelevant).
+#[derive(Clone, Copy)]
+struct SideBounds {
+    tri_min: [f32; 3],
+    tri_max: [f32; 3],
+    cen_min: [u32; 3],
+    cen_max: [u32; 3],
+    min_triangle: u32,
+}
+
+impl SideBounds {
+    const EMPTY: SideBounds = SideBounds {
+        tri_min: [f32::INFINITY; 3],
+        tri_max: [f32::NEG_INFINITY; 3],
+        cen_min: [u32::MAX; 3],
+        cen_max: [0; 3],
+        min_triangle: u32::MAX,
+    };
+
+    #[inline(always)]
+    fn add(&mut self, r: &PrimRef) {
+        self.add_with_centroid(r, &centroid_quarter(&r.aabb()));
+    }
+
+    #[inline(always)]
+    fn add_with_centroid(&mut self, r: &PrimRef, c: &[f32; 3]) {
+        for a in 0..3 {
+            self.tri_min[a] = if r.min[a] < self.tri_min[a] {
+                r.min[a]
+            } else {
+                self.tri_min[a]
+            };
+            self.tri_max[a] = if r.max[a] > self.tri_max[a] {
+                r.max[a]
+            } else {
+                self.tri_max[a]
+            };
+            self.cen_min[a] = self.cen_min[a].min(key(c[a]));
+            self.cen_max[a] = self.cen_max[a].max(key(c[a]));
         }
-        self.index_bits |= o.index_bits;
+        self.min_triangle = self.min_triangle.min(r.triangle);
+    }
+
+    fn merge(&mut self, o: &SideBounds) {
+        for a in 0..3 {
+            self.tri_min[a] = if o.tri_min[a] < self.tri_min[a] {
+                o.tri_min[a]
+            } else {
+                self.tri_min[a]
+            };
+            self.tri_max[a] = if o.tri_max[a] > self.tri_max[a] {
+                o.tri_max[a]
+            } else {
+                self.tri_max[a]
+            };
+            self.cen_min[a] = self.cen_min[a].min(o.cen_min[a]);
+            self.cen_max[a] = self.cen_max[a].max(o.cen_max[a]);
+        }
+        self.min_triangle = self.min_triangle.min(o.min_triangle);
+    }
+
+    fn record(&self, node: u32, start: u32, count: u32) -> NodeRecord {
+        NodeRecord {
+            tri_min: self.tri_min.map(key),
+            node,
+            tri_max: self.tri_max.map(key),
+            start,
+            cen_min: self.cen_min,
+            count,
+            cen_max: self.cen_max,
+            min_triangle: self.min_triangle,
+        }
     }
 }
 
@@ -77,68 +194,72 @@ impl<'m> CpuExecutor<'m> {
             prim_indices: self.prim_indices,
         }
     }
-
-    /// Bins `refs` of the node whose record is `rec` (one work group's share).
-    fn bin_refs(&self, binning: &NodeBinning, rec: &NodeRecord, refs: &[PrimRef]) -> GroupBins {
-        let b = self.config.bins as usize;
-        let mut out = GroupBins::empty(b);
-        for r in refs {
-            let bb = r.aabb();
-            let k = binning.bins_of(&bb);
-            for (axis, &k) in k.iter().enumerate() {
-                out.bins[axis * b + k as usize].add(&bb);
-            }
-            out.index_bits |= r.triangle ^ rec.min_triangle;
-        }
-        out
-    }
 }
 
 /// Sends each reference of `src` to the front of `left` or the back of `right` (the GPU's
-/// per-group offsets: left from the node's start, right from its end), stably in this backend.
-fn partition_into(src: &[PrimRef], left: &mut [PrimRef], right: &mut [PrimRef], goes_left: impl Fn(&PrimRef) -> bool) {
+/// per-group offsets: left from the node's start, right from its end), stably in this backend,
+/// and accumulates each side's bounds on the way.
+fn partition_into(
+    src: &[PrimRef],
+    left: &mut [PrimRef],
+    right: &mut [PrimRef],
+    goes_left: impl Fn(&PrimRef, &[f32; 3]) -> bool,
+) -> [SideBounds; 2] {
     let (mut l, mut r) = (0, right.len());
+    let mut sides = [SideBounds::EMPTY; 2];
     for p in src {
-        if goes_left(p) {
+        let c = centroid_quarter(&p.aabb());
+        if goes_left(p, &c) {
             left[l] = *p;
             l += 1;
+            sides[0].add_with_centroid(p, &c);
         } else {
             r -= 1;
             right[r] = *p;
+            sides[1].add_with_centroid(p, &c);
         }
     }
-    debug_assert_eq!(l, left.len());
-    debug_assert_eq!(r, 0);
-}
-
-/// Record bounds of the references in `refs`.
-fn record_of(node: u32, start: u32, refs: &[PrimRef]) -> NodeRecord {
-    let mut rec = NodeRecord::empty(node, start, refs.len() as u32);
-    for r in refs {
-        rec.add_ref(r);
-    }
-    rec
+    assert!(l == left.len() && r == 0, "partition window mismatch");
+    sides
 }
 
 impl LevelExecutor for CpuExecutor<'_> {
     type Error = std::convert::Infallible;
 
     fn begin(&mut self, triangle_count: u32) -> Result<(), Self::Error> {
-        let refs = self.mesh.prim_refs();
-        let root = record_of(0, 0, &refs);
+        let refs: Vec<PrimRef> = (0..triangle_count)
+            .into_par_iter()
+            .map(|t| PrimRef::new(t, &self.mesh.triangle_aabb(t)))
+            .collect();
+        let root = refs
+            .par_chunks(4096)
+            .map(|c| {
+                let mut s = SideBounds::EMPTY;
+                c.iter().for_each(|r| s.add(r));
+                s
+            })
+            .reduce(
+                || SideBounds::EMPTY,
+                |mut a, b| {
+                    a.merge(&b);
+                    a
+                },
+            )
+            .record(0, 0, triangle_count);
         let n = triangle_count as usize;
         self.nodes = Vec::with_capacity(2 * n);
         self.prim_indices = vec![0; n];
+        let leaf = triangle_count <= self.config.leaf_size;
         self.nodes.push(GpuNode {
             min: root.tri_bounds().min,
             child_or_first: 0,
             max: root.tri_bounds().max,
-            count: if triangle_count <= self.config.leaf_size { triangle_count } else { 0 },
+            count: if leaf { triangle_count } else { 0 },
         });
-        if triangle_count <= self.config.leaf_size {
+        if leaf {
             self.prim_indices = (0..triangle_count).collect();
         }
-        self.refs = [refs, vec![PrimRef::new(0, &Aabb::point([0.0; 3])); n]];
+        self.refs = [refs, vec![bytemuck::Zeroable::zeroed(); n]];
         self.records = vec![root];
         Ok(())
     }
@@ -146,152 +267,197 @@ impl LevelExecutor for CpuExecutor<'_> {
     fn run_level(&mut self, plan: &LevelPlan) -> Result<Vec<[u32; 2]>, Self::Error> {
         let parity = (plan.level % 2) as usize;
         let task_count = plan.tasks.len();
-        let records: Vec<NodeRecord> = plan.tasks.iter().map(|t| self.records[t.record as usize]).collect();
-        let binnings: Vec<NodeBinning> = records
+        let nb = self.config.bins as usize;
+        let stride = 3 * nb;
+        let tpg = self.config.triangles_per_group;
+        let fan_in = self.config.reduction_fan_in;
+        let records: Vec<NodeRecord> = plan
+            .tasks
             .iter()
+            .map(|t| self.records[t.record as usize])
+            .collect();
+        let binnings: Vec<NodeBinning> = records
+            .par_iter()
             .map(|r| NodeBinning::new(&r.centroid_bounds(), &self.fractions))
             .collect();
-        let refs_in = &self.refs[parity];
-        let tpg = self.config.triangles_per_group;
-        let range_of = |t: usize, g: u32| {
+        let (refs_a, refs_b) = self.refs.split_at_mut(1);
+        let (refs_in, refs_out): (&[PrimRef], &mut [PrimRef]) = if parity == 0 {
+            (&refs_a[0], &mut refs_b[0])
+        } else {
+            (&refs_b[0], &mut refs_a[0])
+        };
+        let group_range = |t: usize, g: u32| {
             let r = &records[t];
             let s = (r.start + g * tpg) as usize;
             let e = (r.start + r.count).min(r.start + (g + 1) * tpg) as usize;
             s..e
         };
 
-        // 1. Binning: one job per work group (medium and large tiers) or per small node.
-        let mut group_bins: Vec<Option<GroupBins>> = (0..plan.total_groups).map(|_| None).collect();
-        let multi_groups: Vec<_> = plan.medium.groups.iter().chain(&plan.large.groups).copied().collect();
-        let binned: Vec<(usize, GroupBins)> = multi_groups
-            .par_iter()
-            .map(|ga| {
-                let t = ga.task as usize;
-                let slot = (plan.tasks[t].group_base + ga.group_in_task) as usize;
-                (slot, self.bin_refs(&binnings[t], &records[t], &refs_in[range_of(t, ga.group_in_task)]))
-            })
-            .collect();
-        for (slot, gb) in binned {
-            group_bins[slot] = Some(gb);
+        // 1. Binning: one job per work group of the medium and large tiers, into the level's
+        //    per-group bin storage (slot = task's group_base + group index).
+        let mut owner = vec![(0u32, 0u32); plan.total_groups as usize];
+        for ga in plan.medium.groups.iter().chain(&plan.large.groups) {
+            owner[(plan.tasks[ga.task as usize].group_base + ga.group_in_task) as usize] =
+                (ga.task, ga.group_in_task);
         }
+        let mut group_bins = vec![Bin::EMPTY; plan.total_groups as usize * stride];
+        let mut group_bits = vec![0u32; plan.total_groups as usize];
+        group_bins
+            .par_chunks_mut(stride)
+            .zip(group_bits.par_iter_mut())
+            .zip(owner.par_iter())
+            .for_each(|((out, bits), &(t, g))| {
+                let t = t as usize;
+                *bits = bin_refs(
+                    &binnings[t],
+                    records[t].min_triangle,
+                    &refs_in[group_range(t, g)],
+                    out,
+                );
+            });
 
-        // 2. Reduction, in group order (exact anyway: integer counts, min/max boxes).
-        let bins = self.config.bins as usize;
-        let reduce = |t: usize, groups: std::ops::Range<u32>| {
-            let mut acc = GroupBins::empty(bins);
+        // 2. Large tier: partial reductions of `reduction_fan_in` groups each, in group order
+        //    (exact anyway: integer counts and min/max boxes).
+        let reduce_groups = |t: usize, groups: std::ops::Range<u32>, out: &mut [Bin]| {
+            let mut bits = 0;
             for g in groups {
-                acc.merge(group_bins[(plan.tasks[t].group_base + g) as usize].as_ref().expect("binned"));
+                let slot = (plan.tasks[t].group_base + g) as usize;
+                for (o, x) in out
+                    .iter_mut()
+                    .zip(&group_bins[slot * stride..(slot + 1) * stride])
+                {
+                    bin_merge(o, x);
+                }
+                bits |= group_bits[slot];
             }
-            acc
+            bits
         };
-        let fan_in = self.config.reduction_fan_in;
-        let partials: Vec<GroupBins> = plan
-            .large_partials
-            .par_iter()
-            .map(|p| {
+        let mut partial_bins = vec![Bin::EMPTY; plan.large_partials.len() * stride];
+        let partial_bits: Vec<u32> = partial_bins
+            .par_chunks_mut(stride)
+            .zip(plan.large_partials.par_iter())
+            .map(|(out, p)| {
                 let gc = plan.tasks[p.task as usize].group_count;
-                reduce(p.task as usize, p.group_in_task * fan_in..((p.group_in_task + 1) * fan_in).min(gc))
+                let first = p.group_in_task * fan_in;
+                reduce_groups(p.task as usize, first..(first + fan_in).min(gc), out)
             })
             .collect();
 
-        // 3. Split search (small nodes bin themselves here: one group, no reduction).
+        // 3. Per-node bins (medium: one pass over its groups; large: final pass over its
+        //    partials; small: the node's one group bins itself) and split search.
         let decisions: Vec<SplitDecision> = (0..task_count)
             .into_par_iter()
             .map(|t| {
                 let task = &plan.tasks[t];
-                let node_bins = match plan.tiers[t] {
-                    Tier::Small => self.bin_refs(&binnings[t], &records[t], &refs_in[range_of(t, 0)]),
-                    Tier::Medium => reduce(t, 0..task.group_count),
+                let mut bins = vec![Bin::EMPTY; stride];
+                let bits = match plan.tiers[t] {
+                    Tier::Small => bin_refs(
+                        &binnings[t],
+                        records[t].min_triangle,
+                        &refs_in[group_range(t, 0)],
+                        &mut bins,
+                    ),
+                    Tier::Medium => reduce_groups(t, 0..task.group_count, &mut bins),
                     Tier::Large => {
-                        let mut acc = GroupBins::empty(bins);
+                        let mut bits = 0;
                         for c in 0..task.group_count.div_ceil(fan_in) {
-                            acc.merge(&partials[(task.partial_base + c) as usize]);
+                            let slot = (task.partial_base + c) as usize;
+                            for (o, x) in bins
+                                .iter_mut()
+                                .zip(&partial_bins[slot * stride..(slot + 1) * stride])
+                            {
+                                bin_merge(o, x);
+                            }
+                            bits |= partial_bits[slot];
                         }
-                        acc
+                        bits
                     }
                 };
-                rules::choose_split(&node_bins.bins, &records[t].tri_bounds(), node_bins.index_bits)
+                rules::choose_split(&bins, &records[t].tri_bounds(), bits)
             })
             .collect();
 
-        // 4. Partition: count each group's sides, take per-group offsets in group order (what
-        //    the GPU's one atomic per group does, made deterministic), write left from the
-        //    node's start and right from its end.
-        let goes_left = |t: usize, p: &PrimRef| {
+        // 4. Partition: each group's left count (from its own bins for a binned split; counted
+        //    for the index-bit fallback), offsets in group order (what the GPU's one atomic per
+        //    group yields, made deterministic), left from the node's start, right from its end.
+        let goes_left = |t: usize, p: &PrimRef, c: &[f32; 3]| {
             let d = &decisions[t];
             if d.axis == SplitDecision::INDEX_BIT {
                 rules::index_bit_goes_left(p.triangle, d.split)
             } else {
-                let c = centroid_quarter(&p.aabb());
                 binnings[t].axes[d.axis as usize].goes_left(c[d.axis as usize], d.split)
             }
         };
-        let left_counts: Vec<u32> = (0..task_count)
-            .into_par_iter()
-            .map(|t| {
-                let r = &records[t];
-                refs_in[r.start as usize..(r.start + r.count) as usize]
-                    .par_chunks(tpg as usize)
-                    .map(|c| c.iter().filter(|p| goes_left(t, p)).count() as u32)
-                    .sum()
-            })
-            .collect();
-        let (refs_a, refs_b) = self.refs.split_at_mut(1);
-        let (refs_in, refs_out) = if parity == 0 {
-            (&refs_a[0], &mut refs_b[0])
-        } else {
-            (&refs_b[0], &mut refs_a[0])
+        let group_left = |t: usize, g: u32| -> u32 {
+            let d = &decisions[t];
+            if d.axis == SplitDecision::INDEX_BIT {
+                refs_in[group_range(t, g)]
+                    .iter()
+                    .filter(|p| goes_left(t, p, &centroid_quarter(&p.aabb())))
+                    .count() as u32
+            } else if plan.tiers[t] == Tier::Small {
+                d.left_count
+            } else {
+                let slot = (plan.tasks[t].group_base + g) as usize;
+                let axis_bins = &group_bins[slot * stride + d.axis as usize * nb..];
+                axis_bins[..=d.split as usize].iter().map(|b| b.count).sum()
+            }
         };
         // Disjoint output slices per task: task ranges ascend with the ordinal (BFS order).
         let mut task_slices: Vec<&mut [PrimRef]> = Vec::with_capacity(task_count);
         let mut rest: &mut [PrimRef] = refs_out;
         let mut at = 0u32;
         for r in &records {
-            let tail = std::mem::take(&mut rest);
-            let (_, tail) = tail.split_at_mut((r.start - at) as usize);
+            let (_, tail) = std::mem::take(&mut rest).split_at_mut((r.start - at) as usize);
             let (mine, tail) = tail.split_at_mut(r.count as usize);
             task_slices.push(mine);
             rest = tail;
             at = r.start + r.count;
         }
-        task_slices.into_par_iter().enumerate().for_each(|(t, out)| {
-            let r = &records[t];
-            let src = &refs_in[r.start as usize..(r.start + r.count) as usize];
-            let (left, right) = out.split_at_mut(left_counts[t] as usize);
-            let chunks: Vec<&[PrimRef]> = src.chunks(tpg as usize).collect();
-            let sides: Vec<u32> = chunks.iter().map(|c| c.iter().filter(|p| goes_left(t, p)).count() as u32).collect();
-            // Per-group output windows: lefts in group order from the front, rights in group
-            // order from the back.
-            let mut jobs = Vec::with_capacity(chunks.len());
-            let (mut lrest, mut rrest): (&mut [PrimRef], &mut [PrimRef]) = (left, right);
-            for (c, &nl) in chunks.iter().zip(&sides) {
-                let nr = c.len() as u32 - nl;
-                let (lw, lt) = std::mem::take(&mut lrest).split_at_mut(nl as usize);
-                let split = rrest.len() - nr as usize;
-                let (rt, rw) = std::mem::take(&mut rrest).split_at_mut(split);
-                lrest = lt;
-                rrest = rt;
-                jobs.push((*c, lw, rw));
-            }
-            jobs.into_par_iter().for_each(|(c, lw, rw)| partition_into(c, lw, rw, |p| goes_left(t, p)));
-        });
-
-        // 5. Child records (bounds of each side) and node emission.
-        let child_base = plan.child_node_base;
-        let new_records: Vec<NodeRecord> = (0..2 * task_count)
+        let child_bounds: Vec<([SideBounds; 2], u32)> = task_slices
             .into_par_iter()
-            .map(|c| {
-                let t = c / 2;
-                let r = &records[t];
-                let nl = left_counts[t];
-                let (start, count) = if c % 2 == 0 { (r.start, nl) } else { (r.start + nl, r.count - nl) };
-                record_of(child_base + c as u32, start, &refs_out[start as usize..(start + count) as usize])
+            .enumerate()
+            .map(|(t, out)| {
+                let groups = plan.tasks[t].group_count;
+                let lefts: Vec<u32> = (0..groups).map(|g| group_left(t, g)).collect();
+                let n_left: u32 = lefts.iter().sum();
+                let (mut lrest, mut rrest) = out.split_at_mut(n_left as usize);
+                let mut jobs = Vec::with_capacity(groups as usize);
+                for (g, &nl) in lefts.iter().enumerate() {
+                    let src = &refs_in[group_range(t, g as u32)];
+                    let nr = src.len() - nl as usize;
+                    let (lw, lt) = std::mem::take(&mut lrest).split_at_mut(nl as usize);
+                    let keep = rrest.len() - nr;
+                    let (rt, rw) = std::mem::take(&mut rrest).split_at_mut(keep);
+                    lrest = lt;
+                    rrest = rt;
+                    jobs.push((src, lw, rw));
+                }
+                let sides = jobs
+                    .into_par_iter()
+                    .map(|(src, lw, rw)| partition_into(src, lw, rw, |p, c| goes_left(t, p, c)))
+                    .reduce(
+                        || [SideBounds::EMPTY; 2],
+                        |mut a, b| {
+                            a[0].merge(&b[0]);
+                            a[1].merge(&b[1]);
+                            a
+                        },
+                    );
+                (sides, n_left)
             })
             .collect();
-        self.nodes.resize((child_base as usize) + 2 * task_count, bytemuck::Zeroable::zeroed());
+
+        // 5. Child records and node emission.
+        let child_base = plan.child_node_base;
         let leaf_size = self.config.leaf_size;
+        self.nodes.resize(
+            child_base as usize + 2 * task_count,
+            bytemuck::Zeroable::zeroed(),
+        );
+        let mut new_records = Vec::with_capacity(2 * task_count);
         let mut summary = Vec::with_capacity(task_count);
-        for t in 0..task_count {
+        for (t, (sides, n_left)) in child_bounds.iter().enumerate() {
             let r = &records[t];
             let b = r.tri_bounds();
             self.nodes[r.node as usize] = GpuNode {
@@ -300,24 +466,27 @@ impl LevelExecutor for CpuExecutor<'_> {
                 max: b.max,
                 count: 0,
             };
-            for side in 0..2 {
-                let c = &new_records[2 * t + side];
-                if c.count <= leaf_size {
+            let n_right = r.count - n_left;
+            let kids = [(r.start, *n_left), (r.start + n_left, n_right)];
+            for (side, &(start, count)) in kids.iter().enumerate() {
+                let c = sides[side].record(child_base + (2 * t + side) as u32, start, count);
+                if count <= leaf_size {
                     let cb = c.tri_bounds();
                     self.nodes[c.node as usize] = GpuNode {
                         min: cb.min,
-                        child_or_first: c.start,
+                        child_or_first: start,
                         max: cb.max,
-                        count: c.count,
+                        count,
                     };
-                    let dst = &mut self.prim_indices[c.start as usize..(c.start + c.count) as usize];
-                    for (d, p) in dst.iter_mut().zip(&refs_out[c.start as usize..]) {
+                    let dst = &mut self.prim_indices[start as usize..(start + count) as usize];
+                    for (d, p) in dst.iter_mut().zip(&refs_out[start as usize..]) {
                         *d = p.triangle;
                     }
                     dst.sort_unstable();
                 }
+                new_records.push(c);
             }
-            summary.push([new_records[2 * t].count, new_records[2 * t + 1].count]);
+            summary.push([*n_left, n_right]);
         }
         self.records = new_records;
         Ok(summary)
@@ -328,7 +497,6 @@ impl LevelExecutor for CpuExecutor<'_> {
         Ok(())
     }
 }
-
 
 #[cfg(test)]
 pub(crate) mod tests {
@@ -347,7 +515,11 @@ pub(crate) mod tests {
         for _ in 0..n {
             let c = [next(), next(), next()];
             for _ in 0..3 {
-                p.push([c[0] + 0.02 * next(), c[1] + 0.02 * next(), c[2] + 0.02 * next()]);
+                p.push([
+                    c[0] + 0.02 * next(),
+                    c[1] + 0.02 * next(),
+                    c[2] + 0.02 * next(),
+                ]);
             }
         }
         let t = (0..n).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
@@ -362,13 +534,28 @@ pub(crate) mod tests {
             (5, BuildConfig::paper()),
             (300, BuildConfig::paper()),
             (40_000, BuildConfig::paper()),
-            (3000, BuildConfig { bins: 2, leaf_size: 1, ..BuildConfig::paper() }),
-            (3000, BuildConfig { bins: 64, large_above: 600, ..BuildConfig::paper() }),
+            (
+                3000,
+                BuildConfig {
+                    bins: 2,
+                    leaf_size: 1,
+                    ..BuildConfig::paper()
+                },
+            ),
+            (
+                3000,
+                BuildConfig {
+                    bins: 64,
+                    large_above: 600,
+                    ..BuildConfig::paper()
+                },
+            ),
         ] {
             let (p, t) = soup(n, 7);
             let mesh = TriangleMesh::new(&p, &t);
             let (bvh, stats) = build(&mesh, &cfg).unwrap();
-            bvh.validate(&mesh, cfg.leaf_size).unwrap_or_else(|e| panic!("n={n}: {e}"));
+            bvh.validate(&mesh, cfg.leaf_size)
+                .unwrap_or_else(|e| panic!("n={n}: {e}"));
             assert_eq!(stats.nodes as usize, bvh.nodes.len());
         }
     }
@@ -377,9 +564,18 @@ pub(crate) mod tests {
     fn tree_does_not_depend_on_thread_count() {
         let (p, t) = soup(20_000, 3);
         let mesh = TriangleMesh::new(&p, &t);
-        let cfg = BuildConfig { large_above: 4096, ..BuildConfig::paper() };
-        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-        let four = rayon::ThreadPoolBuilder::new().num_threads(4).build().unwrap();
+        let cfg = BuildConfig {
+            large_above: 4096,
+            ..BuildConfig::paper()
+        };
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let four = rayon::ThreadPoolBuilder::new()
+            .num_threads(4)
+            .build()
+            .unwrap();
         let a = one.install(|| build(&mesh, &cfg).unwrap().0);
         let b = four.install(|| build(&mesh, &cfg).unwrap().0);
         assert_eq!(a.digest(), b.digest());
@@ -393,6 +589,10 @@ pub(crate) mod tests {
         let mesh = TriangleMesh::new(&p, &t);
         let (bvh, _) = build(&mesh, &BuildConfig::paper()).unwrap();
         bvh.validate(&mesh, 4).unwrap();
-        assert!(bvh.stats(1.0, 1.0).depth <= 10, "depth {}", bvh.stats(1.0, 1.0).depth);
+        assert!(
+            bvh.stats(1.0, 1.0).depth <= 10,
+            "depth {}",
+            bvh.stats(1.0, 1.0).depth
+        );
     }
 }

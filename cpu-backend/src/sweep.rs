@@ -36,25 +36,45 @@ fn bounds(refs: &[PrimRef]) -> Aabb {
 fn subtree(refs: &mut [PrimRef], offset: u32, leaf_size: u32, out: &mut Vec<TreeNode>) -> u32 {
     let aabb = bounds(refs);
     if refs.len() as u32 <= leaf_size {
-        out.push(TreeNode { aabb, left: 0, right: 0, first: offset, count: refs.len() as u32 });
+        out.push(TreeNode {
+            aabb,
+            left: 0,
+            right: 0,
+            first: offset,
+            count: refs.len() as u32,
+        });
         return out.len() as u32 - 1;
     }
     let (axis, split) = best_split(refs);
     refs.sort_unstable_by(|a, b| {
-        centroid(a, axis).total_cmp(&centroid(b, axis)).then(a.triangle.cmp(&b.triangle))
+        centroid(a, axis)
+            .total_cmp(&centroid(b, axis))
+            .then(a.triangle.cmp(&b.triangle))
     });
     let (l, r) = refs.split_at_mut(split);
     // Large subtrees in parallel; each side collects its own nodes, then they are appended.
     let ((lroot, lnodes), (rroot, rnodes)) = if l.len() + r.len() > 4096 {
-        rayon::join(|| local(l, offset, leaf_size), || local(r, offset + split as u32, leaf_size))
+        rayon::join(
+            || local(l, offset, leaf_size),
+            || local(r, offset + split as u32, leaf_size),
+        )
     } else {
-        (local(l, offset, leaf_size), local(r, offset + split as u32, leaf_size))
+        (
+            local(l, offset, leaf_size),
+            local(r, offset + split as u32, leaf_size),
+        )
     };
     let lbase = out.len() as u32;
     append(out, lnodes);
     let rbase = out.len() as u32;
     append(out, rnodes);
-    out.push(TreeNode { aabb, left: lbase + lroot, right: rbase + rroot, first: 0, count: 0 });
+    out.push(TreeNode {
+        aabb,
+        left: lbase + lroot,
+        right: rbase + rroot,
+        first: 0,
+        count: 0,
+    });
     out.len() as u32 - 1
 }
 
@@ -84,7 +104,9 @@ fn best_split(refs: &[PrimRef]) -> (usize, usize) {
         .map(|axis| {
             let mut sorted = refs.to_vec();
             sorted.sort_unstable_by(|a, b| {
-                centroid(a, axis).total_cmp(&centroid(b, axis)).then(a.triangle.cmp(&b.triangle))
+                centroid(a, axis)
+                    .total_cmp(&centroid(b, axis))
+                    .then(a.triangle.cmp(&b.triangle))
             });
             let mut right_area = vec![0.0f64; n];
             let mut acc = Aabb::EMPTY;

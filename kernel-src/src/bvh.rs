@@ -105,7 +105,14 @@ impl Bvh {
             return err(0, "no nodes".into());
         }
         if self.prim_indices.len() != n as usize {
-            return err(0, format!("{} prim indices for {} triangles", self.prim_indices.len(), n));
+            return err(
+                0,
+                format!(
+                    "{} prim indices for {} triangles",
+                    self.prim_indices.len(),
+                    n
+                ),
+            );
         }
         let mut seen = vec![false; n as usize];
         for &t in &self.prim_indices {
@@ -120,11 +127,17 @@ impl Bvh {
         // Canonical order means a BFS over the tree visits nodes in index order.
         for (i, node) in self.nodes.iter().enumerate() {
             if !reached[i] {
-                return err(i, "not reached from the root (or reached out of order)".into());
+                return err(
+                    i,
+                    "not reached from the root (or reached out of order)".into(),
+                );
             }
             if node.is_leaf() {
                 if node.count > max_leaf_size {
-                    return err(i, format!("leaf of {} triangles > {max_leaf_size}", node.count));
+                    return err(
+                        i,
+                        format!("leaf of {} triangles > {max_leaf_size}", node.count),
+                    );
                 }
                 // Leaves appear in BFS order, but their ranges need not: a leaf at a shallow
                 // level may cover references after a deeper leaf's. Check ranges separately.
@@ -141,25 +154,44 @@ impl Bvh {
                     b.merge(&mesh.triangle_aabb(t));
                 }
                 if b != node.aabb() {
-                    return err(i, format!("leaf box {:?} != union of its triangles {:?}", node.aabb(), b));
+                    return err(
+                        i,
+                        format!(
+                            "leaf box {:?} != union of its triangles {:?}",
+                            node.aabb(),
+                            b
+                        ),
+                    );
                 }
                 next_first += node.count;
             } else {
                 let l = node.child_or_first as usize;
                 if l != next_child || l + 1 >= self.nodes.len() {
-                    return err(i, format!("left child {l}, expected {next_child} (canonical order)"));
+                    return err(
+                        i,
+                        format!("left child {l}, expected {next_child} (canonical order)"),
+                    );
                 }
                 next_child += 2;
                 reached[l] = true;
                 reached[l + 1] = true;
                 let u = self.nodes[l].aabb().union(&self.nodes[l + 1].aabb());
                 if u != node.aabb() {
-                    return err(i, format!("box {:?} != union of children {:?}", node.aabb(), u));
+                    return err(
+                        i,
+                        format!("box {:?} != union of children {:?}", node.aabb(), u),
+                    );
                 }
             }
         }
         if next_child != self.nodes.len() {
-            return err(0, format!("{} nodes but children end at {next_child}", self.nodes.len()));
+            return err(
+                0,
+                format!(
+                    "{} nodes but children end at {next_child}",
+                    self.nodes.len()
+                ),
+            );
         }
         if next_first != n {
             return err(0, format!("leaves cover {next_first} of {n} triangles"));
@@ -229,7 +261,11 @@ impl Bvh {
         let mut at = i;
         while at != 0 && (at as usize) < parent.len() && parent[at as usize] != u32::MAX {
             let p = parent[at as usize];
-            path.push(if self.nodes[p as usize].child_or_first == at { 'L' } else { 'R' });
+            path.push(if self.nodes[p as usize].child_or_first == at {
+                'L'
+            } else {
+                'R'
+            });
             at = p;
         }
         path.iter().rev().collect()
@@ -278,7 +314,8 @@ impl Bvh {
             if n.count > 0 {
                 first_of[at as usize] = prim_indices.len() as u32;
                 let start = prim_indices.len();
-                prim_indices.extend_from_slice(&prims[n.first as usize..(n.first + n.count) as usize]);
+                prim_indices
+                    .extend_from_slice(&prims[n.first as usize..(n.first + n.count) as usize]);
                 prim_indices[start..].sort_unstable();
             } else {
                 stack.push(n.right);

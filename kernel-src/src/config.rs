@@ -88,7 +88,11 @@ impl BuildConfig {
             })
         };
         if !(MIN_BINS..=MAX_BINS).contains(&self.bins) {
-            return bad("bins", self.bins.to_string(), format!("{MIN_BINS}..={MAX_BINS}"));
+            return bad(
+                "bins",
+                self.bins.to_string(),
+                format!("{MIN_BINS}..={MAX_BINS}"),
+            );
         }
         if !(1..=32).contains(&self.leaf_size) {
             return bad("leaf_size", self.leaf_size.to_string(), "1..=32".into());
@@ -105,7 +109,10 @@ impl BuildConfig {
             return bad(
                 "small_below",
                 self.small_below.to_string(),
-                format!("{}..={small_max} (above leaf_size, at most triangles_per_group and 512)", self.leaf_size + 1),
+                format!(
+                    "{}..={small_max} (above leaf_size, at most triangles_per_group and 512)",
+                    self.leaf_size + 1
+                ),
             );
         }
         if self.large_above < self.small_below {
@@ -116,7 +123,11 @@ impl BuildConfig {
             );
         }
         if !(2..=1024).contains(&self.reduction_fan_in) {
-            return bad("reduction_fan_in", self.reduction_fan_in.to_string(), "2..=1024".into());
+            return bad(
+                "reduction_fan_in",
+                self.reduction_fan_in.to_string(),
+                "2..=1024".into(),
+            );
         }
         if !(self.k_t.is_finite() && self.k_t >= 0.0) {
             return bad("k_t", self.k_t.to_string(), "finite, >= 0".into());
@@ -135,13 +146,21 @@ impl BuildConfig {
         let mut c = BuildConfig::paper();
         for item in s.split([',', ' ']).filter(|t| !t.is_empty()) {
             let Some((k, v)) = item.split_once('=') else {
-                c = BuildConfig::preset(item).ok_or_else(|| ConfigError::Syntax(format!(
-                    "unknown preset `{item}` (known: paper, fast, quality)"
-                )))?;
+                c = BuildConfig::preset(item).ok_or_else(|| {
+                    ConfigError::Syntax(format!(
+                        "unknown preset `{item}` (known: paper, fast, quality)"
+                    ))
+                })?;
                 continue;
             };
-            let int = || parse_count(v).ok_or_else(|| ConfigError::Syntax(format!("`{k}`: `{v}` is not a count")));
-            let float = || v.parse::<f32>().map_err(|_| ConfigError::Syntax(format!("`{k}`: `{v}` is not a number")));
+            let int = || {
+                parse_count(v)
+                    .ok_or_else(|| ConfigError::Syntax(format!("`{k}`: `{v}` is not a count")))
+            };
+            let float = || {
+                v.parse::<f32>()
+                    .map_err(|_| ConfigError::Syntax(format!("`{k}`: `{v}` is not a number")))
+            };
             match k {
                 "bins" => c.bins = int()?,
                 "leaf" | "leaf_size" => c.leaf_size = int()?,
@@ -219,9 +238,20 @@ mod tests {
 
     #[test]
     fn rejects_out_of_range() {
-        for s in ["bins=1", "bins=65", "leaf=0", "small=300,large=200", "small=4", "bogus=1", "nope"] {
+        for s in [
+            "bins=1",
+            "bins=65",
+            "leaf=0",
+            "small=300,large=200",
+            "small=4",
+            "bogus=1",
+            "nope",
+        ] {
             assert!(BuildConfig::parse(s).is_err(), "{s}");
         }
-        assert_eq!(BuildConfig::parse("large=128K").unwrap().large_above, 131072);
+        assert_eq!(
+            BuildConfig::parse("large=128K").unwrap().large_above,
+            131072
+        );
     }
 }

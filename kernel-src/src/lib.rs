@@ -27,6 +27,10 @@ pub mod templates;
 
 pub use bvh::{Bvh, InvalidTree, TreeStats};
 pub use config::{BuildConfig, ConfigError};
-pub use layout::{Aabb, Bin, GpuNode, GroupAssignment, LevelTask, NodeRecord, PrimRef, SplitDecision};
+pub use layout::{
+    Aabb, Bin, GpuNode, GroupAssignment, LevelTask, NodeRecord, PrimRef, SplitDecision,
+};
 pub use mesh::{MeshError, TriangleMesh};
-pub use plan::{plan_level, run_schedule, LevelExecutor, LevelPlan, PendingTask, ScheduleStats, Tier};
+pub use plan::{
+    plan_level, run_schedule, LevelExecutor, LevelPlan, PendingTask, ScheduleStats, Tier,
+};

@@ -140,10 +140,22 @@ mod tests {
     #[test]
     fn check_names_the_offender() {
         let p = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, f32::NAN, 0.0]];
-        let e = TriangleMesh::new(&p, &[[0, 1, 1], [0, 1, 2]]).check().unwrap_err();
-        assert_eq!(e.to_string(), "triangle 1, vertex 2 (position 2): coordinate y is not finite (NaN)");
+        let e = TriangleMesh::new(&p, &[[0, 1, 1], [0, 1, 2]])
+            .check()
+            .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "triangle 1, vertex 2 (position 2): coordinate y is not finite (NaN)"
+        );
         let e = TriangleMesh::new(&p, &[[0, 1, 3]]).check().unwrap_err();
-        assert!(matches!(e, MeshError::IndexOutOfRange { triangle: 0, index: 3, .. }));
+        assert!(matches!(
+            e,
+            MeshError::IndexOutOfRange {
+                triangle: 0,
+                index: 3,
+                ..
+            }
+        ));
         assert_eq!(TriangleMesh::new(&p, &[]).check(), Err(MeshError::Empty));
         // Unused NaN vertex is fine; degenerate triangle is fine.
         TriangleMesh::new(&p, &[[0, 0, 0]]).check().unwrap();

@@ -144,10 +144,11 @@ pub fn plan_level(
                     pbase = plan.total_partials;
                     let chunks = g.div_ceil(config.reduction_fan_in);
                     plan.total_partials += chunks;
-                    plan.large_partials.extend((0..chunks).map(|c| GroupAssignment {
-                        task: ordinal,
-                        group_in_task: c,
-                    }));
+                    plan.large_partials
+                        .extend((0..chunks).map(|c| GroupAssignment {
+                            task: ordinal,
+                            group_in_task: c,
+                        }));
                 }
                 (g, base, pbase)
             }
@@ -266,14 +267,38 @@ mod tests {
     fn plans_tiers_groups_and_offsets() {
         let c = BuildConfig::paper();
         let pending = [
-            PendingTask { record: 0, count: 100_000 },
-            PendingTask { record: 1, count: 255 },
-            PendingTask { record: 2, count: 256 },
-            PendingTask { record: 3, count: 32_768 },
-            PendingTask { record: 5, count: 32_769 },
+            PendingTask {
+                record: 0,
+                count: 100_000,
+            },
+            PendingTask {
+                record: 1,
+                count: 255,
+            },
+            PendingTask {
+                record: 2,
+                count: 256,
+            },
+            PendingTask {
+                record: 3,
+                count: 32_768,
+            },
+            PendingTask {
+                record: 5,
+                count: 32_769,
+            },
         ];
         let p = plan_level(3, 17, &pending, &c);
-        assert_eq!(p.tiers, vec![Tier::Large, Tier::Small, Tier::Medium, Tier::Medium, Tier::Large]);
+        assert_eq!(
+            p.tiers,
+            vec![
+                Tier::Large,
+                Tier::Small,
+                Tier::Medium,
+                Tier::Medium,
+                Tier::Large
+            ]
+        );
         assert_eq!(p.large.tasks, vec![0, 4]);
         assert_eq!(p.small.tasks, vec![1]);
         assert_eq!(p.medium.tasks, vec![2, 3]);
@@ -284,7 +309,13 @@ mod tests {
         assert_eq!(p.tasks[4].group_base, 261);
         assert_eq!(p.total_groups, 196 + 1 + 64 + 65);
         assert_eq!(p.large.groups.len(), 196 + 65);
-        assert_eq!(p.large.groups[196], GroupAssignment { task: 4, group_in_task: 0 });
+        assert_eq!(
+            p.large.groups[196],
+            GroupAssignment {
+                task: 4,
+                group_in_task: 0
+            }
+        );
         // 196 groups -> 4 partials of 64; 65 -> 2.
         assert_eq!(p.total_partials, 6);
         assert_eq!(p.tasks[4].partial_base, 4);
@@ -296,7 +327,16 @@ mod tests {
         let next = next_pending(&[[3, 9], [5, 4]], 4);
         assert_eq!(
             next,
-            vec![PendingTask { record: 1, count: 9 }, PendingTask { record: 2, count: 5 }]
+            vec![
+                PendingTask {
+                    record: 1,
+                    count: 9
+                },
+                PendingTask {
+                    record: 2,
+                    count: 5
+                }
+            ]
         );
     }
 }

@@ -15,7 +15,7 @@
 //!   is correctly rounded) and baked into the kernels as constants;
 //! - the offset of a centroid `c - origin`, compared against a threshold;
 //! - SAH costs are integers: bin boxes are quantized to a 2^15 grid over the node's box by
-//!   comparisons against `extent * (j / 2^15)` (again one exact-input product), then areas and
+//!   comparisons against `extent * (j / 2^15)` (one isotropic grid per node) (again one exact-input product), then areas and
 //!   `area * count` are computed in `u32`/`u64`, where arithmetic is exact.
 //!
 //! Approximations are used only to *guess* a bin or grid index, which is then corrected with
@@ -33,9 +33,6 @@ pub const MIN_BINS: u32 = 2;
 pub const MAX_BINS: u32 = 64;
 /// Resolution of the grid the SAH cost is evaluated on (per axis, over the node's box).
 pub const QUANT_LEVELS: u32 = 1 << 15;
-
-/// `1 / QUANT_LEVELS`, exact (a power of two).
-const INV_QUANT_LEVELS: f32 = 1.0 / QUANT_LEVELS as f32;
 
 /// The centroid of a triangle box, scaled by 1/2 ("quarter space": `(min + max) / 4`).
 ///
@@ -144,91 +141,129 @@ impl NodeBinning {
     }
 }
 
-/// Quantizer of coordinates onto the `QUANT_LEVELS` grid spanning a node's box, per axis.
+/// Quantizer of coordinates onto an isotropic power-of-two grid over a node's box: the same
+/// cell size on every axis (so grid areas stay proportional to surface areas), chosen so the
+/// longest axis spans `2^14 ..= 2^15` cells.
 ///
-/// Definition, per axis, in half space (`x * 0.5`, exact) so nothing overflows: with
-/// `u = x * 0.5 - min * 0.5` and grid thresholds `g[j] = extent * (j / 2^15)`, where
-/// `extent = max * 0.5 - min * 0.5`:
-/// - `lo(x)` = the largest `j` in `0..=2^15` with `g[j] <= u`;
-/// - `hi(x)` = the smallest `j` in `0..=2^15` with `g[j] >= u`.
+/// Definition, per axis `a`, with every step exact or a single rounded operation:
+/// - `d = x * 0.5 - min[a] * 0.5` (half space, so nothing overflows; one rounding; the products
+///   are exact, so a fused evaluation gives the same `d`);
+/// - `e` = the largest `d` of the box's `max` corner over the axes, and `E = floor(log2 e)` read
+///   from its bits; the cell size is `2^(E - 14)`;
+/// - `X = d * 2^(14 - E)` (an exact scaling; split into two factors `>= 1` when the power
+///   exceeds 2^127), and `X = 0` when `X < 2^-64` (so a GPU that flushes subnormals agrees);
+/// - `lo(x) = floor(X)`, `hi(x) = ceil(X)`, both in `0..=2^15`.
 ///
-/// An axis whose extent is not positive quantizes everything to 0.
+/// Monotonic in `x`, so quantizing bins and then merging equals merging and then quantizing.
+/// A box without positive extent quantizes everything to 0.
 #[derive(Clone, Debug)]
 pub struct Quantizer {
     origin_half: [f32; 3],
-    extent_half: [f32; 3],
-    /// Guess factors only.
-    scale: [f32; 3],
+    scale0: f32,
+    scale1: f32,
+    active: bool,
 }
+
+/// `2^p` for `p` in `-126..=127`, built from bits (no `powi`, identical on every backend).
+#[inline]
+pub fn pow2(p: i32) -> f32 {
+    f32::from_bits(((p + 127) as u32) << 23)
+}
+
+/// `floor(log2(x))` of a positive finite float, from its bits (subnormals included).
+#[inline]
+pub fn floor_log2(x: f32) -> i32 {
+    let b = x.to_bits();
+    if b >= 0x0080_0000 {
+        (b >> 23) as i32 - 127
+    } else {
+        31 - b.leading_zeros() as i32 - 149
+    }
+}
+
+/// Values of `X` below this are taken as 0 (see [`Quantizer`]).
+const QUANT_FLUSH_BELOW: f32 = 5.421_011e-20; // 2^-64, exactly
 
 impl Quantizer {
     /// Quantizer over the box `b`.
     pub fn new(b: &Aabb) -> Quantizer {
         let origin_half = b.min.map(|m| m * 0.5);
-        let extent_half: [f32; 3] = std::array::from_fn(|a| b.max[a] * 0.5 - origin_half[a]);
-        let scale = extent_half.map(|e| {
-            if e > 0.0 {
-                QUANT_LEVELS as f32 / e
-            } else {
-                0.0
+        let mut e = 0.0f32;
+        for a in 0..3 {
+            let d = b.max[a] * 0.5 - origin_half[a];
+            if d > e {
+                e = d;
             }
-        });
+        }
+        if e <= 0.0 || !e.is_finite() {
+            return Quantizer {
+                origin_half,
+                scale0: 0.0,
+                scale1: 0.0,
+                active: false,
+            };
+        }
+        let p = 14 - floor_log2(e);
+        let (scale0, scale1) = if p > 127 {
+            (pow2(127), pow2(p - 127))
+        } else {
+            (pow2(p), 1.0)
+        };
         Quantizer {
             origin_half,
-            extent_half,
-            scale,
+            scale0,
+            scale1,
+            active: true,
         }
     }
 
     #[inline]
-    fn threshold(&self, a: usize, j: u32) -> f32 {
-        self.extent_half[a] * (j as f32 * INV_QUANT_LEVELS)
-    }
-
-    #[inline]
-    fn guess(&self, a: usize, u: f32) -> u32 {
-        ((u * self.scale[a]) as u32).min(QUANT_LEVELS)
+    fn cell(&self, a: usize, x: f32) -> f32 {
+        let d = x * 0.5 - self.origin_half[a];
+        let xq = d * self.scale0 * self.scale1;
+        if xq < QUANT_FLUSH_BELOW {
+            0.0
+        } else {
+            xq
+        }
     }
 
     /// Grid index at or below `x` on axis `a`.
     #[inline]
     pub fn lo(&self, a: usize, x: f32) -> u32 {
-        if !(self.extent_half[a] > 0.0) {
+        if !self.active {
             return 0;
         }
-        let u = x * 0.5 - self.origin_half[a];
-        let mut j = self.guess(a, u);
-        while j < QUANT_LEVELS && self.threshold(a, j + 1) <= u {
-            j += 1;
-        }
-        while j > 0 && self.threshold(a, j) > u {
-            j -= 1;
-        }
-        j
+        // X is non-negative and below 2^15 + 1, so truncation is floor (and cheaper than the
+        // libm call `floor` becomes without SSE4.1).
+        (self.cell(a, x) as u32).min(QUANT_LEVELS)
     }
 
     /// Grid index at or above `x` on axis `a`.
     #[inline]
     pub fn hi(&self, a: usize, x: f32) -> u32 {
-        if !(self.extent_half[a] > 0.0) {
+        if !self.active {
             return 0;
         }
-        let u = x * 0.5 - self.origin_half[a];
-        let mut j = self.guess(a, u);
-        while j > 0 && self.threshold(a, j - 1) >= u {
-            j -= 1;
-        }
-        while j < QUANT_LEVELS && self.threshold(a, j) < u {
-            j += 1;
-        }
-        j
+        let xq = self.cell(a, x);
+        let t = xq as u32;
+        (if (t as f32) < xq { t + 1 } else { t }).min(QUANT_LEVELS)
     }
 
     /// The box of a non-empty bin on the grid: per axis `(lo(min), hi(max))`.
+    #[inline]
     pub fn quantize(&self, b: &Aabb) -> QuantBox {
         QuantBox {
-            lo: std::array::from_fn(|a| self.lo(a, b.min[a])),
-            hi: std::array::from_fn(|a| self.hi(a, b.max[a])),
+            lo: [
+                self.lo(0, b.min[0]),
+                self.lo(1, b.min[1]),
+                self.lo(2, b.min[2]),
+            ],
+            hi: [
+                self.hi(0, b.max[0]),
+                self.hi(1, b.max[1]),
+                self.hi(2, b.max[2]),
+            ],
         }
     }
 }
@@ -292,18 +327,14 @@ pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDe
     let mut best: Option<(u64, u32, u32, u32)> = None;
     for axis in 0..3 {
         let axis_bins = &bins[axis * b..(axis + 1) * b];
-        let qb: Vec<QuantBox> = axis_bins
-            .iter()
-            .map(|x| {
-                if x.count == 0 {
-                    QuantBox::EMPTY
-                } else {
-                    q.quantize(&x.aabb())
-                }
-            })
-            .collect();
+        let mut qb = [QuantBox::EMPTY; MAX_BINS as usize];
+        for (q_out, x) in qb.iter_mut().zip(axis_bins) {
+            if x.count > 0 {
+                *q_out = q.quantize(&x.aabb());
+            }
+        }
         // Suffix boxes: right side of the plane after bin s is bins s+1..B.
-        let mut right = vec![QuantBox::EMPTY; b];
+        let mut right = [QuantBox::EMPTY; MAX_BINS as usize];
         let mut acc = QuantBox::EMPTY;
         for s in (1..b).rev() {
             acc.merge(&qb[s]);
@@ -372,23 +403,42 @@ mod tests {
         }
 
         #[test]
-        fn quantizer_brackets(min in -1e30f32..1e30, span in 0f32..1e30, t0 in 0f32..=1.0, t1 in 0f32..=1.0) {
+        fn quantizer_is_monotonic_and_bounded(min in -1e30f32..1e30, span in 0f32..1e30, t0 in 0f32..=1.0, t1 in 0f32..=1.0) {
             let max = min + span;
             let b = Aabb { min: [min; 3], max: [max; 3] };
             let q = Quantizer::new(&b);
             let (x0, x1) = (min + span * t0.min(t1), min + span * t0.max(t1));
             let (x0, x1) = (x0.clamp(min, max), x1.clamp(min, max));
-            let lo = q.lo(0, x0);
-            let hi = q.hi(0, x1);
-            prop_assert!(lo <= QUANT_LEVELS && hi <= QUANT_LEVELS);
-            if span > 0.0 && max * 0.5 - min * 0.5 > 0.0 {
-                prop_assert!(lo <= hi || x0 == x1);
-                // lo is the largest grid point not above x0: brute-check neighbours.
-                let u = x0 * 0.5 - min * 0.5;
-                prop_assert!(q.threshold(0, lo) <= u);
-                prop_assert!(lo == QUANT_LEVELS || q.threshold(0, lo + 1) > u);
+            prop_assert!(q.lo(0, x0) <= q.lo(0, x1));
+            prop_assert!(q.hi(0, x0) <= q.hi(0, x1));
+            prop_assert!(q.lo(0, x0) <= q.hi(0, x0));
+            prop_assert!(q.hi(0, max) <= QUANT_LEVELS);
+            if max * 0.5 - min * 0.5 > 0.0 {
+                prop_assert!(q.hi(0, max) >= QUANT_LEVELS / 2, "longest axis spans 2^14..=2^15 cells");
             }
         }
+    }
+
+    #[test]
+    fn pow2_and_floor_log2_are_exact() {
+        for p in -126..=127 {
+            assert_eq!(pow2(p), 2f32.powi(p));
+            assert_eq!(floor_log2(pow2(p)), p);
+            assert_eq!(floor_log2(pow2(p) * 1.999), p);
+        }
+        assert_eq!(floor_log2(f32::from_bits(1)), -149);
+        assert_eq!(QUANT_FLUSH_BELOW, 2f32.powi(-64));
+    }
+
+    #[test]
+    fn tiny_boxes_use_the_split_scale() {
+        let b = Aabb {
+            min: [0.0; 3],
+            max: [f32::from_bits(8), 0.0, 0.0],
+        };
+        let q = Quantizer::new(&b);
+        assert_eq!(q.hi(0, b.max[0]), QUANT_LEVELS / 2);
+        assert_eq!(q.lo(0, 0.0), 0);
     }
 
     #[test]
@@ -401,7 +451,7 @@ mod tests {
         assert!(c.iter().all(|x| x.is_finite()));
         let q = Quantizer::new(&b);
         assert_eq!(q.lo(0, -f32::MAX), 0);
-        assert_eq!(q.hi(0, f32::MAX), QUANT_LEVELS);
+        assert!((QUANT_LEVELS / 2..=QUANT_LEVELS).contains(&q.hi(0, f32::MAX)));
         let ab = AxisBinning::new(-f32::MAX * 0.5, f32::MAX * 0.5, &bin_fractions(16));
         assert_eq!(ab.bin(-f32::MAX * 0.5), 0);
         assert_eq!(ab.bin(f32::MAX * 0.5), 15);

@@ -56,10 +56,16 @@ pub struct BuildReport {
 }
 
 /// Builds the tree of `mesh` on the chosen backend.
-pub fn build(mesh: &TriangleMesh, config: &BuildConfig, backend: Backend) -> Result<BuildReport, Error> {
+pub fn build(
+    mesh: &TriangleMesh,
+    config: &BuildConfig,
+    backend: Backend,
+) -> Result<BuildReport, Error> {
     match backend {
         Backend::Cpu => build_cpu(mesh, config),
-        Backend::Gpu | Backend::Auto => crate::gpu::build_with_fallback(mesh, config, backend == Backend::Auto),
+        Backend::Gpu | Backend::Auto => {
+            crate::gpu::build_with_fallback(mesh, config, backend == Backend::Auto)
+        }
     }
 }
 

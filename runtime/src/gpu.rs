@@ -12,7 +12,11 @@ pub enum GpuError {
 }
 
 /// Builds on a GPU; with `fallback`, on the CPU when no adapter exists.
-pub fn build_with_fallback(mesh: &TriangleMesh, config: &BuildConfig, fallback: bool) -> Result<BuildReport, Error> {
+pub fn build_with_fallback(
+    mesh: &TriangleMesh,
+    config: &BuildConfig,
+    fallback: bool,
+) -> Result<BuildReport, Error> {
     if fallback {
         return build_cpu(mesh, config);
     }
