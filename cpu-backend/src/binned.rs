@@ -349,15 +349,16 @@ impl LevelExecutor for CpuExecutor<'_> {
             .into_par_iter()
             .map(|t| {
                 let task = &plan.tasks[t];
-                let mut bins = vec![Bin::EMPTY; stride];
+                let mut bins_store = [Bin::EMPTY; 3 * sahbvh_kernels::rules::MAX_BINS as usize];
+                let bins = &mut bins_store[..stride];
                 let bits = match plan.tiers[t] {
                     Tier::Small => bin_refs(
                         &binnings[t],
                         records[t].min_triangle,
                         &refs_in[group_range(t, 0)],
-                        &mut bins,
+                        bins,
                     ),
-                    Tier::Medium => reduce_groups(t, 0..task.group_count, &mut bins),
+                    Tier::Medium => reduce_groups(t, 0..task.group_count, bins),
                     Tier::Large => {
                         let mut bits = 0;
                         for c in 0..task.group_count.div_ceil(fan_in) {
@@ -373,7 +374,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                         bits
                     }
                 };
-                rules::choose_split(&bins, &records[t].tri_bounds(), bits)
+                rules::choose_split(bins, &records[t].tri_bounds(), bits)
             })
             .collect();
 

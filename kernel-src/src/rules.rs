@@ -65,8 +65,9 @@ pub struct AxisBinning {
     /// Guess factor only; never decides a bin.
     scale: f32,
     bins: u32,
-    /// `t[0..bins]`, with `t[0] = 0`.
-    thresholds: [f32; MAX_BINS as usize],
+    /// `t[0..bins]`, with `t[0] = 0`, then `t[bins] = +inf` as a sentinel (offsets are finite
+    /// and non-negative, so both correction loops stop without a bounds test).
+    thresholds: [f32; MAX_BINS as usize + 1],
 }
 
 impl AxisBinning {
@@ -74,10 +75,11 @@ impl AxisBinning {
     pub fn new(cmin: f32, cmax: f32, fractions: &[f32]) -> AxisBinning {
         let bins = fractions.len() as u32;
         let extent = cmax - cmin;
-        let mut thresholds = [0.0f32; MAX_BINS as usize];
+        let mut thresholds = [0.0f32; MAX_BINS as usize + 1];
         for k in 1..bins as usize {
             thresholds[k] = extent * fractions[k];
         }
+        thresholds[bins as usize] = f32::INFINITY;
         let scale = if extent > 0.0 {
             bins as f32 / extent
         } else {
@@ -97,14 +99,14 @@ impl AxisBinning {
         let d = c - self.origin;
         let t = &self.thresholds;
         // Guess, then correct with the exact comparisons of the definition.
-        let mut k = ((d * self.scale) as u32).min(self.bins - 1);
-        while k + 1 < self.bins && d >= t[k as usize + 1] {
+        let mut k = ((d * self.scale) as usize).min(self.bins as usize - 1);
+        while d >= t[k + 1] {
             k += 1;
         }
-        while k > 0 && d < t[k as usize] {
+        while d < t[k] {
             k -= 1;
         }
-        k
+        k as u32
     }
 
     /// True when a centroid goes left of the plane after bin `split` (its bin is `<= split`).
