@@ -343,21 +343,16 @@ impl LevelExecutor for CpuExecutor<'_> {
             })
             .collect();
 
-        // 3. Per-node bins (medium: one pass over its groups; large: final pass over its
-        //    partials; small: the node's one group bins itself) and split search.
-        let decisions: Vec<SplitDecision> = (0..task_count)
+        // 3. Per-node bins and split search for the medium tier (one pass over its groups) and
+        //    the large tier (final pass over its partials). Small nodes do theirs in step 4.
+        let decisions: Vec<Option<SplitDecision>> = (0..task_count)
             .into_par_iter()
             .map(|t| {
                 let task = &plan.tasks[t];
-                let mut bins_store = [Bin::EMPTY; 3 * sahbvh_kernels::rules::MAX_BINS as usize];
+                let mut bins_store = [Bin::EMPTY; 3 * rules::MAX_BINS as usize];
                 let bins = &mut bins_store[..stride];
                 let bits = match plan.tiers[t] {
-                    Tier::Small => bin_refs(
-                        &binnings[t],
-                        records[t].min_triangle,
-                        &refs_in[group_range(t, 0)],
-                        bins,
-                    ),
+                    Tier::Small => return None,
                     Tier::Medium => reduce_groups(t, 0..task.group_count, bins),
                     Tier::Large => {
                         let mut bits = 0;
@@ -374,30 +369,30 @@ impl LevelExecutor for CpuExecutor<'_> {
                         bits
                     }
                 };
-                rules::choose_split(bins, &records[t].tri_bounds(), bits)
+                Some(rules::choose_split(bins, &records[t].tri_bounds(), bits))
             })
             .collect();
 
         // 4. Partition: each group's left count (from its own bins for a binned split; counted
         //    for the index-bit fallback), offsets in group order (what the GPU's one atomic per
         //    group yields, made deterministic), left from the node's start, right from its end.
-        let goes_left = |t: usize, p: &PrimRef, c: &[f32; 3]| {
-            let d = &decisions[t];
+        //    A small node is one work group doing bin, split and partition back to back, as the
+        //    small kernel does on-chip (its references stay in cache here).
+        let goes_left = |t: usize, d: &SplitDecision, p: &PrimRef, c: &[f32; 3]| {
             if d.axis == SplitDecision::INDEX_BIT {
                 rules::index_bit_goes_left(p.triangle, d.split)
             } else {
                 binnings[t].axes[d.axis as usize].goes_left(c[d.axis as usize], d.split)
             }
         };
-        let group_left = |t: usize, g: u32| -> u32 {
-            let d = &decisions[t];
+        let count_left = |t: usize, d: &SplitDecision, refs: &[PrimRef]| {
+            refs.iter()
+                .filter(|p| goes_left(t, d, p, &centroid_quarter(&p.aabb())))
+                .count() as u32
+        };
+        let group_left = |t: usize, d: &SplitDecision, g: u32| -> u32 {
             if d.axis == SplitDecision::INDEX_BIT {
-                refs_in[group_range(t, g)]
-                    .iter()
-                    .filter(|p| goes_left(t, p, &centroid_quarter(&p.aabb())))
-                    .count() as u32
-            } else if plan.tiers[t] == Tier::Small {
-                d.left_count
+                count_left(t, d, &refs_in[group_range(t, g)])
             } else {
                 let slot = (plan.tasks[t].group_base + g) as usize;
                 let axis_bins = &group_bins[slot * stride + d.axis as usize * nb..];
@@ -419,8 +414,23 @@ impl LevelExecutor for CpuExecutor<'_> {
             .into_par_iter()
             .enumerate()
             .map(|(t, out)| {
+                let Some(d) = decisions[t] else {
+                    let src = &refs_in[group_range(t, 0)];
+                    let mut bins_store = [Bin::EMPTY; 3 * rules::MAX_BINS as usize];
+                    let bins = &mut bins_store[..stride];
+                    let bits = bin_refs(&binnings[t], records[t].min_triangle, src, bins);
+                    let d = rules::choose_split(bins, &records[t].tri_bounds(), bits);
+                    let n_left = if d.axis == SplitDecision::INDEX_BIT {
+                        count_left(t, &d, src)
+                    } else {
+                        d.left_count
+                    };
+                    let (lw, rw) = out.split_at_mut(n_left as usize);
+                    let sides = partition_into(src, lw, rw, |p, c| goes_left(t, &d, p, c));
+                    return (sides, n_left);
+                };
                 let groups = plan.tasks[t].group_count;
-                let lefts: Vec<u32> = (0..groups).map(|g| group_left(t, g)).collect();
+                let lefts: Vec<u32> = (0..groups).map(|g| group_left(t, &d, g)).collect();
                 let n_left: u32 = lefts.iter().sum();
                 let (mut lrest, mut rrest) = out.split_at_mut(n_left as usize);
                 let mut jobs = Vec::with_capacity(groups as usize);
@@ -436,7 +446,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                 }
                 let sides = jobs
                     .into_par_iter()
-                    .map(|(src, lw, rw)| partition_into(src, lw, rw, |p, c| goes_left(t, p, c)))
+                    .map(|(src, lw, rw)| partition_into(src, lw, rw, |p, c| goes_left(t, &d, p, c)))
                     .reduce(
                         || [SideBounds::EMPTY; 2],
                         |mut a, b| {

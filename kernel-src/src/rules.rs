@@ -58,37 +58,30 @@ pub fn bin_fractions(bins: u32) -> Vec<f32> {
 ///
 /// Definition: with `d = c - origin` (one rounded subtraction) and thresholds
 /// `t[k] = extent * F[k]`, the bin of `c` is the number of `k` in `1..bins` with `d >= t[k]`.
-/// Thresholds are non-decreasing in `k`, so this is the last `k` whose threshold `d` reaches.
+/// Thresholds are non-decreasing in `k`, so this is the last `k` whose threshold `d` reaches,
+/// found here by a branch-free binary search over thresholds padded with `+inf`.
 #[derive(Clone, Debug)]
 pub struct AxisBinning {
     origin: f32,
-    /// Guess factor only; never decides a bin.
-    scale: f32,
-    bins: u32,
-    /// `t[0..bins]`, with `t[0] = 0`, then `t[bins] = +inf` as a sentinel (offsets are finite
-    /// and non-negative, so both correction loops stop without a bounds test).
-    thresholds: [f32; MAX_BINS as usize + 1],
+    /// Half the search span: the smallest power of two `>= bins`, halved.
+    half_span: usize,
+    /// `t[0..bins]` with `t[0] = 0`, then `+inf` up to the end.
+    thresholds: [f32; MAX_BINS as usize],
 }
 
 impl AxisBinning {
     /// Binning over the centroid range `[cmin, cmax]` (quarter space) with the given fractions.
     pub fn new(cmin: f32, cmax: f32, fractions: &[f32]) -> AxisBinning {
-        let bins = fractions.len() as u32;
+        let bins = fractions.len();
         let extent = cmax - cmin;
-        let mut thresholds = [0.0f32; MAX_BINS as usize + 1];
-        for k in 1..bins as usize {
+        let mut thresholds = [f32::INFINITY; MAX_BINS as usize];
+        thresholds[0] = 0.0;
+        for k in 1..bins {
             thresholds[k] = extent * fractions[k];
         }
-        thresholds[bins as usize] = f32::INFINITY;
-        let scale = if extent > 0.0 {
-            bins as f32 / extent
-        } else {
-            0.0
-        };
         AxisBinning {
             origin: cmin,
-            scale,
-            bins,
+            half_span: bins.next_power_of_two() / 2,
             thresholds,
         }
     }
@@ -98,13 +91,12 @@ impl AxisBinning {
     pub fn bin(&self, c: f32) -> u32 {
         let d = c - self.origin;
         let t = &self.thresholds;
-        // Guess, then correct with the exact comparisons of the definition.
-        let mut k = ((d * self.scale) as usize).min(self.bins as usize - 1);
-        while d >= t[k + 1] {
-            k += 1;
-        }
-        while d < t[k] {
-            k -= 1;
+        let mut k = 0usize;
+        let mut step = self.half_span;
+        while step > 0 {
+            // `& 63` only proves the index in range (k + step < 64 always holds).
+            k += step * (d >= t[(k + step) & (MAX_BINS as usize - 1)]) as usize;
+            step >>= 1;
         }
         k as u32
     }
@@ -329,29 +321,37 @@ pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDe
     let mut best: Option<(u64, u32, u32, u32)> = None;
     for axis in 0..3 {
         let axis_bins = &bins[axis * b..(axis + 1) * b];
-        let mut qb = [QuantBox::EMPTY; MAX_BINS as usize];
-        for (q_out, x) in qb.iter_mut().zip(axis_bins) {
-            if x.count > 0 {
-                *q_out = q.quantize(&x.aabb());
-            }
+        // Only planes between the first and last non-empty bin have two non-empty sides.
+        let Some(first) = axis_bins.iter().position(|x| x.count > 0) else {
+            continue;
+        };
+        let last = b
+            - 1
+            - axis_bins
+                .iter()
+                .rev()
+                .position(|x| x.count > 0)
+                .unwrap_or(0);
+        if first == last {
+            continue;
         }
-        // Suffix boxes: right side of the plane after bin s is bins s+1..B.
+        // Quantizing the merged float box equals merging the quantized bin boxes (lo and hi
+        // are monotonic), so each side is quantized only where its float box changes.
         let mut right = [QuantBox::EMPTY; MAX_BINS as usize];
-        let mut acc = QuantBox::EMPTY;
-        for s in (1..b).rev() {
-            acc.merge(&qb[s]);
-            right[s - 1] = acc;
+        let mut acc = GrowingQuantBox::new(&q);
+        for s in (first..last).rev() {
+            acc.grow(&axis_bins[s + 1]);
+            right[s] = acc.quantized;
         }
-        let mut left = QuantBox::EMPTY;
+        let mut left = GrowingQuantBox::new(&q);
         let mut n_left = 0u32;
-        for s in 0..b - 1 {
-            left.merge(&qb[s]);
+        for s in 0..last {
+            left.grow(&axis_bins[s]);
             n_left += axis_bins[s].count;
-            let n_right = total - n_left;
-            if n_left == 0 || n_right == 0 {
+            if s < first {
                 continue;
             }
-            let cost = split_cost(&left, n_left, &right[s], n_right);
+            let cost = split_cost(&left.quantized, n_left, &right[s], total - n_left);
             if best.is_none_or(|(c, ..)| cost < c) {
                 best = Some((cost, axis as u32, s as u32, n_left));
             }
@@ -374,6 +374,41 @@ pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDe
     }
 }
 
+/// A float box grown bin by bin, with its quantized twin updated only for corners that moved.
+struct GrowingQuantBox<'q> {
+    q: &'q Quantizer,
+    float: Aabb,
+    quantized: QuantBox,
+}
+
+impl<'q> GrowingQuantBox<'q> {
+    fn new(q: &'q Quantizer) -> Self {
+        GrowingQuantBox {
+            q,
+            float: Aabb::EMPTY,
+            quantized: QuantBox::EMPTY,
+        }
+    }
+
+    #[inline]
+    fn grow(&mut self, bin: &Bin) {
+        if bin.count == 0 {
+            return;
+        }
+        for a in 0..3 {
+            // Bin boxes hold no -0.0 and no NaN, so float order is key order here.
+            if bin.min[a] < self.float.min[a] {
+                self.float.min[a] = bin.min[a];
+                self.quantized.lo[a] = self.q.lo(a, bin.min[a]);
+            }
+            if bin.max[a] > self.float.max[a] {
+                self.float.max[a] = bin.max[a];
+                self.quantized.hi[a] = self.q.hi(a, bin.max[a]);
+            }
+        }
+    }
+}
+
 /// True when triangle number `triangle` goes left under an index-bit fallback split on `bit`.
 #[inline]
 pub fn index_bit_goes_left(triangle: u32, bit: u32) -> bool {
@@ -383,6 +418,64 @@ pub fn index_bit_goes_left(triangle: u32, bit: u32) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The definition, written plainly: quantize every non-empty bin, merge, score every plane.
+    pub(super) fn choose_split_reference(
+        bins: &[Bin],
+        tri_bounds: &Aabb,
+        index_bits: u32,
+    ) -> SplitDecision {
+        let b = bins.len() / 3;
+        let q = Quantizer::new(tri_bounds);
+        let total: u32 = bins[..b].iter().map(|x| x.count).sum();
+        let mut best: Option<(u64, u32, u32, u32)> = None;
+        for axis in 0..3 {
+            let axis_bins = &bins[axis * b..(axis + 1) * b];
+            let mut qb = [QuantBox::EMPTY; MAX_BINS as usize];
+            for (q_out, x) in qb.iter_mut().zip(axis_bins) {
+                if x.count > 0 {
+                    *q_out = q.quantize(&x.aabb());
+                }
+            }
+            // Suffix boxes: right side of the plane after bin s is bins s+1..B.
+            let mut right = [QuantBox::EMPTY; MAX_BINS as usize];
+            let mut acc = QuantBox::EMPTY;
+            for s in (1..b).rev() {
+                acc.merge(&qb[s]);
+                right[s - 1] = acc;
+            }
+            let mut left = QuantBox::EMPTY;
+            let mut n_left = 0u32;
+            for s in 0..b - 1 {
+                left.merge(&qb[s]);
+                n_left += axis_bins[s].count;
+                let n_right = total - n_left;
+                if n_left == 0 || n_right == 0 {
+                    continue;
+                }
+                let cost = split_cost(&left, n_left, &right[s], n_right);
+                if best.is_none_or(|(c, ..)| cost < c) {
+                    best = Some((cost, axis as u32, s as u32, n_left));
+                }
+            }
+        }
+        match best {
+            Some((_, axis, split, n_left)) => SplitDecision {
+                axis,
+                split,
+                left_count: n_left,
+                right_count: total - n_left,
+            },
+            None => SplitDecision {
+                axis: SplitDecision::INDEX_BIT,
+                split: 31 - index_bits.max(1).leading_zeros(),
+                // Filled in by the partition, which counts the sides.
+                left_count: 0,
+                right_count: 0,
+            },
+        }
+    }
+
     use proptest::prelude::*;
 
     fn reference_bin(d: f32, extent: f32, fr: &[f32]) -> u32 {
@@ -441,6 +534,38 @@ mod tests {
         let q = Quantizer::new(&b);
         assert_eq!(q.hi(0, b.max[0]), QUANT_LEVELS / 2);
         assert_eq!(q.lo(0, 0.0), 0);
+    }
+
+    proptest! {
+        #[test]
+        fn fast_choose_split_equals_definition(
+            bins in 2usize..=64,
+            seed in any::<u64>(),
+            fill in 0.0f64..1.0,
+            scale in prop_oneof![Just(1e-30f32), Just(1.0f32), Just(1e30f32)],
+        ) {
+            let mut x = seed | 1;
+            let mut rnd = move || { x ^= x << 13; x ^= x >> 7; x ^= x << 17; (x >> 11) as f64 / (1u64 << 53) as f64 };
+            let mut all = vec![Bin::EMPTY; 3 * bins];
+            let mut node = Aabb::EMPTY;
+            for b in all.iter_mut() {
+                if rnd() < fill {
+                    let lo: [f32; 3] = std::array::from_fn(|_| (rnd() as f32) * scale);
+                    let hi: [f32; 3] = std::array::from_fn(|a| lo[a] + (rnd() as f32) * scale * 0.3);
+                    let bb = Aabb { min: lo, max: hi };
+                    let n = 1 + (rnd() * 5.0) as u32;
+                    for _ in 0..n { b.add(&bb); }
+                    node.merge(&bb);
+                }
+            }
+            // The three axes bin the same triangles: axis 1 is axis 0 reversed, axis 2 rotated.
+            for i in 0..bins {
+                all[bins + i] = all[bins - 1 - i];
+                all[2 * bins + i] = all[(i + 1) % bins];
+            }
+            prop_assume!(!node.is_empty());
+            prop_assert_eq!(choose_split(&all, &node, 5), choose_split_reference(&all, &node, 5));
+        }
     }
 
     #[test]
