@@ -59,7 +59,8 @@ pub fn bin_fractions(bins: u32) -> Vec<f32> {
 /// Definition: with `d = c - origin` (one rounded subtraction) and thresholds
 /// `t[k] = extent * F[k]`, the bin of `c` is the number of `k` in `1..bins` with `d >= t[k]`.
 /// Thresholds are non-decreasing in `k`, so this is the last `k` whose threshold `d` reaches,
-/// found here by a branch-free binary search over thresholds padded with `+inf`.
+/// found here by a branch-free binary search over thresholds padded with `+inf` (cheaper on the
+/// CPU than a float guess plus correction, measured with callgrind).
 #[derive(Clone, Debug)]
 pub struct AxisBinning {
     origin: f32,
@@ -321,39 +322,37 @@ pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDe
     let mut best: Option<(u64, u32, u32, u32)> = None;
     for axis in 0..3 {
         let axis_bins = &bins[axis * b..(axis + 1) * b];
-        // Only planes between the first and last non-empty bin have two non-empty sides.
-        let Some(first) = axis_bins.iter().position(|x| x.count > 0) else {
-            continue;
-        };
-        let last = b
-            - 1
-            - axis_bins
-                .iter()
-                .rev()
-                .position(|x| x.count > 0)
-                .unwrap_or(0);
-        if first == last {
+        // Planes between two consecutive non-empty bins `i < j` all split the same way and
+        // cost the same; the lowest, `s = i`, wins the tie. So only the non-empty bins matter.
+        let mut used = [0u8; MAX_BINS as usize];
+        let mut n_used = 0;
+        for (i, x) in axis_bins.iter().enumerate() {
+            if x.count > 0 {
+                used[n_used] = i as u8;
+                n_used += 1;
+            }
+        }
+        if n_used < 2 {
             continue;
         }
+        let used = &used[..n_used];
         // Quantizing the merged float box equals merging the quantized bin boxes (lo and hi
-        // are monotonic), so each side is quantized only where its float box changes.
+        // are monotonic), so each side is quantized only where its float box grows.
         let mut right = [QuantBox::EMPTY; MAX_BINS as usize];
         let mut acc = GrowingQuantBox::new(&q);
-        for s in (first..last).rev() {
-            acc.grow(&axis_bins[s + 1]);
-            right[s] = acc.quantized;
+        for u in (1..n_used).rev() {
+            acc.grow(&axis_bins[used[u] as usize]);
+            right[u - 1] = acc.quantized;
         }
         let mut left = GrowingQuantBox::new(&q);
         let mut n_left = 0u32;
-        for s in 0..last {
-            left.grow(&axis_bins[s]);
-            n_left += axis_bins[s].count;
-            if s < first {
-                continue;
-            }
-            let cost = split_cost(&left.quantized, n_left, &right[s], total - n_left);
+        for u in 0..n_used - 1 {
+            let bin = &axis_bins[used[u] as usize];
+            left.grow(bin);
+            n_left += bin.count;
+            let cost = split_cost(&left.quantized, n_left, &right[u], total - n_left);
             if best.is_none_or(|(c, ..)| cost < c) {
-                best = Some((cost, axis as u32, s as u32, n_left));
+                best = Some((cost, axis as u32, used[u] as u32, n_left));
             }
         }
     }
@@ -390,11 +389,9 @@ impl<'q> GrowingQuantBox<'q> {
         }
     }
 
+    /// Grows by a non-empty bin.
     #[inline]
     fn grow(&mut self, bin: &Bin) {
-        if bin.count == 0 {
-            return;
-        }
         for a in 0..3 {
             // Bin boxes hold no -0.0 and no NaN, so float order is key order here.
             if bin.min[a] < self.float.min[a] {
