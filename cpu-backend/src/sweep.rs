@@ -119,7 +119,11 @@ fn best_split(refs: &[PrimRef]) -> (usize, usize) {
             for i in 1..n {
                 left.merge(&sorted[i - 1].aabb());
                 let cost = left.surface_area_f64() * i as f64 + right_area[i] * (n - i) as f64;
-                if cost < best.0 {
+                // Equal costs go to the more balanced split: where the SAH cannot tell the
+                // candidates apart (identical boxes, zero-area scenes) taking the first one
+                // peels one triangle per level, a tree of depth n (quadratic time, and a
+                // stack overflow in this recursion).
+                if cost < best.0 || (cost == best.0 && i.abs_diff(n / 2) < best.2.abs_diff(n / 2)) {
                     best = (cost, axis, i);
                 }
             }
@@ -149,5 +153,16 @@ mod tests {
         // Greedy top-down choices are not globally optimal, but on a uniform soup the exact
         // sweep is never meaningfully worse than 16 bins.
         assert!(s <= b * 1.01, "sweep {s} vs binned {b}");
+    }
+
+    #[test]
+    fn cost_ties_split_in_the_middle() {
+        // 1000 references to one triangle: every candidate costs the same.
+        let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let t = vec![[0, 1, 2]; 1000];
+        let mesh = TriangleMesh::new(&p, &t);
+        let bvh = build(&mesh, &BuildConfig::paper()).unwrap();
+        bvh.validate(&mesh, 4).unwrap();
+        assert_eq!(bvh.stats(1.0, 1.0).depth, 8, "ceil(log2(1000 / 4))");
     }
 }
