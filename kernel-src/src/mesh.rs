@@ -43,10 +43,14 @@ pub enum MeshError {
         /// The value.
         value: f32,
     },
-    /// More triangles than the 32-bit triangle numbers of the tree format allow.
-    #[error("{0} triangles: at most {max} are supported (triangle numbers are 32-bit)", max = u32::MAX - 1)]
+    /// More triangles than the 32-bit node numbers of the tree format allow.
+    #[error("{0} triangles: at most {max} are supported (a tree of n triangles has up to 2n - 1 nodes, numbered in 32 bits)", max = MAX_TRIANGLES)]
     TooMany(usize),
 }
+
+/// Most triangles a build accepts: a tree of `n` triangles with leaves of one triangle has
+/// `2n - 1` nodes, and node numbers (like triangle numbers) are `u32`.
+pub const MAX_TRIANGLES: usize = 1 << 31;
 
 impl<'a> TriangleMesh<'a> {
     /// A mesh over the given arrays (not checked yet; see [`TriangleMesh::check`]).
@@ -86,9 +90,7 @@ impl<'a> TriangleMesh<'a> {
         if self.triangles.is_empty() {
             return Err(MeshError::Empty);
         }
-        if self.triangles.len() >= u32::MAX as usize {
-            return Err(MeshError::TooMany(self.triangles.len()));
-        }
+        check_triangle_count(self.triangles.len())?;
         let nv = self.positions.len();
         for (t, tri) in self.triangles.iter().enumerate() {
             for (corner, &i) in tri.iter().enumerate() {
@@ -133,9 +135,29 @@ impl<'a> TriangleMesh<'a> {
     }
 }
 
+/// The count part of [`TriangleMesh::check`] (apart so that its limit can be tested without
+/// allocating 2^31 triangles).
+fn check_triangle_count(n: usize) -> Result<(), MeshError> {
+    if n > MAX_TRIANGLES {
+        return Err(MeshError::TooMany(n));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn triangle_count_limit_keeps_node_numbers_in_u32() {
+        assert!(2 * MAX_TRIANGLES as u64 - 1 <= u32::MAX as u64);
+        check_triangle_count(MAX_TRIANGLES).unwrap();
+        let e = check_triangle_count(MAX_TRIANGLES + 1).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "2147483649 triangles: at most 2147483648 are supported (a tree of n triangles has up to 2n - 1 nodes, numbered in 32 bits)"
+        );
+    }
 
     #[test]
     fn check_names_the_offender() {
