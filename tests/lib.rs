@@ -12,3 +12,5 @@ pub fn shared_scenes() -> Option<PathBuf> {
 pub fn skip(what: &str, why: &str) {
     eprintln!("SKIPPED {what}: {why}");
 }
+
+pub mod soup;
