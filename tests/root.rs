@@ -3,3 +3,4 @@
 
 mod extremes;
 mod bad_input;
+mod proptests;
