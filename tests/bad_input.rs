@@ -12,16 +12,13 @@ use sahbvh_tests::soup::{self, Soup};
 /// the binned executor itself, and the sweep. All must refuse, with the same message.
 fn refusal(mesh: &TriangleMesh, config: &BuildConfig) -> String {
     let api = sahbvh::build(mesh, config, Backend::Cpu)
-        .err()
-        .expect("sahbvh::build (cpu) accepted bad input")
+        .expect_err("sahbvh::build (cpu) accepted bad input")
         .to_string();
     let binned = sahbvh_cpu::build(mesh, config)
-        .err()
-        .expect("binned build accepted bad input")
+        .expect_err("binned build accepted bad input")
         .to_string();
     let sweep = sahbvh_cpu::sweep::build(mesh, config)
-        .err()
-        .expect("sweep build accepted bad input")
+        .expect_err("sweep build accepted bad input")
         .to_string();
     assert_eq!(api, binned, "same message from every entry point");
     assert_eq!(api, sweep, "same message from every entry point");
