@@ -10,7 +10,8 @@
 //! precision rules both require to be correctly rounded) whose result feeds a comparison, never
 //! an addition:
 //! - the quarter-space centroid `min * 0.25 + max * 0.25`: both products are exact (scaling by a
-//!   power of two), so a fused and an unfused evaluation round the same exact sum once;
+//!   power of two, while the result is a normal float: see the known limit below), so a fused
+//!   and an unfused evaluation round the same exact sum once;
 //! - bin thresholds `extent * F[k]` with `F[k] = fl(k / B)` computed on the host (Rust division
 //!   is correctly rounded) and baked into the kernels as constants;
 //! - the offset of a centroid `c - origin`, compared against a threshold;
@@ -21,9 +22,13 @@
 //! Approximations are used only to *guess* a bin or grid index, which is then corrected with
 //! the exact comparisons above, so the guess never changes the result.
 //!
-//! Known limit: a GPU that flushes subnormals to zero in float arithmetic can compute a
-//! different centroid for coordinates below `4 * f32::MIN_POSITIVE`; bounds themselves are merged
-//! as integer keys and are never affected.
+//! Known limit: for coordinates below `4 * f32::MIN_POSITIVE` (about 4.7e-38) the products by
+//! 0.25 (centroid) and 0.5 ([`Quantizer`]) are subnormal and round, so they are no longer exact:
+//! a GPU that fuses `min * 0.25 + max * 0.25` into one FMA, or that flushes subnormals to zero,
+//! can compute a different centroid or grid cell there, and so a different tree (about 9% of
+//! pairs of the 2000 smallest positive floats give a different fused centroid). A GPU that
+//! neither fuses nor flushes gives the identical tree. Bounds themselves are merged as integer
+//! keys and are never affected.
 
 use crate::layout::{Aabb, Bin, SplitDecision};
 
