@@ -274,3 +274,51 @@ proptest! {
         prop_assert_eq!(sweep(&big), scaled_tree(&sweep(&s), factor));
     }
 }
+
+/// A finite float of either sign from 32 random bits, at least `4 * f32::MIN_POSITIVE` in
+/// magnitude (the range where `rules` promises FMA immunity).
+fn normal_above_limit(bits: u32) -> f32 {
+    let x = f32::from_bits(bits & 0x7fff_ffff);
+    let x = if x.is_finite() { x } else { f32::MAX };
+    let x = x.max(4.0 * f32::MIN_POSITIVE);
+    if bits >> 31 == 1 {
+        -x
+    } else {
+        x
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: case_count(4096), ..ProptestConfig::default() })]
+
+    /// The claim `rules` rests on: a GPU that fuses `min * 0.25 + max * 0.25` (either product)
+    /// or `x * 0.5 - min * 0.5` into an FMA gets the same bits as the CPU's two roundings.
+    #[test]
+    fn fused_and_unfused_rules_agree_above_the_subnormal_limit(a in any::<u32>(), b in any::<u32>()) {
+        let (lo, hi) = (normal_above_limit(a), normal_above_limit(b));
+        let (lo, hi) = if lo <= hi { (lo, hi) } else { (hi, lo) };
+        let plain = lo * 0.25 + hi * 0.25;
+        prop_assert_eq!(plain.to_bits(), lo.mul_add(0.25, hi * 0.25).to_bits());
+        prop_assert_eq!(plain.to_bits(), hi.mul_add(0.25, lo * 0.25).to_bits());
+        let half = hi * 0.5 - lo * 0.5;
+        prop_assert_eq!(half.to_bits(), hi.mul_add(0.5, -(lo * 0.5)).to_bits());
+        prop_assert_eq!(half.to_bits(), (-lo).mul_add(0.5, hi * 0.5).to_bits());
+    }
+}
+
+#[test]
+fn fused_centroids_can_differ_below_the_limit() {
+    // The documented limit of `rules`, pinned: 6 and 4 times the smallest subnormal. Unfused:
+    // round(1.5) + round(1.0) = 2 + 1 = 3 ulps; fused: round(1.5 + 1.0) = round(2.5) = 2 ulps.
+    let u = f32::from_bits(1);
+    let (lo, hi) = (4.0 * u, 6.0 * u);
+    assert_eq!(
+        sahbvh::kernels::rules::centroid_quarter(&sahbvh::kernels::Aabb {
+            min: [lo; 3],
+            max: [hi; 3]
+        })[0]
+            .to_bits(),
+        3
+    );
+    assert_eq!(hi.mul_add(0.25, lo * 0.25).to_bits(), 2);
+}
