@@ -3,3 +3,6 @@
 
 mod cli;
 mod scenes;
+mod extremes;
+mod bad_input;
+mod proptests;
