@@ -37,3 +37,4 @@ pub fn significant(x: f64, digits: i32) -> String {
     let decimals = (digits - 1 - x.abs().log10().floor() as i32).max(0) as usize;
     format!("{x:.decimals$}")
 }
+pub mod soup;

@@ -36,25 +36,45 @@ fn bounds(refs: &[PrimRef]) -> Aabb {
 fn subtree(refs: &mut [PrimRef], offset: u32, leaf_size: u32, out: &mut Vec<TreeNode>) -> u32 {
     let aabb = bounds(refs);
     if refs.len() as u32 <= leaf_size {
-        out.push(TreeNode { aabb, left: 0, right: 0, first: offset, count: refs.len() as u32 });
+        out.push(TreeNode {
+            aabb,
+            left: 0,
+            right: 0,
+            first: offset,
+            count: refs.len() as u32,
+        });
         return out.len() as u32 - 1;
     }
     let (axis, split) = best_split(refs);
     refs.sort_unstable_by(|a, b| {
-        centroid(a, axis).total_cmp(&centroid(b, axis)).then(a.triangle.cmp(&b.triangle))
+        centroid(a, axis)
+            .total_cmp(&centroid(b, axis))
+            .then(a.triangle.cmp(&b.triangle))
     });
     let (l, r) = refs.split_at_mut(split);
     // Large subtrees in parallel; each side collects its own nodes, then they are appended.
     let ((lroot, lnodes), (rroot, rnodes)) = if l.len() + r.len() > 4096 {
-        rayon::join(|| local(l, offset, leaf_size), || local(r, offset + split as u32, leaf_size))
+        rayon::join(
+            || local(l, offset, leaf_size),
+            || local(r, offset + split as u32, leaf_size),
+        )
     } else {
-        (local(l, offset, leaf_size), local(r, offset + split as u32, leaf_size))
+        (
+            local(l, offset, leaf_size),
+            local(r, offset + split as u32, leaf_size),
+        )
     };
     let lbase = out.len() as u32;
     append(out, lnodes);
     let rbase = out.len() as u32;
     append(out, rnodes);
-    out.push(TreeNode { aabb, left: lbase + lroot, right: rbase + rroot, first: 0, count: 0 });
+    out.push(TreeNode {
+        aabb,
+        left: lbase + lroot,
+        right: rbase + rroot,
+        first: 0,
+        count: 0,
+    });
     out.len() as u32 - 1
 }
 
@@ -84,7 +104,9 @@ fn best_split(refs: &[PrimRef]) -> (usize, usize) {
         .map(|axis| {
             let mut sorted = refs.to_vec();
             sorted.sort_unstable_by(|a, b| {
-                centroid(a, axis).total_cmp(&centroid(b, axis)).then(a.triangle.cmp(&b.triangle))
+                centroid(a, axis)
+                    .total_cmp(&centroid(b, axis))
+                    .then(a.triangle.cmp(&b.triangle))
             });
             let mut right_area = vec![0.0f64; n];
             let mut acc = Aabb::EMPTY;
@@ -97,7 +119,11 @@ fn best_split(refs: &[PrimRef]) -> (usize, usize) {
             for i in 1..n {
                 left.merge(&sorted[i - 1].aabb());
                 let cost = left.surface_area_f64() * i as f64 + right_area[i] * (n - i) as f64;
-                if cost < best.0 {
+                // Equal costs go to the more balanced split: where the SAH cannot tell the
+                // candidates apart (identical boxes, zero-area scenes) taking the first one
+                // peels one triangle per level, a tree of depth n (quadratic time, and a
+                // stack overflow in this recursion).
+                if cost < best.0 || (cost == best.0 && i.abs_diff(n / 2) < best.2.abs_diff(n / 2)) {
                     best = (cost, axis, i);
                 }
             }
@@ -127,5 +153,16 @@ mod tests {
         // Greedy top-down choices are not globally optimal, but on a uniform soup the exact
         // sweep is never meaningfully worse than 16 bins.
         assert!(s <= b * 1.01, "sweep {s} vs binned {b}");
+    }
+
+    #[test]
+    fn cost_ties_split_in_the_middle() {
+        // 1000 references to one triangle: every candidate costs the same.
+        let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let t = vec![[0, 1, 2]; 1000];
+        let mesh = TriangleMesh::new(&p, &t);
+        let bvh = build(&mesh, &BuildConfig::paper()).unwrap();
+        bvh.validate(&mesh, 4).unwrap();
+        assert_eq!(bvh.stats(1.0, 1.0).depth, 8, "ceil(log2(1000 / 4))");
     }
 }
