@@ -44,7 +44,7 @@ fn shared_scene(name: &str, s: Shared) {
             &format!("{} is absent", path.display()),
         );
     }
-    let scene = Scene::load(path.to_str().unwrap()).unwrap();
+    let scene = sahbvh::scene::load_obj_file(&path).unwrap();
     assert_eq!(scene.triangle_count(), s.triangles, "{name}: triangles");
     assert_eq!(
         scene.degenerate_triangles(),

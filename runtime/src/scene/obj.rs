@@ -23,7 +23,9 @@ use std::path::Path;
 pub fn load_obj_file(path: &Path) -> Result<Scene, SceneError> {
     let file = path.display().to_string();
     let raw = std::fs::read(path).map_err(|e| {
-        let hint = if e.kind() == std::io::ErrorKind::NotFound && file.contains(':') {
+        // `spher:100` is more likely a mistyped spec than a file name (but `C:\x.obj` is a path).
+        let spec_like = file.split_once(':').is_some_and(|(head, _)| head.len() > 1 && !head.contains(['/', '\\']));
+        let hint = if e.kind() == std::io::ErrorKind::NotFound && spec_like {
             " (it is not a scene spec either: those are sphere:N, soup:N[:seed=S], terrain:N[:seed=S])"
         } else {
             ""
@@ -177,7 +179,10 @@ pub fn load_obj_text(
     if defaulted > 0 && *mtl_loaded.borrow() {
         warn(
             &mut warnings,
-            format!("{file}: {defaulted} triangles name no material of the MTL files: they get the default material"),
+            format!(
+                "{file}: {defaulted} {} no material of the MTL files: they get the default material",
+                if defaulted == 1 { "triangle names" } else { "triangles name" }
+            ),
         );
     }
     scene.warnings = warnings;
@@ -612,7 +617,7 @@ mod tests {
         );
         assert_eq!(s.materials[1].reflectivity, 1.0);
         assert_eq!(s.warnings.len(), 1, "{:?}", s.warnings);
-        assert!(s.warnings[0].contains("1 triangles name no material"));
+        assert!(s.warnings[0].contains("1 triangle names no material"));
     }
 
     #[test]
