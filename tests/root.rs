@@ -1,8 +1,8 @@
 //! The one integration-test binary: every test module of `tests/` is a `mod` here, so the
 //! workspace links one test executable instead of one per file.
 
-mod cli;
-mod scenes;
-mod extremes;
 mod bad_input;
+mod cli;
+mod extremes;
 mod proptests;
+mod scenes;

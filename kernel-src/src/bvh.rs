@@ -225,27 +225,36 @@ impl Bvh {
         format!("{:016x}", h.finish())
     }
 
-    /// The tree as `sahbvh-tree-v1` JSON (see the README); floats are written in their
-    /// shortest form that reads back to the identical `f32`.
-    pub fn to_json(&self) -> serde_json::Value {
-        use serde_json::json;
-        let nodes: Vec<serde_json::Value> = self
-            .nodes
-            .iter()
-            .map(|n| {
-                if n.is_leaf() {
-                    json!({"min": n.min, "max": n.max, "first": n.child_or_first, "count": n.count})
-                } else {
-                    json!({"min": n.min, "max": n.max, "left": n.child_or_first, "right": n.child_or_first + 1})
-                }
-            })
-            .collect();
-        json!({
-            "format": "sahbvh-tree-v1",
-            "triangle_count": self.prim_indices.len(),
-            "nodes": nodes,
-            "prim_indices": self.prim_indices,
-        })
+    /// The tree as `sahbvh-tree-v1` JSON (see the README), ready for `serde_json::to_writer`.
+    /// Floats are serialized as `f32`, i.e. in their shortest form that reads back to the
+    /// identical `f32` (not widened to `f64` digits).
+    pub fn to_json(&self) -> TreeDump<'_> {
+        TreeDump {
+            format: "sahbvh-tree-v1",
+            triangle_count: self.prim_indices.len(),
+            nodes: self
+                .nodes
+                .iter()
+                .map(|n| {
+                    if n.is_leaf() {
+                        DumpNode::Leaf {
+                            min: n.min,
+                            max: n.max,
+                            first: n.child_or_first,
+                            count: n.count,
+                        }
+                    } else {
+                        DumpNode::Inner {
+                            min: n.min,
+                            max: n.max,
+                            left: n.child_or_first,
+                            right: n.child_or_first + 1,
+                        }
+                    }
+                })
+                .collect(),
+            prim_indices: &self.prim_indices,
+        }
     }
 
     /// Path from the root to node `i`, as `L`/`R` letters (empty for the root).
@@ -270,6 +279,47 @@ impl Bvh {
         }
         path.iter().rev().collect()
     }
+}
+
+/// The `sahbvh-tree-v1` dump of a tree: `{"format", "triangle_count", "nodes", "prim_indices"}`.
+#[derive(Debug, Serialize)]
+pub struct TreeDump<'a> {
+    /// Always `sahbvh-tree-v1`.
+    pub format: &'static str,
+    /// Triangles in the tree.
+    pub triangle_count: usize,
+    /// Node 0 is the root.
+    pub nodes: Vec<DumpNode>,
+    /// Triangle numbers, leaf by leaf.
+    pub prim_indices: &'a [u32],
+}
+
+/// One node of a [`TreeDump`].
+#[derive(Debug, Serialize)]
+#[serde(untagged)]
+pub enum DumpNode {
+    /// An inner node and its two children.
+    Inner {
+        /// Lower corner.
+        min: [f32; 3],
+        /// Upper corner.
+        max: [f32; 3],
+        /// Left child.
+        left: u32,
+        /// Right child.
+        right: u32,
+    },
+    /// A leaf covering `prim_indices[first .. first + count]`.
+    Leaf {
+        /// Lower corner.
+        min: [f32; 3],
+        /// Upper corner.
+        max: [f32; 3],
+        /// First entry in `prim_indices`.
+        first: u32,
+        /// Number of triangles.
+        count: u32,
+    },
 }
 
 /// A node of a tree in any order, as a builder other than the binned one produces it.
