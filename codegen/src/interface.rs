@@ -1,0 +1,234 @@
+//! The kernel interface beyond the contract structs: the resource each binding number names,
+//! the per-level uniform, and the atomic view of `NodeRecord`. The host (runtime) and the
+//! templates both take these from here, so a binding or a uniform field is named once.
+
+use bytemuck::{Pod, Zeroable};
+use sahbvh_kernels::layout::{WgslStruct, STRUCTS};
+use serde::Serialize;
+
+/// Every buffer a build kernel can bind, in binding-number order (all in bind group 0).
+///
+/// `*_in`/`*_out` pairs ping-pong between levels: level `L` reads `X[L % 2]` and writes
+/// `X[(L + 1) % 2]`; `prepare` runs as "level -1" and writes `X[0]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// [`LevelParams`], the per-level uniform.
+    Params,
+    /// Vertex positions, three `f32` per vertex.
+    Positions,
+    /// Vertex indices, three `u32` per triangle.
+    Indices,
+    /// The references the level reads (`PrimRef`).
+    RefsIn,
+    /// The references the level writes (`PrimRef`).
+    RefsOut,
+    /// The records of the level's tasks (`NodeRecord`, the previous level's children).
+    RecordsIn,
+    /// The level's child records (`NodeRecord`, slot `2t + side`).
+    RecordsOut,
+    /// The tree (`GpuNode`).
+    Nodes,
+    /// The leaves' triangle numbers (`u32`).
+    PrimIndices,
+    /// Per task ordinal (`LevelTask`).
+    LevelTasks,
+    /// Work-group assignments (`GroupAssignment`): medium groups, large groups, large partials.
+    Groups,
+    /// Task ordinals per tier (`u32`): medium, large, small.
+    TaskList,
+    /// Per-work-group bins (`BinSet`).
+    GroupBins,
+    /// Large-tier partial reductions (`BinSet`).
+    PartialBins,
+    /// Per medium/large task, by task-list position (`BinSet`).
+    NodeBins,
+    /// Per task ordinal (`SplitDecision`).
+    Decisions,
+    /// Two `u32` per task ordinal: references taken on the left and the right; after the level,
+    /// the child counts (the level summary the host reads back).
+    Cursors,
+}
+
+impl Role {
+    /// Every role, in binding order.
+    pub const ALL: [Role; 17] = [
+        Role::Params,
+        Role::Positions,
+        Role::Indices,
+        Role::RefsIn,
+        Role::RefsOut,
+        Role::RecordsIn,
+        Role::RecordsOut,
+        Role::Nodes,
+        Role::PrimIndices,
+        Role::LevelTasks,
+        Role::Groups,
+        Role::TaskList,
+        Role::GroupBins,
+        Role::PartialBins,
+        Role::NodeBins,
+        Role::Decisions,
+        Role::Cursors,
+    ];
+
+    /// The binding number (in group 0).
+    pub fn binding(self) -> u32 {
+        Role::ALL.iter().position(|r| *r == self).expect("listed") as u32
+    }
+
+    /// The WGSL variable name every kernel uses for this resource.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Params => "params",
+            Role::Positions => "positions",
+            Role::Indices => "indices",
+            Role::RefsIn => "refs_in",
+            Role::RefsOut => "refs_out",
+            Role::RecordsIn => "records_in",
+            Role::RecordsOut => "records_out",
+            Role::Nodes => "nodes",
+            Role::PrimIndices => "prim_indices",
+            Role::LevelTasks => "level_tasks",
+            Role::Groups => "groups",
+            Role::TaskList => "task_list",
+            Role::GroupBins => "group_bins",
+            Role::PartialBins => "partial_bins",
+            Role::NodeBins => "node_bins",
+            Role::Decisions => "decisions",
+            Role::Cursors => "cursors",
+        }
+    }
+
+    /// The role of WGSL variable `name`.
+    pub fn from_name(name: &str) -> Option<Role> {
+        Role::ALL.into_iter().find(|r| r.name() == name)
+    }
+}
+
+/// One tier's share of a level's per-level arrays. 32 bytes.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct TierRange {
+    /// First entry of the tier's work groups in [`Role::Groups`].
+    pub group_offset: u32,
+    /// Work groups of the tier's binning and partition dispatches.
+    pub group_count: u32,
+    /// First entry of the tier's task ordinals in [`Role::TaskList`]; for the medium and large
+    /// tiers also the tier's first slot in [`Role::NodeBins`].
+    pub task_offset: u32,
+    /// Tasks of the tier.
+    pub task_count: u32,
+    /// First entry of the tier's partial reductions in [`Role::Groups`] (large tier).
+    pub partial_offset: u32,
+    /// Partial reductions of the tier (large tier).
+    pub partial_count: u32,
+    /// Padding (uniform arrays need a 16-byte stride).
+    pub _pad: [u32; 2],
+}
+const _: () = assert!(std::mem::size_of::<TierRange>() == 32);
+
+/// The per-level uniform every kernel reads. 128 bytes.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct LevelParams {
+    /// Per tier, indexed small 0, medium 1, large 2 (the order of `Tier::ALL`).
+    pub tiers: [TierRange; 3],
+    /// Depth of the level (the root's is 0).
+    pub level: u32,
+    /// Node index of the left child of task ordinal 0.
+    pub child_node_base: u32,
+    /// Tasks in the level.
+    pub task_count: u32,
+    /// Triangles in the scene.
+    pub triangle_count: u32,
+    /// `BuildConfig::leaf_size`.
+    pub leaf_size: u32,
+    /// `BuildConfig::triangles_per_group`.
+    pub triangles_per_group: u32,
+    /// `BuildConfig::reduction_fan_in`.
+    pub reduction_fan_in: u32,
+    /// Padding.
+    pub _pad: u32,
+}
+const _: () = assert!(std::mem::size_of::<LevelParams>() == 128);
+
+/// The kernel-interface structs in WGSL form, in declaration order.
+pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
+    WgslStruct {
+        name: "TierRange",
+        fields: &[
+            ("group_offset", "u32"),
+            ("group_count", "u32"),
+            ("task_offset", "u32"),
+            ("task_count", "u32"),
+            ("partial_offset", "u32"),
+            ("partial_count", "u32"),
+            ("pad0", "u32"),
+            ("pad1", "u32"),
+        ],
+        rust_size: std::mem::size_of::<TierRange>(),
+    },
+    WgslStruct {
+        name: "LevelParams",
+        fields: &[
+            ("tiers", "array<TierRange, 3>"),
+            ("level", "u32"),
+            ("child_node_base", "u32"),
+            ("task_count", "u32"),
+            ("triangle_count", "u32"),
+            ("leaf_size", "u32"),
+            ("triangles_per_group", "u32"),
+            ("reduction_fan_in", "u32"),
+            ("pad", "u32"),
+        ],
+        rust_size: std::mem::size_of::<LevelParams>(),
+    },
+];
+
+/// Name of the atomic view of `NodeRecord`.
+pub const NODE_RECORD_ATOMIC: &str = "NodeRecordAtomic";
+
+fn declaration(name: &str, fields: &[(String, String)]) -> String {
+    let body: String = fields
+        .iter()
+        .map(|(n, t)| format!("    {n}: {t},\n"))
+        .collect();
+    format!("struct {name} {{\n{body}}}\n")
+}
+
+/// WGSL declarations of [`INTERFACE_STRUCTS`] and of `NodeRecordAtomic`, the view of
+/// `NodeRecord` that kernels merging bounds with global atomics bind: the same fields at the
+/// same offsets, derived from the contract's field list (`vec3<u32>` becomes
+/// `array<atomic<u32>, 3>`, which occupies the same 12 bytes; `u32` becomes `atomic<u32>`).
+pub fn wgsl_interface_declarations() -> String {
+    let mut out: Vec<String> = INTERFACE_STRUCTS
+        .iter()
+        .map(|s| {
+            let fields: Vec<(String, String)> = s
+                .fields
+                .iter()
+                .map(|(n, t)| (n.to_string(), t.to_string()))
+                .collect();
+            declaration(s.name, &fields)
+        })
+        .collect();
+    let record = STRUCTS
+        .iter()
+        .find(|s| s.name == "NodeRecord")
+        .expect("NodeRecord is a contract struct");
+    let atomic_fields: Vec<(String, String)> = record
+        .fields
+        .iter()
+        .map(|(n, t)| {
+            let ty = match *t {
+                "vec3<u32>" => "array<atomic<u32>, 3>",
+                "u32" => "atomic<u32>",
+                other => panic!("NodeRecord field {n}: no atomic view of {other}"),
+            };
+            (n.to_string(), ty.to_string())
+        })
+        .collect();
+    out.push(declaration(NODE_RECORD_ATOMIC, &atomic_fields));
+    out.join("\n")
+}

@@ -1,0 +1,199 @@
+use super::*;
+use naga::proc::Layouter;
+
+/// Parses WGSL that must be valid and returns its module with layouts.
+fn module_of(src: &str) -> (naga::Module, Layouter) {
+    let module =
+        naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{}", e.emit_to_string(src)));
+    let mut layouter = Layouter::default();
+    layouter.update(module.to_ctx()).unwrap();
+    (module, layouter)
+}
+
+fn struct_layout(
+    module: &naga::Module,
+    layouter: &Layouter,
+    name: &str,
+) -> (u32, Vec<(String, u32)>) {
+    let (handle, ty) = module
+        .types
+        .iter()
+        .find(|(_, t)| t.name.as_deref() == Some(name))
+        .unwrap_or_else(|| panic!("no struct {name}"));
+    let naga::TypeInner::Struct { members, .. } = &ty.inner else {
+        panic!("{name} is not a struct")
+    };
+    let offsets = members
+        .iter()
+        .map(|m| (m.name.clone().unwrap(), m.offset))
+        .collect();
+    (layouter[handle].size, offsets)
+}
+
+#[test]
+fn interface_structs_match_rust_and_the_atomic_view_matches_node_record() {
+    let src = format!(
+        "{}\n{}",
+        layout::wgsl_struct_declarations(),
+        interface::wgsl_interface_declarations()
+    );
+    let (module, layouter) = module_of(&src);
+    for s in layout::STRUCTS.iter().chain(interface::INTERFACE_STRUCTS) {
+        let (size, _) = struct_layout(&module, &layouter, s.name);
+        assert_eq!(size as usize, s.rust_size, "WGSL size of {}", s.name);
+    }
+    let (record_size, record) = struct_layout(&module, &layouter, "NodeRecord");
+    let (atomic_size, atomic) = struct_layout(&module, &layouter, interface::NODE_RECORD_ATOMIC);
+    assert_eq!(record_size, atomic_size);
+    assert_eq!(record, atomic, "same fields at the same offsets");
+    // The uniform's per-tier array is indexed by the position in Tier::ALL.
+    let (_, params) = struct_layout(&module, &layouter, "LevelParams");
+    assert_eq!(params[0], ("tiers".to_string(), 0));
+    assert_eq!(
+        std::mem::offset_of!(interface::LevelParams, level) as u32,
+        params[1].1
+    );
+}
+
+#[test]
+fn bin_fraction_literals_parse_to_the_host_bits() {
+    for bins in MIN_BINS..=MAX_BINS {
+        let fractions = rules::bin_fractions(bins);
+        let src: String = fractions
+            .iter()
+            .enumerate()
+            .map(|(k, &f)| format!("const F{k}: f32 = {};\n", f32_literal(f)))
+            .collect();
+        let (module, _) = module_of(&src);
+        for (k, (_, c)) in module.constants.iter().enumerate() {
+            let naga::Expression::Literal(naga::Literal::F32(v)) =
+                module.global_expressions[c.init]
+            else {
+                panic!("F{k} is not an f32 literal")
+            };
+            assert_eq!(v.to_bits(), fractions[k].to_bits(), "bins {bins}, k {k}");
+        }
+    }
+    assert_eq!(f32_literal(1.0 / QUANT_LEVELS as f32), "3.0517578e-5f");
+}
+
+#[test]
+fn rejects_bins_outside_the_range_with_the_variant_named() {
+    for bins in [0, 1, 65] {
+        let key = VariantKey::new(Stage::Bin, Tier::Medium, bins);
+        let e = render(&key).unwrap_err();
+        assert_eq!(e, CodegenError::BinsOutOfRange { key });
+        assert_eq!(
+            e.to_string(),
+            format!("variant bin.medium.b{bins}.w256: bins = {bins} is outside 2..=64")
+        );
+    }
+}
+
+#[test]
+fn rejects_stages_a_tier_does_not_have() {
+    let e = render(&VariantKey::new(Stage::ReduceFinal, Tier::Medium, 16)).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "variant reduce_final.medium.b16.w256: the medium tier has no `reduce_final` stage \
+         (its stages: prepare, bin, reduce, split, partition, emit)"
+    );
+    assert!(render(&VariantKey::new(Stage::Bin, Tier::Small, 16)).is_err());
+    let e = render(&VariantKey {
+        workgroup_size: 100,
+        ..VariantKey::new(Stage::Emit, Tier::Small, 16)
+    })
+    .unwrap_err();
+    assert!(matches!(e, CodegenError::WorkgroupSize { .. }), "{e}");
+}
+
+#[test]
+fn parse_errors_name_the_variant_and_the_line() {
+    let key = VariantKey::new(Stage::Emit, Tier::Small, 16);
+    let broken = "fn main() {\n    let x = ;\n}\n";
+    let e = naga::front::wgsl::parse_str(broken).unwrap_err();
+    let line = e.location(broken).unwrap().line_number;
+    assert_eq!(line, 2);
+    // The same mapping render_kernel uses.
+    let err = CodegenError::Parse {
+        key,
+        line,
+        message: e.message().to_string(),
+        diagnostic: e.emit_to_string(broken),
+    };
+    let text = err.to_string();
+    assert!(
+        text.starts_with("variant emit.small.b16.w256: WGSL parse error at line 2:"),
+        "{text}"
+    );
+    assert!(
+        text.contains("let x = ;"),
+        "the diagnostic quotes the source line: {text}"
+    );
+}
+
+#[test]
+fn stages_per_tier_are_data() {
+    assert!(stages_of(Tier::Large).contains(&Stage::ReduceFinal));
+    assert!(!stages_of(Tier::Medium).contains(&Stage::ReduceFinal));
+    assert_eq!(
+        stages_of(Tier::Small),
+        &[Stage::Prepare, Stage::Small, Stage::Emit]
+    );
+    for s in Stage::ALL {
+        assert_eq!(Stage::from_name(s.name()), Some(s));
+        assert!(
+            Tier::ALL.iter().any(|t| stages_of(*t).contains(&s)),
+            "{s} is used by some tier"
+        );
+    }
+    assert_eq!(
+        VariantKey::new(Stage::Bin, Tier::Medium, 16).file_name(),
+        "bin.medium.b16.wgsl"
+    );
+    assert_eq!(
+        VariantKey {
+            workgroup_size: 64,
+            ..VariantKey::new(Stage::Bin, Tier::Medium, 8)
+        }
+        .file_name(),
+        "bin.medium.b8.w64.wgsl"
+    );
+}
+
+#[test]
+fn default_workgroup_size_fits_lavapipe_workgroup_memory_for_every_bin_count() {
+    // lavapipe (and many desktop GPUs) offer 32 KiB; the small kernel is the largest user.
+    for bins in MIN_BINS..=MAX_BINS {
+        for tier in Tier::ALL {
+            for &stage in stages_of(tier) {
+                let k = render_kernel(&VariantKey::new(stage, tier, bins)).unwrap();
+                assert!(
+                    k.workgroup_memory_bytes <= 32 * 1024,
+                    "{}: {} bytes",
+                    k.key,
+                    k.workgroup_memory_bytes
+                );
+                assert!(
+                    k.bindings
+                        .iter()
+                        .filter(|b| b.access != Access::Uniform)
+                        .count()
+                        <= 8,
+                    "{}: more than 8 storage buffers",
+                    k.key
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn snapshots_of_the_default_variants() {
+    for tier in Tier::ALL {
+        for &stage in stages_of(tier) {
+            let key = VariantKey::new(stage, tier, 16);
+            insta::assert_snapshot!(key.file_name(), render(&key).unwrap());
+        }
+    }
+}
