@@ -1,3 +1,4 @@
 //! The one integration-test binary: every test module of `tests/` is a `mod` here, so the
 //! workspace links one test executable instead of one per file.
 mod codegen;
+mod gpu_build;

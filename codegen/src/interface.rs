@@ -232,3 +232,10 @@ pub fn wgsl_interface_declarations() -> String {
     out.push(declaration(NODE_RECORD_ATOMIC, &atomic_fields));
     out.join("\n")
 }
+
+/// Bytes of one `BinSet` (the per-group, per-partial and per-node bins of the kernels):
+/// `3 * bins` [`Bin`](sahbvh_kernels::layout::Bin)s, then the `u32` index bits, padded to the
+/// 16-byte alignment of `Bin`. Checked against naga's layout of every bin count in the tests.
+pub fn bin_set_size(bins: u32) -> u32 {
+    3 * bins * std::mem::size_of::<sahbvh_kernels::layout::Bin>() as u32 + 16
+}

@@ -197,3 +197,12 @@ fn snapshots_of_the_default_variants() {
         }
     }
 }
+
+#[test]
+fn bin_set_size_matches_the_kernels() {
+    for bins in MIN_BINS..=MAX_BINS {
+        let k = render_kernel(&VariantKey::new(Stage::Bin, Tier::Medium, bins)).unwrap();
+        let b = k.bindings.iter().find(|b| b.role == Role::GroupBins).unwrap();
+        assert_eq!(b.element_size, interface::bin_set_size(bins), "bins {bins}");
+    }
+}

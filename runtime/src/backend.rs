@@ -53,14 +53,46 @@ pub struct BuildReport {
     pub threads: usize,
     /// Which backend built it, in words (`cpu (rayon)`, or the adapter name, backend, driver).
     pub backend: String,
+    /// Per-stage times of a GPU build (GPU timestamps when the adapter has them); `None` for a
+    /// CPU build.
+    pub gpu_timings: Option<crate::gpu::StageTimings>,
 }
 
 /// Builds the tree of `mesh` on the chosen backend.
-pub fn build(mesh: &TriangleMesh, config: &BuildConfig, backend: Backend) -> Result<BuildReport, Error> {
+pub fn build(
+    mesh: &TriangleMesh,
+    config: &BuildConfig,
+    backend: Backend,
+) -> Result<BuildReport, Error> {
     match backend {
         Backend::Cpu => build_cpu(mesh, config),
-        Backend::Gpu | Backend::Auto => crate::gpu::build_with_fallback(mesh, config, backend == Backend::Auto),
+        Backend::Gpu => build_gpu(mesh, config),
+        Backend::Auto => match build_gpu(mesh, config) {
+            Err(Error::Gpu(e @ crate::gpu::GpuError::NoAdapter(_))) => {
+                log::info!("{e}; building on the CPU");
+                build_cpu(mesh, config)
+            }
+            Err(Error::Gpu(e)) if e.is_limit() => {
+                log::warn!("{e}; building on the CPU instead");
+                build_cpu(mesh, config)
+            }
+            other => other,
+        },
     }
+}
+
+/// Builds on a GPU adapter (a fresh device; keep a [`crate::gpu::GpuBuilder`] to rebuild
+/// without re-creating anything) and reads the tree back.
+pub fn build_gpu(mesh: &TriangleMesh, config: &BuildConfig) -> Result<BuildReport, Error> {
+    let (bvh, outcome, adapter) = crate::gpu::build_once(mesh, config)?;
+    Ok(BuildReport {
+        bvh,
+        schedule: outcome.schedule,
+        build_ms: outcome.build_ms,
+        threads: 0,
+        backend: format!("gpu: {adapter}"),
+        gpu_timings: Some(outcome.timings),
+    })
 }
 
 /// Builds on the CPU backend.
@@ -76,5 +108,6 @@ pub fn build_cpu(mesh: &TriangleMesh, config: &BuildConfig) -> Result<BuildRepor
         build_ms,
         threads: rayon::current_num_threads(),
         backend: "cpu (rayon)".into(),
+        gpu_timings: None,
     })
 }

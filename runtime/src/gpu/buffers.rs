@@ -1,0 +1,360 @@
+//! The buffers of a GPU build: allocated once, sized to the scene, reused while the scene does
+//! not outgrow them.
+
+use super::GpuError;
+use sahbvh_codegen::interface::{bin_set_size, LevelParams, Role};
+use sahbvh_kernels::layout::{
+    GpuNode, GroupAssignment, LevelTask, NodeRecord, PrimRef, SplitDecision,
+};
+use sahbvh_kernels::BuildConfig;
+use std::mem::size_of;
+
+/// Timestamp queries per level: at most one pass per stage of every tier (2 + 5 + 6 + the
+/// prepare pass), two timestamps each.
+pub(crate) const MAX_PASSES_PER_LEVEL: u32 = 16;
+
+/// Element counts of every per-build buffer, from the scene size and the build parameters.
+///
+/// The per-level bounds follow from the planner: a level's tasks are disjoint node ranges of more
+/// than `leaf_size` triangles each; medium and large tasks have at least `small_below`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Capacity {
+    /// Triangles.
+    pub triangles: u64,
+    /// Vertices.
+    pub vertices: u64,
+    /// Tasks in one level: `n / (leaf_size + 1)`.
+    pub tasks: u64,
+    /// Medium and large tasks in one level: `n / small_below`.
+    pub multi_group_tasks: u64,
+    /// Work groups in one level: `ceil(n / triangles_per_group)` plus one per medium/large task
+    /// (each task's last group may be partial).
+    pub groups: u64,
+    /// Large-tier partial reductions in one level.
+    pub partials: u64,
+    /// Bytes of one bin set (3 * bins bins and the index bits).
+    pub bin_set_bytes: u64,
+}
+
+impl Capacity {
+    /// The capacity a build of `triangles` / `vertices` with `config` needs.
+    pub fn needed(triangles: u32, vertices: usize, config: &BuildConfig) -> Capacity {
+        let n = triangles as u64;
+        let tasks = (n / (config.leaf_size as u64 + 1)).max(1);
+        let multi_group_tasks = (n / config.small_below as u64).max(1);
+        let groups = n.div_ceil(config.triangles_per_group as u64) + multi_group_tasks;
+        let large = n / (config.large_above as u64 + 1);
+        let partials = (groups.div_ceil(config.reduction_fan_in as u64) + large).max(1);
+        Capacity {
+            triangles: n.max(1),
+            vertices: (vertices as u64).max(1),
+            tasks,
+            multi_group_tasks,
+            groups,
+            partials,
+            bin_set_bytes: bin_set_size(config.bins) as u64,
+        }
+    }
+}
+
+/// One buffer to allocate: its name, size in bytes, what it holds (for error messages), usage.
+struct Spec {
+    name: &'static str,
+    bytes: u64,
+    holds: String,
+    usage: wgpu::BufferUsages,
+}
+
+/// Every buffer of a build. Nothing is re-created between builds that fit.
+pub(crate) struct BuildBuffers {
+    /// What the buffers hold room for.
+    pub capacity: Capacity,
+    /// Bumped on every (re)allocation: bind groups of an older generation are stale.
+    pub generation: u64,
+    pub params: wgpu::Buffer,
+    pub positions: wgpu::Buffer,
+    pub indices: wgpu::Buffer,
+    pub refs: [wgpu::Buffer; 2],
+    pub records: [wgpu::Buffer; 2],
+    pub nodes: wgpu::Buffer,
+    pub prim_indices: wgpu::Buffer,
+    pub level_tasks: wgpu::Buffer,
+    pub groups: wgpu::Buffer,
+    pub task_list: wgpu::Buffer,
+    pub group_bins: wgpu::Buffer,
+    pub partial_bins: wgpu::Buffer,
+    pub node_bins: wgpu::Buffer,
+    pub decisions: wgpu::Buffer,
+    pub cursors: wgpu::Buffer,
+    /// Mappable copy of the cursors (the level summary).
+    pub cursors_readback: wgpu::Buffer,
+    /// Timestamp queries, their resolve target and its mappable copy, when the device has them.
+    pub timestamps: Option<Timestamps>,
+}
+
+/// GPU timestamp resources.
+pub(crate) struct Timestamps {
+    pub query_set: wgpu::QuerySet,
+    pub resolve: wgpu::Buffer,
+    pub readback: wgpu::Buffer,
+}
+
+/// The per-build buffers `cap` needs (the params uniform and the readback copies aside).
+fn specs(cap: &Capacity) -> Vec<Spec> {
+    let n = cap.triangles;
+    vec![
+        Spec {
+            name: "positions",
+            bytes: cap.vertices * 12,
+            holds: format!("{} vertices of 12 bytes", cap.vertices),
+            usage: STORAGE,
+        },
+        Spec {
+            name: "indices",
+            bytes: n * 12,
+            holds: format!("{n} triangles of 3 indices"),
+            usage: STORAGE,
+        },
+        Spec {
+            name: "refs",
+            bytes: n * size_of::<PrimRef>() as u64,
+            holds: format!("{n} PrimRefs of 32 bytes (two such buffers)"),
+            usage: STORAGE,
+        },
+        Spec {
+            name: "records",
+            bytes: 2 * cap.tasks * size_of::<NodeRecord>() as u64,
+            holds: format!(
+                "{} NodeRecords of 64 bytes (two such buffers)",
+                2 * cap.tasks
+            ),
+            usage: STORAGE,
+        },
+        Spec {
+            name: "nodes",
+            bytes: (2 * n - 1) * size_of::<GpuNode>() as u64,
+            holds: format!("{} GpuNodes of 32 bytes", 2 * n - 1),
+            usage: STORAGE_OUT,
+        },
+        Spec {
+            name: "prim_indices",
+            bytes: n * 4,
+            holds: format!("{n} u32"),
+            usage: STORAGE_OUT,
+        },
+        Spec {
+            name: "level_tasks",
+            bytes: cap.tasks * size_of::<LevelTask>() as u64,
+            holds: format!("{} LevelTasks of 16 bytes", cap.tasks),
+            usage: STORAGE,
+        },
+        Spec {
+            name: "groups",
+            bytes: (cap.groups + cap.partials) * size_of::<GroupAssignment>() as u64,
+            holds: format!("{} GroupAssignments of 8 bytes", cap.groups + cap.partials),
+            usage: STORAGE,
+        },
+        Spec {
+            name: "task_list",
+            bytes: cap.tasks * 4,
+            holds: format!("{} u32", cap.tasks),
+            usage: STORAGE,
+        },
+        Spec {
+            name: "group_bins",
+            bytes: cap.groups * cap.bin_set_bytes,
+            holds: format!("{} bin sets of {} bytes", cap.groups, cap.bin_set_bytes),
+            usage: STORAGE,
+        },
+        Spec {
+            name: "partial_bins",
+            bytes: cap.partials * cap.bin_set_bytes,
+            holds: format!("{} bin sets of {} bytes", cap.partials, cap.bin_set_bytes),
+            usage: STORAGE,
+        },
+        Spec {
+            name: "node_bins",
+            bytes: cap.multi_group_tasks * cap.bin_set_bytes,
+            holds: format!(
+                "{} bin sets of {} bytes",
+                cap.multi_group_tasks, cap.bin_set_bytes
+            ),
+            usage: STORAGE,
+        },
+        Spec {
+            name: "decisions",
+            bytes: cap.tasks * size_of::<SplitDecision>() as u64,
+            holds: format!("{} SplitDecisions of 16 bytes", cap.tasks),
+            usage: STORAGE,
+        },
+        Spec {
+            name: "cursors",
+            bytes: cap.tasks * 8,
+            holds: format!("{} tasks of 2 u32", cap.tasks),
+            usage: STORAGE_OUT,
+        },
+    ]
+}
+
+const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE.union(wgpu::BufferUsages::COPY_DST);
+const STORAGE_OUT: wgpu::BufferUsages = STORAGE.union(wgpu::BufferUsages::COPY_SRC);
+
+impl BuildBuffers {
+    /// Allocates buffers with room for `cap`, after checking every one against the device's
+    /// limits (the error names the buffer, the scene size and the limit).
+    pub fn allocate(
+        device: &wgpu::Device,
+        cap: Capacity,
+        timestamps: bool,
+        generation: u64,
+    ) -> Result<BuildBuffers, GpuError> {
+        let specs = specs(&cap);
+        let limits = device.limits();
+        for s in &specs {
+            for (limit, value) in [
+                (
+                    "max_storage_buffer_binding_size",
+                    limits.max_storage_buffer_binding_size,
+                ),
+                ("max_buffer_size", limits.max_buffer_size),
+            ] {
+                if s.bytes > value {
+                    return Err(GpuError::Limit {
+                        limit,
+                        available: value,
+                        needed: s.bytes,
+                        what: format!(
+                            "a scene of {} triangles: buffer `{}` holds {}",
+                            cap.triangles, s.name, s.holds
+                        ),
+                    });
+                }
+            }
+        }
+        let make = |s: &Spec| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(s.name),
+                // wgpu rejects empty bindings; every element is at least 4 bytes.
+                size: s.bytes.max(16).next_multiple_of(4),
+                usage: s.usage,
+                mapped_at_creation: false,
+            })
+        };
+        let by_name = |name: &str| {
+            specs
+                .iter()
+                .find(|s| s.name == name)
+                .map(make)
+                .expect("listed")
+        };
+        let cursor_bytes = specs
+            .iter()
+            .find(|s| s.name == "cursors")
+            .expect("listed")
+            .bytes;
+        let timestamps = timestamps.then(|| {
+            let count = 2 * MAX_PASSES_PER_LEVEL;
+            Timestamps {
+                query_set: device.create_query_set(&wgpu::QuerySetDescriptor {
+                    label: Some("stage timestamps"),
+                    ty: wgpu::QueryType::Timestamp,
+                    count,
+                }),
+                resolve: device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("timestamp resolve"),
+                    size: count as u64 * 8,
+                    usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                    mapped_at_creation: false,
+                }),
+                readback: device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("timestamp readback"),
+                    size: count as u64 * 8,
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                }),
+            }
+        });
+        Ok(BuildBuffers {
+            capacity: cap,
+            generation,
+            params: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("params"),
+                size: size_of::<LevelParams>() as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }),
+            positions: by_name("positions"),
+            indices: by_name("indices"),
+            refs: [by_name("refs"), by_name("refs")],
+            records: [by_name("records"), by_name("records")],
+            nodes: by_name("nodes"),
+            prim_indices: by_name("prim_indices"),
+            level_tasks: by_name("level_tasks"),
+            groups: by_name("groups"),
+            task_list: by_name("task_list"),
+            group_bins: by_name("group_bins"),
+            partial_bins: by_name("partial_bins"),
+            node_bins: by_name("node_bins"),
+            decisions: by_name("decisions"),
+            cursors: by_name("cursors"),
+            cursors_readback: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("cursors readback"),
+                size: cursor_bytes.max(16),
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }),
+            timestamps,
+        })
+    }
+
+    /// True when these buffers have room for `cap`.
+    pub fn fits(&self, cap: &Capacity) -> bool {
+        specs(cap)
+            .iter()
+            .all(|s| s.bytes.max(16) <= self.by_name(s.name).size())
+    }
+
+    fn by_name(&self, name: &str) -> &wgpu::Buffer {
+        match name {
+            "positions" => &self.positions,
+            "indices" => &self.indices,
+            "refs" => &self.refs[0],
+            "records" => &self.records[0],
+            "nodes" => &self.nodes,
+            "prim_indices" => &self.prim_indices,
+            "level_tasks" => &self.level_tasks,
+            "groups" => &self.groups,
+            "task_list" => &self.task_list,
+            "group_bins" => &self.group_bins,
+            "partial_bins" => &self.partial_bins,
+            "node_bins" => &self.node_bins,
+            "decisions" => &self.decisions,
+            "cursors" => &self.cursors,
+            other => unreachable!("no buffer {other}"),
+        }
+    }
+
+    /// The buffer bound for `role` when the level's parity is `parity` (`*_in` is `X[parity]`,
+    /// `*_out` is `X[1 - parity]`).
+    pub fn for_role(&self, role: Role, parity: usize) -> &wgpu::Buffer {
+        match role {
+            Role::Params => &self.params,
+            Role::Positions => &self.positions,
+            Role::Indices => &self.indices,
+            Role::RefsIn => &self.refs[parity],
+            Role::RefsOut => &self.refs[1 - parity],
+            Role::RecordsIn => &self.records[parity],
+            Role::RecordsOut => &self.records[1 - parity],
+            Role::Nodes => &self.nodes,
+            Role::PrimIndices => &self.prim_indices,
+            Role::LevelTasks => &self.level_tasks,
+            Role::Groups => &self.groups,
+            Role::TaskList => &self.task_list,
+            Role::GroupBins => &self.group_bins,
+            Role::PartialBins => &self.partial_bins,
+            Role::NodeBins => &self.node_bins,
+            Role::Decisions => &self.decisions,
+            Role::Cursors => &self.cursors,
+        }
+    }
+}

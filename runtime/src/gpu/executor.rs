@@ -1,0 +1,391 @@
+//! The wgpu executor of the level schedule: [`LevelExecutor`] on the GPU.
+//!
+//! Per level the host uploads the plan (LevelTasks, task lists, group assignments, the
+//! uniform), records every tier's dispatches into one command buffer, and reads back only the
+//! cursors (two `u32` per task: the children's counts). Everything else stays on the GPU.
+
+use super::buffers::{BuildBuffers, MAX_PASSES_PER_LEVEL};
+use super::context::GpuContext;
+use super::kernels::KernelCache;
+use super::timing::{StageTimings, TimedStage, TimingSource};
+use super::GpuError;
+use sahbvh_codegen::interface::{LevelParams, TierRange};
+use sahbvh_codegen::{stages_of, Stage, VariantKey};
+use sahbvh_kernels::layout::{GroupAssignment, NodeRecord};
+use sahbvh_kernels::plan::{LevelExecutor, LevelPlan};
+use sahbvh_kernels::{BuildConfig, Tier};
+use std::time::Instant;
+
+/// One build's run of the schedule on the GPU.
+pub(crate) struct GpuExecutor<'b> {
+    ctx: &'b GpuContext,
+    kernels: &'b mut KernelCache,
+    buffers: &'b BuildBuffers,
+    config: BuildConfig,
+    workgroup_size: u32,
+    triangle_count: u32,
+    /// The prepare pass is recorded by `begin` and submitted with level 0 (or by `finish`).
+    prepare_pending: bool,
+    /// When the host last took over from the GPU (for host planning time).
+    host_since: Instant,
+    /// What was measured.
+    pub timings: StageTimings,
+}
+
+/// A pass of the command buffer being recorded.
+struct Pass {
+    key: VariantKey,
+    stage: TimedStage,
+    parity: usize,
+    groups: u32,
+}
+
+fn timed(stage: Stage) -> TimedStage {
+    match stage {
+        Stage::Prepare => TimedStage::Prepare,
+        Stage::Bin => TimedStage::Binning,
+        Stage::Reduce | Stage::ReduceFinal => TimedStage::Reduction,
+        Stage::Split => TimedStage::Split,
+        Stage::Partition => TimedStage::Partition,
+        Stage::Small => TimedStage::SmallTier,
+        Stage::Emit => TimedStage::Emission,
+    }
+}
+
+fn tier_index(tier: Tier) -> usize {
+    Tier::ALL.iter().position(|t| *t == tier).expect("listed")
+}
+
+impl<'b> GpuExecutor<'b> {
+    /// An executor over `buffers` (with room for the scene) for `triangle_count` triangles.
+    pub fn new(
+        ctx: &'b GpuContext,
+        kernels: &'b mut KernelCache,
+        buffers: &'b BuildBuffers,
+        config: &BuildConfig,
+        workgroup_size: u32,
+        triangle_count: u32,
+    ) -> Self {
+        let source = if buffers.timestamps.is_some() {
+            TimingSource::GpuTimestamps
+        } else {
+            TimingSource::HostWall
+        };
+        GpuExecutor {
+            ctx,
+            kernels,
+            buffers,
+            config: *config,
+            workgroup_size,
+            triangle_count,
+            prepare_pending: false,
+            host_since: Instant::now(),
+            timings: StageTimings::new(source),
+        }
+    }
+
+    fn key(&self, stage: Stage, tier: Tier) -> VariantKey {
+        VariantKey {
+            stage,
+            tier,
+            bins: self.config.bins,
+            workgroup_size: self.workgroup_size,
+        }
+    }
+
+    fn params(
+        &self,
+        level: u32,
+        child_node_base: u32,
+        task_count: u32,
+        tiers: [TierRange; 3],
+    ) -> LevelParams {
+        LevelParams {
+            tiers,
+            level,
+            child_node_base,
+            task_count,
+            triangle_count: self.triangle_count,
+            leaf_size: self.config.leaf_size,
+            triangles_per_group: self.config.triangles_per_group,
+            reduction_fan_in: self.config.reduction_fan_in,
+            _pad: 0,
+        }
+    }
+
+    fn prepare_pass(&self) -> Pass {
+        Pass {
+            key: self.key(Stage::Prepare, Tier::of(self.triangle_count, &self.config)),
+            stage: TimedStage::Prepare,
+            // "Level -1": its outputs are level 0's inputs, refs[0] and records[0].
+            parity: 1,
+            groups: self.triangle_count.div_ceil(self.workgroup_size),
+        }
+    }
+
+    /// Records `passes` (compiling what is missing), copies the first `tasks` cursors out,
+    /// submits, waits, and returns the cursors; adds the passes' GPU times to the timings.
+    fn run(&mut self, passes: &[Pass], tasks: u32) -> Result<Vec<[u32; 2]>, GpuError> {
+        // Every timestamp resolved below must have been written: no empty passes.
+        let passes: Vec<&Pass> = passes.iter().filter(|p| p.groups > 0).collect();
+        assert!(
+            passes.len() as u32 <= MAX_PASSES_PER_LEVEL,
+            "query set sized for the passes of a level"
+        );
+        for p in &passes {
+            self.kernels.ensure(self.ctx, p.key)?;
+        }
+        let max_dim = self
+            .ctx
+            .device()
+            .limits()
+            .max_compute_workgroups_per_dimension;
+        let mut encoder =
+            self.ctx
+                .device()
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("sahbvh level"),
+                });
+        for (i, p) in passes.iter().enumerate() {
+            // 2D dispatch: x capped by the adapter, y the rest; kernels linearise.
+            let x = p.groups.min(max_dim);
+            let y = p.groups.div_ceil(x);
+            if y > max_dim {
+                return Err(GpuError::Limit {
+                    limit: "max_compute_workgroups_per_dimension",
+                    available: max_dim as u64 * max_dim as u64,
+                    needed: p.groups as u64,
+                    what: format!("work groups of one dispatch of kernel {}", p.key),
+                });
+            }
+            let (pipeline, group) = self.kernels.get(self.ctx, p.key, p.parity, self.buffers)?;
+            let timestamp_writes =
+                self.buffers
+                    .timestamps
+                    .as_ref()
+                    .map(|t| wgpu::ComputePassTimestampWrites {
+                        query_set: &t.query_set,
+                        beginning_of_pass_write_index: Some(2 * i as u32),
+                        end_of_pass_write_index: Some(2 * i as u32 + 1),
+                    });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some(p.stage.name()),
+                timestamp_writes,
+            });
+            pass.set_pipeline(pipeline);
+            pass.set_bind_group(0, group, &[]);
+            pass.dispatch_workgroups(x, y, 1);
+            self.timings.dispatches += 1;
+        }
+        let cursor_bytes = tasks as u64 * 8;
+        if cursor_bytes > 0 {
+            encoder.copy_buffer_to_buffer(
+                &self.buffers.cursors,
+                0,
+                &self.buffers.cursors_readback,
+                0,
+                cursor_bytes,
+            );
+        }
+        let query_bytes = passes.len() as u64 * 16;
+        if let Some(t) = &self.buffers.timestamps {
+            encoder.resolve_query_set(&t.query_set, 0..2 * passes.len() as u32, &t.resolve, 0);
+            encoder.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, query_bytes);
+        }
+        let submitted = Instant::now();
+        self.timings.host_planning_ms += (submitted - self.host_since).as_secs_f64() * 1e3;
+        self.ctx.scoped("submitting a level", || {
+            self.ctx.queue().submit([encoder.finish()]);
+        })?;
+        let cursors: Vec<u32> = read(
+            self.ctx,
+            &self.buffers.cursors_readback,
+            cursor_bytes,
+            "reading the level summary",
+        )?;
+        if let Some(t) = &self.buffers.timestamps {
+            let ticks: Vec<u64> = read(self.ctx, &t.readback, query_bytes, "reading timestamps")?;
+            let ns_per_tick = self.ctx.queue().get_timestamp_period() as f64;
+            for (i, p) in passes.iter().enumerate() {
+                let ticks = ticks[2 * i + 1].saturating_sub(ticks[2 * i]);
+                self.timings.add(p.stage, ticks as f64 * ns_per_tick * 1e-6);
+            }
+        }
+        self.host_since = Instant::now();
+        self.timings.gpu_wait_ms += (self.host_since - submitted).as_secs_f64() * 1e3;
+        Ok(cursors.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
+    }
+}
+
+/// Maps the first `bytes` of `buffer` (MAP_READ) after the queue drains and copies them out.
+pub(crate) fn read<T: bytemuck::Pod>(
+    ctx: &GpuContext,
+    buffer: &wgpu::Buffer,
+    bytes: u64,
+    during: &str,
+) -> Result<Vec<T>, GpuError> {
+    if bytes == 0 {
+        return Ok(Vec::new());
+    }
+    let slice = buffer.slice(0..bytes);
+    let (tx, rx) = std::sync::mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        let _ = tx.send(r);
+    });
+    ctx.wait(during)?;
+    let mapped = rx
+        .recv()
+        .map_err(|_| GpuError::Map(format!("{during}: the mapping callback never ran")))?;
+    mapped.map_err(|e| GpuError::Map(format!("{during}: {e}")))?;
+    let out = {
+        let view = slice
+            .get_mapped_range()
+            .map_err(|e| GpuError::Map(format!("{during}: {e}")))?;
+        bytemuck::pod_collect_to_vec(&view)
+    };
+    buffer.unmap();
+    Ok(out)
+}
+
+impl LevelExecutor for GpuExecutor<'_> {
+    type Error = GpuError;
+
+    fn begin(&mut self, triangle_count: u32) -> Result<(), GpuError> {
+        self.triangle_count = triangle_count;
+        let root = NodeRecord::empty(0, 0, triangle_count);
+        let params = self.params(0, 1, 0, [TierRange::default(); 3]);
+        self.ctx.scoped("uploading the root record", || {
+            let q = self.ctx.queue();
+            q.write_buffer(&self.buffers.records[0], 0, bytemuck::bytes_of(&root));
+            q.write_buffer(&self.buffers.params, 0, bytemuck::bytes_of(&params));
+        })?;
+        self.prepare_pending = true;
+        Ok(())
+    }
+
+    fn run_level(&mut self, plan: &LevelPlan) -> Result<Vec<[u32; 2]>, GpuError> {
+        let cap = &self.buffers.capacity;
+        let (m, l, s) = (
+            plan.medium.tasks.len() as u32,
+            plan.large.tasks.len() as u32,
+            plan.small.tasks.len() as u32,
+        );
+        let (mg, lg, lp) = (
+            plan.medium.groups.len() as u32,
+            plan.large.groups.len() as u32,
+            plan.large_partials.len() as u32,
+        );
+        let within = plan.task_count() as u64 <= cap.tasks
+            && (m + l) as u64 <= cap.multi_group_tasks
+            && plan.total_groups as u64 <= cap.groups
+            && plan.total_partials as u64 <= cap.partials
+            && (mg + lg + lp) as u64 <= cap.groups + cap.partials;
+        if !within {
+            return Err(GpuError::Internal(format!(
+                "level {} needs more room than its bounds allow: {} tasks ({} medium/large), {} groups, {} partials; \
+                 capacity {} tasks ({} medium/large), {} groups, {} partials",
+                plan.level,
+                plan.task_count(),
+                m + l,
+                plan.total_groups,
+                plan.total_partials,
+                cap.tasks,
+                cap.multi_group_tasks,
+                cap.groups,
+                cap.partials
+            )));
+        }
+        // Task list: medium, large, small; groups: medium, large, large partials.
+        let task_list: Vec<u32> = plan
+            .medium
+            .tasks
+            .iter()
+            .chain(&plan.large.tasks)
+            .chain(&plan.small.tasks)
+            .copied()
+            .collect();
+        let groups: Vec<GroupAssignment> = plan
+            .medium
+            .groups
+            .iter()
+            .chain(&plan.large.groups)
+            .chain(&plan.large_partials)
+            .copied()
+            .collect();
+        let mut tiers = [TierRange::default(); 3];
+        tiers[tier_index(Tier::Medium)] = TierRange {
+            group_offset: 0,
+            group_count: mg,
+            task_offset: 0,
+            task_count: m,
+            ..Default::default()
+        };
+        tiers[tier_index(Tier::Large)] = TierRange {
+            group_offset: mg,
+            group_count: lg,
+            task_offset: m,
+            task_count: l,
+            partial_offset: mg + lg,
+            partial_count: lp,
+            ..Default::default()
+        };
+        tiers[tier_index(Tier::Small)] = TierRange {
+            task_offset: m + l,
+            task_count: s,
+            ..Default::default()
+        };
+        let params = self.params(plan.level, plan.child_node_base, plan.task_count(), tiers);
+        self.ctx.scoped("uploading a level plan", || {
+            let q = self.ctx.queue();
+            q.write_buffer(
+                &self.buffers.level_tasks,
+                0,
+                bytemuck::cast_slice(&plan.tasks),
+            );
+            if !task_list.is_empty() {
+                q.write_buffer(&self.buffers.task_list, 0, bytemuck::cast_slice(&task_list));
+            }
+            if !groups.is_empty() {
+                q.write_buffer(&self.buffers.groups, 0, bytemuck::cast_slice(&groups));
+            }
+            q.write_buffer(&self.buffers.params, 0, bytemuck::bytes_of(&params));
+        })?;
+        let parity = (plan.level % 2) as usize;
+        let mut passes = Vec::new();
+        if std::mem::take(&mut self.prepare_pending) {
+            passes.push(self.prepare_pass());
+        }
+        for tier in [Tier::Large, Tier::Medium, Tier::Small] {
+            let range = tiers[tier_index(tier)];
+            if range.task_count == 0 {
+                continue;
+            }
+            for &stage in stages_of(tier).iter().filter(|s| **s != Stage::Prepare) {
+                let groups = match stage {
+                    Stage::Bin | Stage::Partition => range.group_count,
+                    Stage::Reduce if tier == Tier::Large => range.partial_count,
+                    Stage::Emit => (2 * range.task_count).div_ceil(self.workgroup_size),
+                    _ => range.task_count,
+                };
+                passes.push(Pass {
+                    key: self.key(stage, tier),
+                    stage: timed(stage),
+                    parity,
+                    groups,
+                });
+            }
+        }
+        let summary = self.run(&passes, plan.task_count())?;
+        self.timings.levels += 1;
+        Ok(summary)
+    }
+
+    fn finish(&mut self, _node_count: u32) -> Result<(), GpuError> {
+        if std::mem::take(&mut self.prepare_pending) {
+            // The whole scene is one leaf: only the prepare pass runs.
+            let pass = self.prepare_pass();
+            self.run(&[pass], 0)?;
+        }
+        self.ctx.check_alive("finishing the build")
+    }
+}

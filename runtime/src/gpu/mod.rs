@@ -1,0 +1,307 @@
+//! The GPU backend: the paper's schedule on wgpu, building the same tree as the CPU backend, bit
+//! for bit.
+//!
+//! [`GpuBuilder`] keeps a device, the compiled kernels and the build buffers between builds:
+//! rebuilding a scene whose triangle count does not grow re-creates nothing (new vertex
+//! positions are uploaded with `queue.write_buffer`). Kernels are rendered from the tera
+//! templates, validated and compiled on first use per variant (stage, tier, bins, work-group
+//! size), so a scene without large nodes never compiles a large-tier kernel.
+//!
+//! The built tree stays on the GPU ([`GpuBuilder::tree`]): `nodes` is an array of
+//! [`GpuNode`](sahbvh_kernels::GpuNode) (32 bytes: `min: vec3<f32>, child_or_first: u32,
+//! max: vec3<f32>, count: u32`; `count == 0` marks an inner node whose children are
+//! `child_or_first` and `child_or_first + 1`; a leaf covers
+//! `prim_indices[child_or_first .. child_or_first + count]`), and `prim_indices` an array of
+//! `u32` triangle numbers. Reading it back is an explicit call, [`GpuBuilder::read_back`].
+
+mod buffers;
+mod context;
+mod executor;
+mod kernels;
+mod timing;
+
+pub use context::GpuContext;
+pub use timing::{StageTimings, TimedStage, TimingSource};
+
+use crate::backend::Error;
+use buffers::{BuildBuffers, Capacity};
+use executor::GpuExecutor;
+use kernels::KernelCache;
+use sahbvh_codegen::{CodegenError, VariantKey, DEFAULT_WORKGROUP_SIZE, WORKGROUP_SIZES};
+use sahbvh_kernels::{run_schedule, BuildConfig, Bvh, GpuNode, ScheduleStats, TriangleMesh};
+use std::time::Instant;
+
+/// A GPU problem. Every variant says what was being done and why it failed.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum GpuError {
+    /// No adapter could be found.
+    #[error("no GPU adapter found ({0})")]
+    NoAdapter(String),
+    /// The adapter refused a device.
+    #[error("the adapter {adapter} refused a device: {message}")]
+    RequestDevice {
+        /// The adapter, in words.
+        adapter: String,
+        /// wgpu's message.
+        message: String,
+    },
+    /// Something needs more than a device limit allows.
+    #[error("{what} needs {needed}, above the adapter's {limit} of {available}")]
+    Limit {
+        /// The wgpu limit's name.
+        limit: &'static str,
+        /// The limit's value on this device.
+        available: u64,
+        /// What was needed.
+        needed: u64,
+        /// What needed it (scene size, buffer, kernel).
+        what: String,
+    },
+    /// A kernel variant could not be generated.
+    #[error(transparent)]
+    Kernel(#[from] CodegenError),
+    /// wgpu reported an error (validation, out of memory, internal).
+    #[error("GPU error while {during}: {message}")]
+    Wgpu {
+        /// What the builder was doing.
+        during: String,
+        /// wgpu's message.
+        message: String,
+    },
+    /// The device was lost.
+    #[error("GPU device lost while {during}: {reason}")]
+    DeviceLost {
+        /// What the builder was doing.
+        during: String,
+        /// The driver's reason.
+        reason: String,
+    },
+    /// Reading results back failed.
+    #[error("GPU read-back failed: {0}")]
+    Map(String),
+    /// A bug: an invariant of the builder does not hold.
+    #[error("internal error in the GPU builder: {0}")]
+    Internal(String),
+}
+
+impl GpuError {
+    /// True when the adapter cannot take this scene or kernel (a limit), as opposed to a
+    /// failure of the device or the builder.
+    pub fn is_limit(&self) -> bool {
+        matches!(self, GpuError::Limit { .. })
+    }
+}
+
+/// The outcome of [`GpuBuilder::build`]; the tree itself stays on the GPU.
+#[derive(Clone, Debug)]
+pub struct GpuBuild {
+    /// What the schedule did.
+    pub schedule: ScheduleStats,
+    /// Where the time went, per stage.
+    pub timings: StageTimings,
+    /// Host wall time of the whole build (uploads, all levels, read-backs of the summaries),
+    /// in milliseconds; kernel compilation excluded.
+    pub build_ms: f64,
+    /// True when this build had to (re)allocate the buffers.
+    pub allocated: bool,
+}
+
+/// The GPU-resident tree of the last build.
+#[derive(Clone, Copy, Debug)]
+pub struct GpuTree<'a> {
+    /// `node_count` [`GpuNode`]s (32 bytes each), node 0 the root, in canonical order.
+    pub nodes: &'a wgpu::Buffer,
+    /// `triangle_count` `u32` triangle numbers, leaf by leaf.
+    pub prim_indices: &'a wgpu::Buffer,
+    /// Valid nodes at the start of `nodes` (the buffer may be larger).
+    pub node_count: u32,
+    /// Valid entries at the start of `prim_indices`.
+    pub triangle_count: u32,
+}
+
+/// A GPU BVH builder that keeps its device, kernels and buffers between builds.
+pub struct GpuBuilder {
+    ctx: GpuContext,
+    kernels: KernelCache,
+    buffers: Option<BuildBuffers>,
+    generation: u64,
+    workgroup_size: u32,
+    /// `(node_count, triangle_count)` of the last build.
+    built: Option<(u32, u32)>,
+}
+
+impl GpuBuilder {
+    /// A builder on a device of its own (see [`GpuContext::new`]).
+    pub fn new() -> Result<GpuBuilder, GpuError> {
+        Ok(GpuBuilder::with_context(GpuContext::new()?))
+    }
+
+    /// A builder on the caller's device and queue (a renderer's, say); the built tree is then
+    /// directly usable by the caller's shaders.
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> GpuBuilder {
+        GpuBuilder::with_context(GpuContext::from_device(device, queue))
+    }
+
+    /// A builder on `ctx`.
+    pub fn with_context(ctx: GpuContext) -> GpuBuilder {
+        let limits = ctx.device().limits();
+        let max = limits
+            .max_compute_invocations_per_workgroup
+            .min(limits.max_compute_workgroup_size_x);
+        let workgroup_size = WORKGROUP_SIZES
+            .iter()
+            .copied()
+            .filter(|w| *w <= DEFAULT_WORKGROUP_SIZE && *w <= max)
+            .max()
+            .unwrap_or(WORKGROUP_SIZES[0]);
+        GpuBuilder {
+            ctx,
+            kernels: KernelCache::default(),
+            buffers: None,
+            generation: 0,
+            workgroup_size,
+            built: None,
+        }
+    }
+
+    /// Uses work groups of `size` invocations (one of [`WORKGROUP_SIZES`]) from the next build.
+    pub fn set_workgroup_size(&mut self, size: u32) -> Result<(), GpuError> {
+        if !WORKGROUP_SIZES.contains(&size) {
+            return Err(GpuError::Internal(format!(
+                "work-group size {size} is not one of {WORKGROUP_SIZES:?}"
+            )));
+        }
+        self.workgroup_size = size;
+        Ok(())
+    }
+
+    /// The device the builder runs on.
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    /// The variants compiled so far, in compilation order, with the milliseconds each took.
+    pub fn compiled_variants(&self) -> &[(VariantKey, f64)] {
+        &self.kernels.compiled
+    }
+
+    /// Increases every time the builder (re)allocates its buffers.
+    pub fn buffer_generation(&self) -> u64 {
+        self.generation
+    }
+
+    /// Builds the tree of `mesh`; it stays on the GPU ([`GpuBuilder::tree`]).
+    pub fn build(&mut self, mesh: &TriangleMesh, config: &BuildConfig) -> Result<GpuBuild, Error> {
+        mesh.check()?;
+        config.validate()?;
+        self.built = None;
+        let n = mesh.triangle_count();
+        let cap = Capacity::needed(n, mesh.positions.len(), config);
+        let allocated = !self.buffers.as_ref().is_some_and(|b| b.fits(&cap));
+        if allocated {
+            // Drop the old buffers first so that both sets never coexist.
+            self.buffers = None;
+            self.generation += 1;
+            let (device, timestamps, generation) = (
+                self.ctx.device(),
+                self.ctx.has_timestamps(),
+                self.generation,
+            );
+            let buffers = self.ctx.scoped("allocating the build buffers", || {
+                BuildBuffers::allocate(device, cap, timestamps, generation)
+            })??;
+            log::info!("allocated GPU build buffers for {n} triangles");
+            self.buffers = Some(buffers);
+        }
+        let buffers = self.buffers.as_ref().expect("allocated");
+        let start = Instant::now();
+        self.ctx.scoped("uploading the scene", || {
+            let q = self.ctx.queue();
+            q.write_buffer(&buffers.positions, 0, bytemuck::cast_slice(mesh.positions));
+            q.write_buffer(&buffers.indices, 0, bytemuck::cast_slice(mesh.triangles));
+        })?;
+        let compile_ms_before: f64 = self.kernels.compiled.iter().map(|(_, ms)| ms).sum();
+        let mut exec = GpuExecutor::new(
+            &self.ctx,
+            &mut self.kernels,
+            buffers,
+            config,
+            self.workgroup_size,
+            n,
+        );
+        let schedule = run_schedule(&mut exec, n, config)?;
+        let timings = exec.timings;
+        let compile_ms: f64 =
+            self.kernels.compiled.iter().map(|(_, ms)| ms).sum::<f64>() - compile_ms_before;
+        let build_ms = start.elapsed().as_secs_f64() * 1e3 - compile_ms;
+        self.built = Some((schedule.nodes, n));
+        Ok(GpuBuild {
+            schedule,
+            timings,
+            build_ms,
+            allocated,
+        })
+    }
+
+    /// The tree of the last successful build, on the GPU.
+    pub fn tree(&self) -> Option<GpuTree<'_>> {
+        let (node_count, triangle_count) = self.built?;
+        let b = self.buffers.as_ref()?;
+        Some(GpuTree {
+            nodes: &b.nodes,
+            prim_indices: &b.prim_indices,
+            node_count,
+            triangle_count,
+        })
+    }
+
+    /// Copies the tree of the last build to the host.
+    pub fn read_back(&self) -> Result<Bvh, GpuError> {
+        let tree = self
+            .tree()
+            .ok_or_else(|| GpuError::Internal("read_back before a successful build".into()))?;
+        let node_bytes = tree.node_count as u64 * std::mem::size_of::<GpuNode>() as u64;
+        let index_bytes = tree.triangle_count as u64 * 4;
+        let device = self.ctx.device();
+        let staging = |label, size: u64| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: size.max(4),
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        };
+        let (nodes_out, indices_out) = self.ctx.scoped("copying the tree out", || {
+            let nodes_out = staging("nodes readback", node_bytes);
+            let indices_out = staging("prim_indices readback", index_bytes);
+            let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("read back"),
+            });
+            encoder.copy_buffer_to_buffer(tree.nodes, 0, &nodes_out, 0, node_bytes);
+            encoder.copy_buffer_to_buffer(tree.prim_indices, 0, &indices_out, 0, index_bytes);
+            self.ctx.queue().submit([encoder.finish()]);
+            (nodes_out, indices_out)
+        })?;
+        Ok(Bvh {
+            nodes: executor::read(&self.ctx, &nodes_out, node_bytes, "reading the nodes back")?,
+            prim_indices: executor::read(
+                &self.ctx,
+                &indices_out,
+                index_bytes,
+                "reading the prim indices back",
+            )?,
+        })
+    }
+}
+
+/// Builds on a fresh GPU builder and reads the tree back: the one-call API of
+/// [`crate::build`] for [`crate::Backend::Gpu`].
+pub fn build_once(
+    mesh: &TriangleMesh,
+    config: &BuildConfig,
+) -> Result<(Bvh, GpuBuild, String), Error> {
+    let mut builder = GpuBuilder::new()?;
+    let outcome = builder.build(mesh, config)?;
+    let bvh = builder.read_back()?;
+    Ok((bvh, outcome, builder.context().description()))
+}
