@@ -373,7 +373,9 @@ struct TemplateContext {
     key_neg_zero: String,
     key_pos_zero: String,
     quant_levels: u32,
-    inv_quant_levels: String,
+    quant_flush_below: String,
+    bins_pow2: u32,
+    half_span: u32,
     bin_fractions: Vec<String>,
     structs: String,
     interface_structs: String,
@@ -417,7 +419,10 @@ impl TemplateContext {
             key_neg_zero: hex(ordered_key(-0.0)),
             key_pos_zero: hex(ordered_key(0.0)),
             quant_levels: QUANT_LEVELS,
-            inv_quant_levels: f32_literal(1.0 / QUANT_LEVELS as f32),
+            // rules::QUANT_FLUSH_BELOW (private there): 2^-64.
+            quant_flush_below: f32_literal(rules::pow2(-64)),
+            bins_pow2: key.bins.next_power_of_two(),
+            half_span: key.bins.next_power_of_two() / 2,
             bin_fractions: rules::bin_fractions(key.bins)
                 .into_iter()
                 .map(f32_literal)

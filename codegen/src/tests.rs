@@ -74,7 +74,7 @@ fn bin_fraction_literals_parse_to_the_host_bits() {
             assert_eq!(v.to_bits(), fractions[k].to_bits(), "bins {bins}, k {k}");
         }
     }
-    assert_eq!(f32_literal(1.0 / QUANT_LEVELS as f32), "3.0517578e-5f");
+    assert_eq!(f32_literal(rules::pow2(-64)), "5.421011e-20f");
 }
 
 #[test]
@@ -202,7 +202,11 @@ fn snapshots_of_the_default_variants() {
 fn bin_set_size_matches_the_kernels() {
     for bins in MIN_BINS..=MAX_BINS {
         let k = render_kernel(&VariantKey::new(Stage::Bin, Tier::Medium, bins)).unwrap();
-        let b = k.bindings.iter().find(|b| b.role == Role::GroupBins).unwrap();
+        let b = k
+            .bindings
+            .iter()
+            .find(|b| b.role == Role::GroupBins)
+            .unwrap();
         assert_eq!(b.element_size, interface::bin_set_size(bins), "bins {bins}");
     }
 }
