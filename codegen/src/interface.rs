@@ -148,8 +148,10 @@ pub struct LevelParams {
     pub triangles_per_group: u32,
     /// `BuildConfig::reduction_fan_in`.
     pub reduction_fan_in: u32,
-    /// Padding.
-    pub _pad: u32,
+    /// Always 0. The kernels XOR float bits with it so that the shader compiler, which cannot
+    /// know its value, cannot rewrite float expressions across those points (see `opaque` in
+    /// the common template).
+    pub opaque_zero: u32,
 }
 const _: () = assert!(std::mem::size_of::<LevelParams>() == 128);
 
@@ -180,7 +182,7 @@ pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
             ("leaf_size", "u32"),
             ("triangles_per_group", "u32"),
             ("reduction_fan_in", "u32"),
-            ("pad", "u32"),
+            ("opaque_zero", "u32"),
         ],
         rust_size: std::mem::size_of::<LevelParams>(),
     },

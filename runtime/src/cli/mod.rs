@@ -2,6 +2,7 @@
 
 pub mod build;
 pub mod codegen;
+pub mod diff;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -22,6 +23,8 @@ pub enum Command {
     Build(build::Args),
     /// Render the WGSL kernel variants (validated with naga) and their manifest.
     Codegen(codegen::Args),
+    /// Build a scene on the CPU and the GPU and compare the trees bit for bit.
+    Diff(diff::Args),
 }
 
 /// Runs a parsed command line.
@@ -29,5 +32,6 @@ pub fn run(cli: Cli) -> Result<ExitCode, Box<dyn std::error::Error>> {
     match cli.command {
         Command::Build(a) => build::run(a),
         Command::Codegen(a) => codegen::run(a),
+        Command::Diff(a) => diff::run(a),
     }
 }

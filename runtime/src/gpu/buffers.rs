@@ -88,6 +88,8 @@ pub(crate) struct BuildBuffers {
     pub cursors: wgpu::Buffer,
     /// Mappable copy of the cursors (the level summary).
     pub cursors_readback: wgpu::Buffer,
+    /// Mappable copy of the split decisions (only read when decisions are recorded).
+    pub decisions_readback: wgpu::Buffer,
     /// Timestamp queries, their resolve target and its mappable copy, when the device has them.
     pub timestamps: Option<Timestamps>,
 }
@@ -185,7 +187,7 @@ fn specs(cap: &Capacity) -> Vec<Spec> {
             name: "decisions",
             bytes: cap.tasks * size_of::<SplitDecision>() as u64,
             holds: format!("{} SplitDecisions of 16 bytes", cap.tasks),
-            usage: STORAGE,
+            usage: STORAGE_OUT,
         },
         Spec {
             name: "cursors",
@@ -247,11 +249,15 @@ impl BuildBuffers {
                 .map(make)
                 .expect("listed")
         };
-        let cursor_bytes = specs
-            .iter()
-            .find(|s| s.name == "cursors")
-            .expect("listed")
-            .bytes;
+        let bytes_of = |name: &str| specs.iter().find(|s| s.name == name).expect("listed").bytes;
+        let readback = |label, size: u64| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: size.max(16),
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        };
         let timestamps = timestamps.then(|| {
             let count = 2 * MAX_PASSES_PER_LEVEL;
             Timestamps {
@@ -266,12 +272,7 @@ impl BuildBuffers {
                     usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
                     mapped_at_creation: false,
                 }),
-                readback: device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("timestamp readback"),
-                    size: count as u64 * 8,
-                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                }),
+                readback: readback("timestamp readback", count as u64 * 8),
             }
         });
         Ok(BuildBuffers {
@@ -297,12 +298,8 @@ impl BuildBuffers {
             node_bins: by_name("node_bins"),
             decisions: by_name("decisions"),
             cursors: by_name("cursors"),
-            cursors_readback: device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("cursors readback"),
-                size: cursor_bytes.max(16),
-                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            }),
+            cursors_readback: readback("cursors readback", bytes_of("cursors")),
+            decisions_readback: readback("decisions readback", bytes_of("decisions")),
             timestamps,
         })
     }

@@ -11,7 +11,7 @@ use super::timing::{StageTimings, TimedStage, TimingSource};
 use super::GpuError;
 use sahbvh_codegen::interface::{LevelParams, TierRange};
 use sahbvh_codegen::{stages_of, Stage, VariantKey};
-use sahbvh_kernels::layout::{GroupAssignment, NodeRecord};
+use sahbvh_kernels::layout::{GroupAssignment, NodeRecord, SplitDecision};
 use sahbvh_kernels::plan::{LevelExecutor, LevelPlan};
 use sahbvh_kernels::{BuildConfig, Tier};
 use std::time::Instant;
@@ -30,6 +30,12 @@ pub(crate) struct GpuExecutor<'b> {
     host_since: Instant,
     /// What was measured.
     pub timings: StageTimings,
+    /// When set, every level's split decisions are read back: `(node, decision)`.
+    pub decisions: Option<Vec<(u32, SplitDecision)>>,
+    /// `child_node_base` of the previous level (its children are this level's tasks).
+    previous_child_base: u32,
+    /// The decisions read back by the last `run` (when recording).
+    last_decisions: Vec<SplitDecision>,
 }
 
 /// A pass of the command buffer being recorded.
@@ -81,6 +87,9 @@ impl<'b> GpuExecutor<'b> {
             prepare_pending: false,
             host_since: Instant::now(),
             timings: StageTimings::new(source),
+            decisions: None,
+            previous_child_base: 0,
+            last_decisions: Vec::new(),
         }
     }
 
@@ -109,7 +118,7 @@ impl<'b> GpuExecutor<'b> {
             leaf_size: self.config.leaf_size,
             triangles_per_group: self.config.triangles_per_group,
             reduction_fan_in: self.config.reduction_fan_in,
-            _pad: 0,
+            opaque_zero: 0,
         }
     }
 
@@ -132,9 +141,12 @@ impl<'b> GpuExecutor<'b> {
             passes.len() as u32 <= MAX_PASSES_PER_LEVEL,
             "query set sized for the passes of a level"
         );
+        // Compilation happens once per variant; it is no part of the build's host time.
+        let compiling = Instant::now();
         for p in &passes {
             self.kernels.ensure(self.ctx, p.key)?;
         }
+        self.host_since += compiling.elapsed();
         let max_dim = self
             .ctx
             .device()
@@ -187,6 +199,20 @@ impl<'b> GpuExecutor<'b> {
                 cursor_bytes,
             );
         }
+        let decision_bytes = if self.decisions.is_some() {
+            tasks as u64 * 16
+        } else {
+            0
+        };
+        if decision_bytes > 0 {
+            encoder.copy_buffer_to_buffer(
+                &self.buffers.decisions,
+                0,
+                &self.buffers.decisions_readback,
+                0,
+                decision_bytes,
+            );
+        }
         let query_bytes = passes.len() as u64 * 16;
         if let Some(t) = &self.buffers.timestamps {
             encoder.resolve_query_set(&t.query_set, 0..2 * passes.len() as u32, &t.resolve, 0);
@@ -202,6 +228,12 @@ impl<'b> GpuExecutor<'b> {
             &self.buffers.cursors_readback,
             cursor_bytes,
             "reading the level summary",
+        )?;
+        self.last_decisions = read(
+            self.ctx,
+            &self.buffers.decisions_readback,
+            decision_bytes,
+            "reading split decisions",
         )?;
         if let Some(t) = &self.buffers.timestamps {
             let ticks: Vec<u64> = read(self.ctx, &t.readback, query_bytes, "reading timestamps")?;
@@ -376,6 +408,18 @@ impl LevelExecutor for GpuExecutor<'_> {
             }
         }
         let summary = self.run(&passes, plan.task_count())?;
+        if let Some(recorded) = &mut self.decisions {
+            for (task, d) in plan.tasks.iter().zip(&self.last_decisions) {
+                // The task's node: the root at level 0, else the previous level's child of its slot.
+                let node = if plan.level == 0 {
+                    0
+                } else {
+                    self.previous_child_base + task.record
+                };
+                recorded.push((node, *d));
+            }
+        }
+        self.previous_child_base = plan.child_node_base;
         self.timings.levels += 1;
         Ok(summary)
     }

@@ -128,6 +128,10 @@ pub struct GpuBuilder {
     workgroup_size: u32,
     /// `(node_count, triangle_count)` of the last build.
     built: Option<(u32, u32)>,
+    /// Whether builds read back every split decision (diagnostics).
+    record_decisions: bool,
+    /// The split decision of every inner node of the last build, when recorded.
+    decisions: std::collections::HashMap<u32, sahbvh_kernels::SplitDecision>,
 }
 
 impl GpuBuilder {
@@ -161,6 +165,8 @@ impl GpuBuilder {
             generation: 0,
             workgroup_size,
             built: None,
+            record_decisions: false,
+            decisions: Default::default(),
         }
     }
 
@@ -173,6 +179,17 @@ impl GpuBuilder {
         }
         self.workgroup_size = size;
         Ok(())
+    }
+
+    /// Makes later builds read back the split decision of every node (one more read-back per
+    /// level), for [`GpuBuilder::recorded_decision`]; `sahbvh diff` uses it.
+    pub fn set_record_decisions(&mut self, on: bool) {
+        self.record_decisions = on;
+    }
+
+    /// The split the last build chose for inner node `node`, if decisions were recorded.
+    pub fn recorded_decision(&self, node: u32) -> Option<sahbvh_kernels::SplitDecision> {
+        self.decisions.get(&node).copied()
     }
 
     /// The device the builder runs on.
@@ -229,8 +246,13 @@ impl GpuBuilder {
             self.workgroup_size,
             n,
         );
+        if self.record_decisions {
+            exec.decisions = Some(Vec::new());
+        }
+        self.decisions.clear();
         let schedule = run_schedule(&mut exec, n, config)?;
         let timings = exec.timings;
+        self.decisions.extend(exec.decisions.into_iter().flatten());
         let compile_ms: f64 =
             self.kernels.compiled.iter().map(|(_, ms)| ms).sum::<f64>() - compile_ms_before;
         let build_ms = start.elapsed().as_secs_f64() * 1e3 - compile_ms;

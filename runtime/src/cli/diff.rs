@@ -1,0 +1,319 @@
+//! `sahbvh diff`: builds a scene on both backends and compares the trees bit for bit.
+
+use sahbvh::gpu::GpuBuilder;
+use sahbvh::kernels::rules::{self, NodeBinning};
+use sahbvh::kernels::{Aabb, Bin, NodeRecord, PrimRef, SplitDecision};
+use sahbvh::{BuildConfig, Bvh, GpuNode, TriangleMesh};
+use std::process::ExitCode;
+
+/// Arguments of `sahbvh diff`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The scene: an .obj or .obj.gz file, or `soup:N` (N seeded random triangles).
+    pub scene: String,
+    /// Bins per axis (overrides --config).
+    #[arg(long)]
+    pub bins: Option<u32>,
+    /// Largest leaf, in triangles (overrides --config).
+    #[arg(long)]
+    pub leaf_size: Option<u32>,
+    /// Build parameters: a preset (paper, fast, quality) and/or key=value pairs, e.g.
+    /// `bins=8,leaf=4,small=256,large=32768`.
+    #[arg(long, default_value = "paper")]
+    pub config: String,
+}
+
+/// Runs `sahbvh diff`: prints `identical` with the node count and tree hash, or the first
+/// differing node, and exits non-zero when the trees differ.
+pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
+    let mut config = BuildConfig::parse(&a.config)?;
+    if let Some(b) = a.bins {
+        config.bins = b;
+    }
+    if let Some(l) = a.leaf_size {
+        config.leaf_size = l;
+    }
+    config.validate()?;
+    let (positions, triangles) = load_scene(&a.scene)?;
+    let mesh = TriangleMesh::new(&positions, &triangles);
+    mesh.check()?;
+    println!(
+        "scene {} ({} triangles), config {}",
+        a.scene,
+        mesh.triangle_count(),
+        config.to_config_string()
+    );
+
+    let cpu = sahbvh::backend::build_cpu(&mesh, &config)?;
+    println!("cpu: {} threads, {:.2} ms", cpu.threads, cpu.build_ms);
+    let mut gpu = GpuBuilder::new()?;
+    gpu.set_record_decisions(true);
+    let outcome = gpu.build(&mesh, &config)?;
+    let gpu_tree = gpu.read_back()?;
+    println!(
+        "gpu: {}, {:.2} ms",
+        gpu.context().description(),
+        outcome.build_ms
+    );
+    println!("     {}", outcome.timings);
+
+    let cpu_tree = &cpu.bvh;
+    if *cpu_tree == gpu_tree {
+        println!(
+            "identical: {} nodes, digest {}",
+            cpu_tree.nodes.len(),
+            cpu_tree.digest()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "DIFFERENT: cpu {} nodes (digest {}), gpu {} nodes (digest {})",
+        cpu_tree.nodes.len(),
+        cpu_tree.digest(),
+        gpu_tree.nodes.len(),
+        gpu_tree.digest()
+    );
+    match gpu_tree.validate(&mesh, config.leaf_size) {
+        Ok(()) => println!("the gpu tree is a valid tree of the scene"),
+        Err(e) => println!("the gpu tree is not a valid tree of the scene: {e}"),
+    }
+    // Boxes can agree while triangle sets do not: the first node whose triangles differ is
+    // where the trees really diverge.
+    let (cpu_sets, gpu_sets) = (subtree_counts(cpu_tree), subtree_counts(&gpu_tree));
+    if let Some(i) = (0..cpu_sets.len().min(gpu_sets.len())).find(|&i| cpu_sets[i] != gpu_sets[i]) {
+        println!(
+            "first node with different triangles: {i} (path {}): cpu {} triangles, gpu {}",
+            display_path(&cpu_tree.path_to(i as u32)),
+            cpu_sets[i],
+            gpu_sets[i]
+        );
+    }
+    let first = (0..cpu_tree.nodes.len().max(gpu_tree.nodes.len()))
+        .find(|&i| cpu_tree.nodes.get(i) != gpu_tree.nodes.get(i));
+    match first {
+        Some(i) => {
+            let i = i as u32;
+            let path = if (i as usize) < cpu_tree.nodes.len() {
+                cpu_tree.path_to(i)
+            } else {
+                gpu_tree.path_to(i)
+            };
+            println!(
+                "first differing node {i} (path from the root: {})",
+                display_path(&path)
+            );
+            println!("  cpu: {}", describe(cpu_tree.nodes.get(i as usize)));
+            println!("  gpu: {}", describe(gpu_tree.nodes.get(i as usize)));
+            // A node differs because of its own box or because its parent split differently.
+            let parent = parent_of(cpu_tree, i);
+            if let Some(p) = parent {
+                for (name, t) in [("cpu", cpu_tree), ("gpu", &gpu_tree)] {
+                    let c = t.nodes[p as usize].child_or_first as usize;
+                    println!(
+                        "  {name} children of {p}: {c} = {}; {} = {}",
+                        describe(t.nodes.get(c)),
+                        c + 1,
+                        describe(t.nodes.get(c + 1))
+                    );
+                }
+            }
+            for (what, node) in [("node", Some(i)), ("parent", parent)] {
+                let Some(node) = node else { continue };
+                if let Some(d) = rules_decision(cpu_tree, &mesh, node, &config) {
+                    println!(
+                        "  {what} {node} split by the rules on the cpu tree: {}",
+                        show_decision(&d)
+                    );
+                }
+                match gpu.recorded_decision(node) {
+                    Some(d) => println!("  {what} {node} split on the gpu: {}", show_decision(&d)),
+                    None => {
+                        println!("  {what} {node} split on the gpu: not recorded (not split there)")
+                    }
+                }
+            }
+        }
+        None => {
+            let i = (0..cpu_tree.prim_indices.len())
+                .find(|&i| cpu_tree.prim_indices.get(i) != gpu_tree.prim_indices.get(i))
+                .unwrap_or(0);
+            let leaf = cpu_tree.nodes.iter().position(|n| {
+                n.is_leaf() && (n.child_or_first..n.child_or_first + n.count).contains(&(i as u32))
+            });
+            println!(
+                "nodes equal; prim_indices differ first at {i}: cpu {:?}, gpu {:?} (leaf {})",
+                cpu_tree.prim_indices.get(i),
+                gpu_tree.prim_indices.get(i),
+                leaf.map_or("?".into(), |l| format!(
+                    "{l}, path {}",
+                    display_path(&cpu_tree.path_to(l as u32))
+                ))
+            );
+        }
+    }
+    Ok(ExitCode::FAILURE)
+}
+
+/// Triangles below every node.
+fn subtree_counts(bvh: &Bvh) -> Vec<u32> {
+    let mut counts: Vec<u32> = bvh.nodes.iter().map(|n| n.count).collect();
+    // Children have higher indices than their parents (canonical order).
+    for i in (0..bvh.nodes.len()).rev() {
+        let n = &bvh.nodes[i];
+        if !n.is_leaf() {
+            let c = n.child_or_first as usize;
+            counts[i] =
+                counts.get(c).copied().unwrap_or(0) + counts.get(c + 1).copied().unwrap_or(0);
+        }
+    }
+    counts
+}
+
+fn display_path(p: &str) -> &str {
+    if p.is_empty() {
+        "root"
+    } else {
+        p
+    }
+}
+
+fn describe(n: Option<&GpuNode>) -> String {
+    match n {
+        None => "absent".into(),
+        Some(n) if n.is_leaf() => format!(
+            "leaf of {} triangles from prim_indices[{}], box {:?}..{:?}",
+            n.count, n.child_or_first, n.min, n.max
+        ),
+        Some(n) => format!(
+            "inner, children {} and {}, box {:?}..{:?}",
+            n.child_or_first,
+            n.child_or_first + 1,
+            n.min,
+            n.max
+        ),
+    }
+}
+
+fn show_decision(d: &SplitDecision) -> String {
+    if d.axis == SplitDecision::INDEX_BIT {
+        format!("index-bit fallback on bit {}", d.split)
+    } else {
+        format!(
+            "axis {}, after bin {} ({} left, {} right)",
+            ["x", "y", "z"][d.axis as usize],
+            d.split,
+            d.left_count,
+            d.right_count
+        )
+    }
+}
+
+fn parent_of(bvh: &Bvh, i: u32) -> Option<u32> {
+    bvh.nodes
+        .iter()
+        .position(|n| !n.is_leaf() && (n.child_or_first == i || n.child_or_first + 1 == i))
+        .map(|p| p as u32)
+}
+
+/// The split the rules choose for inner node `node` of `bvh`, recomputed from the triangles
+/// below it exactly as the executors' steps do (record bounds, binning, `choose_split`).
+fn rules_decision(
+    bvh: &Bvh,
+    mesh: &TriangleMesh,
+    node: u32,
+    config: &BuildConfig,
+) -> Option<SplitDecision> {
+    let n = bvh.nodes.get(node as usize)?;
+    if n.is_leaf() {
+        return None;
+    }
+    let mut stack = vec![node];
+    let mut refs = Vec::new();
+    while let Some(x) = stack.pop() {
+        let m = &bvh.nodes[x as usize];
+        if m.is_leaf() {
+            for &t in
+                &bvh.prim_indices[m.child_or_first as usize..(m.child_or_first + m.count) as usize]
+            {
+                refs.push(PrimRef::new(t, &mesh.triangle_aabb(t)));
+            }
+        } else {
+            stack.extend([m.child_or_first, m.child_or_first + 1]);
+        }
+    }
+    let mut rec = NodeRecord::empty(node, 0, refs.len() as u32);
+    for r in &refs {
+        rec.add_ref(r);
+    }
+    let binning = NodeBinning::new(&rec.centroid_bounds(), &rules::bin_fractions(config.bins));
+    let b = config.bins as usize;
+    let mut bins = vec![Bin::EMPTY; 3 * b];
+    let mut index_bits = 0;
+    for r in &refs {
+        let bb: Aabb = r.aabb();
+        for (axis, k) in binning.bins_of(&bb).into_iter().enumerate() {
+            bins[axis * b + k as usize].add(&bb);
+        }
+        index_bits |= r.triangle ^ rec.min_triangle;
+    }
+    Some(rules::choose_split(&bins, &rec.tri_bounds(), index_bits))
+}
+
+/// Positions and triangles of `source`: `soup:N` or an OBJ / OBJ.gz file.
+///
+/// Stand-in until `sahbvh::Scene::load` (scenes branch) is merged; it then replaces this.
+fn load_scene(source: &str) -> Result<(Vec<[f32; 3]>, Vec<[u32; 3]>), Box<dyn std::error::Error>> {
+    if let Some(n) = source.strip_prefix("soup:") {
+        let n: u32 = n
+            .parse()
+            .map_err(|_| format!("{source}: `{n}` is not a triangle count"))?;
+        return Ok(soup(n, 7));
+    }
+    let file = std::fs::File::open(source).map_err(|e| format!("{source}: cannot open: {e}"))?;
+    let mut reader: Box<dyn std::io::BufRead> = if source.ends_with(".gz") {
+        Box::new(std::io::BufReader::new(flate2::read::GzDecoder::new(file)))
+    } else {
+        Box::new(std::io::BufReader::new(file))
+    };
+    let opts = tobj::LoadOptions {
+        triangulate: true,
+        ..Default::default()
+    };
+    let (models, _) = tobj::load_obj_buf(&mut reader, &opts, |_| Ok(Default::default()))
+        .map_err(|e| format!("{source}: {e}"))?;
+    let (mut positions, mut triangles) = (Vec::new(), Vec::new());
+    for m in models {
+        let base = positions.len() as u32;
+        positions.extend(m.mesh.positions.chunks_exact(3).map(|p| [p[0], p[1], p[2]]));
+        triangles.extend(
+            m.mesh
+                .indices
+                .chunks_exact(3)
+                .map(|t| [base + t[0], base + t[1], base + t[2]]),
+        );
+    }
+    Ok((positions, triangles))
+}
+
+/// A seeded soup of `n` small triangles in the unit cube (xorshift).
+fn soup(n: u32, seed: u64) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+    let mut s = seed | 1;
+    let mut next = move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 40) as f32 / (1u64 << 24) as f32
+    };
+    let mut p = Vec::with_capacity(3 * n as usize);
+    for _ in 0..n {
+        let c = [next(), next(), next()];
+        for _ in 0..3 {
+            p.push([
+                c[0] + 0.02 * next(),
+                c[1] + 0.02 * next(),
+                c[2] + 0.02 * next(),
+            ]);
+        }
+    }
+    (p, (0..n).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect())
+}
