@@ -5,7 +5,7 @@
 //! lavapipe is slower than one CPU core: scenes here are small, and large nodes are made with a
 //! small `large_above` instead of large scenes.
 
-use sahbvh::gpu::{GpuBuilder, GpuError};
+use sahbvh::gpu::{wgpu, GpuBuilder, GpuError};
 use sahbvh::{BuildConfig, Bvh, TriangleMesh};
 use std::sync::{Mutex, OnceLock};
 
@@ -26,7 +26,7 @@ pub fn with_gpu(test: &str, f: impl FnOnce(&mut GpuBuilder)) {
             if std::env::var("SAHBVH_REQUIRE_GPU").as_deref() == Ok("1") {
                 panic!("{test}: SAHBVH_REQUIRE_GPU=1 but no GPU: {e}");
             }
-            sahbvh_tests::skip(test, &format!("no GPU adapter ({e})"));
+            sahbvh_tests::skip(test, &e.to_string());
         }
     }
 }
@@ -87,34 +87,267 @@ fn assert_same_tree(
     tree
 }
 
+fn config(bins: u32, leaf_size: u32, large_above: u32, reduction_fan_in: u32) -> BuildConfig {
+    BuildConfig {
+        bins,
+        leaf_size,
+        large_above,
+        reduction_fan_in,
+        ..BuildConfig::paper()
+    }
+}
+
 #[test]
 fn soups_across_tiers_bins_and_leaf_sizes() {
     with_gpu("soups_across_tiers_bins_and_leaf_sizes", |gpu| {
-        for (n, bins, leaf, large) in [
-            (1, 16, 4, 32768),
-            (4, 16, 4, 32768),
-            (5, 16, 4, 32768),
-            (200, 16, 4, 32768),
-            (3000, 16, 4, 32768),
-            (6000, 16, 4, 2048),
-            (6000, 2, 1, 2048),
-            (6000, 64, 4, 2048),
-            (3000, 16, 1, 2048),
+        // (triangles, bins, leaf size, large_above, reduction_fan_in). A small large_above puts
+        // the top levels in the large tier; fan-in 2 gives large tasks several partials.
+        for (n, bins, leaf, large, fan_in) in [
+            (1, 16, 4, 32768, 64),
+            (4, 16, 4, 32768, 64),
+            (5, 16, 4, 32768, 64),
+            (33, 16, 1, 32768, 64),
+            (255, 16, 4, 32768, 64),
+            (256, 16, 4, 32768, 64),
+            (1500, 16, 4, 32768, 64),
+            (3000, 16, 4, 1024, 2),
+            (3000, 2, 1, 1024, 64),
+            (3000, 2, 4, 1024, 2),
+            (3000, 64, 4, 1024, 2),
+            (2000, 64, 1, 1024, 64),
+            (2000, 5, 3, 600, 3),
         ] {
             let (p, t) = soup(n, 7 + n as u64);
             let mesh = TriangleMesh::new(&p, &t);
-            let cfg = BuildConfig {
-                bins,
-                leaf_size: leaf,
-                large_above: large,
-                ..BuildConfig::paper()
-            };
-            assert_same_tree(
-                gpu,
-                &format!("soup {n}, {bins} bins, leaf {leaf}, large above {large}"),
-                &mesh,
-                &cfg,
+            let what = format!(
+                "soup of {n}, {bins} bins, leaf {leaf}, large above {large}, fan-in {fan_in}"
             );
+            assert_same_tree(gpu, &what, &mesh, &config(bins, leaf, large, fan_in));
         }
+    });
+}
+
+#[test]
+fn more_than_32k_triangles_with_the_paper_config() {
+    with_gpu("more_than_32k_triangles_with_the_paper_config", |gpu| {
+        // The root is in the large tier (> 32768) under the default parameters.
+        let (p, t) = soup(33_000, 11);
+        let mesh = TriangleMesh::new(&p, &t);
+        let tree = assert_same_tree(
+            gpu,
+            "soup of 33000, paper config",
+            &mesh,
+            &BuildConfig::paper(),
+        );
+        assert!(tree.nodes.len() > 10_000);
+    });
+}
+
+#[test]
+fn identical_centroids_take_the_index_bit_fallback() {
+    with_gpu("identical_centroids_take_the_index_bit_fallback", |gpu| {
+        // Copies of one triangle: every centroid in one bin on every axis, in every tier.
+        let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let copies = vec![[0, 1, 2]; 3000];
+        let mesh = TriangleMesh::new(&p, &copies);
+        assert_same_tree(
+            gpu,
+            "3000 copies, large above 1024",
+            &mesh,
+            &config(16, 4, 1024, 2),
+        );
+        assert_same_tree(gpu, "3000 copies, leaf 1", &mesh, &config(16, 1, 32768, 64));
+        // Concentric triangles: one centroid, boxes of every size (the quantizer is active).
+        let mut p = Vec::new();
+        for i in 1..=600u32 {
+            let s = i as f32 / 64.0;
+            p.extend([[-s, -s, 0.0], [2.0 * s, -s, 0.0], [-s, 2.0 * s, 0.0]]);
+        }
+        let t: Vec<[u32; 3]> = (0..600).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
+        let mesh = TriangleMesh::new(&p, &t);
+        assert_same_tree(
+            gpu,
+            "600 concentric triangles",
+            &mesh,
+            &config(16, 4, 300, 64),
+        );
+        // A mix: a cluster of copies inside a soup.
+        let (mut p, mut t) = soup(1000, 5);
+        let base = p.len() as u32;
+        p.extend([[0.5, 0.5, 0.5], [0.51, 0.5, 0.5], [0.5, 0.51, 0.5]]);
+        t.extend(std::iter::repeat_n([base, base + 1, base + 2], 400));
+        let mesh = TriangleMesh::new(&p, &t);
+        assert_same_tree(
+            gpu,
+            "soup with 400 copies",
+            &mesh,
+            &config(16, 4, 32768, 64),
+        );
+    });
+}
+
+#[test]
+fn rebuilds_reuse_buffers_and_follow_moved_vertices() {
+    with_gpu("rebuilds_reuse_buffers_and_follow_moved_vertices", |gpu| {
+        let cfg = config(16, 4, 1024, 64);
+        let (p, t) = soup(2500, 21);
+        assert_same_tree(gpu, "before the move", &TriangleMesh::new(&p, &t), &cfg);
+        let generation = gpu.buffer_generation();
+        // Fully dynamic: every vertex moves (a twist and a stretch), triangles stay.
+        for frame in 1..=2 {
+            let moved: Vec<[f32; 3]> = p
+                .iter()
+                .map(|v| {
+                    let a = 0.7 * frame as f32 * v[2];
+                    [
+                        v[0] * a.cos() - v[1] * a.sin(),
+                        (v[0] * a.sin() + v[1] * a.cos()) * 3.0,
+                        v[2],
+                    ]
+                })
+                .collect();
+            let mesh = TriangleMesh::new(&moved, &t);
+            let (cpu, _) = sahbvh_cpu::build(&mesh, &cfg).unwrap();
+            let outcome = gpu.build(&mesh, &cfg).unwrap();
+            assert!(!outcome.allocated, "frame {frame}: no buffer is re-created");
+            assert_eq!(gpu.buffer_generation(), generation);
+            assert_eq!(gpu.read_back().unwrap(), cpu, "frame {frame}");
+        }
+        // Fewer triangles fit too.
+        let fewer = TriangleMesh::new(&p, &t[..1200]);
+        assert_same_tree(gpu, "fewer triangles", &fewer, &cfg);
+        assert_eq!(gpu.buffer_generation(), generation);
+    });
+}
+
+#[test]
+fn the_tree_stays_on_the_gpu_with_the_documented_layout() {
+    with_gpu(
+        "the_tree_stays_on_the_gpu_with_the_documented_layout",
+        |gpu| {
+            let (p, t) = soup(700, 2);
+            let mesh = TriangleMesh::new(&p, &t);
+            let cpu = assert_same_tree(gpu, "soup of 700", &mesh, &BuildConfig::paper());
+            let tree = gpu.tree().expect("built");
+            assert_eq!(tree.node_count as usize, cpu.nodes.len());
+            assert_eq!(tree.triangle_count, 700);
+            assert!(tree.nodes.size() >= cpu.nodes.len() as u64 * 32);
+            assert!(tree.nodes.usage().contains(wgpu::BufferUsages::STORAGE));
+            assert!(tree.prim_indices.size() >= 700 * 4);
+        },
+    );
+}
+
+#[test]
+fn auto_backend_uses_an_adapter_when_there_is_one() {
+    let (p, t) = soup(300, 8);
+    let mesh = TriangleMesh::new(&p, &t);
+    let cpu = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap().0;
+    let report = sahbvh::build(&mesh, &BuildConfig::paper(), sahbvh::Backend::Auto).unwrap();
+    assert_eq!(report.bvh, cpu);
+    let adapter: Option<String> = {
+        let guard = shared().lock().unwrap_or_else(|e| e.into_inner());
+        guard
+            .as_ref()
+            .ok()
+            .map(|g| g.context().adapter_info().name.clone())
+    };
+    match adapter {
+        Some(name) => {
+            assert!(
+                report.backend.starts_with("gpu: ") && report.backend.contains(&name),
+                "{}",
+                report.backend
+            );
+            let timings = report
+                .gpu_timings
+                .expect("a GPU build reports its stage times");
+            assert!(timings.levels > 0 && timings.dispatches > 0);
+        }
+        None => {
+            assert_eq!(report.backend, "cpu (rayon)");
+            assert!(report.gpu_timings.is_none());
+        }
+    }
+}
+
+#[test]
+fn kernels_compile_lazily_per_variant() {
+    with_gpu("kernels_compile_lazily_per_variant", |_| {
+        // A builder of its own, so that nothing is compiled yet.
+        let mut fresh = GpuBuilder::new().unwrap();
+        let (p, t) = soup(10_000, 4);
+        let mesh = TriangleMesh::new(&p, &t);
+        fresh.build(&mesh, &BuildConfig::paper()).unwrap();
+        let compiled: Vec<String> = fresh
+            .compiled_variants()
+            .iter()
+            .map(|(k, _)| k.to_string())
+            .collect();
+        assert!(
+            !compiled.iter().any(|k| k.contains(".large.")),
+            "a 10K scene has no large node: {compiled:?}"
+        );
+        assert!(
+            compiled.iter().any(|k| k.starts_with("small.small.b16")),
+            "{compiled:?}"
+        );
+        let before = compiled.len();
+        fresh.build(&mesh, &BuildConfig::paper()).unwrap();
+        assert_eq!(
+            fresh.compiled_variants().len(),
+            before,
+            "the second build compiles nothing"
+        );
+        fresh.build(&mesh, &config(8, 4, 32768, 64)).unwrap();
+        assert!(fresh
+            .compiled_variants()
+            .iter()
+            .skip(before)
+            .all(|(k, _)| k.bins == 8));
+    });
+}
+
+#[test]
+fn limits_are_reported_by_name_with_the_scene_size() {
+    with_gpu("limits_are_reported_by_name_with_the_scene_size", |gpu| {
+        // A device with small limits, from the same adapter.
+        let info = gpu.context().adapter_info().clone();
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+        let adapter = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+            .into_iter()
+            .find(|a| a.get_info().name == info.name)
+            .expect("the adapter is listed");
+        let limits = wgpu::Limits {
+            max_storage_buffer_binding_size: 64 * 1024,
+            max_compute_workgroup_storage_size: 16 * 1024,
+            ..adapter.limits()
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            required_limits: limits,
+            ..Default::default()
+        }))
+        .unwrap();
+        let mut small = GpuBuilder::from_device(device, queue);
+        // 3000 triangles need 96000 bytes of PrimRefs (and 108000 of positions): above 64 KiB.
+        let (p, t) = soup(3000, 1);
+        let e = small
+            .build(&TriangleMesh::new(&p, &t), &BuildConfig::paper())
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "a scene of 3000 triangles: buffer `positions` holds 9000 vertices of 12 bytes needs \
+             108000 bytes, above the adapter's max_storage_buffer_binding_size of 65536 bytes"
+        );
+        // 100 triangles fit the buffers, but the small kernel needs more than 16 KiB of
+        // workgroup memory.
+        let (p, t) = soup(100, 1);
+        let e = small
+            .build(&TriangleMesh::new(&p, &t), &BuildConfig::paper())
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("kernel small.small.b16.w256 needs "), "{e}");
+        assert!(e.ends_with("bytes of workgroup memory, above the adapter's max_compute_workgroup_storage_size of 16384 bytes of workgroup memory"), "{e}");
     });
 }

@@ -259,10 +259,13 @@ fn rules_decision(
     Some(rules::choose_split(&bins, &rec.tri_bounds(), index_bits))
 }
 
+/// Vertex positions and triangles.
+type Geometry = (Vec<[f32; 3]>, Vec<[u32; 3]>);
+
 /// Positions and triangles of `source`: `soup:N` or an OBJ / OBJ.gz file.
 ///
 /// Stand-in until `sahbvh::Scene::load` (scenes branch) is merged; it then replaces this.
-fn load_scene(source: &str) -> Result<(Vec<[f32; 3]>, Vec<[u32; 3]>), Box<dyn std::error::Error>> {
+fn load_scene(source: &str) -> Result<Geometry, Box<dyn std::error::Error>> {
     if let Some(n) = source.strip_prefix("soup:") {
         let n: u32 = n
             .parse()

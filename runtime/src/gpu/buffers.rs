@@ -225,6 +225,7 @@ impl BuildBuffers {
                         limit,
                         available: value,
                         needed: s.bytes,
+                        unit: " bytes",
                         what: format!(
                             "a scene of {} triangles: buffer `{}` holds {}",
                             cap.triangles, s.name, s.holds

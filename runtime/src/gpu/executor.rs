@@ -167,6 +167,7 @@ impl<'b> GpuExecutor<'b> {
                     limit: "max_compute_workgroups_per_dimension",
                     available: max_dim as u64 * max_dim as u64,
                     needed: p.groups as u64,
+                    unit: " work groups",
                     what: format!("work groups of one dispatch of kernel {}", p.key),
                 });
             }

@@ -41,33 +41,39 @@ impl KernelCache {
             .iter()
             .filter(|b| b.access != Access::Uniform)
             .count() as u64;
-        for (limit, needed, available) in [
+        let checks: [(&'static str, u64, u64, &'static str); 4] = [
             (
                 "max_compute_invocations_per_workgroup",
                 key.workgroup_size as u64,
                 limits.max_compute_invocations_per_workgroup as u64,
+                " invocations",
             ),
             (
                 "max_compute_workgroup_size_x",
                 key.workgroup_size as u64,
                 limits.max_compute_workgroup_size_x as u64,
+                " invocations",
             ),
             (
                 "max_compute_workgroup_storage_size",
                 kernel.workgroup_memory_bytes as u64,
                 limits.max_compute_workgroup_storage_size as u64,
+                " bytes of workgroup memory",
             ),
             (
                 "max_storage_buffers_per_shader_stage",
                 storage,
                 limits.max_storage_buffers_per_shader_stage as u64,
+                " storage buffers",
             ),
-        ] {
+        ];
+        for (limit, needed, available, unit) in checks {
             if needed > available {
                 return Err(GpuError::Limit {
                     limit,
                     available,
                     needed,
+                    unit,
                     what: format!("kernel {key}"),
                 });
             }

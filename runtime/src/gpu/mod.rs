@@ -22,6 +22,8 @@ mod timing;
 
 pub use context::GpuContext;
 pub use timing::{StageTimings, TimedStage, TimingSource};
+/// The wgpu this backend is built on, for callers that bring their own device or bind the tree.
+pub use wgpu;
 
 use crate::backend::Error;
 use buffers::{BuildBuffers, Capacity};
@@ -46,7 +48,7 @@ pub enum GpuError {
         message: String,
     },
     /// Something needs more than a device limit allows.
-    #[error("{what} needs {needed}, above the adapter's {limit} of {available}")]
+    #[error("{what} needs {needed}{unit}, above the adapter's {limit} of {available}{unit}")]
     Limit {
         /// The wgpu limit's name.
         limit: &'static str,
@@ -54,6 +56,8 @@ pub enum GpuError {
         available: u64,
         /// What was needed.
         needed: u64,
+        /// Unit of both numbers, with a leading space (` bytes`), or empty.
+        unit: &'static str,
         /// What needed it (scene size, buffer, kernel).
         what: String,
     },
