@@ -1,6 +1,6 @@
 //! `sahbvh diff`: builds a scene on both backends and compares the trees bit for bit.
 
-use sahbvh::gpu::GpuBuilder;
+use sahbvh::gpu::{GpuBuilder, StageTimings, TimedStage, TimingSource};
 use sahbvh::kernels::rules::{self, NodeBinning};
 use sahbvh::kernels::{Aabb, Bin, NodeRecord, PrimRef, SplitDecision};
 use sahbvh::{BuildConfig, Bvh, GpuNode, TriangleMesh};
@@ -9,8 +9,9 @@ use std::process::ExitCode;
 /// Arguments of `sahbvh diff`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// The scene: an .obj or .obj.gz file, or `soup:N` (N seeded random triangles).
-    pub scene: String,
+    /// The scenes: .obj or .obj.gz files, or `soup:N` (N seeded random triangles).
+    #[arg(required = true)]
+    pub scenes: Vec<String>,
     /// Bins per axis (overrides --config).
     #[arg(long)]
     pub bins: Option<u32>,
@@ -21,10 +22,30 @@ pub struct Args {
     /// `bins=8,leaf=4,small=256,large=32768`.
     #[arg(long, default_value = "paper")]
     pub config: String,
+    /// After the comparison, time this many more builds on each backend (kernels already
+    /// compiled, buffers already allocated) and report the median.
+    #[arg(long, default_value_t = 0)]
+    pub repeat: u32,
+    /// Print only the summary table, a row as each scene finishes (and any difference found).
+    #[arg(long)]
+    pub quiet: bool,
 }
 
-/// Runs `sahbvh diff`: prints `identical` with the node count and tree hash, or the first
-/// differing node, and exits non-zero when the trees differ.
+/// One scene's outcome, for the summary table.
+struct Row {
+    scene: String,
+    triangles: u32,
+    identical: bool,
+    cpu_ms: f64,
+    gpu_ms: f64,
+    timings: Option<StageTimings>,
+    /// Why the scene could not be compared.
+    error: Option<String>,
+}
+
+/// Runs `sahbvh diff`: per scene prints `identical` with the node count and tree hash, or the
+/// first differing node; with several scenes (or `--repeat`) a summary table. Exits non-zero
+/// when any pair of trees differs.
 pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let mut config = BuildConfig::parse(&a.config)?;
     if let Some(b) = a.bins {
@@ -34,38 +55,196 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         config.leaf_size = l;
     }
     config.validate()?;
-    let (positions, triangles) = load_scene(&a.scene)?;
+    println!("config {}", config.to_config_string());
+    let mut gpu = GpuBuilder::new()?;
+    println!("gpu: {}", gpu.context().description());
+    let mut rows = Vec::new();
+    if a.quiet {
+        print_header();
+    }
+    for scene in &a.scenes {
+        // One scene failing to load or build does not stop the others.
+        let row = diff_scene(scene, &config, &mut gpu, a.repeat, a.quiet).unwrap_or_else(|e| {
+            if !a.quiet {
+                println!("error: {e}");
+            }
+            Row {
+                scene: short_name(scene),
+                triangles: 0,
+                identical: false,
+                cpu_ms: f64::NAN,
+                gpu_ms: f64::NAN,
+                timings: None,
+                error: Some(e.to_string()),
+            }
+        });
+        if a.quiet {
+            print_row(&row);
+            std::io::Write::flush(&mut std::io::stdout())?;
+        }
+        rows.push(row);
+    }
+    if a.quiet {
+        print_footer(&rows);
+    } else if rows.len() > 1 || a.repeat > 0 {
+        println!();
+        print_header();
+        rows.iter().for_each(print_row);
+        print_footer(&rows);
+    }
+    Ok(if rows.iter().all(|r| r.identical) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+/// The file name of a scene path (the whole spec for generated scenes).
+fn short_name(scene: &str) -> String {
+    scene.rsplit('/').next().unwrap_or(scene).to_string()
+}
+
+fn median(mut xs: Vec<f64>) -> f64 {
+    xs.sort_by(f64::total_cmp);
+    xs[xs.len() / 2]
+}
+
+fn print_header() {
+    let stages: Vec<&str> = TimedStage::ALL.iter().map(|s| s.name()).collect();
+    println!(
+        "| scene | triangles | GPU build ms | {} | host planning ms | CPU build ms | identical |",
+        stages.join(" | ")
+    );
+    println!(
+        "|---|---:|---:|{}---:|---:|---|",
+        "---:|".repeat(stages.len())
+    );
+}
+
+fn print_row(r: &Row) {
+    let per_stage: Vec<String> = TimedStage::ALL
+        .iter()
+        .map(|s| {
+            r.timings
+                .as_ref()
+                .and_then(|t| t.stage_ms(*s))
+                .map_or("-".into(), |ms| format!("{ms:.2}"))
+        })
+        .collect();
+    let planning = r
+        .timings
+        .as_ref()
+        .map_or("-".into(), |t| format!("{:.2}", t.host_planning_ms));
+    let verdict = match (&r.error, r.identical) {
+        (Some(e), _) => format!("ERROR: {e}"),
+        (None, true) => "yes".into(),
+        (None, false) => "NO".into(),
+    };
+    println!(
+        "| {} | {} | {:.2} | {} | {planning} | {:.2} | {verdict} |",
+        r.scene,
+        r.triangles,
+        r.gpu_ms,
+        per_stage.join(" | "),
+        r.cpu_ms,
+    );
+}
+
+fn print_footer(rows: &[Row]) {
+    let source = match rows
+        .iter()
+        .find_map(|r| r.timings.as_ref())
+        .map(|t| t.source)
+    {
+        Some(TimingSource::HostWall) => "GPU stages not timed (no timestamp queries)",
+        _ => "GPU stage ms from timestamps",
+    };
+    println!("({source}; GPU build ms is host wall time: uploads, every level, summary read-backs; medians)");
+}
+
+fn diff_scene(
+    scene: &str,
+    config: &BuildConfig,
+    gpu: &mut GpuBuilder,
+    repeat: u32,
+    quiet: bool,
+) -> Result<Row, Box<dyn std::error::Error>> {
+    let say = |line: String| {
+        if !quiet {
+            println!("{line}");
+        }
+    };
+    let (positions, triangles) = load_scene(scene)?;
     let mesh = TriangleMesh::new(&positions, &triangles);
     mesh.check()?;
-    println!(
-        "scene {} ({} triangles), config {}",
-        a.scene,
-        mesh.triangle_count(),
-        config.to_config_string()
-    );
-
-    let cpu = sahbvh::backend::build_cpu(&mesh, &config)?;
-    println!("cpu: {} threads, {:.2} ms", cpu.threads, cpu.build_ms);
-    let mut gpu = GpuBuilder::new()?;
+    say(String::new());
+    say(format!(
+        "scene {scene} ({} triangles)",
+        mesh.triangle_count()
+    ));
+    let cpu = sahbvh::backend::build_cpu(&mesh, config)?;
+    say(format!(
+        "cpu: {} threads, {:.2} ms",
+        cpu.threads, cpu.build_ms
+    ));
     gpu.set_record_decisions(true);
-    let outcome = gpu.build(&mesh, &config)?;
+    let outcome = gpu.build(&mesh, config)?;
     let gpu_tree = gpu.read_back()?;
-    println!(
-        "gpu: {}, {:.2} ms",
-        gpu.context().description(),
-        outcome.build_ms
-    );
-    println!("     {}", outcome.timings);
-
-    let cpu_tree = &cpu.bvh;
-    if *cpu_tree == gpu_tree {
-        println!(
+    say(format!(
+        "gpu: {:.2} ms; {}",
+        outcome.build_ms, outcome.timings
+    ));
+    let identical = cpu.bvh == gpu_tree;
+    if identical {
+        say(format!(
             "identical: {} nodes, digest {}",
-            cpu_tree.nodes.len(),
-            cpu_tree.digest()
-        );
-        return Ok(ExitCode::SUCCESS);
+            gpu_tree.nodes.len(),
+            gpu_tree.digest()
+        ));
+    } else {
+        println!("scene {scene}:");
+        report_difference(&cpu.bvh, &gpu_tree, gpu, &mesh, config);
     }
+    let (mut cpu_ms, mut gpu_ms, mut timings) = (
+        vec![cpu.build_ms],
+        vec![outcome.build_ms],
+        vec![outcome.timings],
+    );
+    if repeat > 0 {
+        gpu.set_record_decisions(false);
+        (cpu_ms, gpu_ms, timings) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..repeat {
+            cpu_ms.push(sahbvh::backend::build_cpu(&mesh, config)?.build_ms);
+            let o = gpu.build(&mesh, config)?;
+            gpu_ms.push(o.build_ms);
+            timings.push(o.timings);
+        }
+    }
+    // The stage times of the run with the median GPU time.
+    let gpu_median = median(gpu_ms.clone());
+    let at = gpu_ms
+        .iter()
+        .position(|ms| *ms == gpu_median)
+        .expect("the median is a sample");
+    Ok(Row {
+        scene: short_name(scene),
+        triangles: mesh.triangle_count(),
+        identical,
+        cpu_ms: median(cpu_ms),
+        gpu_ms: gpu_median,
+        timings: Some(timings.swap_remove(at)),
+        error: None,
+    })
+}
+
+/// Prints where two trees of the same scene first differ.
+fn report_difference(
+    cpu_tree: &Bvh,
+    gpu_tree: &Bvh,
+    gpu: &GpuBuilder,
+    mesh: &TriangleMesh,
+    config: &BuildConfig,
+) {
     println!(
         "DIFFERENT: cpu {} nodes (digest {}), gpu {} nodes (digest {})",
         cpu_tree.nodes.len(),
@@ -73,13 +252,13 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         gpu_tree.nodes.len(),
         gpu_tree.digest()
     );
-    match gpu_tree.validate(&mesh, config.leaf_size) {
+    match gpu_tree.validate(mesh, config.leaf_size) {
         Ok(()) => println!("the gpu tree is a valid tree of the scene"),
         Err(e) => println!("the gpu tree is not a valid tree of the scene: {e}"),
     }
     // Boxes can agree while triangle sets do not: the first node whose triangles differ is
     // where the trees really diverge.
-    let (cpu_sets, gpu_sets) = (subtree_counts(cpu_tree), subtree_counts(&gpu_tree));
+    let (cpu_sets, gpu_sets) = (subtree_counts(cpu_tree), subtree_counts(gpu_tree));
     if let Some(i) = (0..cpu_sets.len().min(gpu_sets.len())).find(|&i| cpu_sets[i] != gpu_sets[i]) {
         println!(
             "first node with different triangles: {i} (path {}): cpu {} triangles, gpu {}",
@@ -107,7 +286,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             // A node differs because of its own box or because its parent split differently.
             let parent = parent_of(cpu_tree, i);
             if let Some(p) = parent {
-                for (name, t) in [("cpu", cpu_tree), ("gpu", &gpu_tree)] {
+                for (name, t) in [("cpu", cpu_tree), ("gpu", gpu_tree)] {
                     let c = t.nodes[p as usize].child_or_first as usize;
                     println!(
                         "  {name} children of {p}: {c} = {}; {} = {}",
@@ -119,7 +298,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             }
             for (what, node) in [("node", Some(i)), ("parent", parent)] {
                 let Some(node) = node else { continue };
-                if let Some(d) = rules_decision(cpu_tree, &mesh, node, &config) {
+                if let Some(d) = rules_decision(cpu_tree, mesh, node, config) {
                     println!(
                         "  {what} {node} split by the rules on the cpu tree: {}",
                         show_decision(&d)
@@ -151,7 +330,6 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             );
         }
     }
-    Ok(ExitCode::FAILURE)
 }
 
 /// Triangles below every node.
