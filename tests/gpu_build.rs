@@ -351,3 +351,80 @@ fn limits_are_reported_by_name_with_the_scene_size() {
         assert!(e.ends_with("bytes of workgroup memory, above the adapter's max_compute_workgroup_storage_size of 16384 bytes of workgroup memory"), "{e}");
     });
 }
+
+#[test]
+fn numerical_extremes_give_the_cpu_tree() {
+    use sahbvh_tests::soup;
+    with_gpu("numerical_extremes_give_the_cpu_tree", |gpu| {
+        let n = 1500;
+        let cases: Vec<(&str, soup::Soup)> = vec![
+            ("two", soup::random(2, 2, 1.0, 0.1)),
+            ("copies", soup::copies(n)),
+            ("nested", soup::nested(n)),
+            ("coincident", soup::coincident(n)),
+            ("plane", soup::plane(30)),
+            ("line", soup::line(n)),
+            ("points", soup::points(n, 5)),
+            ("collinear", soup::collinear(n, 6)),
+            ("zero_area_mixed", soup::zero_area_mixed(n, 7)),
+            ("signed_zeros", soup::signed_zeros()),
+            ("huge_1e30", soup::random(n, 8, 1e30, 1e28)),
+            (
+                "huge_max_div_4",
+                soup::random(n, 9, f32::MAX / 4.0, f32::MAX / 400.0),
+            ),
+            ("full_range", soup::full_range(n, 10)),
+            ("tiny_1e-30", soup::random(n, 11, 1e-30, 1e-32)),
+            ("subnormal", soup::subnormal(n, 12)),
+            ("wide_range", soup::wide_range(n, 13)),
+            ("far_from_origin", soup::far_from_origin(n, 14)),
+        ];
+        for (name, s) in &cases {
+            for cfg in [
+                BuildConfig::paper(),
+                config(2, 1, 300, 2),
+                config(64, 32, 300, 64),
+            ] {
+                let what = format!("{name}, {}", cfg.to_config_string());
+                assert_same_tree(gpu, &what, &s.mesh(), &cfg);
+            }
+        }
+    });
+}
+
+#[test]
+fn bundled_and_generated_scenes_give_the_cpu_tree() {
+    with_gpu("bundled_and_generated_scenes_give_the_cpu_tree", |gpu| {
+        for source in ["default", "sphere:3000", "terrain:4096"] {
+            let scene = sahbvh::Scene::load(source).unwrap();
+            assert_same_tree(gpu, source, &scene.mesh(), &BuildConfig::paper());
+        }
+    });
+}
+
+#[test]
+fn shared_scenes_give_the_cpu_tree() {
+    let Some(dir) = sahbvh_tests::shared_scenes() else {
+        sahbvh_tests::skip(
+            "shared_scenes_give_the_cpu_tree",
+            "../shared/scenes is absent",
+        );
+        return;
+    };
+    with_gpu("shared_scenes_give_the_cpu_tree", |gpu| {
+        // The small two of the shared scenes (the others take minutes on lavapipe: see
+        // benches/gpu-check.sh for all of them on a real GPU).
+        for file in [
+            "cornell-box/CornellBox-Original.obj.gz",
+            "bunny/bunny.obj.gz",
+        ] {
+            let path = dir.join(file);
+            if !path.exists() {
+                sahbvh_tests::skip(file, "not in ../shared/scenes");
+                continue;
+            }
+            let scene = sahbvh::Scene::load(path.to_str().unwrap()).unwrap();
+            assert_same_tree(gpu, file, &scene.mesh(), &BuildConfig::paper());
+        }
+    });
+}

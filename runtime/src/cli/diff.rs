@@ -3,14 +3,14 @@
 use sahbvh::gpu::{GpuBuilder, StageTimings, TimedStage, TimingSource};
 use sahbvh::kernels::rules::{self, NodeBinning};
 use sahbvh::kernels::{Aabb, Bin, NodeRecord, PrimRef, SplitDecision};
-use sahbvh::{BuildConfig, Bvh, GpuNode, TriangleMesh};
+use sahbvh::{BuildConfig, Bvh, GpuNode, Scene, TriangleMesh};
 use std::process::ExitCode;
 
 /// Arguments of `sahbvh diff`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// The scenes: .obj or .obj.gz files, or `soup:N` (N seeded random triangles).
-    #[arg(required = true)]
+    /// The scenes: .obj or .obj.gz files, generator specs (sphere:20000, soup:100000:seed=7,
+    /// terrain:65536) or `default`. Without any: the bundled default scene.
     pub scenes: Vec<String>,
     /// Bins per axis (overrides --config).
     #[arg(long)]
@@ -58,11 +58,16 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     println!("config {}", config.to_config_string());
     let mut gpu = GpuBuilder::new()?;
     println!("gpu: {}", gpu.context().description());
+    let scenes = if a.scenes.is_empty() {
+        vec!["default".to_string()]
+    } else {
+        a.scenes
+    };
     let mut rows = Vec::new();
     if a.quiet {
         print_header();
     }
-    for scene in &a.scenes {
+    for scene in &scenes {
         // One scene failing to load or build does not stop the others.
         let row = diff_scene(scene, &config, &mut gpu, a.repeat, a.quiet).unwrap_or_else(|e| {
             if !a.quiet {
@@ -174,8 +179,8 @@ fn diff_scene(
             println!("{line}");
         }
     };
-    let (positions, triangles) = load_scene(scene)?;
-    let mesh = TriangleMesh::new(&positions, &triangles);
+    let loaded = Scene::load(scene)?;
+    let mesh = loaded.mesh();
     mesh.check()?;
     say(String::new());
     say(format!(
@@ -435,66 +440,4 @@ fn rules_decision(
         index_bits |= r.triangle ^ rec.min_triangle;
     }
     Some(rules::choose_split(&bins, &rec.tri_bounds(), index_bits))
-}
-
-/// Vertex positions and triangles.
-type Geometry = (Vec<[f32; 3]>, Vec<[u32; 3]>);
-
-/// Positions and triangles of `source`: `soup:N` or an OBJ / OBJ.gz file.
-///
-/// Stand-in until `sahbvh::Scene::load` (scenes branch) is merged; it then replaces this.
-fn load_scene(source: &str) -> Result<Geometry, Box<dyn std::error::Error>> {
-    if let Some(n) = source.strip_prefix("soup:") {
-        let n: u32 = n
-            .parse()
-            .map_err(|_| format!("{source}: `{n}` is not a triangle count"))?;
-        return Ok(soup(n, 7));
-    }
-    let file = std::fs::File::open(source).map_err(|e| format!("{source}: cannot open: {e}"))?;
-    let mut reader: Box<dyn std::io::BufRead> = if source.ends_with(".gz") {
-        Box::new(std::io::BufReader::new(flate2::read::GzDecoder::new(file)))
-    } else {
-        Box::new(std::io::BufReader::new(file))
-    };
-    let opts = tobj::LoadOptions {
-        triangulate: true,
-        ..Default::default()
-    };
-    let (models, _) = tobj::load_obj_buf(&mut reader, &opts, |_| Ok(Default::default()))
-        .map_err(|e| format!("{source}: {e}"))?;
-    let (mut positions, mut triangles) = (Vec::new(), Vec::new());
-    for m in models {
-        let base = positions.len() as u32;
-        positions.extend(m.mesh.positions.chunks_exact(3).map(|p| [p[0], p[1], p[2]]));
-        triangles.extend(
-            m.mesh
-                .indices
-                .chunks_exact(3)
-                .map(|t| [base + t[0], base + t[1], base + t[2]]),
-        );
-    }
-    Ok((positions, triangles))
-}
-
-/// A seeded soup of `n` small triangles in the unit cube (xorshift).
-fn soup(n: u32, seed: u64) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
-    let mut s = seed | 1;
-    let mut next = move || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 40) as f32 / (1u64 << 24) as f32
-    };
-    let mut p = Vec::with_capacity(3 * n as usize);
-    for _ in 0..n {
-        let c = [next(), next(), next()];
-        for _ in 0..3 {
-            p.push([
-                c[0] + 0.02 * next(),
-                c[1] + 0.02 * next(),
-                c[2] + 0.02 * next(),
-            ]);
-        }
-    }
-    (p, (0..n).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect())
 }
