@@ -29,6 +29,9 @@ pub struct Args {
     /// Print only the summary table, a row as each scene finishes (and any difference found).
     #[arg(long)]
     pub quiet: bool,
+    /// Also list the kernel variants compiled, with their compile times.
+    #[arg(long)]
+    pub verbose: bool,
 }
 
 /// One scene's outcome, for the summary table.
@@ -96,6 +99,12 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         print_header();
         rows.iter().for_each(print_row);
         print_footer(&rows);
+    }
+    if a.verbose {
+        println!("kernels compiled:");
+        for (key, ms) in gpu.compiled_variants() {
+            println!("  {key} ({ms:.1} ms)");
+        }
     }
     Ok(if rows.iter().all(|r| r.identical) {
         ExitCode::SUCCESS

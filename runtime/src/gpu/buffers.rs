@@ -12,6 +12,12 @@ use std::mem::size_of;
 /// Timestamp queries per level: at most one pass per stage of every tier (2 + 5 + 6 + the
 /// prepare pass), two timestamps each.
 pub(crate) const MAX_PASSES_PER_LEVEL: u32 = 16;
+/// Levels whose timestamps one build keeps (resolved on the GPU, read back once at the end);
+/// deeper levels run untimed. 256 bytes each: one level's queries, at the resolve alignment.
+pub(crate) const TIMED_LEVELS: u32 = 256;
+/// Bytes of one level's resolved timestamps.
+pub(crate) const TIMESTAMP_BYTES_PER_LEVEL: u64 = 2 * MAX_PASSES_PER_LEVEL as u64 * 8;
+const _: () = assert!(TIMESTAMP_BYTES_PER_LEVEL % wgpu::QUERY_RESOLVE_BUFFER_ALIGNMENT == 0);
 
 /// Element counts of every per-build buffer, from the scene size and the build parameters.
 ///
@@ -269,11 +275,14 @@ impl BuildBuffers {
                 }),
                 resolve: device.create_buffer(&wgpu::BufferDescriptor {
                     label: Some("timestamp resolve"),
-                    size: count as u64 * 8,
+                    size: TIMED_LEVELS as u64 * TIMESTAMP_BYTES_PER_LEVEL,
                     usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
                     mapped_at_creation: false,
                 }),
-                readback: readback("timestamp readback", count as u64 * 8),
+                readback: readback(
+                    "timestamp readback",
+                    TIMED_LEVELS as u64 * TIMESTAMP_BYTES_PER_LEVEL,
+                ),
             }
         });
         Ok(BuildBuffers {

@@ -4,7 +4,7 @@
 //! uniform), records every tier's dispatches into one command buffer, and reads back only the
 //! cursors (two `u32` per task: the children's counts). Everything else stays on the GPU.
 
-use super::buffers::{BuildBuffers, MAX_PASSES_PER_LEVEL};
+use super::buffers::{BuildBuffers, MAX_PASSES_PER_LEVEL, TIMED_LEVELS, TIMESTAMP_BYTES_PER_LEVEL};
 use super::context::GpuContext;
 use super::kernels::KernelCache;
 use super::timing::{StageTimings, TimedStage, TimingSource};
@@ -36,6 +36,9 @@ pub(crate) struct GpuExecutor<'b> {
     previous_child_base: u32,
     /// The decisions read back by the last `run` (when recording).
     last_decisions: Vec<SplitDecision>,
+    /// Per timed submission, the stage of each pass (their timestamps are resolved on the GPU
+    /// and read back once, by `finish`).
+    timed: Vec<Vec<TimedStage>>,
 }
 
 /// A pass of the command buffer being recorded.
@@ -90,6 +93,7 @@ impl<'b> GpuExecutor<'b> {
             decisions: None,
             previous_child_base: 0,
             last_decisions: Vec::new(),
+            timed: Vec::new(),
         }
     }
 
@@ -152,6 +156,12 @@ impl<'b> GpuExecutor<'b> {
             .device()
             .limits()
             .max_compute_workgroups_per_dimension;
+        // Timed while the resolve buffer has room for another level.
+        let timestamps = self
+            .buffers
+            .timestamps
+            .as_ref()
+            .filter(|_| (self.timed.len() as u32) < TIMED_LEVELS);
         let mut encoder =
             self.ctx
                 .device()
@@ -172,15 +182,11 @@ impl<'b> GpuExecutor<'b> {
                 });
             }
             let (pipeline, group) = self.kernels.get(self.ctx, p.key, p.parity, self.buffers)?;
-            let timestamp_writes =
-                self.buffers
-                    .timestamps
-                    .as_ref()
-                    .map(|t| wgpu::ComputePassTimestampWrites {
-                        query_set: &t.query_set,
-                        beginning_of_pass_write_index: Some(2 * i as u32),
-                        end_of_pass_write_index: Some(2 * i as u32 + 1),
-                    });
+            let timestamp_writes = timestamps.map(|t| wgpu::ComputePassTimestampWrites {
+                query_set: &t.query_set,
+                beginning_of_pass_write_index: Some(2 * i as u32),
+                end_of_pass_write_index: Some(2 * i as u32 + 1),
+            });
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some(p.stage.name()),
                 timestamp_writes,
@@ -214,10 +220,12 @@ impl<'b> GpuExecutor<'b> {
                 decision_bytes,
             );
         }
-        let query_bytes = passes.len() as u64 * 16;
-        if let Some(t) = &self.buffers.timestamps {
-            encoder.resolve_query_set(&t.query_set, 0..2 * passes.len() as u32, &t.resolve, 0);
-            encoder.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, query_bytes);
+        if let Some(t) = timestamps {
+            let offset = self.timed.len() as u64 * TIMESTAMP_BYTES_PER_LEVEL;
+            encoder.resolve_query_set(&t.query_set, 0..2 * passes.len() as u32, &t.resolve, offset);
+            self.timed.push(passes.iter().map(|p| p.stage).collect());
+        } else if self.buffers.timestamps.is_some() {
+            self.timings.untimed_levels += 1;
         }
         let submitted = Instant::now();
         self.timings.host_planning_ms += (submitted - self.host_since).as_secs_f64() * 1e3;
@@ -236,17 +244,44 @@ impl<'b> GpuExecutor<'b> {
             decision_bytes,
             "reading split decisions",
         )?;
-        if let Some(t) = &self.buffers.timestamps {
-            let ticks: Vec<u64> = read(self.ctx, &t.readback, query_bytes, "reading timestamps")?;
-            let ns_per_tick = self.ctx.queue().get_timestamp_period() as f64;
-            for (i, p) in passes.iter().enumerate() {
-                let ticks = ticks[2 * i + 1].saturating_sub(ticks[2 * i]);
-                self.timings.add(p.stage, ticks as f64 * ns_per_tick * 1e-6);
-            }
-        }
         self.host_since = Instant::now();
         self.timings.gpu_wait_ms += (self.host_since - submitted).as_secs_f64() * 1e3;
         Ok(cursors.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
+    }
+}
+
+impl GpuExecutor<'_> {
+    /// Reads every level's resolved timestamps back (one read-back per build) and adds each
+    /// pass's time to its stage.
+    fn collect_timestamps(&mut self) -> Result<(), GpuError> {
+        let Some(t) = &self.buffers.timestamps else {
+            return Ok(());
+        };
+        let bytes = self.timed.len() as u64 * TIMESTAMP_BYTES_PER_LEVEL;
+        if bytes == 0 {
+            return Ok(());
+        }
+        self.ctx.scoped("copying timestamps out", || {
+            let mut encoder =
+                self.ctx
+                    .device()
+                    .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                        label: Some("timestamps"),
+                    });
+            encoder.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, bytes);
+            self.ctx.queue().submit([encoder.finish()]);
+        })?;
+        let ticks: Vec<u64> = read(self.ctx, &t.readback, bytes, "reading timestamps")?;
+        let ns_per_tick = self.ctx.queue().get_timestamp_period() as f64;
+        let per_level = (TIMESTAMP_BYTES_PER_LEVEL / 8) as usize;
+        for (level, stages) in std::mem::take(&mut self.timed).into_iter().enumerate() {
+            let q = &ticks[level * per_level..];
+            for (i, stage) in stages.into_iter().enumerate() {
+                let elapsed = q[2 * i + 1].saturating_sub(q[2 * i]);
+                self.timings.add(stage, elapsed as f64 * ns_per_tick * 1e-6);
+            }
+        }
+        Ok(())
     }
 }
 
@@ -431,6 +466,7 @@ impl LevelExecutor for GpuExecutor<'_> {
             let pass = self.prepare_pass();
             self.run(&[pass], 0)?;
         }
+        self.collect_timestamps()?;
         self.ctx.check_alive("finishing the build")
     }
 }

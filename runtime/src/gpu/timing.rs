@@ -75,6 +75,9 @@ pub struct StageTimings {
     pub dispatches: u32,
     /// Levels run (the prepare pass not counted).
     pub levels: u32,
+    /// Levels beyond the timestamp capacity, whose GPU time is in no stage (0 unless the tree
+    /// is deeper than 256 levels).
+    pub untimed_levels: u32,
 }
 
 impl StageTimings {
@@ -91,6 +94,7 @@ impl StageTimings {
             host_planning_ms: 0.0,
             dispatches: 0,
             levels: 0,
+            untimed_levels: 0,
         }
     }
 
