@@ -17,7 +17,7 @@ pub(crate) const MAX_PASSES_PER_LEVEL: u32 = 16;
 pub(crate) const TIMED_LEVELS: u32 = 256;
 /// Bytes of one level's resolved timestamps.
 pub(crate) const TIMESTAMP_BYTES_PER_LEVEL: u64 = 2 * MAX_PASSES_PER_LEVEL as u64 * 8;
-const _: () = assert!(TIMESTAMP_BYTES_PER_LEVEL % wgpu::QUERY_RESOLVE_BUFFER_ALIGNMENT == 0);
+const _: () = assert!(TIMESTAMP_BYTES_PER_LEVEL.is_multiple_of(wgpu::QUERY_RESOLVE_BUFFER_ALIGNMENT));
 
 /// Element counts of every per-build buffer, from the scene size and the build parameters.
 ///
