@@ -4,5 +4,8 @@
 mod bad_input;
 mod cli;
 mod extremes;
+mod codegen;
+mod extremes;
+mod gpu_build;
 mod proptests;
 mod scenes;
