@@ -9,14 +9,20 @@
 //! | [`procedural`] | seeded procedural scenes (sphere, soup, terrain, scaling series) |
 //! | [`backend`] | [`Backend`] selection and the one-call [`build`] API |
 //! | [`gpu`] | the wgpu executor of the schedule |
+//! | [`motion`] | dynamic-scene motions (wave, explode, twist), deterministic per frame |
+//! | [`render`] | Whitted ray tracing: camera framing, lights, shading, images |
+//! | [`trace`] | ray tracing the tree: watertight closest-hit and any-hit traversal, CPU tracer |
 //!
 //! The contract both backends share (layouts, [`BuildConfig`], split rules, planner, [`Bvh`])
 //! lives in [`sahbvh_kernels`], re-exported here.
 
 pub mod backend;
 pub mod gpu;
+pub mod motion;
 pub mod procedural;
+pub mod render;
 pub mod scene;
+pub mod trace;
 
 pub use backend::{build, Backend, BuildReport, Error};
 pub use sahbvh_kernels::{self as kernels, BuildConfig, Bvh, GpuNode, TreeStats, TriangleMesh};

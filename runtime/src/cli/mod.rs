@@ -1,6 +1,7 @@
 //! Subcommands of the `sahbvh` tool, one file each.
 
 pub mod build;
+pub mod render;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -19,11 +20,14 @@ pub struct Cli {
 pub enum Command {
     /// Build the BVH of a scene and print its figures.
     Build(build::Args),
+    /// Whitted-trace a scene into a PNG (prints build ms, trace ms, Mrays/s).
+    Render(render::Args),
 }
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<ExitCode, Box<dyn std::error::Error>> {
     match cli.command {
         Command::Build(a) => build::run(a),
+        Command::Render(a) => render::run(a),
     }
 }

@@ -1,0 +1,215 @@
+//! The rayon CPU tracer: ordered closest-hit and any-hit traversal of the canonical tree.
+
+use super::intersect::{RayPre, SLAB_SLACK};
+use super::ray::{Hit, Ray};
+use super::{RayTracer, TraceError};
+use rayon::prelude::*;
+use sahbvh_kernels::{Bvh, GpuNode, TriangleMesh};
+
+/// Stack entries kept on the thread's stack; deeper trees use a heap stack of their depth.
+const INLINE_STACK: usize = 64;
+
+/// Rays per rayon job: big enough to amortise scheduling, small enough to balance two cores
+/// against rays of very different cost.
+const RAYS_PER_JOB: usize = 256;
+
+/// The CPU tracer: a copy of the tree and the triangles' vertices in leaf order.
+///
+/// Traversal follows the paper: one full stack per ray. Of two children whose boxes the ray
+/// enters, the nearer is visited first and the farther is pushed with its entry distance, so
+/// that it can be dropped on pop when a closer hit was found meanwhile. The vertices of the
+/// triangles are stored in `prim_indices` order, so a leaf reads one contiguous run.
+///
+/// Reuse one tracer across frames: [`CpuTracer::update`] refills its arrays in place.
+#[derive(Clone, Debug, Default)]
+pub struct CpuTracer {
+    nodes: Vec<GpuNode>,
+    /// Vertices of the triangle at each slot of `prim_indices`.
+    leaf_triangles: Vec<[[f32; 3]; 3]>,
+    /// Triangle number at each slot (a copy of `prim_indices`).
+    triangle_ids: Vec<u32>,
+    /// Longest root-to-leaf path, which bounds the stack (one push per level).
+    depth: usize,
+}
+
+impl CpuTracer {
+    /// A tracer over `bvh`, built from `mesh`.
+    pub fn new(bvh: &Bvh, mesh: &TriangleMesh) -> CpuTracer {
+        let mut t = CpuTracer::default();
+        t.update(bvh, mesh);
+        t
+    }
+
+    /// Replaces the tree and geometry, reusing the arrays' memory (the per-frame path of a
+    /// dynamic scene: no reallocation once the arrays have reached the scene's size).
+    pub fn update(&mut self, bvh: &Bvh, mesh: &TriangleMesh) {
+        self.nodes.clear();
+        self.nodes.extend_from_slice(&bvh.nodes);
+        self.triangle_ids.clear();
+        self.triangle_ids.extend_from_slice(&bvh.prim_indices);
+        self.leaf_triangles.clear();
+        self.leaf_triangles.par_extend(bvh.prim_indices.par_iter().map(|&t| mesh.triangle(t)));
+        self.depth = tree_depth(&bvh.nodes);
+    }
+
+    /// Number of nodes of the current tree.
+    pub fn node_count(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// The closest hit of `ray` in `[tmin, tmax]` (ties: lower triangle number, see
+    /// [`Hit::beats`]); [`Hit::MISS`] when there is none or the ray is a skip ray.
+    pub fn closest_hit(&self, ray: &Ray) -> Hit {
+        if self.depth < INLINE_STACK {
+            let mut stack = [(0u32, 0f32); INLINE_STACK];
+            self.traverse::<false>(ray, &mut stack)
+        } else {
+            let mut stack = vec![(0u32, 0f32); self.depth + 1];
+            self.traverse::<false>(ray, &mut stack)
+        }
+    }
+
+    /// True when any triangle meets `ray` in `[tmin, tmax]` (shadow rays); false for skip rays.
+    pub fn any_hit(&self, ray: &Ray) -> bool {
+        let hit = if self.depth < INLINE_STACK {
+            let mut stack = [(0u32, 0f32); INLINE_STACK];
+            self.traverse::<true>(ray, &mut stack)
+        } else {
+            let mut stack = vec![(0u32, 0f32); self.depth + 1];
+            self.traverse::<true>(ray, &mut stack)
+        };
+        hit.is_hit()
+    }
+
+    /// The traversal loop; `ANY` stops at the first hit in the interval.
+    #[inline(always)]
+    fn traverse<const ANY: bool>(&self, ray: &Ray, stack: &mut [(u32, f32)]) -> Hit {
+        let mut best = Hit {
+            t: ray.tmax,
+            ..Hit::MISS
+        };
+        if ray.is_skip() || self.nodes.is_empty() {
+            return Hit::MISS;
+        }
+        let pre = RayPre::new(ray);
+        let tmin = ray.tmin;
+        let root = &self.nodes[0];
+        if pre.slab(&root.min, &root.max, tmin, best.t).is_none() {
+            return Hit::MISS;
+        }
+        let mut node = 0usize;
+        let mut sp = 0usize;
+        loop {
+            let n = &self.nodes[node];
+            if n.count > 0 {
+                let first = n.child_or_first as usize;
+                for slot in first..first + n.count as usize {
+                    if let Some((t, u, v)) = pre.triangle(&self.leaf_triangles[slot], tmin, best.t) {
+                        let triangle = self.triangle_ids[slot];
+                        if ANY {
+                            return Hit { t, triangle, u, v };
+                        }
+                        if Hit::beats(t, triangle, &best) {
+                            best = Hit { t, triangle, u, v };
+                        }
+                    }
+                }
+            } else {
+                let left = n.child_or_first as usize;
+                let (l, r) = (&self.nodes[left], &self.nodes[left + 1]);
+                // `best.t * SLAB_SLACK`: a box entered exactly at the current best distance may
+                // hold an equally distant triangle with a lower number.
+                let limit = best.t * SLAB_SLACK;
+                let dl = pre.slab(&l.min, &l.max, tmin, limit);
+                let dr = pre.slab(&r.min, &r.max, tmin, limit);
+                match (dl, dr) {
+                    (Some(a), Some(b)) => {
+                        let (near, far, far_t) = if a <= b { (left, left + 1, b) } else { (left + 1, left, a) };
+                        stack[sp] = (far as u32, far_t);
+                        sp += 1;
+                        node = near;
+                        continue;
+                    }
+                    (Some(_), None) => {
+                        node = left;
+                        continue;
+                    }
+                    (None, Some(_)) => {
+                        node = left + 1;
+                        continue;
+                    }
+                    (None, None) => {}
+                }
+            }
+            // Pop the next box that may still hold a hit no farther than the best one.
+            loop {
+                if sp == 0 {
+                    return if best.is_hit() { best } else { Hit::MISS };
+                }
+                sp -= 1;
+                let (next, entry) = stack[sp];
+                if entry <= best.t * SLAB_SLACK {
+                    node = next as usize;
+                    break;
+                }
+            }
+        }
+    }
+}
+
+/// Longest root-to-leaf path (in edges) of a canonical tree (children after parents).
+fn tree_depth(nodes: &[GpuNode]) -> usize {
+    let mut depth = vec![0u32; nodes.len()];
+    let mut max = 0;
+    for (i, n) in nodes.iter().enumerate() {
+        if n.count == 0 {
+            let l = n.child_or_first as usize;
+            if l + 1 < nodes.len() {
+                depth[l] = depth[i] + 1;
+                depth[l + 1] = depth[i] + 1;
+            }
+        } else {
+            max = max.max(depth[i]);
+        }
+    }
+    max as usize
+}
+
+impl RayTracer for CpuTracer {
+    fn closest_hits(&mut self, rays: &[Ray], hits: &mut [Hit]) -> Result<(), TraceError> {
+        check_lengths(rays.len(), hits.len())?;
+        let me = &*self;
+        rays.par_chunks(RAYS_PER_JOB)
+            .zip(hits.par_chunks_mut(RAYS_PER_JOB))
+            .for_each(|(rs, hs)| {
+                for (r, h) in rs.iter().zip(hs) {
+                    *h = me.closest_hit(r);
+                }
+            });
+        Ok(())
+    }
+
+    fn occluded(&mut self, rays: &[Ray], occluded: &mut [bool]) -> Result<(), TraceError> {
+        check_lengths(rays.len(), occluded.len())?;
+        let me = &*self;
+        rays.par_chunks(RAYS_PER_JOB)
+            .zip(occluded.par_chunks_mut(RAYS_PER_JOB))
+            .for_each(|(rs, os)| {
+                for (r, o) in rs.iter().zip(os) {
+                    *o = me.any_hit(r);
+                }
+            });
+        Ok(())
+    }
+
+    fn describe(&self) -> String {
+        format!("cpu (rayon, {} threads)", rayon::current_num_threads())
+    }
+}
+
+fn check_lengths(rays: usize, out: usize) -> Result<(), TraceError> {
+    if rays != out {
+        return Err(TraceError::Mismatch { rays, out });
+    }
+    Ok(())
+}

@@ -1,0 +1,47 @@
+//! Ray tracing against the canonical BVH.
+//!
+//! | module | what it is |
+//! |---|---|
+//! | [`ray`] | [`Ray`], [`Hit`] and the `--hits` file record [`HitRecord`] |
+//! | [`intersect`] | the robust slab test and the watertight ray/triangle test (Woop et al. 2013) |
+//! | [`cpu`] | [`CpuTracer`]: rayon, ordered traversal with a full per-ray stack |
+//! | [`brute`] | every-triangle references for tests |
+//!
+//! Tracers work on batches of rays ([`RayTracer`]): the renderer shades on the CPU and hands
+//! each generation of rays (primary, shadow, reflected, refracted) to a tracer in one call, so
+//! that the CPU and the GPU tracer are interchangeable and the shading is shared.
+
+pub mod brute;
+pub mod cpu;
+pub mod intersect;
+pub mod ray;
+
+pub use cpu::CpuTracer;
+pub use ray::{read_hits, write_hits, Hit, HitRecord, Ray, HITS_MAGIC};
+
+/// Why a batch could not be traced.
+#[derive(Debug, thiserror::Error)]
+pub enum TraceError {
+    /// Output and ray arrays of different lengths (a caller bug, reported instead of a panic).
+    #[error("{rays} rays but room for {out} results")]
+    Mismatch {
+        /// Rays given.
+        rays: usize,
+        /// Results the output holds.
+        out: usize,
+    },
+    /// The GPU tracer failed (device, limits, ...).
+    #[error("GPU tracer: {0}")]
+    Gpu(String),
+}
+
+/// Something that traces batches of rays against one scene's tree.
+pub trait RayTracer {
+    /// Writes the closest hit of `rays[i]` to `hits[i]` ([`Hit::MISS`] for misses and skip rays).
+    fn closest_hits(&mut self, rays: &[Ray], hits: &mut [Hit]) -> Result<(), TraceError>;
+    /// Writes whether anything meets `rays[i]` in its interval to `occluded[i]` (any-hit: the
+    /// traversal stops at the first hit).
+    fn occluded(&mut self, rays: &[Ray], occluded: &mut [bool]) -> Result<(), TraceError>;
+    /// Which tracer this is, in words (for reports).
+    fn describe(&self) -> String;
+}
