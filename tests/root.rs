@@ -1,2 +1,4 @@
 //! The one integration-test binary: every test module of `tests/` is a `mod` here, so the
 //! workspace links one test executable instead of one per file.
+
+mod trace;

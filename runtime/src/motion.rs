@@ -89,7 +89,7 @@ impl Animation {
                         centre: (a + b + c) / 3.0,
                         velocity: normal * (diag * EXPLODE_REACH * (0.5 + h(4))),
                         axis: random_dir,
-                        spin: TAU * (0.5 + 1.5 * h(5)),
+                        spin: TAU * (0.25 + 0.75 * h(5)),
                     }
                 })
                 .collect()

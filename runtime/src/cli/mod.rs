@@ -1,5 +1,6 @@
 //! Subcommands of the `sahbvh` tool, one file each.
 
+pub mod animate;
 pub mod build;
 pub mod render;
 
@@ -22,6 +23,8 @@ pub enum Command {
     Build(build::Args),
     /// Whitted-trace a scene into a PNG (prints build ms, trace ms, Mrays/s).
     Render(render::Args),
+    /// Animate a scene (every vertex moves), rebuilding and rendering every frame.
+    Animate(animate::Args),
 }
 
 /// Runs a parsed command line.
@@ -29,5 +32,6 @@ pub fn run(cli: Cli) -> Result<ExitCode, Box<dyn std::error::Error>> {
     match cli.command {
         Command::Build(a) => build::run(a),
         Command::Render(a) => render::run(a),
+        Command::Animate(a) => animate::run(a),
     }
 }

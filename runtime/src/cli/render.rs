@@ -1,7 +1,7 @@
 //! `sahbvh render`: build the tree of a scene, Whitted-trace it, write a PNG.
 
 use sahbvh::render::{Camera, CameraOverrides, Lighting, RenderSettings, Renderer, SceneView};
-use sahbvh::trace::{write_hits, CpuTracer, RayTracer};
+use sahbvh::trace::{write_hits, RayTracer, Tracer};
 use sahbvh::{Backend, BuildConfig, Scene};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -74,14 +74,6 @@ pub fn load_scene(path: Option<&Path>) -> Result<Scene, Box<dyn std::error::Erro
     }
 }
 
-/// A tracer for `backend` over `bvh`.
-pub fn make_tracer(backend: Backend, bvh: &sahbvh::Bvh, scene: &Scene) -> Result<Box<dyn RayTracer>, Box<dyn std::error::Error>> {
-    match backend {
-        Backend::Cpu | Backend::Auto => Ok(Box::new(CpuTracer::new(bvh, &scene.mesh()))),
-        Backend::Gpu => Err("the GPU tracer is not available in this build yet; use --backend cpu".into()),
-    }
-}
-
 /// Runs `sahbvh render`.
 pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     if a.width == 0 || a.height == 0 || a.spp == 0 {
@@ -93,8 +85,8 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let report = sahbvh::build(&mesh, &config, a.backend)?;
     println!("scene    {} ({} triangles)", scene.name, mesh.triangle_count());
     println!("build    {:.2} ms on {}", report.build_ms, report.backend);
-    let mut tracer = make_tracer(a.backend, &report.bvh, &scene)?;
-    let view = SceneView::probe(tracer.as_mut(), &mesh)?;
+    let mut tracer = Tracer::new(a.backend, &report.bvh, &mesh)?;
+    let view = SceneView::probe(&mut tracer, &mesh)?;
     let overrides = CameraOverrides {
         eye: a.eye,
         target: a.target,
@@ -110,7 +102,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         exposure: a.exposure,
         keep_primary_hits: a.hits.is_some(),
     });
-    let stats = renderer.render(&scene, tracer.as_mut(), &camera, &lighting)?;
+    let stats = renderer.render(&scene, &mut tracer, &camera, &lighting)?;
     println!(
         "camera   eye {:?} target {:?} fov {:.1} ({}, enclosure {:.2})",
         camera.eye,

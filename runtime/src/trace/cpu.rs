@@ -120,8 +120,8 @@ impl CpuTracer {
                 // `best.t * SLAB_SLACK`: a box entered exactly at the current best distance may
                 // hold an equally distant triangle with a lower number.
                 let limit = best.t * SLAB_SLACK;
-                let dl = pre.slab(&l.min, &l.max, tmin, limit);
-                let dr = pre.slab(&r.min, &r.max, tmin, limit);
+                let dl = pre.slab_words(bytemuck::cast_ref(l), tmin, limit);
+                let dr = pre.slab_words(bytemuck::cast_ref(r), tmin, limit);
                 match (dl, dr) {
                     (Some(a), Some(b)) => {
                         let (near, far, far_t) = if a <= b { (left, left + 1, b) } else { (left + 1, left, a) };

@@ -25,9 +25,11 @@ pub struct RayPre {
     pub origin: [f32; 3],
     /// `1 / dir` per axis: `+inf` or `-inf` for a `+0` or `-0` component (IEEE division).
     pub inv_dir: [f32; 3],
-    /// Per axis: 1 when the direction is negative there (its sign bit is set, so `-0` counts),
-    /// which makes the box's `max` the entry plane.
-    pub neg: [bool; 3],
+    /// Per axis: the word of an 8-word box (`min` at 0..3, `max` at 4..7) where the ray enters
+    /// the slab: `max` when the direction's sign bit is set (so `-0` counts as negative).
+    pub entry_word: [usize; 3],
+    /// Per axis: the word where the ray leaves the slab.
+    pub exit_word: [usize; 3],
     /// Axis of the largest direction component (the "z" of the sheared ray space).
     pub kz: usize,
     /// The two other axes, ordered so that the winding of a triangle is kept.
@@ -45,6 +47,8 @@ impl RayPre {
         let d = ray.dir;
         let inv_dir = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
         let neg = [d[0].is_sign_negative(), d[1].is_sign_negative(), d[2].is_sign_negative()];
+        let entry_word = std::array::from_fn(|a| if neg[a] { 4 + a } else { a });
+        let exit_word = std::array::from_fn(|a| if neg[a] { a } else { 4 + a });
         let ad = [d[0].abs(), d[1].abs(), d[2].abs()];
         // Largest component; ties go to the lower axis (the WGSL kernel uses the same rule).
         let kz = if ad[0] >= ad[1] && ad[0] >= ad[2] {
@@ -63,7 +67,8 @@ impl RayPre {
         RayPre {
             origin: ray.origin,
             inv_dir,
-            neg,
+            entry_word,
+            exit_word,
             kz,
             kx,
             ky,
@@ -82,19 +87,24 @@ impl RayPre {
     /// the same way. `tmax` may be `+inf`.
     #[inline(always)]
     pub fn slab(&self, min: &[f32; 3], max: &[f32; 3], tmin: f32, tmax: f32) -> Option<f32> {
+        let corners = [min[0], min[1], min[2], 0.0, max[0], max[1], max[2], 0.0];
+        self.slab_words(&corners, tmin, tmax)
+    }
+
+    /// [`RayPre::slab`] over a box stored as 8 words, `min` in words 0..3 and `max` in words
+    /// 4..7 (a [`sahbvh_kernels::GpuNode`] seen as `[f32; 8]`; words 3 and 7 are ignored).
+    /// The entry and exit planes per axis are picked by precomputed word indices, so the test
+    /// has no branches.
+    #[inline(always)]
+    pub fn slab_words(&self, b: &[f32; 8], tmin: f32, tmax: f32) -> Option<f32> {
         let mut near = tmin;
         let mut far = tmax;
         for a in 0..3 {
-            let (lo, hi) = if self.neg[a] { (max[a], min[a]) } else { (min[a], max[a]) };
-            let t_lo = (lo - self.origin[a]) * self.inv_dir[a];
-            let t_hi = (hi - self.origin[a]) * self.inv_dir[a];
+            let t_lo = (b[self.entry_word[a] & 7] - self.origin[a]) * self.inv_dir[a];
+            let t_hi = (b[self.exit_word[a] & 7] - self.origin[a]) * self.inv_dir[a];
             // `x > near` is false for NaN: the running value stays.
-            if t_lo > near {
-                near = t_lo;
-            }
-            if t_hi < far {
-                far = t_hi;
-            }
+            near = if t_lo > near { t_lo } else { near };
+            far = if t_hi < far { t_hi } else { far };
         }
         (near <= far * SLAB_SLACK).then_some(near)
     }

@@ -45,3 +45,50 @@ pub trait RayTracer {
     /// Which tracer this is, in words (for reports).
     fn describe(&self) -> String;
 }
+
+/// The tracer of a backend, reusable from frame to frame: [`Tracer::update`] swaps in the
+/// next frame's tree and geometry, keeping the tracer's memory.
+#[derive(Debug)]
+pub enum Tracer {
+    /// The rayon CPU tracer.
+    Cpu(CpuTracer),
+}
+
+impl Tracer {
+    /// A tracer of `backend` over `bvh` (built from `mesh`). `Auto` picks the CPU tracer until
+    /// the GPU tracer is available.
+    pub fn new(backend: crate::Backend, bvh: &sahbvh_kernels::Bvh, mesh: &sahbvh_kernels::TriangleMesh) -> Result<Tracer, TraceError> {
+        match backend {
+            crate::Backend::Cpu | crate::Backend::Auto => Ok(Tracer::Cpu(CpuTracer::new(bvh, mesh))),
+            crate::Backend::Gpu => Err(TraceError::Gpu("the GPU tracer is not available in this build yet; use the CPU backend".into())),
+        }
+    }
+
+    /// Replaces the tree and geometry (the next frame of a dynamic scene).
+    pub fn update(&mut self, bvh: &sahbvh_kernels::Bvh, mesh: &sahbvh_kernels::TriangleMesh) -> Result<(), TraceError> {
+        match self {
+            Tracer::Cpu(t) => {
+                t.update(bvh, mesh);
+                Ok(())
+            }
+        }
+    }
+}
+
+impl RayTracer for Tracer {
+    fn closest_hits(&mut self, rays: &[Ray], hits: &mut [Hit]) -> Result<(), TraceError> {
+        match self {
+            Tracer::Cpu(t) => t.closest_hits(rays, hits),
+        }
+    }
+    fn occluded(&mut self, rays: &[Ray], occluded: &mut [bool]) -> Result<(), TraceError> {
+        match self {
+            Tracer::Cpu(t) => t.occluded(rays, occluded),
+        }
+    }
+    fn describe(&self) -> String {
+        match self {
+            Tracer::Cpu(t) => t.describe(),
+        }
+    }
+}

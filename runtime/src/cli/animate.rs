@@ -1,0 +1,182 @@
+//! `sahbvh animate`: a fully dynamic scene, rebuilt from scratch and rendered every frame.
+
+use super::render::{load_scene, parse_vec3};
+use indicatif::{ProgressBar, ProgressStyle};
+use sahbvh::motion::{Animation, MotionKind};
+use sahbvh::render::{Camera, CameraOverrides, Lighting, RenderSettings, Renderer, SceneView};
+use sahbvh::trace::{RayTracer, Tracer};
+use sahbvh::{Backend, BuildConfig};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// Arguments of `sahbvh animate`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Scene file (`.obj` or `.obj.gz`); the bundled default scene when absent.
+    pub scene: Option<PathBuf>,
+    /// How the scene moves.
+    #[arg(long, value_enum, default_value = "wave")]
+    pub motion: MotionKind,
+    /// Number of frames.
+    #[arg(long, default_value_t = 60)]
+    pub frames: u32,
+    /// Folder for the frames (`frame_0000.png`, ...; `animation.gif` with `--gif`).
+    #[arg(long, short, default_value = "frames")]
+    pub out: PathBuf,
+    /// Which backend builds and traces.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: Backend,
+    /// Also write an animated GIF of all frames.
+    #[arg(long)]
+    pub gif: bool,
+    /// Do not write PNG frames (timing only, or the GIF only).
+    #[arg(long)]
+    pub no_png: bool,
+    /// Check every frame's tree with `Bvh::validate` (slow on big scenes).
+    #[arg(long)]
+    pub validate: bool,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 320)]
+    pub width: u32,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 240)]
+    pub height: u32,
+    /// Camera rays per pixel.
+    #[arg(long, default_value_t = 1)]
+    pub spp: u32,
+    /// Deepest mirror/refraction bounce.
+    #[arg(long, default_value_t = 5)]
+    pub depth: u32,
+    /// Camera position `x,y,z` (default: framed from the scene at rest).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    pub eye: Option<[f32; 3]>,
+    /// Point looked at, `x,y,z`.
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    pub target: Option<[f32; 3]>,
+    /// Vertical field of view in degrees.
+    #[arg(long)]
+    pub fov: Option<f32>,
+    /// Build parameters: a preset (`paper`, `fast`, `quality`) and/or `key=value` pairs.
+    #[arg(long, default_value = "paper")]
+    pub config: String,
+}
+
+/// Times of one frame, in milliseconds.
+struct FrameTimes {
+    build: f64,
+    trace: f64,
+    total: f64,
+}
+
+/// Runs `sahbvh animate`.
+pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
+    if a.frames == 0 || a.width == 0 || a.height == 0 || a.spp == 0 {
+        return Err("--frames, --width, --height and --spp must be positive".into());
+    }
+    let config = BuildConfig::parse(&a.config)?;
+    let scene = load_scene(a.scene.as_deref())?;
+    let mut anim = Animation::new(&scene, a.motion, a.frames);
+    if !a.no_png || a.gif {
+        std::fs::create_dir_all(&a.out).map_err(|e| format!("cannot create {}: {e}", a.out.display()))?;
+    }
+
+    // Camera and lights from the scene at rest, fixed for the whole animation.
+    let rest = anim.rest_scene();
+    let rest_report = sahbvh::build(&rest.mesh(), &config, a.backend)?;
+    let mut tracer = Tracer::new(a.backend, &rest_report.bvh, &rest.mesh())?;
+    let view = SceneView::probe(&mut tracer, &rest.mesh())?;
+    let overrides = CameraOverrides {
+        eye: a.eye,
+        target: a.target,
+        fov_deg: a.fov,
+    };
+    let camera = Camera::frame(&view, a.width as f32 / a.height as f32, &overrides);
+    let lighting = Lighting::for_scene(&rest, &view, camera.eye);
+    let mut renderer = Renderer::new(RenderSettings {
+        width: a.width,
+        height: a.height,
+        spp: a.spp,
+        max_depth: a.depth,
+        ..RenderSettings::default()
+    });
+    println!(
+        "animate  {} ({} triangles), {:?} motion, {} frames at {}x{}, build on {}, trace on {}",
+        scene.name,
+        rest.triangles.len(),
+        a.motion,
+        a.frames,
+        a.width,
+        a.height,
+        rest_report.backend,
+        tracer.describe()
+    );
+
+    let mut gif = if a.gif {
+        let path = a.out.join("animation.gif");
+        let f = std::fs::File::create(&path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        let mut enc = image::codecs::gif::GifEncoder::new_with_speed(std::io::BufWriter::new(f), 10);
+        enc.set_repeat(image::codecs::gif::Repeat::Infinite)?;
+        Some((enc, path))
+    } else {
+        None
+    };
+    let bar = ProgressBar::new(a.frames as u64);
+    bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {msg} [{elapsed} / ~{eta}]").expect("valid template"));
+    let mut times = Vec::with_capacity(a.frames as usize);
+    for f in 0..a.frames {
+        let start = Instant::now();
+        let frame_scene = anim.frame(f);
+        let mesh = frame_scene.mesh();
+        let report = sahbvh::build(&mesh, &config, a.backend)?;
+        if a.validate {
+            report.bvh.validate(&mesh, config.leaf_size).map_err(|e| format!("frame {f}: {e}"))?;
+        }
+        tracer.update(&report.bvh, &mesh)?;
+        let stats = renderer.render(frame_scene, &mut tracer, &camera, &lighting)?;
+        let total = start.elapsed().as_secs_f64() * 1e3;
+        times.push(FrameTimes {
+            build: report.build_ms,
+            trace: stats.trace_ms,
+            total,
+        });
+        if !a.no_png {
+            let path = a.out.join(format!("frame_{f:04}.png"));
+            renderer.image().save(&path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        }
+        if let Some((enc, _)) = gif.as_mut() {
+            let rgba = image::DynamicImage::ImageRgb8(renderer.image()).into_rgba8();
+            enc.encode_frame(image::Frame::from_parts(rgba, 0, 0, image::Delay::from_numer_denom_ms(1000, 30)))?;
+        }
+        bar.set_message(format!("{:.0} ms build, {:.0} ms trace", report.build_ms, stats.trace_ms));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    if let Some((enc, path)) = gif {
+        drop(enc); // flushes the file
+        println!("wrote    {}", path.display());
+    }
+    if !a.no_png {
+        println!("wrote    {} frames to {}", a.frames, a.out.display());
+    }
+    print_table(&times);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The per-frame table and its summary (median and worst).
+fn print_table(times: &[FrameTimes]) {
+    println!("{:>6} {:>10} {:>10} {:>10} {:>8}", "frame", "build ms", "trace ms", "total ms", "FPS");
+    for (f, t) in times.iter().enumerate() {
+        println!("{f:>6} {:>10.2} {:>10.2} {:>10.2} {:>8.2}", t.build, t.trace, t.total, 1e3 / t.total);
+    }
+    let stat = |get: fn(&FrameTimes) -> f64| {
+        let mut v: Vec<f64> = times.iter().map(get).collect();
+        v.sort_by(f64::total_cmp);
+        (v[v.len() / 2], v[v.len() - 1])
+    };
+    let (bm, bw) = stat(|t| t.build);
+    let (tm, tw) = stat(|t| t.trace);
+    let (om, ow) = stat(|t| t.total);
+    println!("{:>6} {bm:>10.2} {tm:>10.2} {om:>10.2} {:>8.2}", "median", 1e3 / om);
+    println!("{:>6} {bw:>10.2} {tw:>10.2} {ow:>10.2} {:>8.2}", "worst", 1e3 / ow);
+}
