@@ -105,7 +105,14 @@ impl Bvh {
             return err(0, "no nodes".into());
         }
         if self.prim_indices.len() != n as usize {
-            return err(0, format!("{} prim indices for {} triangles", self.prim_indices.len(), n));
+            return err(
+                0,
+                format!(
+                    "{} prim indices for {} triangles",
+                    self.prim_indices.len(),
+                    n
+                ),
+            );
         }
         let mut seen = vec![false; n as usize];
         for &t in &self.prim_indices {
@@ -120,11 +127,17 @@ impl Bvh {
         // Canonical order means a BFS over the tree visits nodes in index order.
         for (i, node) in self.nodes.iter().enumerate() {
             if !reached[i] {
-                return err(i, "not reached from the root (or reached out of order)".into());
+                return err(
+                    i,
+                    "not reached from the root (or reached out of order)".into(),
+                );
             }
             if node.is_leaf() {
                 if node.count > max_leaf_size {
-                    return err(i, format!("leaf of {} triangles > {max_leaf_size}", node.count));
+                    return err(
+                        i,
+                        format!("leaf of {} triangles > {max_leaf_size}", node.count),
+                    );
                 }
                 // Leaves appear in BFS order, but their ranges need not: a leaf at a shallow
                 // level may cover references after a deeper leaf's. Check ranges separately.
@@ -141,25 +154,44 @@ impl Bvh {
                     b.merge(&mesh.triangle_aabb(t));
                 }
                 if b != node.aabb() {
-                    return err(i, format!("leaf box {:?} != union of its triangles {:?}", node.aabb(), b));
+                    return err(
+                        i,
+                        format!(
+                            "leaf box {:?} != union of its triangles {:?}",
+                            node.aabb(),
+                            b
+                        ),
+                    );
                 }
                 next_first += node.count;
             } else {
                 let l = node.child_or_first as usize;
                 if l != next_child || l + 1 >= self.nodes.len() {
-                    return err(i, format!("left child {l}, expected {next_child} (canonical order)"));
+                    return err(
+                        i,
+                        format!("left child {l}, expected {next_child} (canonical order)"),
+                    );
                 }
                 next_child += 2;
                 reached[l] = true;
                 reached[l + 1] = true;
                 let u = self.nodes[l].aabb().union(&self.nodes[l + 1].aabb());
                 if u != node.aabb() {
-                    return err(i, format!("box {:?} != union of children {:?}", node.aabb(), u));
+                    return err(
+                        i,
+                        format!("box {:?} != union of children {:?}", node.aabb(), u),
+                    );
                 }
             }
         }
         if next_child != self.nodes.len() {
-            return err(0, format!("{} nodes but children end at {next_child}", self.nodes.len()));
+            return err(
+                0,
+                format!(
+                    "{} nodes but children end at {next_child}",
+                    self.nodes.len()
+                ),
+            );
         }
         if next_first != n {
             return err(0, format!("leaves cover {next_first} of {n} triangles"));
@@ -229,9 +261,89 @@ impl Bvh {
         let mut at = i;
         while at != 0 && (at as usize) < parent.len() && parent[at as usize] != u32::MAX {
             let p = parent[at as usize];
-            path.push(if self.nodes[p as usize].child_or_first == at { 'L' } else { 'R' });
+            path.push(if self.nodes[p as usize].child_or_first == at {
+                'L'
+            } else {
+                'R'
+            });
             at = p;
         }
         path.iter().rev().collect()
+    }
+}
+
+/// A node of a tree in any order, as a builder other than the binned one produces it.
+/// `count > 0`: a leaf over `prims[first .. first + count]`; otherwise children `left`, `right`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TreeNode {
+    /// The node's box.
+    pub aabb: Aabb,
+    /// Left child (inner nodes).
+    pub left: u32,
+    /// Right child (inner nodes).
+    pub right: u32,
+    /// First entry in the builder's primitive array (leaves).
+    pub first: u32,
+    /// Triangles in the leaf; 0 for an inner node.
+    pub count: u32,
+}
+
+impl Bvh {
+    /// The canonical form of any binary tree: nodes renumbered breadth-first (left before
+    /// right), leaf ranges laid out in left-to-right order (as the binned build's partition lays
+    /// them out), each leaf's triangles sorted. Lets every builder be compared and validated
+    /// with the same code.
+    pub fn from_tree(nodes: &[TreeNode], root: u32, prims: &[u32]) -> Bvh {
+        let mut order = Vec::with_capacity(nodes.len());
+        order.push(root);
+        let mut i = 0;
+        while i < order.len() {
+            let n = &nodes[order[i] as usize];
+            if n.count == 0 {
+                order.push(n.left);
+                order.push(n.right);
+            }
+            i += 1;
+        }
+        // Leaf offsets in left-to-right (depth-first) order.
+        let mut first_of = vec![0u32; nodes.len()];
+        let mut prim_indices = Vec::with_capacity(prims.len());
+        let mut stack = vec![root];
+        while let Some(at) = stack.pop() {
+            let n = &nodes[at as usize];
+            if n.count > 0 {
+                first_of[at as usize] = prim_indices.len() as u32;
+                let start = prim_indices.len();
+                prim_indices
+                    .extend_from_slice(&prims[n.first as usize..(n.first + n.count) as usize]);
+                prim_indices[start..].sort_unstable();
+            } else {
+                stack.push(n.right);
+                stack.push(n.left);
+            }
+        }
+        let mut next_child = 1u32;
+        let out = order
+            .iter()
+            .map(|&at| {
+                let n = &nodes[at as usize];
+                let (child_or_first, count) = if n.count > 0 {
+                    (first_of[at as usize], n.count)
+                } else {
+                    next_child += 2;
+                    (next_child - 2, 0)
+                };
+                GpuNode {
+                    min: n.aabb.min,
+                    child_or_first,
+                    max: n.aabb.max,
+                    count,
+                }
+            })
+            .collect();
+        Bvh {
+            nodes: out,
+            prim_indices,
+        }
     }
 }

@@ -26,4 +26,4 @@ pub mod trace;
 
 pub use backend::{build, Backend, BuildReport, Error};
 pub use sahbvh_kernels::{self as kernels, BuildConfig, Bvh, GpuNode, TreeStats, TriangleMesh};
-pub use scene::{Material, Scene, SceneError};
+pub use scene::{Material, Scene, SceneError, SceneSource};

@@ -13,8 +13,9 @@ use std::time::Instant;
 /// Arguments of `sahbvh animate`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Scene file (`.obj` or `.obj.gz`); the bundled default scene when absent.
-    pub scene: Option<PathBuf>,
+    /// The scene: an .obj or .obj.gz file, a generator spec (sphere:20000, terrain:65536) or
+    /// `default` (the bundled Cornell box, also used when SCENE is absent).
+    pub scene: Option<String>,
     /// How the scene moves.
     #[arg(long, value_enum, default_value = "wave")]
     pub motion: MotionKind,

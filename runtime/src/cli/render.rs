@@ -2,16 +2,17 @@
 
 use sahbvh::render::{Camera, CameraOverrides, Lighting, RenderSettings, Renderer, SceneView};
 use sahbvh::trace::{write_hits, RayTracer, Tracer};
-use sahbvh::{Backend, BuildConfig, Scene};
-use std::path::{Path, PathBuf};
+use sahbvh::{Backend, BuildConfig, Scene, SceneSource};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// Arguments of `sahbvh render`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Scene file (`.obj` or `.obj.gz`, with its `.mtl` beside it); the bundled default scene
-    /// when absent.
-    pub scene: Option<PathBuf>,
+    /// The scene: an .obj or .obj.gz file (its .mtl beside it), a generator spec
+    /// (sphere:20000, soup:100000:seed=7, terrain:65536) or `default` (the bundled Cornell box
+    /// with a mirror and a glass sphere, also used when SCENE is absent).
+    pub scene: Option<String>,
     /// Which backend builds the tree and traces the rays.
     #[arg(long, value_enum, default_value = "auto")]
     pub backend: Backend,
@@ -66,12 +67,14 @@ pub fn parse_vec3(s: &str) -> Result<[f32; 3], String> {
     Ok(v)
 }
 
-/// Loads the scene argument: a file, or the bundled default scene.
-pub fn load_scene(path: Option<&Path>) -> Result<Scene, Box<dyn std::error::Error>> {
-    match path {
-        Some(p) => shim::load_obj(p),
-        None => Ok(sahbvh::render::fixtures::cornell_box()),
+/// Loads the scene argument: a file, a generator spec, or the bundled default scene.
+pub fn load_scene(source: Option<&str>) -> Result<Scene, Box<dyn std::error::Error>> {
+    let source: SceneSource = source.unwrap_or("default").parse()?;
+    let scene = source.load()?;
+    for w in &scene.warnings {
+        eprintln!("warning: {w}");
     }
+    Ok(scene)
 }
 
 /// Runs `sahbvh render`.
@@ -137,62 +140,4 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         println!("wrote    {} ({} rays)", path.display(), renderer.primary_hits().len());
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// A stand-in OBJ loader until `Scene::load` lands (scenes branch).
-mod shim {
-    use sahbvh::{Material, Scene};
-    use std::path::Path;
-
-    pub fn load_obj(path: &Path) -> Result<Scene, Box<dyn std::error::Error>> {
-        let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
-        let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let mut rd: Box<dyn std::io::BufRead> = if path.extension().is_some_and(|e| e == "gz") {
-            Box::new(std::io::BufReader::new(flate2::read::GzDecoder::new(file)))
-        } else {
-            Box::new(std::io::BufReader::new(file))
-        };
-        let opts = tobj::LoadOptions {
-            triangulate: true,
-            ..Default::default()
-        };
-        let (models, mats) = tobj::load_obj_buf(&mut rd, &opts, |m| tobj::load_mtl(dir.join(m))).map_err(|e| format!("{}: {e}", path.display()))?;
-        let mats = mats.unwrap_or_default();
-        let mut scene = Scene {
-            name: path.file_name().map(|n| n.to_string_lossy().trim_end_matches(".gz").trim_end_matches(".obj").to_string()).unwrap_or_default(),
-            ..Scene::default()
-        };
-        scene.materials.push(Material {
-            name: "default".into(),
-            color: [0.7; 3],
-            reflectivity: 0.0,
-            transparency: 0.0,
-            ior: 1.0,
-            emission: [0.0; 3],
-        });
-        for m in &mats {
-            let illum = m.illumination_model.unwrap_or(2);
-            let ks = m.specular.unwrap_or([0.0; 3]);
-            let ke = m.emissive.unwrap_or([0.0; 3]);
-            scene.materials.push(Material {
-                name: m.name.clone(),
-                color: m.diffuse.unwrap_or([0.7; 3]),
-                reflectivity: if (3..=7).contains(&illum) { ks.iter().copied().fold(0.0, f32::max) } else { 0.0 },
-                transparency: (1.0 - m.dissolve.unwrap_or(1.0)).clamp(0.0, 1.0),
-                ior: m.optical_density.unwrap_or(1.0),
-                emission: ke,
-            });
-        }
-        for model in &models {
-            let base = scene.positions.len() as u32;
-            let mesh = &model.mesh;
-            scene.positions.extend(mesh.positions.chunks_exact(3).map(|p| [p[0], p[1], p[2]]));
-            let mat = mesh.material_id.map(|m| m as u32 + 1).unwrap_or(0);
-            for t in mesh.indices.chunks_exact(3) {
-                scene.triangles.push([base + t[0], base + t[1], base + t[2]]);
-                scene.material_of.push(mat);
-            }
-        }
-        Ok(scene)
-    }
 }

@@ -82,7 +82,7 @@ impl Lighting {
         }
         Lighting {
             lights,
-            ambient: if view.closed { [0.10; 3] } else { [0.06; 3] },
+            ambient: [0.10; 3],
             sky_horizon: [0.85, 0.88, 0.92],
             sky_zenith: [0.32, 0.50, 0.85],
         }
