@@ -6,4 +6,5 @@ mod scenes;
 mod extremes;
 mod bad_input;
 mod proptests;
+mod render;
 mod trace;

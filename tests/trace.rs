@@ -10,7 +10,10 @@ use sahbvh::{BuildConfig, Scene};
 struct Lcg(u64);
 impl Lcg {
     fn unit(&mut self) -> f32 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (self.0 >> 40) as f32 / (1u64 << 24) as f32
     }
     fn range(&mut self, lo: f32, hi: f32) -> f32 {
@@ -27,7 +30,8 @@ fn rays_for(scene: &Scene, n: usize, seed: u64) -> Vec<Ray> {
     let ext: Vec<f32> = (0..3).map(|a| b.max[a] - b.min[a]).collect();
     let mut rays = Vec::with_capacity(n);
     for i in 0..n {
-        let o: [f32; 3] = std::array::from_fn(|a| g.range(b.min[a] - 0.3 * ext[a], b.max[a] + 0.3 * ext[a]));
+        let o: [f32; 3] =
+            std::array::from_fn(|a| g.range(b.min[a] - 0.3 * ext[a], b.max[a] + 0.3 * ext[a]));
         let ray = match i % 6 {
             0 | 1 => {
                 let d = [g.range(-1.0, 1.0), g.range(-1.0, 1.0), g.range(-1.0, 1.0)];
@@ -63,7 +67,8 @@ fn rays_for(scene: &Scene, n: usize, seed: u64) -> Vec<Ray> {
 fn check_against_brute_force(scene: &Scene, rays: &[Ray]) -> usize {
     let mesh = scene.mesh();
     let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).expect("build");
-    bvh.validate(&mesh, BuildConfig::paper().leaf_size).expect("valid tree");
+    bvh.validate(&mesh, BuildConfig::paper().leaf_size)
+        .expect("valid tree");
     let mut tracer = CpuTracer::new(&bvh, &mesh);
     let mut hits = vec![Hit::MISS; rays.len()];
     tracer.closest_hits(rays, &mut hits).unwrap();
@@ -79,7 +84,12 @@ fn check_against_brute_force(scene: &Scene, rays: &[Ray]) -> usize {
             scene.name,
             hits[i]
         );
-        assert_eq!(occluded[i], brute::any_hit(&mesh, r), "{}: any-hit of ray {i} {r:?}", scene.name);
+        assert_eq!(
+            occluded[i],
+            brute::any_hit(&mesh, r),
+            "{}: any-hit of ray {i} {r:?}",
+            scene.name
+        );
         hit_count += want.is_hit() as usize;
     }
     hit_count
@@ -91,7 +101,12 @@ fn cpu_tracer_matches_brute_force_on_fixtures() {
         let rays = rays_for(&scene, 6000, seed);
         let hits = check_against_brute_force(&scene, &rays);
         // The check is only worth something when rays do hit.
-        assert!(hits > rays.len() / 4, "{}: only {hits} of {} rays hit", scene.name, rays.len());
+        assert!(
+            hits > rays.len() / 4,
+            "{}: only {hits} of {} rays hit",
+            scene.name,
+            rays.len()
+        );
     }
 }
 
@@ -105,7 +120,11 @@ fn cpu_tracer_matches_brute_force_on_a_random_soup() {
     for t in 0..3000u32 {
         let c = [g.range(-5.0, 5.0), g.range(-5.0, 5.0), g.range(-5.0, 5.0)];
         for _ in 0..3 {
-            scene.positions.push([c[0] + g.range(-0.4, 0.4), c[1] + g.range(-0.4, 0.4), c[2] + g.range(-0.4, 0.4)]);
+            scene.positions.push([
+                c[0] + g.range(-0.4, 0.4),
+                c[1] + g.range(-0.4, 0.4),
+                c[2] + g.range(-0.4, 0.4),
+            ]);
         }
         scene.triangles.push([3 * t, 3 * t + 1, 3 * t + 2]);
         scene.material_of.push(0);
@@ -122,13 +141,22 @@ fn ties_and_degenerate_scenes() {
         name: "flat".into(),
         ..Scene::default()
     };
-    let quad = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, 1.0], [0.0, 0.0, 1.0]];
+    let quad = [
+        [0.0, 0.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [1.0, 0.0, 1.0],
+        [0.0, 0.0, 1.0],
+    ];
     for copy in 0..2 {
         scene.positions.extend(quad);
         let b = 4 * copy;
-        scene.triangles.extend([[b, b + 1, b + 2], [b, b + 2, b + 3]]);
+        scene
+            .triangles
+            .extend([[b, b + 1, b + 2], [b, b + 2, b + 3]]);
     }
-    scene.positions.extend([[0.5, 0.0, 0.5], [0.5, 0.0, 0.5], [0.6, 0.0, 0.6]]);
+    scene
+        .positions
+        .extend([[0.5, 0.0, 0.5], [0.5, 0.0, 0.5], [0.6, 0.0, 0.6]]);
     scene.triangles.push([8, 9, 10]);
     scene.material_of = vec![0; scene.triangles.len()];
     let rays = rays_for(&scene, 3000, 4);
@@ -140,7 +168,9 @@ fn ties_and_degenerate_scenes() {
     let h = tracer.closest_hit(&Ray::new([0.7, 1.0, 0.2], [0.0, -1.0, 0.0]));
     assert_eq!((h.triangle, h.t), (0, 1.0));
     // A ray lying in the plane of the scene hits nothing (and does not panic on a flat root).
-    assert!(!tracer.closest_hit(&Ray::new([-1.0, 0.0, 0.5], [1.0, 0.0, 0.0])).is_hit());
+    assert!(!tracer
+        .closest_hit(&Ray::new([-1.0, 0.0, 0.5], [1.0, 0.0, 0.0]))
+        .is_hit());
 }
 
 #[test]
@@ -156,7 +186,10 @@ fn closed_mesh_does_not_leak() {
         let v = tri.map(|k| scene.positions[k as usize]);
         for target in [v[0], std::array::from_fn(|a| 0.5 * (v[0][a] + v[1][a]))] {
             let r = Ray::new(centre, std::array::from_fn(|a| target[a] - centre[a]));
-            assert!(tracer.closest_hit(&r).is_hit(), "leak through triangle {t} at {target:?}");
+            assert!(
+                tracer.closest_hit(&r).is_hit(),
+                "leak through triangle {t} at {target:?}"
+            );
             aimed += 1;
         }
     }

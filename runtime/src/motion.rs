@@ -67,12 +67,22 @@ impl Animation {
     pub fn new(scene: &Scene, kind: MotionKind, frames: u32) -> Animation {
         let mut scene = scene.clone();
         if kind == MotionKind::Explode {
-            let positions: Vec<[f32; 3]> = scene.triangles.iter().flat_map(|t| t.map(|i| scene.positions[i as usize])).collect();
-            scene.triangles = (0..scene.triangles.len() as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
+            let positions: Vec<[f32; 3]> = scene
+                .triangles
+                .iter()
+                .flat_map(|t| t.map(|i| scene.positions[i as usize]))
+                .collect();
+            scene.triangles = (0..scene.triangles.len() as u32)
+                .map(|t| [3 * t, 3 * t + 1, 3 * t + 2])
+                .collect();
             scene.positions = positions;
         }
         let b = scene.mesh().bounds();
-        let (lo, hi) = if b.is_empty() { (Vec3::ZERO, Vec3::ZERO) } else { (Vec3::from(b.min), Vec3::from(b.max)) };
+        let (lo, hi) = if b.is_empty() {
+            (Vec3::ZERO, Vec3::ZERO)
+        } else {
+            (Vec3::from(b.min), Vec3::from(b.max))
+        };
         let (centre, extent) = ((lo + hi) * 0.5, (hi - lo).max(Vec3::splat(1e-6)));
         let diag = extent.length();
         let shards = if kind == MotionKind::Explode {
@@ -83,7 +93,8 @@ impl Animation {
                 .map(|(t, tri)| {
                     let [a, b, c] = tri.map(|i| Vec3::from(scene.positions[i as usize]));
                     let h = |k: u32| unit_hash(t as u32, k);
-                    let random_dir = Vec3::new(h(1) - 0.5, h(2) - 0.5, h(3) - 0.5).normalize_or(Vec3::Y);
+                    let random_dir =
+                        Vec3::new(h(1) - 0.5, h(2) - 0.5, h(3) - 0.5).normalize_or(Vec3::Y);
                     let normal = (b - a).cross(c - a).normalize_or(random_dir);
                     Shard {
                         centre: (a + b + c) / 3.0,
@@ -136,7 +147,8 @@ impl Animation {
                 let k = TAU * WAVES_ACROSS / extent.x.max(extent.z);
                 positions.par_iter_mut().zip(&self.rest).for_each(|(p, r)| {
                     let (x, z) = (r[0] - centre.x, r[2] - centre.z);
-                    let lift = amp * (k * x - TAU * phase).sin() * (k * 0.7 * z + TAU * phase).cos();
+                    let lift =
+                        amp * (k * x - TAU * phase).sin() * (k * 0.7 * z + TAU * phase).cos();
                     *p = [r[0], r[1] + lift, r[2]];
                 });
             }
@@ -147,20 +159,32 @@ impl Animation {
                     let s = ((r[1] - bottom) / height - 0.5) * 2.0;
                     let (sin, cos) = (swing * s).sin_cos();
                     let (x, z) = (r[0] - centre.x, r[2] - centre.z);
-                    *p = [centre.x + cos * x - sin * z, r[1], centre.z + sin * x + cos * z];
+                    *p = [
+                        centre.x + cos * x - sin * z,
+                        r[1],
+                        centre.z + sin * x + cos * z,
+                    ];
                 });
             }
             MotionKind::Explode => {
                 // Not periodic: from rest at frame 0 to full reach at the last frame.
-                let t = if self.frames > 1 { frame.min(self.frames - 1) as f32 / (self.frames - 1) as f32 } else { 0.0 };
+                let t = if self.frames > 1 {
+                    frame.min(self.frames - 1) as f32 / (self.frames - 1) as f32
+                } else {
+                    0.0
+                };
                 let gravity = Vec3::NEG_Y * (extent.length() * EXPLODE_REACH * 0.8);
-                positions.par_chunks_mut(3).zip(self.rest.par_chunks(3)).zip(&self.shards).for_each(|((p, r), s)| {
-                    let spin = Quat::from_axis_angle(s.axis, s.spin * t);
-                    let moved = s.centre + s.velocity * t + gravity * (t * t);
-                    for (q, rv) in p.iter_mut().zip(r) {
-                        *q = (moved + spin * (Vec3::from(*rv) - s.centre)).into();
-                    }
-                });
+                positions
+                    .par_chunks_mut(3)
+                    .zip(self.rest.par_chunks(3))
+                    .zip(&self.shards)
+                    .for_each(|((p, r), s)| {
+                        let spin = Quat::from_axis_angle(s.axis, s.spin * t);
+                        let moved = s.centre + s.velocity * t + gravity * (t * t);
+                        for (q, rv) in p.iter_mut().zip(r) {
+                            *q = (moved + spin * (Vec3::from(*rv) - s.centre)).into();
+                        }
+                    });
             }
         }
         &self.scene
@@ -193,7 +217,11 @@ mod tests {
             // Same frame again, after others: identical bits.
             assert_eq!(a.frame(5).positions, f5, "{kind:?}");
             let moved = f5.iter().zip(&rest).filter(|(p, r)| p != r).count();
-            assert!(moved as f32 > 0.9 * rest.len() as f32, "{kind:?}: only {moved} of {} vertices moved", rest.len());
+            assert!(
+                moved as f32 > 0.9 * rest.len() as f32,
+                "{kind:?}: only {moved} of {} vertices moved",
+                rest.len()
+            );
             assert_ne!(f5, f7);
             a.frame(5).mesh().check().unwrap();
             assert_eq!(a.frame(3).triangles.len(), scene.triangles.len());
@@ -206,7 +234,11 @@ mod tests {
         let scene = fixtures::cornell_box();
         let mut a = Animation::new(&scene, MotionKind::Explode, 10);
         let rest = a.rest_scene();
-        let before: Vec<f32> = rest.triangles.iter().map(|t| edge(&rest.positions, t)).collect();
+        let before: Vec<f32> = rest
+            .triangles
+            .iter()
+            .map(|t| edge(&rest.positions, t))
+            .collect();
         let s = a.frame(9);
         for (t, len) in s.triangles.iter().zip(before) {
             assert!((edge(&s.positions, t) - len).abs() <= 1e-4 * len.max(1.0));

@@ -79,7 +79,8 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let scene = load_scene(a.scene.as_deref())?;
     let mut anim = Animation::new(&scene, a.motion, a.frames);
     if !a.no_png || a.gif {
-        std::fs::create_dir_all(&a.out).map_err(|e| format!("cannot create {}: {e}", a.out.display()))?;
+        std::fs::create_dir_all(&a.out)
+            .map_err(|e| format!("cannot create {}: {e}", a.out.display()))?;
     }
 
     // Camera and lights from the scene at rest, fixed for the whole animation.
@@ -115,15 +116,20 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
 
     let mut gif = if a.gif {
         let path = a.out.join("animation.gif");
-        let f = std::fs::File::create(&path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
-        let mut enc = image::codecs::gif::GifEncoder::new_with_speed(std::io::BufWriter::new(f), 10);
+        let f = std::fs::File::create(&path)
+            .map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        let mut enc =
+            image::codecs::gif::GifEncoder::new_with_speed(std::io::BufWriter::new(f), 10);
         enc.set_repeat(image::codecs::gif::Repeat::Infinite)?;
         Some((enc, path))
     } else {
         None
     };
     let bar = ProgressBar::new(a.frames as u64);
-    bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {msg} [{elapsed} / ~{eta}]").expect("valid template"));
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {msg} [{elapsed} / ~{eta}]")
+            .expect("valid template"),
+    );
     let mut times = Vec::with_capacity(a.frames as usize);
     for f in 0..a.frames {
         let start = Instant::now();
@@ -131,7 +137,10 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         let mesh = frame_scene.mesh();
         let report = sahbvh::build(&mesh, &config, a.backend)?;
         if a.validate {
-            report.bvh.validate(&mesh, config.leaf_size).map_err(|e| format!("frame {f}: {e}"))?;
+            report
+                .bvh
+                .validate(&mesh, config.leaf_size)
+                .map_err(|e| format!("frame {f}: {e}"))?;
         }
         tracer.update(&report.bvh, &mesh)?;
         let stats = renderer.render(frame_scene, &mut tracer, &camera, &lighting)?;
@@ -143,13 +152,24 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         });
         if !a.no_png {
             let path = a.out.join(format!("frame_{f:04}.png"));
-            renderer.image().save(&path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            renderer
+                .image()
+                .save(&path)
+                .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
         }
         if let Some((enc, _)) = gif.as_mut() {
             let rgba = image::DynamicImage::ImageRgb8(renderer.image()).into_rgba8();
-            enc.encode_frame(image::Frame::from_parts(rgba, 0, 0, image::Delay::from_numer_denom_ms(1000, 30)))?;
+            enc.encode_frame(image::Frame::from_parts(
+                rgba,
+                0,
+                0,
+                image::Delay::from_numer_denom_ms(1000, 30),
+            ))?;
         }
-        bar.set_message(format!("{:.0} ms build, {:.0} ms trace", report.build_ms, stats.trace_ms));
+        bar.set_message(format!(
+            "{:.0} ms build, {:.0} ms trace",
+            report.build_ms, stats.trace_ms
+        ));
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -166,9 +186,18 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
 
 /// The per-frame table and its summary (median and worst).
 fn print_table(times: &[FrameTimes]) {
-    println!("{:>6} {:>10} {:>10} {:>10} {:>8}", "frame", "build ms", "trace ms", "total ms", "FPS");
+    println!(
+        "{:>6} {:>10} {:>10} {:>10} {:>8}",
+        "frame", "build ms", "trace ms", "total ms", "FPS"
+    );
     for (f, t) in times.iter().enumerate() {
-        println!("{f:>6} {:>10.2} {:>10.2} {:>10.2} {:>8.2}", t.build, t.trace, t.total, 1e3 / t.total);
+        println!(
+            "{f:>6} {:>10.2} {:>10.2} {:>10.2} {:>8.2}",
+            t.build,
+            t.trace,
+            t.total,
+            1e3 / t.total
+        );
     }
     let stat = |get: fn(&FrameTimes) -> f64| {
         let mut v: Vec<f64> = times.iter().map(get).collect();
@@ -178,6 +207,14 @@ fn print_table(times: &[FrameTimes]) {
     let (bm, bw) = stat(|t| t.build);
     let (tm, tw) = stat(|t| t.trace);
     let (om, ow) = stat(|t| t.total);
-    println!("{:>6} {bm:>10.2} {tm:>10.2} {om:>10.2} {:>8.2}", "median", 1e3 / om);
-    println!("{:>6} {bw:>10.2} {tw:>10.2} {ow:>10.2} {:>8.2}", "worst", 1e3 / ow);
+    println!(
+        "{:>6} {bm:>10.2} {tm:>10.2} {om:>10.2} {:>8.2}",
+        "median",
+        1e3 / om
+    );
+    println!(
+        "{:>6} {bw:>10.2} {tw:>10.2} {ow:>10.2} {:>8.2}",
+        "worst",
+        1e3 / ow
+    );
 }

@@ -55,11 +55,15 @@ pub struct Args {
 pub fn parse_vec3(s: &str) -> Result<[f32; 3], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     if parts.len() != 3 {
-        return Err(format!("`{s}`: expected three comma-separated numbers x,y,z"));
+        return Err(format!(
+            "`{s}`: expected three comma-separated numbers x,y,z"
+        ));
     }
     let mut v = [0.0f32; 3];
     for (k, p) in parts.iter().enumerate() {
-        v[k] = p.parse().map_err(|_| format!("`{s}`: `{p}` is not a number"))?;
+        v[k] = p
+            .parse()
+            .map_err(|_| format!("`{s}`: `{p}` is not a number"))?;
         if !v[k].is_finite() {
             return Err(format!("`{s}`: `{p}` is not finite"));
         }
@@ -80,13 +84,21 @@ pub fn load_scene(source: Option<&str>) -> Result<Scene, Box<dyn std::error::Err
 /// Runs `sahbvh render`.
 pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     if a.width == 0 || a.height == 0 || a.spp == 0 {
-        return Err(format!("--width, --height and --spp must be positive (got {}x{}, {} spp)", a.width, a.height, a.spp).into());
+        return Err(format!(
+            "--width, --height and --spp must be positive (got {}x{}, {} spp)",
+            a.width, a.height, a.spp
+        )
+        .into());
     }
     let config = BuildConfig::parse(&a.config)?;
     let scene = load_scene(a.scene.as_deref())?;
     let mesh = scene.mesh();
     let report = sahbvh::build(&mesh, &config, a.backend)?;
-    println!("scene    {} ({} triangles)", scene.name, mesh.triangle_count());
+    println!(
+        "scene    {} ({} triangles)",
+        scene.name,
+        mesh.triangle_count()
+    );
     println!("build    {:.2} ms on {}", report.build_ms, report.backend);
     let mut tracer = Tracer::new(a.backend, &report.bvh, &mesh)?;
     let view = SceneView::probe(&mut tracer, &mesh)?;
@@ -128,16 +140,25 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         stats.primary_mrays_per_s(),
         stats.total_mrays_per_s()
     );
-    println!("render   {:.2} ms total ({:.2} ms shading and image)", stats.total_ms, stats.shade_ms);
+    println!(
+        "render   {:.2} ms total ({:.2} ms shading and image)",
+        stats.total_ms, stats.shade_ms
+    );
     renderer
         .image()
         .save(&a.out)
         .map_err(|e| format!("cannot write {}: {e}", a.out.display()))?;
     println!("wrote    {} ({}x{})", a.out.display(), a.width, a.height);
     if let Some(path) = &a.hits {
-        let f = std::fs::File::create(path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
-        write_hits(std::io::BufWriter::new(f), renderer.primary_hits()).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
-        println!("wrote    {} ({} rays)", path.display(), renderer.primary_hits().len());
+        let f = std::fs::File::create(path)
+            .map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        write_hits(std::io::BufWriter::new(f), renderer.primary_hits())
+            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        println!(
+            "wrote    {} ({} rays)",
+            path.display(),
+            renderer.primary_hits().len()
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -25,6 +25,9 @@ pub struct CameraOverrides {
     pub fov_deg: Option<f32>,
 }
 
+/// An eye position and the point it looks at.
+pub type EyeAndTarget = ([f32; 3], [f32; 3]);
+
 /// What the probe rays found out about a scene's shape.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SceneView {
@@ -37,9 +40,12 @@ pub struct SceneView {
     pub open_side: [f32; 3],
     /// Median fraction, over the probe points, of probe rays that met a surface facing them.
     pub enclosure: f32,
+    /// Rays straight up from most probe points meet a ceiling facing them (a room or an open
+    /// box, not an object or a landscape).
+    pub roofed: bool,
     /// For a room: an eye position with free space around it, near one end of the longer
     /// horizontal axis, and the point at the other end it looks at.
-    pub room_eye: Option<([f32; 3], [f32; 3])>,
+    pub room_eye: Option<EyeAndTarget>,
 }
 
 /// Probe directions per elevation (at -10, 0 and +10 degrees).
@@ -65,12 +71,19 @@ impl SceneView {
             .iter()
             .flat_map(|&elev| {
                 (0..PROBE_DIRECTIONS).map(move |i| {
-                    let (a, e) = (std::f32::consts::TAU * i as f32 / PROBE_DIRECTIONS as f32, elev.to_radians());
+                    let (a, e) = (
+                        std::f32::consts::TAU * i as f32 / PROBE_DIRECTIONS as f32,
+                        elev.to_radians(),
+                    );
                     Vec3::new(a.cos() * e.cos(), e.sin(), a.sin() * e.cos())
                 })
             })
             .collect();
-        let rays: Vec<Ray> = origins.iter().flat_map(|&o| dirs.iter().map(move |&d| Ray::new(o.into(), d.into()))).collect();
+        let mut rays: Vec<Ray> = origins
+            .iter()
+            .flat_map(|&o| dirs.iter().map(move |&d| Ray::new(o.into(), d.into())))
+            .collect();
+        rays.extend(origins.iter().map(|&o| Ray::new(o.into(), [0.0, 1.0, 0.0])));
         let mut hits = vec![Hit::MISS; rays.len()];
         tracer.closest_hits(&rays, &mut hits)?;
         let facing = |r: &Ray, h: &Hit| {
@@ -81,7 +94,11 @@ impl SceneView {
         let mut fractions: Vec<f32> = (0..origins.len())
             .map(|k| {
                 let range = k * per_origin..(k + 1) * per_origin;
-                let front = rays[range.clone()].iter().zip(&hits[range]).filter(|(r, h)| h.is_hit() && facing(r, h)).count();
+                let front = rays[range.clone()]
+                    .iter()
+                    .zip(&hits[range])
+                    .filter(|(r, h)| h.is_hit() && facing(r, h))
+                    .count();
                 front as f32 / per_origin as f32
             })
             .collect();
@@ -90,7 +107,12 @@ impl SceneView {
         fractions.sort_by(f32::total_cmp);
         let enclosure = fractions[origins.len() / 2];
         // Where rays from the centre escape, snapped to the nearest horizontal axis.
-        let escape: Vec3 = dirs.iter().zip(&hits[..per_origin]).filter(|(_, h)| !h.is_hit()).map(|(d, _)| *d).sum();
+        let escape: Vec3 = dirs
+            .iter()
+            .zip(&hits[..per_origin])
+            .filter(|(_, h)| !h.is_hit())
+            .map(|(d, _)| *d)
+            .sum();
         let open_side = if escape.x.abs() + escape.z.abs() < 1e-3 {
             Vec3::Z
         } else if escape.x.abs() > escape.z.abs() {
@@ -98,21 +120,36 @@ impl SceneView {
         } else {
             Vec3::Z * escape.z.signum()
         };
+        let up_hits = &hits[origins.len() * per_origin..];
+        let up_rays = &rays[origins.len() * per_origin..];
+        let roofed = up_rays
+            .iter()
+            .zip(up_hits)
+            .filter(|(r, h)| h.is_hit() && facing(r, h))
+            .count()
+            * 2
+            > origins.len();
         let closed = enclosure > ROOM_ENCLOSURE;
-        let room_eye = if closed { room_eye(tracer, mesh, lo, ext, &dirs)? } else { None };
+        let room_eye = if closed {
+            room_eye(tracer, mesh, lo, ext, &dirs)?
+        } else {
+            None
+        };
         Ok(SceneView {
             bounds,
             closed,
             open_side: open_side.into(),
             enclosure,
+            roofed,
             room_eye,
         })
     }
 
-    /// True for an open box (surfaces face the centre on most sides, one side is open): seen
-    /// head-on, like the Cornell box; objects are seen from a little above.
+    /// True for an open box (surfaces face the centre on most sides and above, one side is
+    /// open): seen head-on, like the Cornell box. Objects are seen from a little above, flat
+    /// scenes (landscapes) from higher up.
     pub fn is_open_box(&self) -> bool {
-        !self.closed && self.enclosure > 0.5
+        !self.closed && self.roofed && self.enclosure > 0.5
     }
 }
 
@@ -121,7 +158,13 @@ impl SceneView {
 /// facing them (not the inside of a pillar or a cupboard: at most 10% back faces) no closer
 /// than 3% of the box diagonal (at most 2% of the rays), and whose view ahead is mostly open,
 /// wins. The eye looks along the axis at the far end, a little downwards.
-fn room_eye(tracer: &mut dyn RayTracer, mesh: &TriangleMesh, lo: Vec3, ext: Vec3, dirs: &[Vec3]) -> Result<Option<([f32; 3], [f32; 3])>, TraceError> {
+fn room_eye(
+    tracer: &mut dyn RayTracer,
+    mesh: &TriangleMesh,
+    lo: Vec3,
+    ext: Vec3,
+    dirs: &[Vec3],
+) -> Result<Option<EyeAndTarget>, TraceError> {
     let long = if ext.x >= ext.z { Vec3::X } else { Vec3::Z };
     let centre = lo + ext * 0.5;
     let half = (ext * long).max_element() * 0.5;
@@ -129,25 +172,40 @@ fn room_eye(tracer: &mut dyn RayTracer, mesh: &TriangleMesh, lo: Vec3, ext: Vec3
     let mut candidates = Vec::new();
     for along in [0.8f32, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0] {
         for height in [0.3f32, 0.4, 0.25, 0.5] {
-            candidates.push(centre - long * half * along + Vec3::Y * (lo.y + height * ext.y - centre.y));
+            candidates
+                .push(centre - long * half * along + Vec3::Y * (lo.y + height * ext.y - centre.y));
         }
     }
     // Around the eye: the horizontal probe directions; ahead: a fan over the middle of the view.
     let side = long.cross(Vec3::Y);
     let ahead: Vec<Vec3> = (0..5)
-        .flat_map(|i| (0..3).map(move |j| (long + side * (i as f32 - 2.0) * 0.18 - Vec3::Y * (j as f32 * 0.04)).normalize()))
+        .flat_map(|i| {
+            (0..3).map(move |j| {
+                (long + side * (i as f32 - 2.0) * 0.18 - Vec3::Y * (j as f32 * 0.04)).normalize()
+            })
+        })
         .collect();
     let per = dirs.len() + ahead.len();
     let rays: Vec<Ray> = candidates
         .iter()
-        .flat_map(|&o| dirs.iter().chain(&ahead).map(move |&d| Ray::new(o.into(), d.into())))
+        .flat_map(|&o| {
+            dirs.iter()
+                .chain(&ahead)
+                .map(move |&d| Ray::new(o.into(), d.into()))
+        })
         .collect();
     let mut hits = vec![Hit::MISS; rays.len()];
     tracer.closest_hits(&rays, &mut hits)?;
     for (k, eye) in candidates.iter().enumerate() {
-        let (around, view) = (k * per..k * per + dirs.len(), k * per + dirs.len()..(k + 1) * per);
+        let (around, view) = (
+            k * per..k * per + dirs.len(),
+            k * per + dirs.len()..(k + 1) * per,
+        );
         // Most of the view reaches at least a quarter of the room's length: no wall in the face.
-        let open_ahead = hits[view].iter().filter(|h| !h.is_hit() || h.t >= 0.5 * half).count();
+        let open_ahead = hits[view]
+            .iter()
+            .filter(|h| !h.is_hit() || h.t >= 0.5 * half)
+            .count();
         if open_ahead * 5 < ahead.len() * 3 {
             continue;
         }
@@ -189,7 +247,9 @@ impl Camera {
     pub fn frame(view: &SceneView, aspect: f32, overrides: &CameraOverrides) -> Camera {
         let (lo, hi) = (Vec3::from(view.bounds.min), Vec3::from(view.bounds.max));
         let (centre, ext) = ((lo + hi) * 0.5, hi - lo);
-        let fov_deg = overrides.fov_deg.unwrap_or(if view.closed { 65.0 } else { 40.0 });
+        let fov_deg = overrides
+            .fov_deg
+            .unwrap_or(if view.closed { 65.0 } else { 40.0 });
         let (eye, target) = if let (true, Some((eye, target))) = (view.closed, view.room_eye) {
             (Vec3::from(eye), Vec3::from(target))
         } else if view.closed {
@@ -198,14 +258,30 @@ impl Camera {
             (centre, centre + long * (ext * long).max_element() * 0.5)
         } else {
             let side = Vec3::from(view.open_side);
-            let dir = if view.is_open_box() { side } else { (side + Vec3::Y * 0.35).normalize() };
+            let flat = ext.y < 0.3 * ext.x.max(ext.z);
+            let dir = if view.is_open_box() {
+                side
+            } else {
+                (side + Vec3::Y * if flat { 0.8 } else { 0.35 }).normalize()
+            };
             let dist = fit_distance(&view.bounds, centre, dir, fov_deg, aspect);
             (centre + dir * dist, centre)
         };
         let eye = overrides.eye.map(Vec3::from).unwrap_or(eye);
-        let target = overrides.target.map(Vec3::from).unwrap_or(if overrides.eye.is_some() { centre } else { target });
+        let target = overrides
+            .target
+            .map(Vec3::from)
+            .unwrap_or(if overrides.eye.is_some() {
+                centre
+            } else {
+                target
+            });
         let view_dir = (target - eye).normalize_or_zero();
-        let up = if view_dir.cross(Vec3::Y).length_squared() < 1e-6 { Vec3::Z } else { Vec3::Y };
+        let up = if view_dir.cross(Vec3::Y).length_squared() < 1e-6 {
+            Vec3::Z
+        } else {
+            Vec3::Y
+        };
         Camera {
             eye: eye.into(),
             target: target.into(),
@@ -259,7 +335,11 @@ impl CameraRays {
 /// Distance from `centre` along `dir` at which every corner of `bounds` is in the frustum.
 fn fit_distance(bounds: &Aabb, centre: Vec3, dir: Vec3, fov_deg: f32, aspect: f32) -> f32 {
     let forward = -dir;
-    let up0 = if forward.cross(Vec3::Y).length_squared() < 1e-6 { Vec3::Z } else { Vec3::Y };
+    let up0 = if forward.cross(Vec3::Y).length_squared() < 1e-6 {
+        Vec3::Z
+    } else {
+        Vec3::Y
+    };
     let right = forward.cross(up0).normalize();
     let up = right.cross(forward);
     let tan_y = (fov_deg.to_radians() * 0.5).tan();
@@ -267,13 +347,27 @@ fn fit_distance(bounds: &Aabb, centre: Vec3, dir: Vec3, fov_deg: f32, aspect: f3
     let mut dist = 0.0f32;
     for i in 0..8 {
         let c = Vec3::new(
-            if i & 1 == 0 { bounds.min[0] } else { bounds.max[0] },
-            if i & 2 == 0 { bounds.min[1] } else { bounds.max[1] },
-            if i & 4 == 0 { bounds.min[2] } else { bounds.max[2] },
+            if i & 1 == 0 {
+                bounds.min[0]
+            } else {
+                bounds.max[0]
+            },
+            if i & 2 == 0 {
+                bounds.min[1]
+            } else {
+                bounds.max[1]
+            },
+            if i & 4 == 0 {
+                bounds.min[2]
+            } else {
+                bounds.max[2]
+            },
         ) - centre;
         // Depth of the corner seen from an eye at distance d is d + z.
         let z = c.dot(forward);
-        dist = dist.max(c.dot(right).abs() / tan_x - z).max(c.dot(up).abs() / tan_y - z);
+        dist = dist
+            .max(c.dot(right).abs() / tan_x - z)
+            .max(c.dot(up).abs() / tan_y - z);
     }
     // A little margin, and never inside the box.
     (dist * 1.08).max((Vec3::from(bounds.max) - Vec3::from(bounds.min)).length() * 0.1)
@@ -294,6 +388,7 @@ mod tests {
             closed: false,
             open_side: [0.0, 0.0, 1.0],
             enclosure: 0.0,
+            roofed: false,
             room_eye: None,
         };
         let cam = Camera::frame(&view, 4.0 / 3.0, &CameraOverrides::default());
@@ -305,9 +400,21 @@ mod tests {
         let (f, rt, up) = (rays.forward, rays.right, rays.up);
         for i in 0..8 {
             let c = Vec3::new(
-                if i & 1 == 0 { bounds.min[0] } else { bounds.max[0] },
-                if i & 2 == 0 { bounds.min[1] } else { bounds.max[1] },
-                if i & 4 == 0 { bounds.min[2] } else { bounds.max[2] },
+                if i & 1 == 0 {
+                    bounds.min[0]
+                } else {
+                    bounds.max[0]
+                },
+                if i & 2 == 0 {
+                    bounds.min[1]
+                } else {
+                    bounds.max[1]
+                },
+                if i & 4 == 0 {
+                    bounds.min[2]
+                } else {
+                    bounds.max[2]
+                },
             ) - Vec3::from(cam.eye);
             let z = c.dot(f);
             assert!(z > 0.0);
@@ -321,8 +428,16 @@ mod tests {
             fov_deg: Some(30.0),
         };
         let cam = Camera::frame(&view, 1.0, &o);
-        assert_eq!((cam.eye, cam.target, cam.fov_deg), ([0.0, 10.0, 0.0], [1.0, 0.5, -0.75], 30.0));
+        assert_eq!(
+            (cam.eye, cam.target, cam.fov_deg),
+            ([0.0, 10.0, 0.0], [1.0, 0.5, -0.75], 30.0)
+        );
         // Looking straight down picks another up vector (no NaN rays).
-        assert!(cam.rays(8, 8).ray(4.0, 4.0).dir.iter().all(|x| x.is_finite()));
+        assert!(cam
+            .rays(8, 8)
+            .ray(4.0, 4.0)
+            .dir
+            .iter()
+            .all(|x| x.is_finite()));
     }
 }

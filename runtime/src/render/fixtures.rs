@@ -4,7 +4,14 @@
 
 use crate::scene::{Material, Scene};
 
-fn material(name: &str, color: [f32; 3], reflectivity: f32, transparency: f32, ior: f32, emission: [f32; 3]) -> Material {
+fn material(
+    name: &str,
+    color: [f32; 3],
+    reflectivity: f32,
+    transparency: f32,
+    ior: f32,
+    emission: [f32; 3],
+) -> Material {
     Material {
         name: name.into(),
         color,
@@ -51,7 +58,11 @@ impl Builder {
             let theta = std::f32::consts::PI * i as f32 / rings as f32;
             for j in 0..segments {
                 let phi = std::f32::consts::TAU * j as f32 / segments as f32;
-                let p = [c[0] + r * theta.sin() * phi.cos(), c[1] + r * theta.cos(), c[2] + r * theta.sin() * phi.sin()];
+                let p = [
+                    c[0] + r * theta.sin() * phi.cos(),
+                    c[1] + r * theta.cos(),
+                    c[2] + r * theta.sin() * phi.sin(),
+                ];
                 self.vertex(p);
             }
         }
@@ -75,20 +86,96 @@ impl Builder {
 /// sphere (IOR 1.5) on the floor. About 1,000 triangles.
 pub fn cornell_box() -> Scene {
     let mut b = Builder::default();
-    let white = b.material(material("white", [0.725, 0.71, 0.68], 0.0, 0.0, 1.0, [0.0; 3]));
-    let red = b.material(material("red", [0.63, 0.065, 0.05], 0.0, 0.0, 1.0, [0.0; 3]));
-    let green = b.material(material("green", [0.14, 0.45, 0.091], 0.0, 0.0, 1.0, [0.0; 3]));
-    let light = b.material(material("light", [0.78, 0.78, 0.78], 0.0, 0.0, 1.0, [17.0, 12.0, 4.0]));
+    let white = b.material(material(
+        "white",
+        [0.725, 0.71, 0.68],
+        0.0,
+        0.0,
+        1.0,
+        [0.0; 3],
+    ));
+    let red = b.material(material(
+        "red",
+        [0.63, 0.065, 0.05],
+        0.0,
+        0.0,
+        1.0,
+        [0.0; 3],
+    ));
+    let green = b.material(material(
+        "green",
+        [0.14, 0.45, 0.091],
+        0.0,
+        0.0,
+        1.0,
+        [0.0; 3],
+    ));
+    let light = b.material(material(
+        "light",
+        [0.78, 0.78, 0.78],
+        0.0,
+        0.0,
+        1.0,
+        [17.0, 12.0, 4.0],
+    ));
     let mirror = b.material(material("mirror", [0.9, 0.9, 0.9], 0.9, 0.0, 1.0, [0.0; 3]));
     let glass = b.material(material("glass", [1.0, 1.0, 1.0], 0.0, 0.95, 1.5, [0.0; 3]));
     // Floor, ceiling, back wall, left (red), right (green): all facing into the room.
-    b.quad([[-1.0, 0.0, 1.0], [1.0, 0.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 0.0, -1.0]], white);
-    b.quad([[-1.0, 2.0, -1.0], [1.0, 2.0, -1.0], [1.0, 2.0, 1.0], [-1.0, 2.0, 1.0]], white);
-    b.quad([[-1.0, 0.0, -1.0], [1.0, 0.0, -1.0], [1.0, 2.0, -1.0], [-1.0, 2.0, -1.0]], white);
-    b.quad([[-1.0, 0.0, 1.0], [-1.0, 0.0, -1.0], [-1.0, 2.0, -1.0], [-1.0, 2.0, 1.0]], red);
-    b.quad([[1.0, 0.0, -1.0], [1.0, 0.0, 1.0], [1.0, 2.0, 1.0], [1.0, 2.0, -1.0]], green);
+    b.quad(
+        [
+            [-1.0, 0.0, 1.0],
+            [1.0, 0.0, 1.0],
+            [1.0, 0.0, -1.0],
+            [-1.0, 0.0, -1.0],
+        ],
+        white,
+    );
+    b.quad(
+        [
+            [-1.0, 2.0, -1.0],
+            [1.0, 2.0, -1.0],
+            [1.0, 2.0, 1.0],
+            [-1.0, 2.0, 1.0],
+        ],
+        white,
+    );
+    b.quad(
+        [
+            [-1.0, 0.0, -1.0],
+            [1.0, 0.0, -1.0],
+            [1.0, 2.0, -1.0],
+            [-1.0, 2.0, -1.0],
+        ],
+        white,
+    );
+    b.quad(
+        [
+            [-1.0, 0.0, 1.0],
+            [-1.0, 0.0, -1.0],
+            [-1.0, 2.0, -1.0],
+            [-1.0, 2.0, 1.0],
+        ],
+        red,
+    );
+    b.quad(
+        [
+            [1.0, 0.0, -1.0],
+            [1.0, 0.0, 1.0],
+            [1.0, 2.0, 1.0],
+            [1.0, 2.0, -1.0],
+        ],
+        green,
+    );
     // The light: a small quad just under the ceiling, facing down.
-    b.quad([[-0.25, 1.98, -0.2], [0.25, 1.98, -0.2], [0.25, 1.98, 0.25], [-0.25, 1.98, 0.25]], light);
+    b.quad(
+        [
+            [-0.25, 1.98, -0.2],
+            [0.25, 1.98, -0.2],
+            [0.25, 1.98, 0.25],
+            [-0.25, 1.98, 0.25],
+        ],
+        light,
+    );
     b.sphere([-0.45, 0.4, -0.35], 0.4, 16, 32, mirror);
     b.sphere([0.45, 0.35, 0.3], 0.35, 16, 32, glass);
     b.scene.name = "cornell-fixture".into();
@@ -99,18 +186,51 @@ pub fn cornell_box() -> Scene {
 /// diffuse colours, mirror and glass. `n = 3` gives about 4,000 triangles.
 pub fn sphere_field(n: u32) -> Scene {
     let mut b = Builder::default();
-    let ground = b.material(material("ground", [0.55, 0.55, 0.5], 0.0, 0.0, 1.0, [0.0; 3]));
+    let ground = b.material(material(
+        "ground",
+        [0.55, 0.55, 0.5],
+        0.0,
+        0.0,
+        1.0,
+        [0.0; 3],
+    ));
     let mats = [
-        b.material(material("orange", [0.8, 0.35, 0.1], 0.0, 0.0, 1.0, [0.0; 3])),
-        b.material(material("mirror", [0.9, 0.9, 0.9], 0.85, 0.0, 1.0, [0.0; 3])),
+        b.material(material(
+            "orange",
+            [0.8, 0.35, 0.1],
+            0.0,
+            0.0,
+            1.0,
+            [0.0; 3],
+        )),
+        b.material(material(
+            "mirror",
+            [0.9, 0.9, 0.9],
+            0.85,
+            0.0,
+            1.0,
+            [0.0; 3],
+        )),
         b.material(material("blue", [0.15, 0.3, 0.75], 0.2, 0.0, 1.0, [0.0; 3])),
         b.material(material("glass", [1.0, 1.0, 1.0], 0.0, 0.9, 1.5, [0.0; 3])),
     ];
     let half = n as f32;
-    b.quad([[-half, 0.0, half], [half, 0.0, half], [half, 0.0, -half], [-half, 0.0, -half]], ground);
+    b.quad(
+        [
+            [-half, 0.0, half],
+            [half, 0.0, half],
+            [half, 0.0, -half],
+            [-half, 0.0, -half],
+        ],
+        ground,
+    );
     for i in 0..n {
         for j in 0..n {
-            let c = [2.0 * i as f32 - (n - 1) as f32, 0.6, 2.0 * j as f32 - (n - 1) as f32];
+            let c = [
+                2.0 * i as f32 - (n - 1) as f32,
+                0.6,
+                2.0 * j as f32 - (n - 1) as f32,
+            ];
             b.sphere(c, 0.6, 14, 28, mats[((i + 2 * j) % 4) as usize]);
         }
     }
@@ -127,7 +247,10 @@ mod tests {
         for s in [cornell_box(), sphere_field(3)] {
             s.mesh().check().unwrap();
             assert_eq!(s.material_of.len(), s.triangles.len());
-            assert!(s.material_of.iter().all(|&m| (m as usize) < s.materials.len()));
+            assert!(s
+                .material_of
+                .iter()
+                .all(|&m| (m as usize) < s.materials.len()));
         }
     }
 

@@ -74,7 +74,11 @@ mod tests {
             last = v;
         }
         // Mid grey stays mid grey-ish (gamma applied: 0.18 linear -> about 140 after the filmic curve).
-        assert!((100..160).contains(&to_srgb8(0.18, 1.0)), "{}", to_srgb8(0.18, 1.0));
+        assert!(
+            (100..160).contains(&to_srgb8(0.18, 1.0)),
+            "{}",
+            to_srgb8(0.18, 1.0)
+        );
         assert!((srgb_encode(1.0) - 1.0).abs() < 1e-6);
     }
 }

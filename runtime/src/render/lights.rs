@@ -92,13 +92,21 @@ impl Lighting {
     #[inline]
     pub fn sky(&self, dir: [f32; 3]) -> [f32; 3] {
         let s = dir[1].clamp(0.0, 1.0);
-        std::array::from_fn(|c| self.sky_horizon[c] + (self.sky_zenith[c] - self.sky_horizon[c]) * s)
+        std::array::from_fn(|c| {
+            self.sky_horizon[c] + (self.sky_zenith[c] - self.sky_horizon[c]) * s
+        })
     }
 }
 
 /// One light per group of emissive triangles (same material, same coarse cell), placed in
 /// front of the group's area-weighted centre.
-fn emitter_lights(scene: &Scene, lo: Vec3, ext: Vec3, centre: Vec3, radius: f32) -> Vec<PointLight> {
+fn emitter_lights(
+    scene: &Scene,
+    lo: Vec3,
+    ext: Vec3,
+    centre: Vec3,
+    radius: f32,
+) -> Vec<PointLight> {
     use std::collections::BTreeMap;
     // Emissive triangles: (material, area, centre, area-weighted normal x 2).
     let mut emitters: Vec<(u32, f32, Vec3, Vec3)> = Vec::new();
@@ -128,12 +136,16 @@ fn emitter_lights(scene: &Scene, lo: Vec3, ext: Vec3, centre: Vec3, radius: f32)
     for &(m, area, mid, n2) in &emitters {
         let (elo, ehi) = extent[&m];
         let cell = if (ehi - elo).length() > 0.5 * radius {
-            let c = ((mid - lo) / ext * EMITTER_GRID).floor().clamp(Vec3::ZERO, Vec3::splat(EMITTER_GRID - 1.0));
+            let c = ((mid - lo) / ext * EMITTER_GRID)
+                .floor()
+                .clamp(Vec3::ZERO, Vec3::splat(EMITTER_GRID - 1.0));
             [c.x as u32, c.y as u32, c.z as u32]
         } else {
             [0; 3]
         };
-        let g = groups.entry((m, cell)).or_insert((0.0, Vec3::ZERO, Vec3::ZERO));
+        let g = groups
+            .entry((m, cell))
+            .or_insert((0.0, Vec3::ZERO, Vec3::ZERO));
         g.0 += area;
         g.1 += mid * area;
         g.2 += n2;
@@ -152,10 +164,13 @@ fn emitter_lights(scene: &Scene, lo: Vec3, ext: Vec3, centre: Vec3, radius: f32)
             // The emitter's colour at a brightness that lights the scene's far side to about 1.
             let colour = e / e.max_element();
             let reach = (radius * 1.2).powi(2);
-            (area, PointLight {
-                position: position.into(),
-                intensity: (colour * reach).into(),
-            })
+            (
+                area,
+                PointLight {
+                    position: position.into(),
+                    intensity: (colour * reach).into(),
+                },
+            )
         })
         .collect();
     found.sort_by(|a, b| b.0.total_cmp(&a.0));

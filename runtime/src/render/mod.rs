@@ -128,7 +128,13 @@ impl Renderer {
     }
 
     /// Renders `scene` (whose tree `tracer` traces) seen by `camera` under `lighting`.
-    pub fn render(&mut self, scene: &Scene, tracer: &mut dyn RayTracer, camera: &Camera, lighting: &Lighting) -> Result<RenderStats, TraceError> {
+    pub fn render(
+        &mut self,
+        scene: &Scene,
+        tracer: &mut dyn RayTracer,
+        camera: &Camera,
+        lighting: &Lighting,
+    ) -> Result<RenderStats, TraceError> {
         let start = Instant::now();
         let s = self.settings;
         let (w, h, spp) = (s.width as usize, s.height as usize, s.spp.max(1) as usize);
@@ -139,11 +145,12 @@ impl Renderer {
 
         let cam = camera.rays(s.width, s.height);
         self.rays.clear();
-        self.rays.par_extend((0..w * h * spp).into_par_iter().map(|i| {
-            let (pixel, sample) = (i / spp, i % spp);
-            let (jx, jy) = sample_offset(sample, spp);
-            cam.ray((pixel % w) as f32 + jx, (pixel / w) as f32 + jy)
-        }));
+        self.rays
+            .par_extend((0..w * h * spp).into_par_iter().map(|i| {
+                let (pixel, sample) = (i / spp, i % spp);
+                let (jx, jy) = sample_offset(sample, spp);
+                cam.ray((pixel % w) as f32 + jx, (pixel / w) as f32 + jy)
+            }));
         self.paths.clear();
         self.paths.extend((0..w * h * spp).map(|i| PathState {
             pixel: (i / spp) as u32,
@@ -172,7 +179,12 @@ impl Renderer {
                 stats.primary_trace_ms = ms;
                 self.primary.clear();
                 if s.keep_primary_hits {
-                    self.primary.extend(self.rays.iter().zip(&self.hits).map(|(r, h)| HitRecord::new(r, h)));
+                    self.primary.extend(
+                        self.rays
+                            .iter()
+                            .zip(&self.hits)
+                            .map(|(r, h)| HitRecord::new(r, h)),
+                    );
                 }
             }
 
@@ -225,7 +237,11 @@ impl Renderer {
 
         let exposure = s.exposure;
         self.rgb8.clear();
-        self.rgb8.par_extend(self.radiance.par_iter().flat_map_iter(|c| c.map(|x| image::to_srgb8(x, exposure))));
+        self.rgb8.par_extend(
+            self.radiance
+                .par_iter()
+                .flat_map_iter(|c| c.map(|x| image::to_srgb8(x, exposure))),
+        );
         stats.total_ms = start.elapsed().as_secs_f64() * 1e3;
         stats.shade_ms = stats.total_ms - stats.trace_ms;
         Ok(stats)
@@ -269,5 +285,8 @@ fn sample_offset(i: usize, n: usize) -> (f32, f32) {
     }
     const A1: f64 = 0.754_877_666_246_692_7;
     const A2: f64 = 0.569_840_290_998_053_3;
-    (((0.5 + A1 * i as f64) % 1.0) as f32, ((0.5 + A2 * i as f64) % 1.0) as f32)
+    (
+        ((0.5 + A1 * i as f64) % 1.0) as f32,
+        ((0.5 + A2 * i as f64) % 1.0) as f32,
+    )
 }

@@ -53,27 +53,30 @@ impl ShadingNormals {
         let cos_crease = CREASE_DEGREES.to_radians().cos();
         let (face, offsets, incident) = (&self.face, &self.offsets, &self.incident);
         self.corner.clear();
-        self.corner.par_extend(triangles.par_iter().enumerate().map(|(ti, t)| {
-            let own = normalize(face[ti]);
-            t.map(|v| {
-                if own == [0.0; 3] {
-                    return own;
-                }
-                let mut sum = [0.0f32; 3];
-                for &f in &incident[offsets[v as usize] as usize..offsets[v as usize + 1] as usize] {
-                    let n = face[f as usize];
-                    if dot(normalize(n), own) >= cos_crease {
-                        sum = add(sum, n);
+        self.corner
+            .par_extend(triangles.par_iter().enumerate().map(|(ti, t)| {
+                let own = normalize(face[ti]);
+                t.map(|v| {
+                    if own == [0.0; 3] {
+                        return own;
                     }
-                }
-                let s = normalize(sum);
-                if s == [0.0; 3] {
-                    own
-                } else {
-                    s
-                }
-            })
-        }));
+                    let mut sum = [0.0f32; 3];
+                    for &f in
+                        &incident[offsets[v as usize] as usize..offsets[v as usize + 1] as usize]
+                    {
+                        let n = face[f as usize];
+                        if dot(normalize(n), own) >= cos_crease {
+                            sum = add(sum, n);
+                        }
+                    }
+                    let s = normalize(sum);
+                    if s == [0.0; 3] {
+                        own
+                    } else {
+                        s
+                    }
+                })
+            }));
     }
 }
 
@@ -91,7 +94,11 @@ fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
 }
 #[inline]
 fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 /// Unit vector, or zero for a zero (or non-finite-length) input.
 #[inline]
@@ -117,7 +124,11 @@ mod tests {
             [0.0, 0.0, 0.0],
             [1.0, 0.0, 0.0],
             [0.0, 1.0, 0.0],
-            [0.5 + 0.5 * a.cos(), 0.5 + 0.5 * a.cos(), std::f32::consts::FRAC_1_SQRT_2 * a.sin()],
+            [
+                0.5 + 0.5 * a.cos(),
+                0.5 + 0.5 * a.cos(),
+                std::f32::consts::FRAC_1_SQRT_2 * a.sin(),
+            ],
             [1.0, 0.0, -1.0],
         ];
         let tris = [[0, 1, 2], [1, 3, 2], [1, 4, 0]];
@@ -125,7 +136,11 @@ mod tests {
         n.compute(&p, &tris);
         // Corner at vertex 0 of triangle 0 is not shared with triangle 1: its own face normal
         // (triangle 2 is 90 degrees away).
-        assert!((n.corner[0][0][2] - 1.0).abs() < 1e-6, "{:?}", n.corner[0][0]);
+        assert!(
+            (n.corner[0][0][2] - 1.0).abs() < 1e-6,
+            "{:?}",
+            n.corner[0][0]
+        );
         // Shared vertex 2: the mean of the two faces, tilted away from +z.
         let s = n.corner[0][2];
         assert!(s[2] < 0.999 && s[2] > 0.9, "{s:?}");

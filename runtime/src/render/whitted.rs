@@ -80,7 +80,10 @@ impl ShadeContext<'_> {
         let w = Vec3::from(path.weight);
         let d = Vec3::from(ray.dir).normalize();
         if !hit.is_hit() {
-            out.direct.push((path.pixel, (w * Vec3::from(self.lighting.sky(d.into()))).into()));
+            out.direct.push((
+                path.pixel,
+                (w * Vec3::from(self.lighting.sky(d.into()))).into(),
+            ));
             return;
         }
         let tri = hit.triangle;
@@ -92,7 +95,12 @@ impl ShadeContext<'_> {
         let ng = (v1 - v0).cross(v2 - v0).normalize_or(-d);
         let front = ng.dot(d) < 0.0;
         let n_geo = if front { ng } else { -ng };
-        let [n0, n1, n2] = self.normals.get(tri as usize).copied().unwrap_or([ng.into(); 3]).map(Vec3::from);
+        let [n0, n1, n2] = self
+            .normals
+            .get(tri as usize)
+            .copied()
+            .unwrap_or([ng.into(); 3])
+            .map(Vec3::from);
         let ns = (n0 * b0 + n1 * hit.u + n2 * hit.v).normalize_or(ng);
         let mut n_sh = if front { ns } else { -ns };
         if n_sh.dot(n_geo) <= 0.0 {
@@ -114,7 +122,7 @@ impl ShadeContext<'_> {
             for light in &self.lighting.lights {
                 let to_light = Vec3::from(light.position) - p_out;
                 let dist2 = to_light.length_squared();
-                if !(dist2 > 0.0) {
+                if dist2.is_nan() || dist2 <= 0.0 {
                     continue;
                 }
                 let dist = dist2.sqrt();
@@ -132,7 +140,8 @@ impl ShadeContext<'_> {
                 if gain.max_element() <= 0.0 {
                     continue;
                 }
-                out.shadow_rays.push(Ray::segment(p_out.into(), l.into(), dist));
+                out.shadow_rays
+                    .push(Ray::segment(p_out.into(), l.into(), dist));
                 out.shadow_gain.push((path.pixel, gain.into()));
             }
         }
@@ -144,7 +153,11 @@ impl ShadeContext<'_> {
         }
         let mut mirror = reflectivity;
         if transparency > 0.0 {
-            let eta = if front { 1.0 / m.ior.max(1e-3) } else { m.ior.max(1e-3) };
+            let eta = if front {
+                1.0 / m.ior.max(1e-3)
+            } else {
+                m.ior.max(1e-3)
+            };
             let cos_i = (-d.dot(n_sh)).clamp(0.0, 1.0);
             let sin2_t = eta * eta * (1.0 - cos_i * cos_i);
             if sin2_t >= 1.0 {
@@ -155,7 +168,13 @@ impl ShadeContext<'_> {
                 mirror += transparency * f;
                 let t_dir = (d * eta + n_sh * (eta * cos_i - cos_t)).normalize_or_zero();
                 if t_dir.dot(n_geo) < 0.0 {
-                    self.spawn(out, offset_ray(p, -n_geo), t_dir, w * (transparency * (1.0 - f)), path);
+                    self.spawn(
+                        out,
+                        offset_ray(p, -n_geo),
+                        t_dir,
+                        w * (transparency * (1.0 - f)),
+                        path,
+                    );
                 }
             }
         }
@@ -168,7 +187,14 @@ impl ShadeContext<'_> {
         }
     }
 
-    fn spawn(&self, out: &mut ShadeOutput, origin: Vec3, dir: Vec3, weight: Vec3, path: &PathState) {
+    fn spawn(
+        &self,
+        out: &mut ShadeOutput,
+        origin: Vec3,
+        dir: Vec3,
+        weight: Vec3,
+        path: &PathState,
+    ) {
         if weight.max_element() < MIN_WEIGHT || dir == Vec3::ZERO {
             return;
         }
@@ -201,7 +227,10 @@ pub fn offset_ray(p: Vec3, n: Vec3) -> Vec3 {
     let n = n.to_array();
     Vec3::from(std::array::from_fn(|a| {
         let of = (INT_SCALE * n[a]) as i32;
-        let moved = f32::from_bits((p[a].to_bits() as i32).wrapping_add(if p[a] < 0.0 { -of } else { of }) as u32);
+        let moved =
+            f32::from_bits(
+                (p[a].to_bits() as i32).wrapping_add(if p[a] < 0.0 { -of } else { of }) as u32,
+            );
         if p[a].abs() < ORIGIN {
             p[a] + FLOAT_SCALE * n[a]
         } else {

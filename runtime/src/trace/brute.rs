@@ -18,7 +18,12 @@ pub fn closest_hit(mesh: &TriangleMesh, ray: &Ray) -> Hit {
     for tri in 0..mesh.triangle_count() {
         if let Some((t, u, v)) = pre.triangle(&mesh.triangle(tri), ray.tmin, best.t) {
             if Hit::beats(t, tri, &best) {
-                best = Hit { t, triangle: tri, u, v };
+                best = Hit {
+                    t,
+                    triangle: tri,
+                    u,
+                    v,
+                };
             }
         }
     }
@@ -35,5 +40,8 @@ pub fn any_hit(mesh: &TriangleMesh, ray: &Ray) -> bool {
         return false;
     }
     let pre = RayPre::new(ray);
-    (0..mesh.triangle_count()).any(|tri| pre.triangle(&mesh.triangle(tri), ray.tmin, ray.tmax).is_some())
+    (0..mesh.triangle_count()).any(|tri| {
+        pre.triangle(&mesh.triangle(tri), ray.tmin, ray.tmax)
+            .is_some()
+    })
 }

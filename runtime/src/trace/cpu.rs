@@ -48,7 +48,8 @@ impl CpuTracer {
         self.triangle_ids.clear();
         self.triangle_ids.extend_from_slice(&bvh.prim_indices);
         self.leaf_triangles.clear();
-        self.leaf_triangles.par_extend(bvh.prim_indices.par_iter().map(|&t| mesh.triangle(t)));
+        self.leaf_triangles
+            .par_extend(bvh.prim_indices.par_iter().map(|&t| mesh.triangle(t)));
         self.depth = tree_depth(&bvh.nodes);
     }
 
@@ -104,7 +105,8 @@ impl CpuTracer {
             if n.count > 0 {
                 let first = n.child_or_first as usize;
                 for slot in first..first + n.count as usize {
-                    if let Some((t, u, v)) = pre.triangle(&self.leaf_triangles[slot], tmin, best.t) {
+                    if let Some((t, u, v)) = pre.triangle(&self.leaf_triangles[slot], tmin, best.t)
+                    {
                         let triangle = self.triangle_ids[slot];
                         if ANY {
                             return Hit { t, triangle, u, v };
@@ -124,7 +126,11 @@ impl CpuTracer {
                 let dr = pre.slab_words(bytemuck::cast_ref(r), tmin, limit);
                 match (dl, dr) {
                     (Some(a), Some(b)) => {
-                        let (near, far, far_t) = if a <= b { (left, left + 1, b) } else { (left + 1, left, a) };
+                        let (near, far, far_t) = if a <= b {
+                            (left, left + 1, b)
+                        } else {
+                            (left + 1, left, a)
+                        };
                         stack[sp] = (far as u32, far_t);
                         sp += 1;
                         node = near;

@@ -46,7 +46,11 @@ impl RayPre {
     pub fn new(ray: &Ray) -> RayPre {
         let d = ray.dir;
         let inv_dir = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
-        let neg = [d[0].is_sign_negative(), d[1].is_sign_negative(), d[2].is_sign_negative()];
+        let neg = [
+            d[0].is_sign_negative(),
+            d[1].is_sign_negative(),
+            d[2].is_sign_negative(),
+        ];
         let entry_word = std::array::from_fn(|a| if neg[a] { 4 + a } else { a });
         let exit_word = std::array::from_fn(|a| if neg[a] { a } else { 4 + a });
         let ad = [d[0].abs(), d[1].abs(), d[2].abs()];
@@ -135,7 +139,8 @@ impl RayPre {
         let mut ev = ax * cy - ay * cx;
         let mut ew = bx * ay - by * ax;
         if eu == 0.0 || ev == 0.0 || ew == 0.0 {
-            let f = |p: f32, q: f32, r: f32, s: f32| (p as f64 * q as f64 - r as f64 * s as f64) as f32;
+            let f =
+                |p: f32, q: f32, r: f32, s: f32| (p as f64 * q as f64 - r as f64 * s as f64) as f32;
             eu = f(cx, by, cy, bx);
             ev = f(ax, cy, ay, cx);
             ew = f(bx, ay, by, ax);
@@ -173,12 +178,24 @@ mod tests {
     fn slab_handles_zero_directions_and_infinities() {
         let (min, max) = ([0.0, 0.0, 0.0], [1.0, 1.0, 1.0]);
         // Parallel to x and y, inside those slabs.
-        assert_eq!(pre([0.5, 0.5, -1.0], [0.0, 0.0, 1.0]).slab(&min, &max, 0.0, f32::INFINITY), Some(1.0));
+        assert_eq!(
+            pre([0.5, 0.5, -1.0], [0.0, 0.0, 1.0]).slab(&min, &max, 0.0, f32::INFINITY),
+            Some(1.0)
+        );
         // Negative zeros behave like positive ones.
-        assert_eq!(pre([0.5, 0.5, 2.0], [-0.0, -0.0, -1.0]).slab(&min, &max, 0.0, f32::INFINITY), Some(1.0));
+        assert_eq!(
+            pre([0.5, 0.5, 2.0], [-0.0, -0.0, -1.0]).slab(&min, &max, 0.0, f32::INFINITY),
+            Some(1.0)
+        );
         // Parallel and outside a slab: miss, whatever the other axes say.
-        assert_eq!(pre([1.5, 0.5, -1.0], [0.0, 0.0, 1.0]).slab(&min, &max, 0.0, f32::INFINITY), None);
-        assert_eq!(pre([-0.5, 0.5, -1.0], [-0.0, 0.0, 1.0]).slab(&min, &max, 0.0, f32::INFINITY), None);
+        assert_eq!(
+            pre([1.5, 0.5, -1.0], [0.0, 0.0, 1.0]).slab(&min, &max, 0.0, f32::INFINITY),
+            None
+        );
+        assert_eq!(
+            pre([-0.5, 0.5, -1.0], [-0.0, 0.0, 1.0]).slab(&min, &max, 0.0, f32::INFINITY),
+            None
+        );
         // Exactly on the min and the max face planes while parallel to them (0 * inf = NaN):
         // boxes are closed, so both are inside.
         for x in [0.0f32, 1.0] {
@@ -189,16 +206,34 @@ mod tests {
         }
         // A flat box (a quad's bounds) met by a ray lying in its plane.
         let (fmin, fmax) = ([0.0, 2.0, 0.0], [1.0, 2.0, 1.0]);
-        assert_eq!(pre([-1.0, 2.0, 0.5], [1.0, 0.0, 0.0]).slab(&fmin, &fmax, 0.0, 10.0), Some(1.0));
+        assert_eq!(
+            pre([-1.0, 2.0, 0.5], [1.0, 0.0, 0.0]).slab(&fmin, &fmax, 0.0, 10.0),
+            Some(1.0)
+        );
         // Infinite box corners.
         let (imin, imax) = ([f32::NEG_INFINITY, 0.0, 0.0], [f32::INFINITY, 1.0, 1.0]);
-        assert_eq!(pre([0.0, 0.5, 0.5], [1.0, 0.0, 0.0]).slab(&imin, &imax, 0.0, f32::INFINITY), Some(0.0));
-        assert_eq!(pre([0.0, 0.5, 3.0], [0.0, 0.0, -1.0]).slab(&imin, &imax, 0.0, f32::INFINITY), Some(2.0));
+        assert_eq!(
+            pre([0.0, 0.5, 0.5], [1.0, 0.0, 0.0]).slab(&imin, &imax, 0.0, f32::INFINITY),
+            Some(0.0)
+        );
+        assert_eq!(
+            pre([0.0, 0.5, 3.0], [0.0, 0.0, -1.0]).slab(&imin, &imax, 0.0, f32::INFINITY),
+            Some(2.0)
+        );
         // Behind the origin, and beyond tmax.
-        assert_eq!(pre([0.5, 0.5, 2.0], [0.0, 0.0, 1.0]).slab(&min, &max, 0.0, f32::INFINITY), None);
-        assert_eq!(pre([0.5, 0.5, -1.0], [0.0, 0.0, 1.0]).slab(&min, &max, 0.0, 0.5), None);
+        assert_eq!(
+            pre([0.5, 0.5, 2.0], [0.0, 0.0, 1.0]).slab(&min, &max, 0.0, f32::INFINITY),
+            None
+        );
+        assert_eq!(
+            pre([0.5, 0.5, -1.0], [0.0, 0.0, 1.0]).slab(&min, &max, 0.0, 0.5),
+            None
+        );
         // Origin inside: entry distance is tmin.
-        assert_eq!(pre([0.5, 0.5, 0.5], [0.3, -0.2, 1.0]).slab(&min, &max, 0.0, f32::INFINITY), Some(0.0));
+        assert_eq!(
+            pre([0.5, 0.5, 0.5], [0.3, -0.2, 1.0]).slab(&min, &max, 0.0, f32::INFINITY),
+            Some(0.0)
+        );
     }
 
     #[test]
@@ -211,31 +246,56 @@ mod tests {
             (state >> 8) as f32 / (1u32 << 24) as f32
         };
         for _ in 0..10_000 {
-            let corner = [if rnd() < 0.5 { min[0] } else { max[0] }, if rnd() < 0.5 { min[1] } else { max[1] }, if rnd() < 0.5 { min[2] } else { max[2] }];
+            let corner = [
+                if rnd() < 0.5 { min[0] } else { max[0] },
+                if rnd() < 0.5 { min[1] } else { max[1] },
+                if rnd() < 0.5 { min[2] } else { max[2] },
+            ];
             let o = [rnd() * 8.0 - 4.0, rnd() * 8.0 - 4.0, rnd() * 8.0 - 4.0];
             let d = [corner[0] - o[0], corner[1] - o[1], corner[2] - o[2]];
-            assert!(pre(o, d).slab(&min, &max, 0.0, f32::INFINITY).is_some(), "o {o:?} d {d:?}");
+            assert!(
+                pre(o, d).slab(&min, &max, 0.0, f32::INFINITY).is_some(),
+                "o {o:?} d {d:?}"
+            );
         }
     }
 
     #[test]
     fn triangle_hits_and_misses() {
         let tri = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
-        let (t, u, v) = pre([0.25, 0.5, 2.0], [0.0, 0.0, -1.0]).triangle(&tri, 0.0, f32::INFINITY).unwrap();
+        let (t, u, v) = pre([0.25, 0.5, 2.0], [0.0, 0.0, -1.0])
+            .triangle(&tri, 0.0, f32::INFINITY)
+            .unwrap();
         assert_eq!((t, u, v), (2.0, 0.25, 0.5));
         // Back side is hit too.
-        assert!(pre([0.25, 0.5, -2.0], [0.0, 0.0, 1.0]).triangle(&tri, 0.0, f32::INFINITY).is_some());
+        assert!(pre([0.25, 0.5, -2.0], [0.0, 0.0, 1.0])
+            .triangle(&tri, 0.0, f32::INFINITY)
+            .is_some());
         // Outside, behind, beyond tmax, before tmin.
-        assert!(pre([0.75, 0.5, 2.0], [0.0, 0.0, -1.0]).triangle(&tri, 0.0, f32::INFINITY).is_none());
-        assert!(pre([0.25, 0.5, 2.0], [0.0, 0.0, 1.0]).triangle(&tri, 0.0, f32::INFINITY).is_none());
-        assert!(pre([0.25, 0.5, 2.0], [0.0, 0.0, -1.0]).triangle(&tri, 0.0, 1.5).is_none());
-        assert!(pre([0.25, 0.5, 2.0], [0.0, 0.0, -1.0]).triangle(&tri, 2.5, 9.0).is_none());
+        assert!(pre([0.75, 0.5, 2.0], [0.0, 0.0, -1.0])
+            .triangle(&tri, 0.0, f32::INFINITY)
+            .is_none());
+        assert!(pre([0.25, 0.5, 2.0], [0.0, 0.0, 1.0])
+            .triangle(&tri, 0.0, f32::INFINITY)
+            .is_none());
+        assert!(pre([0.25, 0.5, 2.0], [0.0, 0.0, -1.0])
+            .triangle(&tri, 0.0, 1.5)
+            .is_none());
+        assert!(pre([0.25, 0.5, 2.0], [0.0, 0.0, -1.0])
+            .triangle(&tri, 2.5, 9.0)
+            .is_none());
         // In the triangle's plane, and a degenerate triangle: never a hit.
-        assert!(pre([-1.0, 0.25, 0.0], [1.0, 0.0, 0.0]).triangle(&tri, 0.0, f32::INFINITY).is_none());
+        assert!(pre([-1.0, 0.25, 0.0], [1.0, 0.0, 0.0])
+            .triangle(&tri, 0.0, f32::INFINITY)
+            .is_none());
         let line = [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [2.0, 2.0, 0.0]];
-        assert!(pre([0.5, 0.5, 1.0], [0.0, 0.0, -1.0]).triangle(&line, 0.0, f32::INFINITY).is_none());
+        assert!(pre([0.5, 0.5, 1.0], [0.0, 0.0, -1.0])
+            .triangle(&line, 0.0, f32::INFINITY)
+            .is_none());
         // A zero direction hits nothing.
-        assert!(pre([0.25, 0.25, 1.0], [0.0, 0.0, 0.0]).triangle(&tri, 0.0, f32::INFINITY).is_none());
+        assert!(pre([0.25, 0.25, 1.0], [0.0, 0.0, 0.0])
+            .triangle(&tri, 0.0, f32::INFINITY)
+            .is_none());
     }
 
     #[test]
@@ -245,7 +305,11 @@ mod tests {
         let ring: Vec<[f32; 3]> = (0..7)
             .map(|i| {
                 let a = i as f32 * std::f32::consts::TAU / 7.0;
-                [c[0] + 0.37 * a.cos(), c[1] + 0.37 * a.sin(), c[2] + 0.011 * i as f32]
+                [
+                    c[0] + 0.37 * a.cos(),
+                    c[1] + 0.37 * a.sin(),
+                    c[2] + 0.011 * i as f32,
+                ]
             })
             .collect();
         let tris: Vec<[[f32; 3]; 3]> = (0..7).map(|i| [c, ring[i], ring[(i + 1) % 7]]).collect();
@@ -263,8 +327,14 @@ mod tests {
             let o = [rnd() * 2.0 - 1.0, rnd() * 2.0 - 1.0, 3.0 + rnd()];
             let d = [target[0] - o[0], target[1] - o[1], target[2] - o[2]];
             let p = pre(o, d);
-            let hits = tris.iter().filter(|t| p.triangle(t, 0.0, f32::INFINITY).is_some()).count();
-            assert!(hits >= 1, "ray through a shared edge went through a crack: o {o:?} d {d:?}");
+            let hits = tris
+                .iter()
+                .filter(|t| p.triangle(t, 0.0, f32::INFINITY).is_some())
+                .count();
+            assert!(
+                hits >= 1,
+                "ray through a shared edge went through a crack: o {o:?} d {d:?}"
+            );
             checked += 1;
         }
         assert_eq!(checked, 20_000);

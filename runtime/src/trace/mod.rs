@@ -57,15 +57,27 @@ pub enum Tracer {
 impl Tracer {
     /// A tracer of `backend` over `bvh` (built from `mesh`). `Auto` picks the CPU tracer until
     /// the GPU tracer is available.
-    pub fn new(backend: crate::Backend, bvh: &sahbvh_kernels::Bvh, mesh: &sahbvh_kernels::TriangleMesh) -> Result<Tracer, TraceError> {
+    pub fn new(
+        backend: crate::Backend,
+        bvh: &sahbvh_kernels::Bvh,
+        mesh: &sahbvh_kernels::TriangleMesh,
+    ) -> Result<Tracer, TraceError> {
         match backend {
-            crate::Backend::Cpu | crate::Backend::Auto => Ok(Tracer::Cpu(CpuTracer::new(bvh, mesh))),
-            crate::Backend::Gpu => Err(TraceError::Gpu("the GPU tracer is not available in this build yet; use the CPU backend".into())),
+            crate::Backend::Cpu | crate::Backend::Auto => {
+                Ok(Tracer::Cpu(CpuTracer::new(bvh, mesh)))
+            }
+            crate::Backend::Gpu => Err(TraceError::Gpu(
+                "the GPU tracer is not available in this build yet; use the CPU backend".into(),
+            )),
         }
     }
 
     /// Replaces the tree and geometry (the next frame of a dynamic scene).
-    pub fn update(&mut self, bvh: &sahbvh_kernels::Bvh, mesh: &sahbvh_kernels::TriangleMesh) -> Result<(), TraceError> {
+    pub fn update(
+        &mut self,
+        bvh: &sahbvh_kernels::Bvh,
+        mesh: &sahbvh_kernels::TriangleMesh,
+    ) -> Result<(), TraceError> {
         match self {
             Tracer::Cpu(t) => {
                 t.update(bvh, mesh);

@@ -57,7 +57,7 @@ impl Ray {
     /// True when the interval is empty, so that the ray is not traced (nor counted).
     #[inline]
     pub fn is_skip(&self) -> bool {
-        !(self.tmin <= self.tmax)
+        self.tmin.is_nan() || self.tmax.is_nan() || self.tmin > self.tmax
     }
 
     /// The point at distance `t`.
@@ -153,8 +153,12 @@ impl HitRecord {
 
 /// Writes a `--hits` file: magic, count, records (little-endian on every machine).
 pub fn write_hits(mut w: impl std::io::Write, records: &[HitRecord]) -> std::io::Result<()> {
-    let count = u32::try_from(records.len())
-        .map_err(|_| std::io::Error::other(format!("{} rays do not fit the u32 count of a hits file", records.len())))?;
+    let count = u32::try_from(records.len()).map_err(|_| {
+        std::io::Error::other(format!(
+            "{} rays do not fit the u32 count of a hits file",
+            records.len()
+        ))
+    })?;
     w.write_all(HITS_MAGIC)?;
     w.write_all(&count.to_le_bytes())?;
     if cfg!(target_endian = "little") {
@@ -178,12 +182,17 @@ pub fn read_hits(bytes: &[u8]) -> Result<Vec<HitRecord>, String> {
     let count = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes")) as usize;
     let body = &bytes[12..];
     if body.len() != count * 32 {
-        return Err(format!("hits file: {count} records announced, {} bytes of records present", body.len()));
+        return Err(format!(
+            "hits file: {count} records announced, {} bytes of records present",
+            body.len()
+        ));
     }
     Ok(body
         .chunks_exact(32)
         .map(|c| {
-            let words: [u32; 8] = std::array::from_fn(|i| u32::from_le_bytes(c[4 * i..4 * i + 4].try_into().expect("4 bytes")));
+            let words: [u32; 8] = std::array::from_fn(|i| {
+                u32::from_le_bytes(c[4 * i..4 * i + 4].try_into().expect("4 bytes"))
+            });
             bytemuck::cast(words)
         })
         .collect())
