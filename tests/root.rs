@@ -3,9 +3,10 @@
 
 mod bad_input;
 mod cli;
-mod extremes;
 mod codegen;
 mod extremes;
 mod gpu_build;
 mod proptests;
+mod render;
 mod scenes;
+mod trace;
