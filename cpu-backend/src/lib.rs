@@ -4,10 +4,14 @@
 //! |---|---|
 //! | [`binned`] | the paper's binned SAH builder, executing the shared level plans on rayon |
 //! | [`sweep`] | full-sweep SAH reference builder (exact SAH over all object splits) |
+//! | [`lbvh`] | LBVH (Morton codes, Karras 2012): the cheap, lower-quality end of the trade |
+//! | [`hybrid`] | LBVH top levels, binned SAH below a cutoff |
 //!
 //! The binned builder produces the same canonical tree as the GPU backend, bit for bit.
 
 pub mod binned;
+pub mod hybrid;
+pub mod lbvh;
 pub mod sweep;
 
 pub use binned::build;
