@@ -1,0 +1,91 @@
+//! What every benchmarked builder provides, ours and the peers': a native build (the timed
+//! part), its tree in our canonical form (for the one SAH function, `Bvh::stats`), and its own
+//! traversal.
+
+use crate::rays::Ray;
+use crate::scenes::BenchScene;
+use sahbvh_kernels::Bvh;
+
+/// Who wrote a builder: our own builders, or a peer library.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Family {
+    /// sahbvh: the binned builder in its configurations.
+    Ours,
+    /// sahbvh's other builders: full-sweep reference, LBVH, hybrid.
+    OursOther,
+    /// `obvhs` (PLOC).
+    Obvhs,
+    /// `bvh` (svenstaro, binned SAH).
+    BvhRs,
+    /// `parry3d`'s `Bvh`.
+    Parry,
+    /// Embree 3 (C++), through its C API.
+    Embree,
+}
+
+impl Family {
+    /// Label in tables and plot legends.
+    pub fn label(self) -> &'static str {
+        match self {
+            Family::Ours => "sahbvh binned",
+            Family::OursOther => "sahbvh other",
+            Family::Obvhs => "obvhs",
+            Family::BvhRs => "bvh",
+            Family::Parry => "parry3d",
+            Family::Embree => "embree",
+        }
+    }
+
+    /// True for the peers (other libraries).
+    pub fn is_peer(self) -> bool {
+        !matches!(self, Family::Ours | Family::OursOther)
+    }
+}
+
+/// One builder in one configuration.
+pub trait Builder: Sync {
+    /// Name in tables, e.g. `bins=8` or `obvhs medium_build`.
+    fn name(&self) -> String;
+    /// Who wrote it.
+    fn family(&self) -> Family;
+    /// Threads its build uses.
+    fn threads(&self) -> usize;
+    /// For our builders: the leaf size their canonical tree is validated against
+    /// (`Bvh::validate`). Peers' trees are not canonical by construction, so `None`.
+    fn leaf_size_to_validate(&self) -> Option<u32> {
+        None
+    }
+    /// True for builders slow enough to run fewer repeats (the plan's `sweep_repeats`).
+    fn is_slow(&self) -> bool {
+        false
+    }
+    /// Whether the counting allocator sees its memory (false for C++ libraries).
+    fn heap_counted(&self) -> bool {
+        true
+    }
+    /// The timed build, from the scene in the builder's own input form (see
+    /// [`Builder::prepare`]).
+    fn build(&self, input: &(dyn std::any::Any + Send + Sync)) -> Box<dyn Built>;
+    /// Converts the scene into the builder's input, untimed: the form a user of that library
+    /// would keep their triangles in. Anything the library derives from it is timed.
+    fn prepare(&self, scene: &BenchScene) -> Box<dyn std::any::Any + Send + Sync>;
+}
+
+/// A finished build.
+pub trait Built: Send + Sync {
+    /// The tree as a canonical [`Bvh`], when the library exposes its structure. Trees with
+    /// spatial splits reference some triangles more than once; `Bvh::stats` still applies.
+    fn canonical(&self) -> Option<Bvh>;
+    /// Its traversal, when the bench drives one.
+    fn tracer(&self) -> Option<&dyn Tracer> {
+        None
+    }
+}
+
+/// Ray queries through a library's own traversal.
+pub trait Tracer: Sync {
+    /// Distance to the closest hit within `ray.tmax`, if any.
+    fn closest(&self, ray: &Ray) -> Option<f32>;
+    /// Whether anything is hit within `ray.tmax` (shadow rays; may stop at the first hit).
+    fn occluded(&self, ray: &Ray) -> bool;
+}

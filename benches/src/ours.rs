@@ -1,0 +1,108 @@
+//! Our builders as benchmark entries: the binned builder in every configuration, the
+//! full-sweep reference, the LBVH and the hybrid.
+
+use crate::builders::{Built, Builder, Family};
+use crate::scenes::BenchScene;
+use sahbvh_kernels::{BuildConfig, Bvh, TriangleMesh};
+use std::any::Any;
+
+/// Which of our builders.
+#[derive(Clone, Copy, Debug)]
+pub enum Ours {
+    /// The paper's binned builder (`sahbvh_cpu::build`).
+    Binned(BuildConfig),
+    /// The full-sweep SAH reference (`sahbvh_cpu::sweep::build`).
+    Sweep(BuildConfig),
+    /// Morton-code LBVH (`sahbvh_cpu::lbvh::build`), with the config's leaf size.
+    Lbvh(BuildConfig),
+    /// LBVH above `cutoff` triangles, binned below (`sahbvh_cpu::hybrid::build`).
+    Hybrid(BuildConfig, u32),
+}
+
+/// The mesh arrays, owned, so the input can be shared across threads.
+struct Input {
+    positions: Vec<[f32; 3]>,
+    triangles: Vec<[u32; 3]>,
+}
+
+/// Our finished tree: already canonical.
+struct OurTree(Bvh);
+
+impl Built for OurTree {
+    fn canonical(&self) -> Option<Bvh> {
+        Some(self.0.clone())
+    }
+}
+
+impl Ours {
+    /// The config it was built with.
+    pub fn config(&self) -> BuildConfig {
+        match *self {
+            Ours::Binned(c) | Ours::Sweep(c) | Ours::Lbvh(c) | Ours::Hybrid(c, _) => c,
+        }
+    }
+
+    /// Builds and returns the canonical tree (also used outside timing, e.g. by `validate`).
+    pub fn build_mesh(&self, mesh: &TriangleMesh) -> Bvh {
+        let r = match *self {
+            Ours::Binned(c) => sahbvh_cpu::build(mesh, &c).map(|(b, _)| b),
+            Ours::Sweep(c) => sahbvh_cpu::sweep::build(mesh, &c),
+            Ours::Lbvh(c) => sahbvh_cpu::lbvh::build(mesh, &c),
+            Ours::Hybrid(c, cut) => sahbvh_cpu::hybrid::build(mesh, &c, cut),
+        };
+        // The benchmark's scenes are checked when loaded and its configs are fixed and valid.
+        r.unwrap_or_else(|e| panic!("{}: {e}", self.name()))
+    }
+}
+
+impl Builder for Ours {
+    fn name(&self) -> String {
+        let c = self.config();
+        let d = BuildConfig::paper();
+        match *self {
+            Ours::Binned(_) => {
+                let mut parts = vec![format!("bins={}", c.bins), format!("leaf={}", c.leaf_size)];
+                if c.small_below != d.small_below || c.large_above != d.large_above {
+                    parts.push(format!("small={}", c.small_below));
+                    parts.push(format!("large={}", crate::report::pow2_label(c.large_above)));
+                }
+                parts.join(",")
+            }
+            Ours::Sweep(_) => format!("full sweep SAH, leaf={}", c.leaf_size),
+            Ours::Lbvh(_) => format!("LBVH, leaf={}", c.leaf_size),
+            Ours::Hybrid(_, cut) => format!("hybrid LBVH>{cut}, bins={}", c.bins),
+        }
+    }
+
+    fn family(&self) -> Family {
+        match self {
+            Ours::Binned(_) => Family::Ours,
+            _ => Family::OursOther,
+        }
+    }
+
+    fn threads(&self) -> usize {
+        rayon::current_num_threads()
+    }
+
+    fn is_slow(&self) -> bool {
+        matches!(self, Ours::Sweep(_))
+    }
+
+    fn leaf_size_to_validate(&self) -> Option<u32> {
+        Some(self.config().leaf_size)
+    }
+
+    fn prepare(&self, scene: &BenchScene) -> Box<dyn Any + Send + Sync> {
+        Box::new(Input {
+            positions: scene.positions.clone(),
+            triangles: scene.triangles.clone(),
+        })
+    }
+
+    fn build(&self, input: &(dyn Any + Send + Sync)) -> Box<dyn Built> {
+        let input: &Input = input.downcast_ref().expect("prepared by Ours::prepare");
+        let mesh = TriangleMesh::new(&input.positions, &input.triangles);
+        Box::new(OurTree(self.build_mesh(&mesh)))
+    }
+}

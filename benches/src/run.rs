@@ -1,0 +1,384 @@
+//! The benchmark run: which builders on which scenes, how often, and what is recorded.
+
+use crate::builders::{Builder, Built, Family, Tracer};
+use crate::ours::Ours;
+use crate::peers;
+use crate::rays::{Ray, RaySets};
+use crate::scenes::{self, BenchScene};
+use crate::timing::{measure, Repeats, Timing};
+use crate::Args;
+use rayon::prelude::*;
+use sahbvh_kernels::{BuildConfig, TreeStats};
+use std::time::Instant;
+
+/// How much a run does.
+#[derive(Clone, Copy, Debug)]
+pub struct Plan {
+    /// Repeats of cheap builds.
+    pub repeats: Repeats,
+    /// Repeats of the slow builders (full sweep, Embree high, obvhs slow_build).
+    pub sweep_repeats: Repeats,
+    /// Image traced for the primary and shadow rays.
+    pub image: (u32, u32),
+    /// All tier-threshold combinations (else four around the paper's).
+    pub all_tiers: bool,
+    /// Real scenes to run when `--only` is not given.
+    pub scenes: &'static [&'static str],
+    /// Triangle counts of the procedural series.
+    pub series: &'static [usize],
+    /// Repeats in the series.
+    pub series_repeats: Repeats,
+    /// True for `--full`.
+    pub full: bool,
+}
+
+impl Plan {
+    /// The `--quick` or `--full` plan.
+    pub fn from_args(a: &Args) -> Plan {
+        if a.full {
+            Plan {
+                repeats: Repeats { warmup: 1, measured: 5 },
+                sweep_repeats: Repeats { warmup: 0, measured: 3 },
+                image: (1024, 768),
+                all_tiers: true,
+                scenes: &["sponza", "bunny", "sibenik", "conference", "dragon"],
+                series: &[10_000, 30_000, 100_000, 300_000, 1_000_000, 4_000_000],
+                series_repeats: Repeats { warmup: 1, measured: 3 },
+                full: true,
+            }
+        } else {
+            Plan {
+                repeats: Repeats { warmup: 1, measured: 3 },
+                sweep_repeats: Repeats { warmup: 0, measured: 1 },
+                image: (256, 192),
+                all_tiers: false,
+                scenes: &["sponza", "conference"],
+                series: &[10_000, 100_000, 300_000],
+                series_repeats: Repeats { warmup: 0, measured: 2 },
+                full: false,
+            }
+        }
+    }
+}
+
+/// Trace speed of one tree, in millions of rays per second.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct TraceRow {
+    /// Primary rays: all threads, one thread.
+    pub primary: [f64; 2],
+    /// Shadow rays: all threads, one thread.
+    pub shadow: [f64; 2],
+    /// Random rays: all threads, one thread.
+    pub random: [f64; 2],
+    /// Primary rays that hit something.
+    pub primary_hits: usize,
+    /// Build plus the primary and shadow rays of a 1024x768 frame at the all-thread rates.
+    pub frame_ms: f64,
+}
+
+/// One builder on one scene.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Row {
+    /// Scene name.
+    pub scene: String,
+    /// Scene triangles.
+    pub triangles: usize,
+    /// Builder name.
+    pub builder: String,
+    /// Who wrote it.
+    #[serde(skip)]
+    pub family: Family,
+    /// Threads its build used.
+    pub threads: usize,
+    /// Build time.
+    pub timing: Timing,
+    /// Peak heap bytes during one build, when the allocator sees them.
+    pub peak_bytes: Option<usize>,
+    /// Tree figures through `Bvh::stats(1, 1)`, when the structure is public.
+    pub stats: Option<TreeStats>,
+    /// Trace speed, when the bench drives its traversal.
+    pub trace: Option<TraceRow>,
+}
+
+impl Row {
+    /// Millions of triangles per second at the median.
+    pub fn mtris_per_s(&self) -> f64 {
+        self.triangles as f64 / self.timing.median_ms / 1e3
+    }
+    /// The SAH cost, when known.
+    pub fn sah(&self) -> Option<f64> {
+        self.stats.as_ref().map(|s| s.sah)
+    }
+}
+
+/// A build time in the procedural series.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ScalingRow {
+    /// Builder name.
+    pub builder: String,
+    /// Who wrote it.
+    #[serde(skip)]
+    pub family: Family,
+    /// Triangles.
+    pub triangles: usize,
+    /// Build time.
+    pub timing: Timing,
+}
+
+/// Everything one run measured.
+pub struct Results {
+    /// Per real scene, per builder.
+    pub rows: Vec<Row>,
+    /// The procedural series.
+    pub scaling: Vec<ScalingRow>,
+    /// What ran and what was skipped, in words.
+    pub notes: Vec<String>,
+    /// The plan.
+    pub plan: Plan,
+    /// Wall time of the whole run.
+    pub wall_s: f64,
+}
+
+/// A builder run inside a one-thread rayon pool (the single-thread figure of our builder).
+struct OneThread {
+    inner: Ours,
+    pool: rayon::ThreadPool,
+}
+
+impl Builder for OneThread {
+    fn name(&self) -> String {
+        format!("{} (1 thread)", self.inner.name())
+    }
+    fn family(&self) -> Family {
+        self.inner.family()
+    }
+    fn threads(&self) -> usize {
+        1
+    }
+    fn leaf_size_to_validate(&self) -> Option<u32> {
+        self.inner.leaf_size_to_validate()
+    }
+    fn build(&self, input: &(dyn std::any::Any + Send + Sync)) -> Box<dyn Built> {
+        self.pool.install(|| self.inner.build(input))
+    }
+    fn prepare(&self, scene: &BenchScene) -> Box<dyn std::any::Any + Send + Sync> {
+        self.inner.prepare(scene)
+    }
+}
+
+fn one_thread(inner: Ours) -> Box<dyn Builder> {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("a one-thread pool");
+    Box::new(OneThread { inner, pool })
+}
+
+/// Our configurations: the bin, leaf and tier sweeps around the paper's config, the other
+/// builders, and the paper's config on one thread.
+pub fn our_builders(plan: &Plan) -> Vec<Box<dyn Builder>> {
+    let p = BuildConfig::paper();
+    let mut v: Vec<Box<dyn Builder>> = Vec::new();
+    for bins in [4, 8, 16, 32, 64] {
+        v.push(Box::new(Ours::Binned(BuildConfig { bins, ..p })));
+    }
+    for leaf_size in [1, 2, 8] {
+        v.push(Box::new(Ours::Binned(BuildConfig { leaf_size, ..p })));
+    }
+    let tiers: Vec<(u32, u32)> = if plan.all_tiers {
+        [128, 256, 512]
+            .iter()
+            .flat_map(|&s| [8192, 32768, 131072].map(move |l| (s, l)))
+            .filter(|&t| t != (p.small_below, p.large_above))
+            .collect()
+    } else {
+        vec![(128, 32768), (512, 32768), (256, 8192), (256, 131072)]
+    };
+    for (small_below, large_above) in tiers {
+        v.push(Box::new(Ours::Binned(BuildConfig { small_below, large_above, ..p })));
+    }
+    v.push(one_thread(Ours::Binned(p)));
+    v.push(Box::new(Ours::Sweep(p)));
+    v.push(Box::new(Ours::Lbvh(p)));
+    v.push(Box::new(Ours::Hybrid(p, sahbvh_cpu::hybrid::DEFAULT_CUTOFF)));
+    v
+}
+
+/// The peers, in the order of the tables.
+pub fn peer_builders() -> Vec<Box<dyn Builder>> {
+    let mut v: Vec<Box<dyn Builder>> = Vec::new();
+    for o in peers::obvhs::Obvhs::presets() {
+        v.push(Box::new(o));
+    }
+    v.push(Box::new(peers::bvh_rs::BvhRs));
+    v.push(Box::new(peers::parry::Parry(parry3d::partitioning::BvhBuildStrategy::Binned)));
+    v.push(Box::new(peers::parry::Parry(parry3d::partitioning::BvhBuildStrategy::Ploc)));
+    v.extend(peers::embree::builders());
+    v
+}
+
+/// Mrays/s of `f` over `rays` on the current rayon pool: one untimed pass (caches, pool
+/// start-up), then the median of three.
+fn rays_per_s(rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)) -> f64 {
+    if rays.is_empty() {
+        return 0.0;
+    }
+    let (t, _) = measure(Repeats { warmup: 1, measured: 3 }, || rays.par_iter().with_min_len(256).filter(|r| f(r)).count());
+    rays.len() as f64 / t.median_ms / 1e3
+}
+
+/// Traces the three sets with `tracer` on all threads and on one.
+fn trace(tracer: &dyn Tracer, sets: &RaySets, build_ms: f64, one: &rayon::ThreadPool) -> TraceRow {
+    let closest = |r: &Ray| tracer.closest(r).is_some();
+    let occluded = |r: &Ray| tracer.occluded(r);
+    let both = |rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)| [rays_per_s(rays, f), one.install(|| rays_per_s(rays, f))];
+    let primary = both(&sets.primary, &closest);
+    let shadow = both(&sets.shadow, &occluded);
+    let random = both(&sets.random, &closest);
+    let primary_hits = sets.primary.par_iter().filter(|r| tracer.closest(r).is_some()).count();
+    // A 1024x768 frame: one primary ray per pixel and one shadow ray per primary hit, at the
+    // measured hit rate.
+    let pixels = 1024.0 * 768.0;
+    let shadow_per_pixel = sets.shadow.len() as f64 / sets.primary.len() as f64;
+    let frame_ms = build_ms + 1e-3 * pixels / primary[0] + 1e-3 * pixels * shadow_per_pixel / shadow[0].max(1e-9);
+    TraceRow { primary, shadow, random, primary_hits, frame_ms }
+}
+
+fn run_builder(b: &dyn Builder, scene: &BenchScene, repeats: Repeats) -> (Timing, Option<usize>, Box<dyn Built>) {
+    let input = b.prepare(scene);
+    // Builds run one at a time and each result is dropped before the next starts, so the
+    // peak over the runs is the peak of one build (its result included).
+    let ((timing, built), peak) = crate::alloc::peak_during(|| measure(repeats, || b.build(input.as_ref())));
+    let built = if b.name().starts_with("embree scene") {
+        // The scene shares the prepared buffers: keep them alive as long as the scene.
+        Box::new(KeepAlive { built, _input: input }) as Box<dyn Built>
+    } else {
+        built
+    };
+    (timing, b.heap_counted().then_some(peak), built)
+}
+
+/// A built tree together with input buffers it borrows (Embree's shared geometry buffers).
+struct KeepAlive {
+    built: Box<dyn Built>,
+    _input: Box<dyn std::any::Any + Send + Sync>,
+}
+
+impl Built for KeepAlive {
+    fn canonical(&self) -> Option<sahbvh_kernels::Bvh> {
+        self.built.canonical()
+    }
+    fn tracer(&self) -> Option<&dyn Tracer> {
+        self.built.tracer()
+    }
+}
+
+/// Runs everything the arguments ask for.
+pub fn run(args: &Args) -> Result<(), String> {
+    let start = Instant::now();
+    let plan = Plan::from_args(args);
+    let mut notes = Vec::new();
+    let only: Vec<String> = if args.only.is_empty() {
+        plan.scenes.iter().map(|s| s.to_string()).collect()
+    } else {
+        args.only.clone()
+    };
+    if let Some(why) = peers::embree::missing() {
+        notes.push(format!("Embree rows missing: {why}."));
+    }
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().map_err(|e| e.to_string())?;
+    let mut rows = Vec::new();
+    for name in &only {
+        let Some(scene) = scenes::load_real(&args.scenes, std::slice::from_ref(name)).pop() else {
+            notes.push(format!("scene {name} skipped: not found under {}", args.scenes.display()));
+            continue;
+        };
+        scene.mesh().check().map_err(|e| format!("scene {name}: {e}"))?;
+        eprintln!("== {} ({} triangles)", scene.name, scene.triangle_count());
+        let mut builders = our_builders(&plan);
+        if !args.no_peers {
+            builders.extend(peer_builders());
+        }
+        // The shadow rays start where the primary rays hit: placed once per scene with a
+        // reference tracer (obvhs medium_build), then the same rays go to every tracer.
+        let bounds = scene.mesh().bounds();
+        let reference = peers::obvhs::Obvhs::presets().remove(3);
+        let ref_built = reference.build(reference.prepare(&scene).as_ref());
+        let sets = RaySets::new(&bounds, plan.image, ref_built.tracer().expect("obvhs traces"));
+        drop(ref_built);
+        for b in &builders {
+            let t0 = Instant::now();
+            let repeats = if b.is_slow() { plan.sweep_repeats } else { plan.repeats };
+            let (timing, peak_bytes, built) = run_builder(b.as_ref(), &scene, repeats);
+            let mut stats = None;
+            if let Some(bvh) = built.canonical() {
+                // Our trees must be valid canonical trees; a broken one fails the run.
+                if let Some(leaf) = b.leaf_size_to_validate() {
+                    bvh.validate(&scene.mesh(), leaf).map_err(|e| format!("{} on {}: {e}", b.name(), scene.name))?;
+                }
+                stats = Some(bvh.stats(1.0, 1.0));
+            }
+            let trace = built.tracer().map(|t| trace(t, &sets, timing.median_ms, &one));
+            eprintln!(
+                "  {:<40} {:>9.2} ms  sah {:>8}  {:.1}s",
+                b.name(),
+                timing.median_ms,
+                stats.as_ref().map_or("-".into(), |s| format!("{:.2}", s.sah)),
+                t0.elapsed().as_secs_f64()
+            );
+            rows.push(Row {
+                scene: scene.name.clone(),
+                triangles: scene.triangle_count(),
+                builder: b.name(),
+                family: b.family(),
+                threads: b.threads(),
+                timing,
+                peak_bytes,
+                stats,
+                trace,
+            });
+        }
+    }
+    let scaling = if args.no_scaling { Vec::new() } else { scaling(&plan, args.no_peers) };
+    let results = Results { rows, scaling, notes, plan, wall_s: start.elapsed().as_secs_f64() };
+    let md = crate::report::markdown(&results, args);
+    match &args.out {
+        Some(path) => {
+            let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+            std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+            crate::plots::write_all(&results, dir).map_err(|e| format!("plots in {}: {e}", dir.display()))?;
+            std::fs::write(path, &md).map_err(|e| format!("{}: {e}", path.display()))?;
+            eprintln!("wrote {} and its plots ({:.0} s)", path.display(), results.wall_s);
+        }
+        None => println!("{md}"),
+    }
+    Ok(())
+}
+
+/// The procedural series: build time against triangle count, per backend.
+fn scaling(plan: &Plan, no_peers: bool) -> Vec<ScalingRow> {
+    let p = BuildConfig::paper();
+    let mut builders: Vec<Box<dyn Builder>> = vec![
+        Box::new(Ours::Binned(p)),
+        Box::new(Ours::Lbvh(p)),
+        Box::new(Ours::Hybrid(p, sahbvh_cpu::hybrid::DEFAULT_CUTOFF)),
+    ];
+    if !no_peers {
+        let mut o = peers::obvhs::Obvhs::presets();
+        builders.push(Box::new(o.remove(3)));
+        builders.push(Box::new(o.remove(0)));
+        builders.push(Box::new(peers::bvh_rs::BvhRs));
+        builders.push(Box::new(peers::parry::Parry(parry3d::partitioning::BvhBuildStrategy::Binned)));
+        builders.extend(peers::embree::builders().into_iter().filter(|b| b.name().ends_with("medium")));
+    }
+    let mut out = Vec::new();
+    for &n in plan.series {
+        let scene = scenes::soup(n, 0x50c0 + n as u64);
+        eprintln!("== {} (series)", scene.name);
+        for b in &builders {
+            let input = b.prepare(&scene);
+            let (timing, built) = measure(plan.series_repeats, || b.build(input.as_ref()));
+            drop(built);
+            eprintln!("  {:<40} {:>9.2} ms", b.name(), timing.median_ms);
+            out.push(ScalingRow { builder: b.name(), family: b.family(), triangles: n, timing });
+        }
+    }
+    out
+}
