@@ -14,8 +14,14 @@ fn main() {
         dirs.push(std::path::Path::new(&d).join("lib"));
     }
     dirs.extend(
-        ["/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/local/lib", "/usr/lib64", "/usr/lib"]
-            .map(std::path::PathBuf::from),
+        [
+            "/usr/lib/x86_64-linux-gnu",
+            "/usr/lib/aarch64-linux-gnu",
+            "/usr/local/lib",
+            "/usr/lib64",
+            "/usr/lib",
+        ]
+        .map(std::path::PathBuf::from),
     );
     if let Some(dir) = dirs.iter().find(|d| d.join("libembree3.so").exists()) {
         println!("cargo::rustc-link-search=native={}", dir.display());

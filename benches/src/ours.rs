@@ -1,7 +1,7 @@
 //! Our builders as benchmark entries: the binned builder in every configuration, the
 //! full-sweep reference, the LBVH and the hybrid.
 
-use crate::builders::{Built, Builder, Family};
+use crate::builders::{Builder, Built, Family};
 use crate::scenes::BenchScene;
 use sahbvh_kernels::{BuildConfig, Bvh, TriangleMesh};
 use std::any::Any;
@@ -64,7 +64,10 @@ impl Builder for Ours {
                 let mut parts = vec![format!("bins={}", c.bins), format!("leaf={}", c.leaf_size)];
                 if c.small_below != d.small_below || c.large_above != d.large_above {
                     parts.push(format!("small={}", c.small_below));
-                    parts.push(format!("large={}", crate::report::pow2_label(c.large_above)));
+                    parts.push(format!(
+                        "large={}",
+                        crate::report::pow2_label(c.large_above)
+                    ));
                 }
                 parts.join(",")
             }

@@ -20,8 +20,14 @@ fn color(f: Family) -> RGBColor {
     }
 }
 
-const FAMILIES: [Family; 6] =
-    [Family::Ours, Family::OursOther, Family::Obvhs, Family::BvhRs, Family::Parry, Family::Embree];
+const FAMILIES: [Family; 6] = [
+    Family::Ours,
+    Family::OursOther,
+    Family::Obvhs,
+    Family::BvhRs,
+    Family::Parry,
+    Family::Embree,
+];
 
 /// The points no other point beats on both axes (lower is better on both), by increasing x.
 pub fn pareto_front(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
@@ -68,15 +74,26 @@ where
         .x_label_area_size(36)
         .y_label_area_size(52)
         .build_cartesian_2d((x0..x1).log_scale(), y0..y1)?;
-    chart.configure_mesh().x_desc("build time, ms (log)").y_desc(y_desc).draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("build time, ms (log)")
+        .y_desc(y_desc)
+        .draw()?;
     let front = pareto_front(&points.iter().map(|p| (p.1, p.2)).collect::<Vec<_>>());
     chart
-        .draw_series(LineSeries::new(front.iter().copied(), BLACK.stroke_width(1)))?
+        .draw_series(LineSeries::new(
+            front.iter().copied(),
+            BLACK.stroke_width(1),
+        ))?
         .label("Pareto front")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK));
     for f in FAMILIES {
         let c = color(f);
-        let pts: Vec<(f64, f64)> = points.iter().filter(|p| p.0 == f).map(|p| (p.1, p.2)).collect();
+        let pts: Vec<(f64, f64)> = points
+            .iter()
+            .filter(|p| p.0 == f)
+            .map(|p| (p.1, p.2))
+            .collect();
         if pts.is_empty() {
             continue;
         }
@@ -104,16 +121,30 @@ pub fn write_all(res: &Results, dir: &Path) -> DrawResult {
     }
     for s in scenes {
         let rows: Vec<_> = res.rows.iter().filter(|r| r.scene == s).collect();
-        let sah: Vec<(Family, f64, f64)> =
-            rows.iter().filter_map(|r| r.sah().map(|y| (r.family, r.timing.median_ms, y))).collect();
-        let frame: Vec<(Family, f64, f64)> =
-            rows.iter().filter_map(|r| r.trace.map(|t| (r.family, r.timing.median_ms, t.frame_ms))).collect();
+        let sah: Vec<(Family, f64, f64)> = rows
+            .iter()
+            .filter_map(|r| r.sah().map(|y| (r.family, r.timing.median_ms, y)))
+            .collect();
+        let frame: Vec<(Family, f64, f64)> = rows
+            .iter()
+            .filter_map(|r| r.trace.map(|t| (r.family, r.timing.median_ms, t.frame_ms)))
+            .collect();
         let path = dir.join(format!("pareto-{s}.svg"));
         let root = SVGBackend::new(&path, (1200, 500)).into_drawing_area();
         root.fill(&WHITE)?;
         let (left, right) = root.split_horizontally(600);
-        panel(&left, &format!("{s}: build time vs SAH cost (K_T = K_I = 1)"), "SAH cost", &sah)?;
-        panel(&right, &format!("{s}: build time vs frame time (1024x768)"), "frame ms", &frame)?;
+        panel(
+            &left,
+            &format!("{s}: build time vs SAH cost (K_T = K_I = 1)"),
+            "SAH cost",
+            &sah,
+        )?;
+        panel(
+            &right,
+            &format!("{s}: build time vs frame time (1024x768)"),
+            "frame ms",
+            &frame,
+        )?;
         root.present()?;
     }
     if !res.scaling.is_empty() {
@@ -123,12 +154,19 @@ pub fn write_all(res: &Results, dir: &Path) -> DrawResult {
         let (x0, x1) = range(res.scaling.iter().map(|r| r.triangles as f64), true);
         let (y0, y1) = range(res.scaling.iter().map(|r| r.timing.median_ms), true);
         let mut chart = ChartBuilder::on(&root)
-            .caption("build time vs triangles (seeded soup, log-log)", ("sans-serif", 18))
+            .caption(
+                "build time vs triangles (seeded soup, log-log)",
+                ("sans-serif", 18),
+            )
             .margin(14)
             .x_label_area_size(40)
             .y_label_area_size(56)
             .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())?;
-        chart.configure_mesh().x_desc("triangles").y_desc("build ms").draw()?;
+        chart
+            .configure_mesh()
+            .x_desc("triangles")
+            .y_desc("build ms")
+            .draw()?;
         let mut names: Vec<(&str, Family)> = Vec::new();
         for r in &res.scaling {
             if !names.iter().any(|n| n.0 == r.builder) {
@@ -139,7 +177,11 @@ pub fn write_all(res: &Results, dir: &Path) -> DrawResult {
         for (i, (name, family)) in names.iter().enumerate() {
             let base = color(*family);
             let k = names[..i].iter().filter(|n| n.1 == *family).count() as u8;
-            let c = RGBColor(base.0.saturating_add(50 * k), base.1.saturating_add(50 * k), base.2.saturating_add(50 * k));
+            let c = RGBColor(
+                base.0.saturating_add(50 * k),
+                base.1.saturating_add(50 * k),
+                base.2.saturating_add(50 * k),
+            );
             let pts: Vec<(f64, f64)> = res
                 .scaling
                 .iter()
@@ -149,7 +191,9 @@ pub fn write_all(res: &Results, dir: &Path) -> DrawResult {
             chart
                 .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))?
                 .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2))
+                });
             chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, c.filled())))?;
         }
         chart
@@ -169,7 +213,17 @@ mod tests {
 
     #[test]
     fn front_keeps_only_undominated_points() {
-        let pts = [(1.0, 10.0), (2.0, 5.0), (3.0, 7.0), (4.0, 4.0), (0.5, 20.0), (2.0, 6.0)];
-        assert_eq!(pareto_front(&pts), vec![(0.5, 20.0), (1.0, 10.0), (2.0, 5.0), (4.0, 4.0)]);
+        let pts = [
+            (1.0, 10.0),
+            (2.0, 5.0),
+            (3.0, 7.0),
+            (4.0, 4.0),
+            (0.5, 20.0),
+            (2.0, 6.0),
+        ];
+        assert_eq!(
+            pareto_front(&pts),
+            vec![(0.5, 20.0), (1.0, 10.0), (2.0, 5.0), (4.0, 4.0)]
+        );
     }
 }

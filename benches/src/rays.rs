@@ -31,7 +31,11 @@ fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
 }
 
 fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 fn normalize(a: [f32; 3]) -> [f32; 3] {
@@ -64,7 +68,11 @@ pub fn primary(b: &Aabb, width: u32, height: u32) -> Vec<Ray> {
             let u = (2.0 * (x as f32 + 0.5) / width as f32 - 1.0) * tan * aspect;
             let v = (1.0 - 2.0 * (y as f32 + 0.5) / height as f32) * tan;
             let d = std::array::from_fn(|a| forward[a] + u * right[a] + v * up[a]);
-            rays.push(Ray { origin: eye, dir: normalize(d), tmax: f32::INFINITY });
+            rays.push(Ray {
+                origin: eye,
+                dir: normalize(d),
+                tmax: f32::INFINITY,
+            });
         }
     }
     rays
@@ -87,7 +95,11 @@ pub fn shadow(b: &Aabb, primary: &[Ray], reference: &dyn Tracer) -> Vec<Ray> {
             let p: [f32; 3] = std::array::from_fn(|a| r.origin[a] + (t - eps) * r.dir[a]);
             let to = sub(light, p);
             let len = (to[0] * to[0] + to[1] * to[1] + to[2] * to[2]).sqrt();
-            (len > 2.0 * eps).then(|| Ray { origin: p, dir: normalize(to), tmax: len - eps })
+            (len > 2.0 * eps).then(|| Ray {
+                origin: p,
+                dir: normalize(to),
+                tmax: len - eps,
+            })
         })
         .collect()
 }
@@ -107,7 +119,11 @@ pub fn random(b: &Aabb, n: usize, seed: u64) -> Vec<Ray> {
             let z = 2.0 * next() - 1.0;
             let phi = std::f32::consts::TAU * next();
             let r = (1.0 - z * z).max(0.0).sqrt();
-            Ray { origin, dir: [r * phi.cos(), r * phi.sin(), z], tmax: f32::INFINITY }
+            Ray {
+                origin,
+                dir: [r * phi.cos(), r * phi.sin(), z],
+                tmax: f32::INFINITY,
+            }
         })
         .collect()
 }
@@ -119,35 +135,10 @@ impl RaySets {
         let primary = primary(b, image.0, image.1);
         let shadow = shadow(b, &primary, reference);
         let random = random(b, primary.len(), 0x5eed);
-        RaySets { primary, shadow, random }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn primary_rays_are_unit_and_centred() {
-        let b = Aabb { min: [-1.0; 3], max: [1.0; 3] };
-        let rays = primary(&b, 8, 6);
-        assert_eq!(rays.len(), 48);
-        for r in &rays {
-            let l = r.dir.iter().map(|x| x * x).sum::<f32>();
-            assert!((l - 1.0).abs() < 1e-5);
-        }
-        // The image centre looks at the box centre: the middle rays point from the eye to 0.
-        let (eye, target, _) = camera_and_light(&b);
-        let f = normalize(sub(target, eye));
-        let mid = rays[3 * 8 + 4].dir;
-        assert!(mid.iter().zip(f).map(|(a, b)| a * b).sum::<f32>() > 0.98);
-    }
-
-    #[test]
-    fn random_rays_start_inside_the_box() {
-        let b = Aabb { min: [0.0, 1.0, 2.0], max: [1.0, 3.0, 5.0] };
-        for r in random(&b, 1000, 1) {
-            assert!((0..3).all(|a| r.origin[a] >= b.min[a] && r.origin[a] <= b.max[a]));
+        RaySets {
+            primary,
+            shadow,
+            random,
         }
     }
 }
@@ -177,4 +168,39 @@ pub fn intersect_triangle(r: &Ray, v: &[[f32; 3]; 3], tmax: f32) -> Option<f32> 
     }
     let t = (e2[0] * q[0] + e2[1] * q[1] + e2[2] * q[2]) * inv;
     (t > 0.0 && t < tmax).then_some(t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn primary_rays_are_unit_and_centred() {
+        let b = Aabb {
+            min: [-1.0; 3],
+            max: [1.0; 3],
+        };
+        let rays = primary(&b, 8, 6);
+        assert_eq!(rays.len(), 48);
+        for r in &rays {
+            let l = r.dir.iter().map(|x| x * x).sum::<f32>();
+            assert!((l - 1.0).abs() < 1e-5);
+        }
+        // The image centre looks at the box centre: the middle rays point from the eye to 0.
+        let (eye, target, _) = camera_and_light(&b);
+        let f = normalize(sub(target, eye));
+        let mid = rays[3 * 8 + 4].dir;
+        assert!(mid.iter().zip(f).map(|(a, b)| a * b).sum::<f32>() > 0.98);
+    }
+
+    #[test]
+    fn random_rays_start_inside_the_box() {
+        let b = Aabb {
+            min: [0.0, 1.0, 2.0],
+            max: [1.0, 3.0, 5.0],
+        };
+        for r in random(&b, 1000, 1) {
+            assert!((0..3).all(|a| r.origin[a] >= b.min[a] && r.origin[a] <= b.max[a]));
+        }
+    }
 }

@@ -37,24 +37,42 @@ impl Plan {
     pub fn from_args(a: &Args) -> Plan {
         if a.full {
             Plan {
-                repeats: Repeats { warmup: 1, measured: 5 },
-                sweep_repeats: Repeats { warmup: 0, measured: 3 },
+                repeats: Repeats {
+                    warmup: 1,
+                    measured: 5,
+                },
+                sweep_repeats: Repeats {
+                    warmup: 0,
+                    measured: 3,
+                },
                 image: (1024, 768),
                 all_tiers: true,
                 scenes: &["sponza", "bunny", "sibenik", "conference", "dragon"],
                 series: &[10_000, 30_000, 100_000, 300_000, 1_000_000, 4_000_000],
-                series_repeats: Repeats { warmup: 1, measured: 3 },
+                series_repeats: Repeats {
+                    warmup: 1,
+                    measured: 3,
+                },
                 full: true,
             }
         } else {
             Plan {
-                repeats: Repeats { warmup: 1, measured: 3 },
-                sweep_repeats: Repeats { warmup: 0, measured: 1 },
+                repeats: Repeats {
+                    warmup: 1,
+                    measured: 3,
+                },
+                sweep_repeats: Repeats {
+                    warmup: 0,
+                    measured: 1,
+                },
                 image: (256, 192),
                 all_tiers: false,
                 scenes: &["sponza", "conference"],
                 series: &[10_000, 100_000, 300_000],
-                series_repeats: Repeats { warmup: 0, measured: 2 },
+                series_repeats: Repeats {
+                    warmup: 0,
+                    measured: 2,
+                },
                 full: false,
             }
         }
@@ -167,7 +185,10 @@ impl Builder for OneThread {
 }
 
 fn one_thread(inner: Ours) -> Box<dyn Builder> {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("a one-thread pool");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a one-thread pool");
     Box::new(OneThread { inner, pool })
 }
 
@@ -192,12 +213,19 @@ pub fn our_builders(plan: &Plan) -> Vec<Box<dyn Builder>> {
         vec![(128, 32768), (512, 32768), (256, 8192), (256, 131072)]
     };
     for (small_below, large_above) in tiers {
-        v.push(Box::new(Ours::Binned(BuildConfig { small_below, large_above, ..p })));
+        v.push(Box::new(Ours::Binned(BuildConfig {
+            small_below,
+            large_above,
+            ..p
+        })));
     }
     v.push(one_thread(Ours::Binned(p)));
     v.push(Box::new(Ours::Sweep(p)));
     v.push(Box::new(Ours::Lbvh(p)));
-    v.push(Box::new(Ours::Hybrid(p, sahbvh_cpu::hybrid::DEFAULT_CUTOFF)));
+    v.push(Box::new(Ours::Hybrid(
+        p,
+        sahbvh_cpu::hybrid::DEFAULT_CUTOFF,
+    )));
     v
 }
 
@@ -208,8 +236,12 @@ pub fn peer_builders() -> Vec<Box<dyn Builder>> {
         v.push(Box::new(o));
     }
     v.push(Box::new(peers::bvh_rs::BvhRs));
-    v.push(Box::new(peers::parry::Parry(parry3d::partitioning::BvhBuildStrategy::Binned)));
-    v.push(Box::new(peers::parry::Parry(parry3d::partitioning::BvhBuildStrategy::Ploc)));
+    v.push(Box::new(peers::parry::Parry(
+        parry3d::partitioning::BvhBuildStrategy::Binned,
+    )));
+    v.push(Box::new(peers::parry::Parry(
+        parry3d::partitioning::BvhBuildStrategy::Ploc,
+    )));
     v.extend(peers::embree::builders());
     v
 }
@@ -220,7 +252,13 @@ fn rays_per_s(rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)) -> f64 {
     if rays.is_empty() {
         return 0.0;
     }
-    let (t, _) = measure(Repeats { warmup: 1, measured: 3 }, || rays.par_iter().with_min_len(256).filter(|r| f(r)).count());
+    let (t, _) = measure(
+        Repeats {
+            warmup: 1,
+            measured: 3,
+        },
+        || rays.par_iter().with_min_len(256).filter(|r| f(r)).count(),
+    );
     rays.len() as f64 / t.median_ms / 1e3
 }
 
@@ -228,27 +266,49 @@ fn rays_per_s(rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)) -> f64 {
 fn trace(tracer: &dyn Tracer, sets: &RaySets, build_ms: f64, one: &rayon::ThreadPool) -> TraceRow {
     let closest = |r: &Ray| tracer.closest(r).is_some();
     let occluded = |r: &Ray| tracer.occluded(r);
-    let both = |rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)| [rays_per_s(rays, f), one.install(|| rays_per_s(rays, f))];
+    let both = |rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)| {
+        [rays_per_s(rays, f), one.install(|| rays_per_s(rays, f))]
+    };
     let primary = both(&sets.primary, &closest);
     let shadow = both(&sets.shadow, &occluded);
     let random = both(&sets.random, &closest);
-    let primary_hits = sets.primary.par_iter().filter(|r| tracer.closest(r).is_some()).count();
+    let primary_hits = sets
+        .primary
+        .par_iter()
+        .filter(|r| tracer.closest(r).is_some())
+        .count();
     // A 1024x768 frame: one primary ray per pixel and one shadow ray per primary hit, at the
     // measured hit rate.
     let pixels = 1024.0 * 768.0;
     let shadow_per_pixel = sets.shadow.len() as f64 / sets.primary.len() as f64;
-    let frame_ms = build_ms + 1e-3 * pixels / primary[0] + 1e-3 * pixels * shadow_per_pixel / shadow[0].max(1e-9);
-    TraceRow { primary, shadow, random, primary_hits, frame_ms }
+    let frame_ms = build_ms
+        + 1e-3 * pixels / primary[0]
+        + 1e-3 * pixels * shadow_per_pixel / shadow[0].max(1e-9);
+    TraceRow {
+        primary,
+        shadow,
+        random,
+        primary_hits,
+        frame_ms,
+    }
 }
 
-fn run_builder(b: &dyn Builder, scene: &BenchScene, repeats: Repeats) -> (Timing, Option<usize>, Box<dyn Built>) {
+fn run_builder(
+    b: &dyn Builder,
+    scene: &BenchScene,
+    repeats: Repeats,
+) -> (Timing, Option<usize>, Box<dyn Built>) {
     let input = b.prepare(scene);
     // Builds run one at a time and each result is dropped before the next starts, so the
     // peak over the runs is the peak of one build (its result included).
-    let ((timing, built), peak) = crate::alloc::peak_during(|| measure(repeats, || b.build(input.as_ref())));
+    let ((timing, built), peak) =
+        crate::alloc::peak_during(|| measure(repeats, || b.build(input.as_ref())));
     let built = if b.name().starts_with("embree scene") {
         // The scene shares the prepared buffers: keep them alive as long as the scene.
-        Box::new(KeepAlive { built, _input: input }) as Box<dyn Built>
+        Box::new(KeepAlive {
+            built,
+            _input: input,
+        }) as Box<dyn Built>
     } else {
         built
     };
@@ -283,14 +343,23 @@ pub fn run(args: &Args) -> Result<(), String> {
     if let Some(why) = peers::embree::missing() {
         notes.push(format!("Embree rows missing: {why}."));
     }
-    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().map_err(|e| e.to_string())?;
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .map_err(|e| e.to_string())?;
     let mut rows = Vec::new();
     for name in &only {
         let Some(scene) = scenes::load_real(&args.scenes, std::slice::from_ref(name)).pop() else {
-            notes.push(format!("scene {name} skipped: not found under {}", args.scenes.display()));
+            notes.push(format!(
+                "scene {name} skipped: not found under {}",
+                args.scenes.display()
+            ));
             continue;
         };
-        scene.mesh().check().map_err(|e| format!("scene {name}: {e}"))?;
+        scene
+            .mesh()
+            .check()
+            .map_err(|e| format!("scene {name}: {e}"))?;
         eprintln!("== {} ({} triangles)", scene.name, scene.triangle_count());
         let mut builders = our_builders(&plan);
         if !args.no_peers {
@@ -301,26 +370,39 @@ pub fn run(args: &Args) -> Result<(), String> {
         let bounds = scene.mesh().bounds();
         let reference = peers::obvhs::Obvhs::presets().remove(3);
         let ref_built = reference.build(reference.prepare(&scene).as_ref());
-        let sets = RaySets::new(&bounds, plan.image, ref_built.tracer().expect("obvhs traces"));
+        let sets = RaySets::new(
+            &bounds,
+            plan.image,
+            ref_built.tracer().expect("obvhs traces"),
+        );
         drop(ref_built);
         for b in &builders {
             let t0 = Instant::now();
-            let repeats = if b.is_slow() { plan.sweep_repeats } else { plan.repeats };
+            let repeats = if b.is_slow() {
+                plan.sweep_repeats
+            } else {
+                plan.repeats
+            };
             let (timing, peak_bytes, built) = run_builder(b.as_ref(), &scene, repeats);
             let mut stats = None;
             if let Some(bvh) = built.canonical() {
                 // Our trees must be valid canonical trees; a broken one fails the run.
                 if let Some(leaf) = b.leaf_size_to_validate() {
-                    bvh.validate(&scene.mesh(), leaf).map_err(|e| format!("{} on {}: {e}", b.name(), scene.name))?;
+                    bvh.validate(&scene.mesh(), leaf)
+                        .map_err(|e| format!("{} on {}: {e}", b.name(), scene.name))?;
                 }
                 stats = Some(bvh.stats(1.0, 1.0));
             }
-            let trace = built.tracer().map(|t| trace(t, &sets, timing.median_ms, &one));
+            let trace = built
+                .tracer()
+                .map(|t| trace(t, &sets, timing.median_ms, &one));
             eprintln!(
                 "  {:<40} {:>9.2} ms  sah {:>8}  {:.1}s",
                 b.name(),
                 timing.median_ms,
-                stats.as_ref().map_or("-".into(), |s| format!("{:.2}", s.sah)),
+                stats
+                    .as_ref()
+                    .map_or("-".into(), |s| format!("{:.2}", s.sah)),
                 t0.elapsed().as_secs_f64()
             );
             rows.push(Row {
@@ -336,16 +418,34 @@ pub fn run(args: &Args) -> Result<(), String> {
             });
         }
     }
-    let scaling = if args.no_scaling { Vec::new() } else { scaling(&plan, args.no_peers) };
-    let results = Results { rows, scaling, notes, plan, wall_s: start.elapsed().as_secs_f64() };
+    let scaling = if args.no_scaling {
+        Vec::new()
+    } else {
+        scaling(&plan, args.no_peers)
+    };
+    let results = Results {
+        rows,
+        scaling,
+        notes,
+        plan,
+        wall_s: start.elapsed().as_secs_f64(),
+    };
     let md = crate::report::markdown(&results, args);
     match &args.out {
         Some(path) => {
-            let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+            let dir = path
+                .parent()
+                .filter(|p| !p.as_os_str().is_empty())
+                .unwrap_or(std::path::Path::new("."));
             std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-            crate::plots::write_all(&results, dir).map_err(|e| format!("plots in {}: {e}", dir.display()))?;
+            crate::plots::write_all(&results, dir)
+                .map_err(|e| format!("plots in {}: {e}", dir.display()))?;
             std::fs::write(path, &md).map_err(|e| format!("{}: {e}", path.display()))?;
-            eprintln!("wrote {} and its plots ({:.0} s)", path.display(), results.wall_s);
+            eprintln!(
+                "wrote {} and its plots ({:.0} s)",
+                path.display(),
+                results.wall_s
+            );
         }
         None => println!("{md}"),
     }
@@ -365,8 +465,14 @@ fn scaling(plan: &Plan, no_peers: bool) -> Vec<ScalingRow> {
         builders.push(Box::new(o.remove(3)));
         builders.push(Box::new(o.remove(0)));
         builders.push(Box::new(peers::bvh_rs::BvhRs));
-        builders.push(Box::new(peers::parry::Parry(parry3d::partitioning::BvhBuildStrategy::Binned)));
-        builders.extend(peers::embree::builders().into_iter().filter(|b| b.name().ends_with("medium")));
+        builders.push(Box::new(peers::parry::Parry(
+            parry3d::partitioning::BvhBuildStrategy::Binned,
+        )));
+        builders.extend(
+            peers::embree::builders()
+                .into_iter()
+                .filter(|b| b.name().ends_with("medium")),
+        );
     }
     let mut out = Vec::new();
     for &n in plan.series {
@@ -377,7 +483,12 @@ fn scaling(plan: &Plan, no_peers: bool) -> Vec<ScalingRow> {
             let (timing, built) = measure(plan.series_repeats, || b.build(input.as_ref()));
             drop(built);
             eprintln!("  {:<40} {:>9.2} ms", b.name(), timing.median_ms);
-            out.push(ScalingRow { builder: b.name(), family: b.family(), triangles: n, timing });
+            out.push(ScalingRow {
+                builder: b.name(),
+                family: b.family(),
+                triangles: n,
+                timing,
+            });
         }
     }
     out

@@ -69,7 +69,11 @@ pub fn load_obj(path: &Path) -> Result<BenchScene, String> {
     let name = path
         .file_name()
         .and_then(|n| n.to_str())
-        .map(|n| n.trim_end_matches(".gz").trim_end_matches(".obj").to_string())
+        .map(|n| {
+            n.trim_end_matches(".gz")
+                .trim_end_matches(".obj")
+                .to_string()
+        })
         .unwrap_or_else(|| path.display().to_string());
     Ok(BenchScene {
         name,
@@ -124,7 +128,9 @@ pub fn soup(n: usize, seed: u64) -> BenchScene {
             ]);
         }
     }
-    let triangles = (0..n as u32).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
+    let triangles = (0..n as u32)
+        .map(|i| [3 * i, 3 * i + 1, 3 * i + 2])
+        .collect();
     BenchScene {
         name: format!("soup-{}", crate::report::count_label(n)),
         positions,

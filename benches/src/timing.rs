@@ -73,10 +73,16 @@ mod tests {
     #[test]
     fn measure_counts_runs() {
         let mut calls = 0;
-        let (t, last) = measure(Repeats { warmup: 2, measured: 3 }, || {
-            calls += 1;
-            calls
-        });
+        let (t, last) = measure(
+            Repeats {
+                warmup: 2,
+                measured: 3,
+            },
+            || {
+                calls += 1;
+                calls
+            },
+        );
         assert_eq!((calls, last, t.runs), (5, 5, 3));
         assert!(t.min_ms <= t.median_ms && t.median_ms <= t.max_ms);
     }

@@ -2,7 +2,7 @@
 //! parallel with its rayon executor; traversal with its `traverse_iterator`.
 
 use super::{collect_tree, PeerNode};
-use crate::builders::{Built, Builder, Family, Tracer};
+use crate::builders::{Builder, Built, Family, Tracer};
 use crate::rays::{intersect_triangle, Ray};
 use crate::scenes::BenchScene;
 use bvh::aabb::{Aabb as BAabb, Bounded};
@@ -55,7 +55,14 @@ impl Builder for BvhRs {
     }
     fn prepare(&self, scene: &BenchScene) -> Box<dyn Any + Send + Sync> {
         let m = scene.mesh();
-        Box::new((0..m.triangle_count()).map(|t| Shape { v: m.triangle(t), node: 0 }).collect::<Vec<_>>())
+        Box::new(
+            (0..m.triangle_count())
+                .map(|t| Shape {
+                    v: m.triangle(t),
+                    node: 0,
+                })
+                .collect::<Vec<_>>(),
+        )
     }
     fn build(&self, input: &(dyn Any + Send + Sync)) -> Box<dyn Built> {
         let shapes: &Vec<Shape> = input.downcast_ref().expect("prepared by BvhRs::prepare");
@@ -67,7 +74,10 @@ impl Builder for BvhRs {
 }
 
 fn aabb(b: &BAabb<f32, 3>) -> Aabb {
-    Aabb { min: [b.min.x, b.min.y, b.min.z], max: [b.max.x, b.max.y, b.max.z] }
+    Aabb {
+        min: [b.min.x, b.min.y, b.min.z],
+        max: [b.max.x, b.max.y, b.max.z],
+    }
 }
 
 impl Built for Tree {
@@ -75,12 +85,25 @@ impl Built for Tree {
         let nodes = &self.bvh.nodes;
         // Boxes live in the parent; the root's is the union of its children's.
         let root_box = match nodes[0] {
-            BvhNode::Node { child_l_aabb, child_r_aabb, .. } => aabb(&child_l_aabb).union(&aabb(&child_r_aabb)),
+            BvhNode::Node {
+                child_l_aabb,
+                child_r_aabb,
+                ..
+            } => aabb(&child_l_aabb).union(&aabb(&child_r_aabb)),
             BvhNode::Leaf { shape_index, .. } => aabb(&self.shapes[shape_index].aabb()),
         };
         let (tree, prims) = collect_tree((0usize, root_box), |(i, b)| match nodes[i] {
-            BvhNode::Leaf { shape_index, .. } => PeerNode::Leaf { aabb: b, triangles: vec![shape_index as u32] },
-            BvhNode::Node { child_l_index, child_l_aabb, child_r_index, child_r_aabb, .. } => PeerNode::Inner {
+            BvhNode::Leaf { shape_index, .. } => PeerNode::Leaf {
+                aabb: b,
+                triangles: vec![shape_index as u32],
+            },
+            BvhNode::Node {
+                child_l_index,
+                child_l_aabb,
+                child_r_index,
+                child_r_aabb,
+                ..
+            } => PeerNode::Inner {
                 aabb: b,
                 left: (child_l_index, aabb(&child_l_aabb)),
                 right: (child_r_index, aabb(&child_r_aabb)),
@@ -110,6 +133,8 @@ impl Tracer for Tree {
     }
     fn occluded(&self, r: &Ray) -> bool {
         let q = ray(r);
-        self.bvh.traverse_iterator(&q, &self.shapes).any(|s| intersect_triangle(r, &s.v, r.tmax).is_some())
+        self.bvh
+            .traverse_iterator(&q, &self.shapes)
+            .any(|s| intersect_triangle(r, &s.v, r.tmax).is_some())
     }
 }

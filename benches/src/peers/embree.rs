@@ -36,7 +36,7 @@ pub fn builders() -> Vec<Box<dyn crate::builders::Builder>> {
 #[cfg(embree)]
 #[allow(unsafe_code)] // FFI to a C library; every block states what it relies on
 mod imp {
-    use crate::builders::{Built, Builder, Family, Tracer};
+    use crate::builders::{Builder, Built, Family, Tracer};
     use crate::peers::{collect_tree, PeerNode};
     use crate::rays::Ray;
     use crate::scenes::BenchScene;
@@ -71,8 +71,16 @@ mod imp {
     type CreateNode = unsafe extern "C" fn(Alloc, u32, *mut c_void) -> *mut c_void;
     type SetChildren = unsafe extern "C" fn(*mut c_void, *mut *mut c_void, u32, *mut c_void);
     type SetBounds = unsafe extern "C" fn(*mut c_void, *const *const Bounds, u32, *mut c_void);
-    type CreateLeaf = unsafe extern "C" fn(Alloc, *const BuildPrimitive, usize, *mut c_void) -> *mut c_void;
-    type SplitPrimitive = unsafe extern "C" fn(*const BuildPrimitive, u32, f32, *mut Bounds, *mut Bounds, *mut c_void);
+    type CreateLeaf =
+        unsafe extern "C" fn(Alloc, *const BuildPrimitive, usize, *mut c_void) -> *mut c_void;
+    type SplitPrimitive = unsafe extern "C" fn(
+        *const BuildPrimitive,
+        u32,
+        f32,
+        *mut Bounds,
+        *mut Bounds,
+        *mut c_void,
+    );
 
     #[repr(C)]
     struct BuildArguments {
@@ -185,7 +193,9 @@ mod imp {
     fn device() -> Device {
         static DEVICE: OnceLock<DeviceHandle> = OnceLock::new();
         // SAFETY: a null config string asks for the defaults.
-        DEVICE.get_or_init(|| DeviceHandle(unsafe { rtcNewDevice(std::ptr::null()) })).0
+        DEVICE
+            .get_or_init(|| DeviceHandle(unsafe { rtcNewDevice(std::ptr::null()) }))
+            .0
     }
 
     /// A node of the tree the callbacks build: the tag tells inner from leaf.
@@ -207,7 +217,11 @@ mod imp {
     const TAG_INNER: u32 = 0;
     const TAG_LEAF: u32 = 1;
 
-    unsafe extern "C" fn create_node(alloc: Alloc, _children: u32, _user: *mut c_void) -> *mut c_void {
+    unsafe extern "C" fn create_node(
+        alloc: Alloc,
+        _children: u32,
+        _user: *mut c_void,
+    ) -> *mut c_void {
         // SAFETY: Embree hands a valid allocator to this callback; the memory lives until
         // rtcReleaseBVH and is written in full before it is read.
         unsafe {
@@ -219,7 +233,12 @@ mod imp {
         }
     }
 
-    unsafe extern "C" fn set_children(node: *mut c_void, children: *mut *mut c_void, count: u32, _user: *mut c_void) {
+    unsafe extern "C" fn set_children(
+        node: *mut c_void,
+        children: *mut *mut c_void,
+        count: u32,
+        _user: *mut c_void,
+    ) {
         // SAFETY: `node` came from create_node; Embree passes `count` (2) child pointers.
         unsafe {
             let n = node as *mut Inner;
@@ -229,18 +248,31 @@ mod imp {
         }
     }
 
-    unsafe extern "C" fn set_bounds(node: *mut c_void, bounds: *const *const Bounds, count: u32, _user: *mut c_void) {
+    unsafe extern "C" fn set_bounds(
+        node: *mut c_void,
+        bounds: *const *const Bounds,
+        count: u32,
+        _user: *mut c_void,
+    ) {
         // SAFETY: as in set_children, with `count` bounds pointers.
         unsafe {
             let n = node as *mut Inner;
             for i in 0..count.min(2) as usize {
                 let b = &**bounds.add(i);
-                (*n).bounds[i] = Aabb { min: b.lower, max: b.upper };
+                (*n).bounds[i] = Aabb {
+                    min: b.lower,
+                    max: b.upper,
+                };
             }
         }
     }
 
-    unsafe extern "C" fn create_leaf(alloc: Alloc, prims: *const BuildPrimitive, count: usize, _user: *mut c_void) -> *mut c_void {
+    unsafe extern "C" fn create_leaf(
+        alloc: Alloc,
+        prims: *const BuildPrimitive,
+        count: usize,
+        _user: *mut c_void,
+    ) -> *mut c_void {
         // SAFETY: Embree passes `count` primitives; the leaf gets room for `count` ids after
         // its header, aligned for u32.
         unsafe {
@@ -293,7 +325,12 @@ mod imp {
             let clip = |b: Aabb| -> Bounds {
                 let lower = std::array::from_fn(|k| b.min[k].max(p.lower[k]));
                 let upper = std::array::from_fn(|k| b.max[k].min(p.upper[k]));
-                Bounds { lower, _a0: 0.0, upper, _a1: 0.0 }
+                Bounds {
+                    lower,
+                    _a0: 0.0,
+                    upper,
+                    _a1: 0.0,
+                }
             };
             *left = clip(l);
             *right = clip(r);
@@ -312,9 +349,18 @@ mod imp {
     /// Every Embree entry of the benchmark.
     pub fn all() -> Vec<Box<dyn Builder>> {
         vec![
-            Box::new(EmbreeBuilder { quality: QUALITY_LOW, leaf_size: 4 }),
-            Box::new(EmbreeBuilder { quality: QUALITY_MEDIUM, leaf_size: 4 }),
-            Box::new(EmbreeBuilder { quality: QUALITY_HIGH, leaf_size: 4 }),
+            Box::new(EmbreeBuilder {
+                quality: QUALITY_LOW,
+                leaf_size: 4,
+            }),
+            Box::new(EmbreeBuilder {
+                quality: QUALITY_MEDIUM,
+                leaf_size: 4,
+            }),
+            Box::new(EmbreeBuilder {
+                quality: QUALITY_HIGH,
+                leaf_size: 4,
+            }),
             Box::new(EmbreeScene),
         ]
     }
@@ -370,21 +416,39 @@ mod imp {
         }
         fn prepare(&self, scene: &BenchScene) -> Box<dyn Any + Send + Sync> {
             let m = scene.mesh();
-            Box::new(Input { tris: (0..m.triangle_count()).map(|t| m.triangle(t)).collect() })
+            Box::new(Input {
+                tris: (0..m.triangle_count()).map(|t| m.triangle(t)).collect(),
+            })
         }
         fn build(&self, input: &(dyn Any + Send + Sync)) -> Box<dyn Built> {
-            let input: &Input = input.downcast_ref().expect("prepared by EmbreeBuilder::prepare");
+            let input: &Input = input
+                .downcast_ref()
+                .expect("prepared by EmbreeBuilder::prepare");
             let n = input.tris.len();
             // Spatial splits add references: Embree needs spare capacity in the array.
-            let capacity = if self.quality == QUALITY_HIGH { 2 * n } else { n };
+            let capacity = if self.quality == QUALITY_HIGH {
+                2 * n
+            } else {
+                n
+            };
             let mut prims: Vec<BuildPrimitive> = Vec::with_capacity(capacity);
             let mut root_box = Aabb::EMPTY;
             prims.extend(input.tris.iter().enumerate().map(|(i, v)| {
                 let b = Aabb::of_triangle(v);
                 root_box.merge(&b);
-                BuildPrimitive { lower: b.min, geom_id: 0, upper: b.max, prim_id: i as u32 }
+                BuildPrimitive {
+                    lower: b.min,
+                    geom_id: 0,
+                    upper: b.max,
+                    prim_id: i as u32,
+                }
             }));
-            let empty = BuildPrimitive { lower: [0.0; 3], geom_id: 0, upper: [0.0; 3], prim_id: 0 };
+            let empty = BuildPrimitive {
+                lower: [0.0; 3],
+                geom_id: 0,
+                upper: [0.0; 3],
+                prim_id: 0,
+            };
             prims.resize(capacity, empty);
             // SAFETY: the device is valid; the argument struct matches rtcore_builder.h; the
             // primitive array has `capacity` elements and the triangles outlive the build.
@@ -415,33 +479,45 @@ mod imp {
                 };
                 let root = rtcBuildBVH(&args);
                 let err = rtcGetDeviceError(device());
-                assert!(err == 0 && !root.is_null(), "rtcBuildBVH failed: Embree error {err}");
-                Box::new(UserTree { bvh, root, root_box })
+                assert!(
+                    err == 0 && !root.is_null(),
+                    "rtcBuildBVH failed: Embree error {err}"
+                );
+                Box::new(UserTree {
+                    bvh,
+                    root,
+                    root_box,
+                })
             }
         }
     }
 
     impl Built for UserTree {
         fn canonical(&self) -> Option<Bvh> {
-            let (tree, prims) = collect_tree((self.root as *const c_void, self.root_box), |(p, b)| {
-                // SAFETY: every pointer in the tree came from create_node/create_leaf of this
-                // build, whose memory lives until the BVH is released in Drop.
-                unsafe {
-                    if *(p as *const u32) == TAG_LEAF {
-                        let l = p as *const Leaf;
-                        let ids = std::ptr::addr_of!((*l).ids) as *const u32;
-                        let tris = std::slice::from_raw_parts(ids, (*l).count as usize).to_vec();
-                        PeerNode::Leaf { aabb: b, triangles: tris }
-                    } else {
-                        let n = &*(p as *const Inner);
-                        PeerNode::Inner {
-                            aabb: b,
-                            left: (n.children[0] as *const c_void, n.bounds[0]),
-                            right: (n.children[1] as *const c_void, n.bounds[1]),
+            let (tree, prims) =
+                collect_tree((self.root as *const c_void, self.root_box), |(p, b)| {
+                    // SAFETY: every pointer in the tree came from create_node/create_leaf of this
+                    // build, whose memory lives until the BVH is released in Drop.
+                    unsafe {
+                        if *(p as *const u32) == TAG_LEAF {
+                            let l = p as *const Leaf;
+                            let ids = std::ptr::addr_of!((*l).ids) as *const u32;
+                            let tris =
+                                std::slice::from_raw_parts(ids, (*l).count as usize).to_vec();
+                            PeerNode::Leaf {
+                                aabb: b,
+                                triangles: tris,
+                            }
+                        } else {
+                            let n = &*(p as *const Inner);
+                            PeerNode::Inner {
+                                aabb: b,
+                                left: (n.children[0] as *const c_void, n.bounds[0]),
+                                right: (n.children[1] as *const c_void, n.bounds[1]),
+                            }
                         }
                     }
-                }
-            });
+                });
             Some(Bvh::from_tree(&tree, 0, &prims))
         }
     }
@@ -482,12 +558,22 @@ mod imp {
         fn prepare(&self, scene: &BenchScene) -> Box<dyn Any + Send + Sync> {
             // Stride-16 buffers: Embree may read 16 bytes at the last vertex.
             Box::new(SceneInput {
-                vertices: scene.positions.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect(),
-                indices: scene.triangles.iter().map(|t| [t[0], t[1], t[2], 0]).collect(),
+                vertices: scene
+                    .positions
+                    .iter()
+                    .map(|p| [p[0], p[1], p[2], 0.0])
+                    .collect(),
+                indices: scene
+                    .triangles
+                    .iter()
+                    .map(|t| [t[0], t[1], t[2], 0])
+                    .collect(),
             })
         }
         fn build(&self, input: &(dyn Any + Send + Sync)) -> Box<dyn Built> {
-            let input: &SceneInput = input.downcast_ref().expect("prepared by EmbreeScene::prepare");
+            let input: &SceneInput = input
+                .downcast_ref()
+                .expect("prepared by EmbreeScene::prepare");
             // SAFETY: shared buffers outlive the scene (the Built keeps no reference to them,
             // but every scene is dropped before its input: see main's per-scene loop).
             unsafe {
@@ -534,18 +620,38 @@ mod imp {
     }
 
     fn context() -> IntersectContext {
-        IntersectContext { flags: 0, filter: std::ptr::null(), inst_id: [INVALID_ID] }
+        IntersectContext {
+            flags: 0,
+            filter: std::ptr::null(),
+            inst_id: [INVALID_ID],
+        }
     }
 
     fn rtc_ray(r: &Ray) -> RtcRay {
-        RtcRay { org: r.origin, tnear: 0.0, dir: r.dir, time: 0.0, tfar: r.tmax, mask: u32::MAX, id: 0, flags: 0 }
+        RtcRay {
+            org: r.origin,
+            tnear: 0.0,
+            dir: r.dir,
+            time: 0.0,
+            tfar: r.tmax,
+            mask: u32::MAX,
+            id: 0,
+            flags: 0,
+        }
     }
 
     impl Tracer for SceneTree {
         fn closest(&self, r: &Ray) -> Option<f32> {
             let mut rh = RtcRayHit {
                 ray: rtc_ray(r),
-                hit: RtcHit { ng: [0.0; 3], u: 0.0, v: 0.0, prim_id: INVALID_ID, geom_id: INVALID_ID, inst_id: [INVALID_ID] },
+                hit: RtcHit {
+                    ng: [0.0; 3],
+                    u: 0.0,
+                    v: 0.0,
+                    prim_id: INVALID_ID,
+                    geom_id: INVALID_ID,
+                    inst_id: [INVALID_ID],
+                },
             };
             let mut ctx = context();
             // SAFETY: committed scene; structs match rtcore_ray.h / rtcore_common.h.

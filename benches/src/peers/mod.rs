@@ -36,7 +36,13 @@ pub fn collect_tree<N: Copy>(
                 let l = nodes.len() as u32;
                 nodes.push(placeholder());
                 nodes.push(placeholder());
-                nodes[slot as usize] = TreeNode { aabb, left: l, right: l + 1, first: 0, count: 0 };
+                nodes[slot as usize] = TreeNode {
+                    aabb,
+                    left: l,
+                    right: l + 1,
+                    first: 0,
+                    count: 0,
+                };
                 stack.push((right, l + 1));
                 stack.push((left, l));
             }
@@ -46,7 +52,13 @@ pub fn collect_tree<N: Copy>(
 }
 
 fn placeholder() -> TreeNode {
-    TreeNode { aabb: Aabb::EMPTY, left: 0, right: 0, first: 0, count: 0 }
+    TreeNode {
+        aabb: Aabb::EMPTY,
+        left: 0,
+        right: 0,
+        first: 0,
+        count: 0,
+    }
 }
 
 /// One node of a peer's tree, as [`collect_tree`] needs it.

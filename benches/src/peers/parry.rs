@@ -1,7 +1,7 @@
 //! `parry3d`'s `Bvh` (0.31): its binned SAH and PLOC strategies over triangle boxes; closest
 //! hits with its best-first `cast_ray`, shadow rays with its `traverse` (early exit).
 
-use crate::builders::{Built, Builder, Family, Tracer};
+use crate::builders::{Builder, Built, Family, Tracer};
 use crate::rays::{intersect_triangle, Ray};
 use crate::scenes::BenchScene;
 use parry3d::bounding_volume::Aabb as PAabb;
@@ -37,7 +37,9 @@ impl Builder for Parry {
     }
     fn prepare(&self, scene: &BenchScene) -> Box<dyn Any + Send + Sync> {
         let m = scene.mesh();
-        Box::new(Input { tris: (0..m.triangle_count()).map(|t| m.triangle(t)).collect() })
+        Box::new(Input {
+            tris: (0..m.triangle_count()).map(|t| m.triangle(t)).collect(),
+        })
     }
     fn build(&self, input: &(dyn Any + Send + Sync)) -> Box<dyn Built> {
         let input: &Input = input.downcast_ref().expect("prepared by Parry::prepare");
@@ -51,12 +53,18 @@ impl Builder for Parry {
             })
             .collect();
         let bvh = PBvh::from_leaves(self.0, &leaves);
-        Box::new(Tree { bvh, tris: input.tris.clone() })
+        Box::new(Tree {
+            bvh,
+            tris: input.tris.clone(),
+        })
     }
 }
 
 fn aabb(b: &PAabb) -> Aabb {
-    Aabb { min: b.mins.to_array(), max: b.maxs.to_array() }
+    Aabb {
+        min: b.mins.to_array(),
+        max: b.maxs.to_array(),
+    }
 }
 
 impl Built for Tree {
@@ -64,7 +72,13 @@ impl Built for Tree {
     /// pairs (the two children of one wide node) in a fixed depth-first order, which this
     /// replays to link every visited node to its parent.
     fn canonical(&self) -> Option<Bvh> {
-        let empty = TreeNode { aabb: Aabb::EMPTY, left: 0, right: 0, first: 0, count: 0 };
+        let empty = TreeNode {
+            aabb: Aabb::EMPTY,
+            left: 0,
+            right: 0,
+            first: 0,
+            count: 0,
+        };
         let mut nodes = vec![empty];
         let mut prims = Vec::new();
         let mut parent = 0usize;
@@ -72,7 +86,10 @@ impl Built for Tree {
         let mut left_slot = 0usize;
         self.bvh.traverse_indexed(None, |n, id| {
             let slot = nodes.len();
-            let mut t = TreeNode { aabb: aabb(&n.aabb()), ..empty };
+            let mut t = TreeNode {
+                aabb: aabb(&n.aabb()),
+                ..empty
+            };
             if let Some(leaf) = n.leaf_data() {
                 t.first = prims.len() as u32;
                 t.count = 1;
@@ -119,7 +136,9 @@ impl Tracer for Tree {
     fn closest(&self, r: &Ray) -> Option<f32> {
         let q = ray(r);
         self.bvh
-            .cast_ray(&q, r.tmax, |leaf, best| intersect_triangle(r, &self.tris[leaf as usize], best))
+            .cast_ray(&q, r.tmax, |leaf, best| {
+                intersect_triangle(r, &self.tris[leaf as usize], best)
+            })
             .map(|(_, t)| t)
     }
     fn occluded(&self, r: &Ray) -> bool {

@@ -1,0 +1,270 @@
+//! `sahbvh tune`: builds every combination of the given parameters on one scene, ranks them,
+//! and prints the winner as a `--config` string.
+//!
+//! ```text
+//! sahbvh tune conference.obj.gz --bins 4,8,16,32 --medium 128,256,512 --large 8K,32K,128K
+//! ```
+//!
+//! `--medium` is where the medium tier starts (`small_below`), `--large` where the large tier
+//! starts (`large_above`); counts take `K`/`M` suffixes (powers of 1024). Every build is
+//! timed after a warm-up; the ranking is by the median build time (`--objective build`) or by
+//! build plus trace time (`--objective frame`). Tree quality (SAH, `Bvh::stats` with the
+//! config's K_T, K_I) is printed beside, so the trade stays visible.
+
+use indicatif::{ProgressBar, ProgressStyle};
+use sahbvh::kernels::config::parse_count;
+use sahbvh::{Backend, BuildConfig, Scene};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// What the ranking minimises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Objective {
+    /// Median build time.
+    Build,
+    /// Build time plus the time to trace a 1024x768 frame (needs the tracer).
+    Frame,
+}
+
+/// Arguments of `sahbvh tune`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Scene file (`.obj` or `.obj.gz`).
+    #[arg(default_value = "scenes/cornell-box/CornellBox-Original.obj")]
+    pub scene: PathBuf,
+    /// Backend that builds.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: Backend,
+    /// Bin counts to try.
+    #[arg(long, value_delimiter = ',', default_value = "4,8,16,32")]
+    pub bins: Vec<String>,
+    /// Leaf sizes to try.
+    #[arg(long, value_delimiter = ',', default_value = "4")]
+    pub leaf: Vec<String>,
+    /// Where the medium tier starts (`small_below`), values to try.
+    #[arg(long, value_delimiter = ',', default_value = "256")]
+    pub medium: Vec<String>,
+    /// Where the large tier starts (`large_above`), values to try.
+    #[arg(long, value_delimiter = ',', default_value = "32K")]
+    pub large: Vec<String>,
+    /// Base configuration for every other field (a config string, as `--config` takes).
+    #[arg(long, default_value = "paper")]
+    pub config: String,
+    /// What to minimise.
+    #[arg(long, value_enum, default_value = "build")]
+    pub objective: Objective,
+    /// Timed builds per combination (after one warm-up).
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
+}
+
+/// One measured combination.
+struct Trial {
+    config: BuildConfig,
+    build_ms: f64,
+    sah: f64,
+}
+
+fn counts(flag: &str, values: &[String]) -> Result<Vec<u32>, String> {
+    values
+        .iter()
+        .map(|v| {
+            parse_count(v).ok_or_else(|| format!("--{flag}: `{v}` is not a count (e.g. 256, 32K)"))
+        })
+        .collect()
+}
+
+/// Loads an `.obj` / `.obj.gz` scene (geometry only; tuning does not shade).
+fn load(path: &Path) -> Result<Scene, String> {
+    let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let opts = tobj::LoadOptions {
+        triangulate: true,
+        ..Default::default()
+    };
+    let no_mtl = |_: &Path| Ok((Vec::new(), Default::default()));
+    let loaded = if path.extension().is_some_and(|e| e == "gz") {
+        tobj::load_obj_buf(
+            &mut std::io::BufReader::new(flate2::read::GzDecoder::new(file)),
+            &opts,
+            no_mtl,
+        )
+    } else {
+        tobj::load_obj_buf(&mut std::io::BufReader::new(file), &opts, no_mtl)
+    };
+    let (models, _) = loaded.map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut scene = Scene {
+        name: path
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
+        ..Scene::default()
+    };
+    for m in &models {
+        let base = scene.positions.len() as u32;
+        scene
+            .positions
+            .extend(m.mesh.positions.chunks_exact(3).map(|p| [p[0], p[1], p[2]]));
+        scene.triangles.extend(
+            m.mesh
+                .indices
+                .chunks_exact(3)
+                .map(|t| [base + t[0], base + t[1], base + t[2]]),
+        );
+    }
+    scene.material_of = vec![0; scene.triangles.len()];
+    Ok(scene)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Runs `sahbvh tune`.
+pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
+    if a.objective == Objective::Frame {
+        return Err(
+            "--objective frame needs sahbvh's tracer, which this build does not have yet; \
+                    use --objective build"
+                .into(),
+        );
+    }
+    let base = BuildConfig::parse(&a.config)?;
+    let bins = counts("bins", &a.bins)?;
+    let leaves = counts("leaf", &a.leaf)?;
+    let mediums = counts("medium", &a.medium)?;
+    let larges = counts("large", &a.large)?;
+    let scene = load(&a.scene)?;
+    let mesh = scene.mesh();
+    mesh.check()
+        .map_err(|e| format!("{}: {e}", a.scene.display()))?;
+
+    // Every combination that is a valid config; the invalid ones are named, not silently lost.
+    let mut combos = Vec::new();
+    for &b in &bins {
+        for &l in &leaves {
+            for &m in &mediums {
+                for &g in &larges {
+                    let c = BuildConfig {
+                        bins: b,
+                        leaf_size: l,
+                        small_below: m,
+                        large_above: g,
+                        ..base
+                    };
+                    match c.validate() {
+                        Ok(()) => combos.push(c),
+                        Err(e) => eprintln!("skipping {}: {e}", c.to_config_string()),
+                    }
+                }
+            }
+        }
+    }
+    if combos.is_empty() {
+        return Err("no valid combination to try".into());
+    }
+    eprintln!(
+        "tuning {} combinations on {} ({} triangles), backend {:?}, {} warm-up + {} timed builds each",
+        combos.len(),
+        scene.name,
+        mesh.triangle_count(),
+        a.backend,
+        1,
+        a.repeats.max(1)
+    );
+    let bar = ProgressBar::new(combos.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} {msg} [{elapsed} < {eta}]")
+            .map_err(|e| e.to_string())?,
+    );
+    let start = Instant::now();
+    let mut trials = Vec::with_capacity(combos.len());
+    for config in combos {
+        bar.set_message(format!(
+            "bins={} leaf={} medium={} large={}",
+            config.bins, config.leaf_size, config.small_below, config.large_above
+        ));
+        // The GPU backend compiles each kernel variant lazily on its first build: the warm-up
+        // pays for that, the timed builds do not.
+        let warm = sahbvh::build(&mesh, &config, a.backend)?;
+        let sah = warm.bvh.stats(config.k_t as f64, config.k_i as f64).sah;
+        let mut times = Vec::with_capacity(a.repeats.max(1));
+        for _ in 0..a.repeats.max(1) {
+            times.push(sahbvh::build(&mesh, &config, a.backend)?.build_ms);
+        }
+        trials.push(Trial {
+            config,
+            build_ms: median(times),
+            sah,
+        });
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    trials.sort_by(|x, y| x.build_ms.total_cmp(&y.build_ms));
+    let best_sah = trials.iter().map(|t| t.sah).fold(f64::INFINITY, f64::min);
+    println!(
+        "{} on {} ({} triangles), {:.1} s, ranked by median build time (objective: build):\n",
+        a.backend_name(),
+        scene.name,
+        mesh.triangle_count(),
+        start.elapsed().as_secs_f64()
+    );
+    println!("| rank | bins | leaf | medium from | large from | build ms | Mtris/s | SAH | SAH vs best |");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for (i, t) in trials.iter().enumerate() {
+        println!(
+            "| {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.3} | {:+.1}% |",
+            i + 1,
+            t.config.bins,
+            t.config.leaf_size,
+            t.config.small_below,
+            t.config.large_above,
+            t.build_ms,
+            mesh.triangle_count() as f64 / t.build_ms / 1e3,
+            t.sah,
+            100.0 * (t.sah / best_sah - 1.0)
+        );
+    }
+    let winner = &trials[0];
+    println!(
+        "\nwinner: --config \"{}\"",
+        winner.config.to_config_string()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+impl Args {
+    fn backend_name(&self) -> &'static str {
+        match self.backend {
+            Backend::Cpu => "cpu",
+            Backend::Gpu => "gpu",
+            Backend::Auto => "auto",
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_take_suffixes_and_name_bad_values() {
+        assert_eq!(
+            counts("large", &["8K".into(), "128K".into()]).unwrap(),
+            vec![8192, 131072]
+        );
+        let e = counts("bins", &["x".into()]).unwrap_err();
+        assert!(e.contains("--bins") && e.contains("`x`"), "{e}");
+    }
+
+    #[test]
+    fn median_of_even_and_odd() {
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(vec![4.0, 1.0, 2.0, 3.0]), 2.5);
+    }
+}
