@@ -5,6 +5,7 @@ pub mod build;
 pub mod codegen;
 pub mod diff;
 pub mod render;
+pub mod tune;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -31,6 +32,8 @@ pub enum Command {
     Render(render::Args),
     /// Animate a scene (every vertex moves), rebuilding and rendering every frame.
     Animate(animate::Args),
+    /// Build every combination of parameters on a scene, rank them, print the winning --config.
+    Tune(tune::Args),
 }
 
 /// Runs a parsed command line.
@@ -41,5 +44,6 @@ pub fn run(cli: Cli) -> Result<ExitCode, Box<dyn std::error::Error>> {
         Command::Diff(a) => diff::run(a),
         Command::Render(a) => render::run(a),
         Command::Animate(a) => animate::run(a),
+        Command::Tune(a) => tune::run(a),
     }
 }
