@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # GPU check: on every scene in ../shared/scenes, build on the GPU and on the CPU, compare the two
-# trees bit for bit (`sahbvh diff`), time REPEAT more builds of each, and print one table:
-# scene, triangles, GPU build ms (host wall) and per stage (GPU timestamps), CPU build ms,
-# identical yes/no. Exits non-zero when a tree differs or a scene fails.
+# trees bit for bit (`sahbvh diff`), time REPEAT more builds of each, and print a table per GPU
+# planning mode (host: one round trip per level; gpu: the GPU plans the levels, indirect
+# dispatch): scene, triangles, GPU build ms (host wall) and per stage (GPU timestamps), CPU build
+# ms, identical yes/no. Exits non-zero when a tree differs or a scene fails.
 #
 # Meant for a real GPU (sized to finish in under 5 minutes on an H100 machine). It also runs on
 # lavapipe, but slowly (conference and dragon take minutes each there) and its times mean
@@ -10,6 +11,7 @@
 #
 #   benches/gpu-check.sh                 # every scene, 3 timed repeats
 #   REPEAT=5 benches/gpu-check.sh        # more repeats
+#   PLANNING="gpu" benches/gpu-check.sh  # one planning mode only
 #   SCENES_DIR=/data/scenes benches/gpu-check.sh
 #   WGPU_ADAPTER_NAME=... benches/gpu-check.sh   # pick an adapter (wgpu's variable)
 set -euo pipefail
@@ -17,6 +19,7 @@ cd "$(dirname "$0")/.."
 
 SCENES_DIR="${SCENES_DIR:-../shared/scenes}"
 REPEAT="${REPEAT:-3}"
+PLANNING="${PLANNING:-host gpu}"
 # Whole-run cap, so that a hung driver cannot eat a machine lease.
 LIMIT_S="${LIMIT_S:-280}"
 
@@ -38,8 +41,22 @@ if command -v nvidia-smi >/dev/null 2>&1; then
 fi
 
 status=0
-timeout --signal=INT "$LIMIT_S" ./target/release/sahbvh diff --quiet --repeat "$REPEAT" "${scenes[@]}" || status=$?
-if [ "$status" -eq 124 ]; then
-  echo "gpu-check: stopped after ${LIMIT_S}s (LIMIT_S); the table above is incomplete" >&2
-fi
+start=$SECONDS
+for planning in $PLANNING; do
+  left=$((LIMIT_S - (SECONDS - start)))
+  if [ "$left" -le 0 ]; then
+    echo "gpu-check: no time left for $planning planning (LIMIT_S=${LIMIT_S})" >&2
+    status=124
+    break
+  fi
+  echo
+  echo "== $planning planning"
+  run=0
+  timeout --signal=INT "$left" ./target/release/sahbvh diff --quiet --planning "$planning" \
+    --repeat "$REPEAT" "${scenes[@]}" || run=$?
+  if [ "$run" -eq 124 ]; then
+    echo "gpu-check: stopped after ${LIMIT_S}s in all (LIMIT_S); the table above is incomplete" >&2
+  fi
+  [ "$run" -ne 0 ] && status=$run
+done
 exit "$status"

@@ -14,8 +14,8 @@ fn every_variant_renders_and_validates() {
         None,
         sahbvh_codegen::DEFAULT_WORKGROUP_SIZE,
     );
-    // 3 + 6 + 7 stages per bin count.
-    assert_eq!(keys.len(), 5 * 16);
+    // prepare, the tier's level stages (2, 5, 6) and the 3 planner stages, per tier.
+    assert_eq!(keys.len(), 5 * (3 * 4 + 2 + 5 + 6));
     for key in keys {
         if let Err(e) = render_kernel(&key) {
             panic!("{e}");
@@ -35,7 +35,7 @@ fn every_variant_renders_and_validates() {
 fn bins_zero_and_65_are_rejected_before_rendering() {
     for bins in [0, 65] {
         for tier in Tier::ALL {
-            for &stage in stages_of(tier) {
+            for stage in stages_of(tier) {
                 let key = VariantKey::new(stage, tier, bins);
                 match render(&key) {
                     Err(e @ CodegenError::BinsOutOfRange { .. }) => {
@@ -57,11 +57,11 @@ fn write_variants_writes_files_and_manifest() {
     let dir = std::env::temp_dir().join(format!("sahbvh-codegen-test-{}", std::process::id()));
     let keys = variants(&[8, 16], &[Tier::Medium], None, 256);
     let manifest = write_variants(&dir, &keys).unwrap();
-    assert_eq!(manifest.variants.len(), 12);
+    assert_eq!(manifest.variants.len(), 18);
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap();
     let entries = json["variants"].as_array().unwrap();
-    assert_eq!(entries.len(), 12);
+    assert_eq!(entries.len(), 18);
     for (entry, key) in entries.iter().zip(&keys) {
         let file = entry["file"].as_str().unwrap();
         assert_eq!(file, key.file_name());

@@ -31,8 +31,11 @@ pub fn with_gpu(test: &str, f: impl FnOnce(&mut GpuBuilder)) {
     }
 }
 
+/// Positions and triangles.
+type Soup = (Vec<[f32; 3]>, Vec<[u32; 3]>);
+
 /// A seeded soup of `n` small triangles in the unit cube (xorshift).
-fn soup(n: u32, seed: u64) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+fn soup(n: u32, seed: u64) -> Soup {
     let mut s = seed | 1;
     let mut next = move || {
         s ^= s << 13;
@@ -427,4 +430,54 @@ fn shared_scenes_give_the_cpu_tree() {
             assert_same_tree(gpu, file, &scene.mesh(), &BuildConfig::paper());
         }
     });
+}
+
+#[test]
+fn gpu_planning_gives_the_same_tree_and_schedule_in_fewer_round_trips() {
+    use sahbvh::gpu::Planning;
+    with_gpu(
+        "gpu_planning_gives_the_same_tree_and_schedule_in_fewer_round_trips",
+        |gpu| {
+            gpu.set_planning(Planning::Gpu);
+            let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+            let copies = vec![[0, 1, 2]; 2000];
+            let mut scenes: Vec<(String, Soup, BuildConfig)> = Vec::new();
+            for (n, bins, leaf, large, fan_in) in [
+                (1, 16, 4, 32768, 64),
+                (5, 16, 4, 32768, 64),
+                (255, 16, 4, 32768, 64),
+                (3000, 16, 4, 1024, 2),
+                (3000, 2, 1, 1024, 64),
+                (2000, 64, 4, 600, 3),
+                (33_000, 16, 4, 32768, 64),
+            ] {
+                scenes.push((
+                    format!("soup of {n}, {bins} bins, leaf {leaf}, large above {large}"),
+                    soup(n, 31 + n as u64),
+                    config(bins, leaf, large, fan_in),
+                ));
+            }
+            scenes.push(("2000 copies".into(), (p, copies), config(16, 4, 1024, 2)));
+            let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                for (what, (p, t), cfg) in &scenes {
+                    let mesh = TriangleMesh::new(p, t);
+                    assert_same_tree(gpu, &format!("GPU planning, {what}"), &mesh, cfg);
+                    let o = gpu.build(&mesh, cfg).unwrap();
+                    // One read-back per 8 levels plus the timestamps' (or the prepare pass's).
+                    let bound = o.timings.levels.div_ceil(8) + 2;
+                    assert!(
+                        o.timings.round_trips <= bound,
+                        "{what}: {} round trips for {} levels",
+                        o.timings.round_trips,
+                        o.timings.levels
+                    );
+                }
+            }));
+            // The builder is shared: leave it as the other tests expect it.
+            gpu.set_planning(Planning::Host);
+            if let Err(e) = result {
+                std::panic::resume_unwind(e);
+            }
+        },
+    );
 }

@@ -48,11 +48,20 @@ pub enum Role {
     /// Two `u32` per task ordinal: references taken on the left and the right; after the level,
     /// the child counts (the level summary the host reads back).
     Cursors,
+    /// GPU planning: the next level's [`LevelParams`] (copied into `params` before it runs).
+    NextParams,
+    /// GPU planning: per block of children, the [`PlanTotals`] of the block, then (in place)
+    /// the exclusive prefix over the blocks before it.
+    BlockTotals,
+    /// GPU planning: the next level's [`LevelDispatches`] (indirect dispatch arguments).
+    DispatchArgs,
+    /// GPU planning: the schedule's [`PlanStats`], summed over the levels.
+    Stats,
 }
 
 impl Role {
     /// Every role, in binding order.
-    pub const ALL: [Role; 17] = [
+    pub const ALL: [Role; 21] = [
         Role::Params,
         Role::Positions,
         Role::Indices,
@@ -70,6 +79,10 @@ impl Role {
         Role::NodeBins,
         Role::Decisions,
         Role::Cursors,
+        Role::NextParams,
+        Role::BlockTotals,
+        Role::DispatchArgs,
+        Role::Stats,
     ];
 
     /// The binding number (in group 0).
@@ -97,6 +110,10 @@ impl Role {
             Role::NodeBins => "node_bins",
             Role::Decisions => "decisions",
             Role::Cursors => "cursors",
+            Role::NextParams => "next_params",
+            Role::BlockTotals => "block_totals",
+            Role::DispatchArgs => "dispatch_args",
+            Role::Stats => "stats",
         }
     }
 
@@ -152,8 +169,100 @@ pub struct LevelParams {
     /// know its value, cannot rewrite float expressions across those points (see `opaque` in
     /// the common template).
     pub opaque_zero: u32,
+    /// `BuildConfig::small_below` (GPU planning sorts tasks into tiers).
+    pub small_below: u32,
+    /// `BuildConfig::large_above`.
+    pub large_above: u32,
+    /// The device's `max_compute_workgroups_per_dimension` (GPU planning splits dispatches
+    /// into x and y as the host does).
+    pub max_workgroups_per_dimension: u32,
+    /// Padding.
+    pub _pad: u32,
 }
-const _: () = assert!(std::mem::size_of::<LevelParams>() == 128);
+const _: () = assert!(std::mem::size_of::<LevelParams>() == 144);
+
+/// Work groups of one indirect dispatch (`dispatch_workgroups_indirect` arguments). 12 bytes.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct DispatchSize {
+    /// Work groups along x (at most `max_workgroups_per_dimension`).
+    pub x: u32,
+    /// Work groups along y.
+    pub y: u32,
+    /// Always 1.
+    pub z: u32,
+}
+
+/// The dispatch sizes of one level, written by the GPU planner of the level before. 120 bytes.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct LevelDispatches {
+    /// Medium-tier binning and partition: one group per work group of the plan.
+    pub medium_groups: DispatchSize,
+    /// Medium-tier reduction and split: one group per task.
+    pub medium_tasks: DispatchSize,
+    /// Medium-tier emission: two invocations per task.
+    pub medium_emit: DispatchSize,
+    /// Large-tier binning and partition.
+    pub large_groups: DispatchSize,
+    /// Large-tier partial reductions.
+    pub large_partials: DispatchSize,
+    /// Large-tier final reduction and split.
+    pub large_tasks: DispatchSize,
+    /// Large-tier emission.
+    pub large_emit: DispatchSize,
+    /// Small-tier kernel: one group per task.
+    pub small_tasks: DispatchSize,
+    /// Small-tier emission.
+    pub small_emit: DispatchSize,
+    /// The planner's per-block passes over the level's children.
+    pub plan_blocks: DispatchSize,
+}
+const _: () = assert!(std::mem::size_of::<LevelDispatches>() == 120);
+
+/// Per block of a level's children: how many of each kind precede (or are in) it. 32 bytes.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct PlanTotals {
+    /// Children that become tasks.
+    pub tasks: u32,
+    /// ... of them in the medium tier.
+    pub medium: u32,
+    /// ... in the large tier.
+    pub large: u32,
+    /// Work groups of the medium tasks.
+    pub medium_groups: u32,
+    /// Work groups of the large tasks.
+    pub large_groups: u32,
+    /// Partial reductions of the large tasks.
+    pub large_partials: u32,
+    /// Padding.
+    pub _pad: [u32; 2],
+}
+const _: () = assert!(std::mem::size_of::<PlanTotals>() == 32);
+
+/// What the GPU planner sums over a build: `ScheduleStats` plus the next level's size. 48 bytes.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct PlanStats {
+    /// Levels that had tasks.
+    pub levels: u32,
+    /// Nodes created, the root included.
+    pub nodes: u32,
+    /// Tasks per tier (small, medium, large).
+    pub tasks_per_tier: [u32; 3],
+    /// Work groups per tier (small, medium, large).
+    pub groups_per_tier: [u32; 3],
+    /// Tasks of the level after the last planned one (0 once the tree is complete).
+    pub next_tasks: u32,
+    /// ... of them medium.
+    pub next_medium: u32,
+    /// ... of them large.
+    pub next_large: u32,
+    /// Padding.
+    pub _pad: u32,
+}
+const _: () = assert!(std::mem::size_of::<PlanStats>() == 48);
 
 /// The kernel-interface structs in WGSL form, in declaration order.
 pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
@@ -183,8 +292,61 @@ pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
             ("triangles_per_group", "u32"),
             ("reduction_fan_in", "u32"),
             ("opaque_zero", "u32"),
+            ("small_below", "u32"),
+            ("large_above", "u32"),
+            ("max_workgroups_per_dimension", "u32"),
+            ("pad", "u32"),
         ],
         rust_size: std::mem::size_of::<LevelParams>(),
+    },
+    WgslStruct {
+        name: "DispatchSize",
+        fields: &[("x", "u32"), ("y", "u32"), ("z", "u32")],
+        rust_size: std::mem::size_of::<DispatchSize>(),
+    },
+    WgslStruct {
+        name: "LevelDispatches",
+        fields: &[
+            ("medium_groups", "DispatchSize"),
+            ("medium_tasks", "DispatchSize"),
+            ("medium_emit", "DispatchSize"),
+            ("large_groups", "DispatchSize"),
+            ("large_partials", "DispatchSize"),
+            ("large_tasks", "DispatchSize"),
+            ("large_emit", "DispatchSize"),
+            ("small_tasks", "DispatchSize"),
+            ("small_emit", "DispatchSize"),
+            ("plan_blocks", "DispatchSize"),
+        ],
+        rust_size: std::mem::size_of::<LevelDispatches>(),
+    },
+    WgslStruct {
+        name: "PlanTotals",
+        fields: &[
+            ("tasks", "u32"),
+            ("medium", "u32"),
+            ("large", "u32"),
+            ("medium_groups", "u32"),
+            ("large_groups", "u32"),
+            ("large_partials", "u32"),
+            ("pad0", "u32"),
+            ("pad1", "u32"),
+        ],
+        rust_size: std::mem::size_of::<PlanTotals>(),
+    },
+    WgslStruct {
+        name: "PlanStats",
+        fields: &[
+            ("levels", "u32"),
+            ("nodes", "u32"),
+            ("tasks_per_tier", "array<u32, 3>"),
+            ("groups_per_tier", "array<u32, 3>"),
+            ("next_tasks", "u32"),
+            ("next_medium", "u32"),
+            ("next_large", "u32"),
+            ("pad", "u32"),
+        ],
+        rust_size: std::mem::size_of::<PlanStats>(),
     },
 ];
 

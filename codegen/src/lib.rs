@@ -7,11 +7,15 @@
 //!
 //! Which stages exist per tier is data: [`stages_of`].
 //!
-//! | tier | stages, in dispatch order |
+//! | tier | stages of a level, in dispatch order ([`level_stages`]) |
 //! |---|---|
-//! | small | `prepare` (when the root is small), `small`, `emit` |
-//! | medium | `prepare`, `bin`, `reduce`, `split`, `partition`, `emit` |
-//! | large | `prepare`, `bin`, `reduce`, `reduce_final`, `split`, `partition`, `emit` |
+//! | small | `small`, `emit` |
+//! | medium | `bin`, `reduce`, `split`, `partition`, `emit` |
+//! | large | `bin`, `reduce`, `reduce_final`, `split`, `partition`, `emit` |
+//!
+//! Every tier also lists the once-per-build `prepare` and the GPU planner's `plan_scan`,
+//! `plan_offsets`, `plan_write` ([`stages_of`]): those do not depend on the tier, and a build
+//! compiles them in the variant of its root's tier.
 
 pub mod interface;
 
@@ -59,11 +63,19 @@ pub enum Stage {
     Small,
     /// Inner nodes, leaves and their sorted prim indices.
     Emit,
+    /// GPU planning, pass 1: per block of the level's children, the totals of the next level's
+    /// tasks, tiers, groups and partials.
+    PlanScan,
+    /// GPU planning, pass 2 (one work group): prefix over the blocks, the next level's
+    /// uniform, dispatch sizes and schedule statistics.
+    PlanOffsets,
+    /// GPU planning, pass 3: the next level's LevelTasks, task lists and group assignments.
+    PlanWrite,
 }
 
 impl Stage {
     /// Every stage.
-    pub const ALL: [Stage; 8] = [
+    pub const ALL: [Stage; 11] = [
         Stage::Prepare,
         Stage::Bin,
         Stage::Reduce,
@@ -72,6 +84,9 @@ impl Stage {
         Stage::Partition,
         Stage::Small,
         Stage::Emit,
+        Stage::PlanScan,
+        Stage::PlanOffsets,
+        Stage::PlanWrite,
     ];
 
     /// Lower-case name, as used in template and file names.
@@ -85,6 +100,9 @@ impl Stage {
             Stage::Partition => "partition",
             Stage::Small => "small",
             Stage::Emit => "emit",
+            Stage::PlanScan => "plan_scan",
+            Stage::PlanOffsets => "plan_offsets",
+            Stage::PlanWrite => "plan_write",
         }
     }
 
@@ -104,21 +122,12 @@ impl fmt::Display for Stage {
     }
 }
 
-/// The stages of a tier, in dispatch order. `prepare` runs once per build, in the variant of
-/// the root's tier.
-pub fn stages_of(tier: Tier) -> &'static [Stage] {
+/// The stages one level runs for the tasks of `tier`, in dispatch order.
+pub fn level_stages(tier: Tier) -> &'static [Stage] {
     match tier {
-        Tier::Small => &[Stage::Prepare, Stage::Small, Stage::Emit],
-        Tier::Medium => &[
-            Stage::Prepare,
-            Stage::Bin,
-            Stage::Reduce,
-            Stage::Split,
-            Stage::Partition,
-            Stage::Emit,
-        ],
+        Tier::Small => &[Stage::Small, Stage::Emit],
+        Tier::Medium => &[Stage::Bin, Stage::Reduce, Stage::Split, Stage::Partition, Stage::Emit],
         Tier::Large => &[
-            Stage::Prepare,
             Stage::Bin,
             Stage::Reduce,
             Stage::ReduceFinal,
@@ -127,6 +136,19 @@ pub fn stages_of(tier: Tier) -> &'static [Stage] {
             Stage::Emit,
         ],
     }
+}
+
+/// The GPU planner's stages, in dispatch order (after a level's tier stages).
+pub const PLAN_STAGES: [Stage; 3] = [Stage::PlanScan, Stage::PlanOffsets, Stage::PlanWrite];
+
+/// Every stage that has a variant in `tier`: `prepare`, the tier's [`level_stages`], and the
+/// [`PLAN_STAGES`]. `prepare` and the planner do not depend on the tier; a build compiles them
+/// in the variant of its root's tier.
+pub fn stages_of(tier: Tier) -> Vec<Stage> {
+    let mut v = vec![Stage::Prepare];
+    v.extend_from_slice(level_stages(tier));
+    v.extend_from_slice(&PLAN_STAGES);
+    v
 }
 
 /// The tier called `name` (`small`, `medium`, `large`).
@@ -218,7 +240,7 @@ pub fn variants(
     let mut out = Vec::new();
     for &b in bins {
         for &tier in tiers {
-            for &stage in stages_of(tier) {
+            for stage in stages_of(tier) {
                 if stages.is_none_or(|s| s.contains(&stage)) {
                     out.push(VariantKey {
                         stage,

@@ -47,6 +47,25 @@ fn interface_structs_match_rust_and_the_atomic_view_matches_node_record() {
     assert_eq!(record_size, atomic_size);
     assert_eq!(record, atomic, "same fields at the same offsets");
     // The uniform's per-tier array is indexed by the position in Tier::ALL.
+    // Indirect dispatch offsets are taken from the Rust struct: they must be the WGSL ones.
+    let (_, dispatches) = struct_layout(&module, &layouter, "LevelDispatches");
+    let rust = [
+        std::mem::offset_of!(interface::LevelDispatches, medium_groups),
+        std::mem::offset_of!(interface::LevelDispatches, medium_tasks),
+        std::mem::offset_of!(interface::LevelDispatches, medium_emit),
+        std::mem::offset_of!(interface::LevelDispatches, large_groups),
+        std::mem::offset_of!(interface::LevelDispatches, large_partials),
+        std::mem::offset_of!(interface::LevelDispatches, large_tasks),
+        std::mem::offset_of!(interface::LevelDispatches, large_emit),
+        std::mem::offset_of!(interface::LevelDispatches, small_tasks),
+        std::mem::offset_of!(interface::LevelDispatches, small_emit),
+        std::mem::offset_of!(interface::LevelDispatches, plan_blocks),
+    ];
+    for ((name, offset), rust) in dispatches.iter().zip(rust) {
+        assert_eq!(*offset as usize, rust, "LevelDispatches::{name}");
+    }
+    let (_, plan_stats) = struct_layout(&module, &layouter, "PlanStats");
+    assert_eq!(plan_stats[4].1 as usize, std::mem::offset_of!(interface::PlanStats, next_tasks));
     let (_, params) = struct_layout(&module, &layouter, "LevelParams");
     assert_eq!(params[0], ("tiers".to_string(), 0));
     assert_eq!(
@@ -96,7 +115,8 @@ fn rejects_stages_a_tier_does_not_have() {
     assert_eq!(
         e.to_string(),
         "variant reduce_final.medium.b16.w256: the medium tier has no `reduce_final` stage \
-         (its stages: prepare, bin, reduce, split, partition, emit)"
+         (its stages: prepare, bin, reduce, split, partition, emit, plan_scan, \
+         plan_offsets, plan_write)"
     );
     assert!(render(&VariantKey::new(Stage::Bin, Tier::Small, 16)).is_err());
     let e = render(&VariantKey {
@@ -136,9 +156,17 @@ fn parse_errors_name_the_variant_and_the_line() {
 fn stages_per_tier_are_data() {
     assert!(stages_of(Tier::Large).contains(&Stage::ReduceFinal));
     assert!(!stages_of(Tier::Medium).contains(&Stage::ReduceFinal));
+    assert_eq!(level_stages(Tier::Small), &[Stage::Small, Stage::Emit]);
     assert_eq!(
         stages_of(Tier::Small),
-        &[Stage::Prepare, Stage::Small, Stage::Emit]
+        vec![
+            Stage::Prepare,
+            Stage::Small,
+            Stage::Emit,
+            Stage::PlanScan,
+            Stage::PlanOffsets,
+            Stage::PlanWrite
+        ]
     );
     for s in Stage::ALL {
         assert_eq!(Stage::from_name(s.name()), Some(s));
@@ -166,7 +194,7 @@ fn default_workgroup_size_fits_lavapipe_workgroup_memory_for_every_bin_count() {
     // lavapipe (and many desktop GPUs) offer 32 KiB; the small kernel is the largest user.
     for bins in MIN_BINS..=MAX_BINS {
         for tier in Tier::ALL {
-            for &stage in stages_of(tier) {
+            for stage in stages_of(tier) {
                 let k = render_kernel(&VariantKey::new(stage, tier, bins)).unwrap();
                 assert!(
                     k.workgroup_memory_bytes <= 32 * 1024,
@@ -191,7 +219,7 @@ fn default_workgroup_size_fits_lavapipe_workgroup_memory_for_every_bin_count() {
 #[test]
 fn snapshots_of_the_default_variants() {
     for tier in Tier::ALL {
-        for &stage in stages_of(tier) {
+        for stage in stages_of(tier) {
             let key = VariantKey::new(stage, tier, 16);
             insta::assert_snapshot!(key.file_name(), render(&key).unwrap());
         }

@@ -2,7 +2,8 @@
 //! not the user's run. Rendering and validation live in the `sahbvh-codegen` crate.
 //!
 //! One template per build stage (`prepare`, `bin`, `reduce`, `reduce_final`, `split`,
-//! `partition`, `small`, `emit`); tier, bin count and work-group size are template context,
+//! `partition`, `small`, `emit`, and the GPU planner's `plan_scan`, `plan_offsets`,
+//! `plan_write`); tier, bin count and work-group size are template context,
 //! never copies. The `partials/` pieces (keys and u64 helpers, the binning rules, the bin
 //! ownership scheme, the split search, child bounds, the prefix sum) are included by the stages
 //! that need them.
@@ -62,6 +63,22 @@ pub const TEMPLATES: &[(&str, &str)] = &[
     (
         "emit.wgsl.tera",
         include_str!("../templates/emit.wgsl.tera"),
+    ),
+    (
+        "partials/plan_children.wgsl.tera",
+        include_str!("../templates/partials/plan_children.wgsl.tera"),
+    ),
+    (
+        "plan_scan.wgsl.tera",
+        include_str!("../templates/plan_scan.wgsl.tera"),
+    ),
+    (
+        "plan_offsets.wgsl.tera",
+        include_str!("../templates/plan_offsets.wgsl.tera"),
+    ),
+    (
+        "plan_write.wgsl.tera",
+        include_str!("../templates/plan_write.wgsl.tera"),
     ),
 ];
 

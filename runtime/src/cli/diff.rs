@@ -1,6 +1,6 @@
 //! `sahbvh diff`: builds a scene on both backends and compares the trees bit for bit.
 
-use sahbvh::gpu::{GpuBuilder, StageTimings, TimedStage, TimingSource};
+use sahbvh::gpu::{GpuBuilder, Planning, StageTimings, TimedStage, TimingSource};
 use sahbvh::kernels::rules::{self, NodeBinning};
 use sahbvh::kernels::{Aabb, Bin, NodeRecord, PrimRef, SplitDecision};
 use sahbvh::{BuildConfig, Bvh, GpuNode, Scene, TriangleMesh};
@@ -29,6 +29,10 @@ pub struct Args {
     /// Print only the summary table, a row as each scene finishes (and any difference found).
     #[arg(long)]
     pub quiet: bool,
+    /// Who plans the GPU build's levels: the host (one round trip per level; decisions of a
+    /// differing node are shown) or the GPU (indirect dispatch, 8 levels per submission).
+    #[arg(long, value_enum, default_value_t = Planning::Host)]
+    pub planning: Planning,
     /// Also list the kernel variants compiled, with their compile times.
     #[arg(long)]
     pub verbose: bool,
@@ -60,7 +64,12 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     config.validate()?;
     println!("config {}", config.to_config_string());
     let mut gpu = GpuBuilder::new()?;
-    println!("gpu: {}", gpu.context().description());
+    gpu.set_planning(a.planning);
+    println!(
+        "gpu: {}, {:?} planning",
+        gpu.context().description(),
+        a.planning
+    );
     let scenes = if a.scenes.is_empty() {
         vec!["default".to_string()]
     } else {

@@ -2,22 +2,26 @@
 //! not outgrow them.
 
 use super::GpuError;
-use sahbvh_codegen::interface::{bin_set_size, LevelParams, Role};
+use sahbvh_codegen::interface::{
+    bin_set_size, LevelDispatches, LevelParams, PlanStats, PlanTotals, Role,
+};
+use sahbvh_codegen::WORKGROUP_SIZES;
 use sahbvh_kernels::layout::{
     GpuNode, GroupAssignment, LevelTask, NodeRecord, PrimRef, SplitDecision,
 };
 use sahbvh_kernels::BuildConfig;
 use std::mem::size_of;
 
-/// Timestamp queries per level: at most one pass per stage of every tier (2 + 5 + 6 + the
-/// prepare pass), two timestamps each.
-pub(crate) const MAX_PASSES_PER_LEVEL: u32 = 16;
+/// Timestamp queries per level: at most one pass per stage of every tier (2 + 5 + 6), the
+/// prepare pass and the three planner passes (17), rounded up; two timestamps each.
+pub(crate) const MAX_PASSES_PER_LEVEL: u32 = 32;
 /// Levels whose timestamps one build keeps (resolved on the GPU, read back once at the end);
 /// deeper levels run untimed. 256 bytes each: one level's queries, at the resolve alignment.
 pub(crate) const TIMED_LEVELS: u32 = 256;
 /// Bytes of one level's resolved timestamps.
 pub(crate) const TIMESTAMP_BYTES_PER_LEVEL: u64 = 2 * MAX_PASSES_PER_LEVEL as u64 * 8;
-const _: () = assert!(TIMESTAMP_BYTES_PER_LEVEL.is_multiple_of(wgpu::QUERY_RESOLVE_BUFFER_ALIGNMENT));
+const _: () =
+    assert!(TIMESTAMP_BYTES_PER_LEVEL.is_multiple_of(wgpu::QUERY_RESOLVE_BUFFER_ALIGNMENT));
 
 /// Element counts of every per-build buffer, from the scene size and the build parameters.
 ///
@@ -94,6 +98,17 @@ pub(crate) struct BuildBuffers {
     pub cursors: wgpu::Buffer,
     /// Mappable copy of the cursors (the level summary).
     pub cursors_readback: wgpu::Buffer,
+    /// GPU planning: per block of children, the planner's totals.
+    pub block_totals: wgpu::Buffer,
+    /// GPU planning: the next level's uniform, copied into `params` before the level runs.
+    pub next_params: wgpu::Buffer,
+    /// GPU planning: indirect dispatch sizes; level `L` reads `[L % 2]`, its planner writes the
+    /// other.
+    pub dispatch_args: [wgpu::Buffer; 2],
+    /// GPU planning: schedule statistics summed over levels, and its mappable copy.
+    pub stats: wgpu::Buffer,
+    /// Mappable copy of `stats`.
+    pub stats_readback: wgpu::Buffer,
     /// Mappable copy of the split decisions (only read when decisions are recorded).
     pub decisions_readback: wgpu::Buffer,
     /// Timestamp queries, their resolve target and its mappable copy, when the device has them.
@@ -196,6 +211,16 @@ fn specs(cap: &Capacity) -> Vec<Spec> {
             usage: STORAGE_OUT,
         },
         Spec {
+            name: "block_totals",
+            bytes: (2 * cap.tasks).div_ceil(WORKGROUP_SIZES[0] as u64)
+                * size_of::<PlanTotals>() as u64,
+            holds: format!(
+                "the GPU planner's totals of {} children in blocks",
+                2 * cap.tasks
+            ),
+            usage: STORAGE,
+        },
+        Spec {
             name: "cursors",
             bytes: cap.tasks * 8,
             holds: format!("{} tasks of 2 u32", cap.tasks),
@@ -265,6 +290,14 @@ impl BuildBuffers {
                 mapped_at_creation: false,
             })
         };
+        let small = |label, size: u64, usage| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage,
+                mapped_at_creation: false,
+            })
+        };
         let timestamps = timestamps.then(|| {
             let count = 2 * MAX_PASSES_PER_LEVEL;
             Timestamps {
@@ -309,6 +342,17 @@ impl BuildBuffers {
             decisions: by_name("decisions"),
             cursors: by_name("cursors"),
             cursors_readback: readback("cursors readback", bytes_of("cursors")),
+            block_totals: by_name("block_totals"),
+            next_params: small("next params", size_of::<LevelParams>() as u64, STORAGE_OUT),
+            dispatch_args: [0, 1].map(|_| {
+                small(
+                    "dispatch args",
+                    size_of::<LevelDispatches>() as u64,
+                    wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::INDIRECT,
+                )
+            }),
+            stats: small("plan stats", size_of::<PlanStats>() as u64, STORAGE_OUT),
+            stats_readback: readback("plan stats readback", size_of::<PlanStats>() as u64),
             decisions_readback: readback("decisions readback", bytes_of("decisions")),
             timestamps,
         })
@@ -337,6 +381,7 @@ impl BuildBuffers {
             "node_bins" => &self.node_bins,
             "decisions" => &self.decisions,
             "cursors" => &self.cursors,
+            "block_totals" => &self.block_totals,
             other => unreachable!("no buffer {other}"),
         }
     }
@@ -362,6 +407,11 @@ impl BuildBuffers {
             Role::NodeBins => &self.node_bins,
             Role::Decisions => &self.decisions,
             Role::Cursors => &self.cursors,
+            Role::NextParams => &self.next_params,
+            Role::BlockTotals => &self.block_totals,
+            // Written by the planner of level `parity` for the next level.
+            Role::DispatchArgs => &self.dispatch_args[1 - parity],
+            Role::Stats => &self.stats,
         }
     }
 }

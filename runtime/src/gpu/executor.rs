@@ -1,20 +1,33 @@
-//! The wgpu executor of the level schedule: [`LevelExecutor`] on the GPU.
+//! The wgpu executor of the level schedule, in two modes:
 //!
-//! Per level the host uploads the plan (LevelTasks, task lists, group assignments, the
-//! uniform), records every tier's dispatches into one command buffer, and reads back only the
-//! cursors (two `u32` per task: the children's counts). Everything else stays on the GPU.
+//! - host planning ([`LevelExecutor`], driven by the same `run_schedule` as the CPU): per level
+//!   the host uploads the plan (LevelTasks, task lists, group assignments, the uniform),
+//!   records every tier's dispatches into one command buffer, and reads back only the cursors
+//!   (two `u32` per task: the children's counts);
+//! - GPU planning ([`GpuExecutor::run_gpu_planned`]): after each level three more kernels write
+//!   the next level's plan, uniform and dispatch sizes on the GPU, so the host records
+//!   [`LEVELS_PER_SUBMISSION`] levels of indirect dispatches per submission and reads back only
+//!   the schedule statistics after each.
+//!
+//! Both produce the same plans, hence the same tree; everything but those read-backs stays on
+//! the GPU.
 
 use super::buffers::{BuildBuffers, MAX_PASSES_PER_LEVEL, TIMED_LEVELS, TIMESTAMP_BYTES_PER_LEVEL};
 use super::context::GpuContext;
 use super::kernels::KernelCache;
 use super::timing::{StageTimings, TimedStage, TimingSource};
 use super::GpuError;
-use sahbvh_codegen::interface::{LevelParams, TierRange};
-use sahbvh_codegen::{stages_of, Stage, VariantKey};
+use sahbvh_codegen::interface::{LevelDispatches, LevelParams, PlanStats, TierRange};
+use sahbvh_codegen::{level_stages, Stage, VariantKey};
 use sahbvh_kernels::layout::{GroupAssignment, NodeRecord, SplitDecision};
-use sahbvh_kernels::plan::{LevelExecutor, LevelPlan};
-use sahbvh_kernels::{BuildConfig, Tier};
+use sahbvh_kernels::plan::{plan_level, LevelExecutor, LevelPlan, PendingTask};
+use sahbvh_kernels::{BuildConfig, ScheduleStats, Tier};
+use std::mem::offset_of;
 use std::time::Instant;
+
+/// Levels recorded per submission under GPU planning. Levels past the last one run empty
+/// (indirect dispatches of zero work groups) until the host sees that no task is left.
+pub(crate) const LEVELS_PER_SUBMISSION: u32 = 8;
 
 /// One build's run of the schedule on the GPU.
 pub(crate) struct GpuExecutor<'b> {
@@ -30,15 +43,27 @@ pub(crate) struct GpuExecutor<'b> {
     host_since: Instant,
     /// What was measured.
     pub timings: StageTimings,
-    /// When set, every level's split decisions are read back: `(node, decision)`.
+    /// When set (host planning only), every level's split decisions are read back:
+    /// `(node, decision)`.
     pub decisions: Option<Vec<(u32, SplitDecision)>>,
     /// `child_node_base` of the previous level (its children are this level's tasks).
     previous_child_base: u32,
-    /// The decisions read back by the last `run` (when recording).
+    /// The decisions read back by the last submission (when recording).
     last_decisions: Vec<SplitDecision>,
-    /// Per timed submission, the stage of each pass (their timestamps are resolved on the GPU
-    /// and read back once, by `finish`).
+    /// Per timed level, the stage of each pass (their timestamps are resolved on the GPU and
+    /// read back once, by `finish`).
     timed: Vec<Vec<TimedStage>>,
+}
+
+/// How many work groups a pass dispatches.
+#[derive(Clone, Copy, Debug)]
+enum Dispatch {
+    /// Known to the host.
+    Direct(u32),
+    /// Written by the GPU planner: byte offset of the [`DispatchSize`] in `dispatch_args[parity]`.
+    ///
+    /// [`DispatchSize`]: sahbvh_codegen::interface::DispatchSize
+    Indirect(u64),
 }
 
 /// A pass of the command buffer being recorded.
@@ -46,7 +71,7 @@ struct Pass {
     key: VariantKey,
     stage: TimedStage,
     parity: usize,
-    groups: u32,
+    dispatch: Dispatch,
 }
 
 fn timed(stage: Stage) -> TimedStage {
@@ -58,11 +83,39 @@ fn timed(stage: Stage) -> TimedStage {
         Stage::Partition => TimedStage::Partition,
         Stage::Small => TimedStage::SmallTier,
         Stage::Emit => TimedStage::Emission,
+        Stage::PlanScan | Stage::PlanOffsets | Stage::PlanWrite => TimedStage::Planning,
     }
 }
 
 fn tier_index(tier: Tier) -> usize {
     Tier::ALL.iter().position(|t| *t == tier).expect("listed")
+}
+
+/// Work groups of `stage` for a tier's range of the level (what the GPU planner writes into
+/// [`LevelDispatches`] for the next level).
+fn dispatch_count(stage: Stage, tier: Tier, range: &TierRange, workgroup_size: u32) -> u32 {
+    match stage {
+        Stage::Bin | Stage::Partition => range.group_count,
+        Stage::Reduce if tier == Tier::Large => range.partial_count,
+        Stage::Emit => (2 * range.task_count).div_ceil(workgroup_size),
+        _ => range.task_count,
+    }
+}
+
+/// Where in [`LevelDispatches`] the GPU planner writes the size of `stage` of `tier`.
+fn dispatch_offset(stage: Stage, tier: Tier) -> u64 {
+    let offset = match (tier, stage) {
+        (Tier::Medium, Stage::Bin | Stage::Partition) => offset_of!(LevelDispatches, medium_groups),
+        (Tier::Medium, Stage::Emit) => offset_of!(LevelDispatches, medium_emit),
+        (Tier::Medium, _) => offset_of!(LevelDispatches, medium_tasks),
+        (Tier::Large, Stage::Bin | Stage::Partition) => offset_of!(LevelDispatches, large_groups),
+        (Tier::Large, Stage::Reduce) => offset_of!(LevelDispatches, large_partials),
+        (Tier::Large, Stage::Emit) => offset_of!(LevelDispatches, large_emit),
+        (Tier::Large, _) => offset_of!(LevelDispatches, large_tasks),
+        (Tier::Small, Stage::Emit) => offset_of!(LevelDispatches, small_emit),
+        (Tier::Small, _) => offset_of!(LevelDispatches, small_tasks),
+    };
+    offset as u64
 }
 
 impl<'b> GpuExecutor<'b> {
@@ -106,6 +159,12 @@ impl<'b> GpuExecutor<'b> {
         }
     }
 
+    /// The tier whose variants of the tier-independent kernels (prepare, planner) this build
+    /// compiles: the root's.
+    fn root_tier(&self) -> Tier {
+        Tier::of(self.triangle_count, &self.config)
+    }
+
     fn params(
         &self,
         level: u32,
@@ -123,215 +182,29 @@ impl<'b> GpuExecutor<'b> {
             triangles_per_group: self.config.triangles_per_group,
             reduction_fan_in: self.config.reduction_fan_in,
             opaque_zero: 0,
+            small_below: self.config.small_below,
+            large_above: self.config.large_above,
+            max_workgroups_per_dimension: self
+                .ctx
+                .device()
+                .limits()
+                .max_compute_workgroups_per_dimension,
+            _pad: 0,
         }
     }
 
     fn prepare_pass(&self) -> Pass {
         Pass {
-            key: self.key(Stage::Prepare, Tier::of(self.triangle_count, &self.config)),
+            key: self.key(Stage::Prepare, self.root_tier()),
             stage: TimedStage::Prepare,
             // "Level -1": its outputs are level 0's inputs, refs[0] and records[0].
             parity: 1,
-            groups: self.triangle_count.div_ceil(self.workgroup_size),
+            dispatch: Dispatch::Direct(self.triangle_count.div_ceil(self.workgroup_size)),
         }
     }
 
-    /// Records `passes` (compiling what is missing), copies the first `tasks` cursors out,
-    /// submits, waits, and returns the cursors; adds the passes' GPU times to the timings.
-    fn run(&mut self, passes: &[Pass], tasks: u32) -> Result<Vec<[u32; 2]>, GpuError> {
-        // Every timestamp resolved below must have been written: no empty passes.
-        let passes: Vec<&Pass> = passes.iter().filter(|p| p.groups > 0).collect();
-        assert!(
-            passes.len() as u32 <= MAX_PASSES_PER_LEVEL,
-            "query set sized for the passes of a level"
-        );
-        // Compilation happens once per variant; it is no part of the build's host time.
-        let compiling = Instant::now();
-        for p in &passes {
-            self.kernels.ensure(self.ctx, p.key)?;
-        }
-        self.host_since += compiling.elapsed();
-        let max_dim = self
-            .ctx
-            .device()
-            .limits()
-            .max_compute_workgroups_per_dimension;
-        // Timed while the resolve buffer has room for another level.
-        let timestamps = self
-            .buffers
-            .timestamps
-            .as_ref()
-            .filter(|_| (self.timed.len() as u32) < TIMED_LEVELS);
-        let mut encoder =
-            self.ctx
-                .device()
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("sahbvh level"),
-                });
-        for (i, p) in passes.iter().enumerate() {
-            // 2D dispatch: x capped by the adapter, y the rest; kernels linearise.
-            let x = p.groups.min(max_dim);
-            let y = p.groups.div_ceil(x);
-            if y > max_dim {
-                return Err(GpuError::Limit {
-                    limit: "max_compute_workgroups_per_dimension",
-                    available: max_dim as u64 * max_dim as u64,
-                    needed: p.groups as u64,
-                    unit: " work groups",
-                    what: format!("work groups of one dispatch of kernel {}", p.key),
-                });
-            }
-            let (pipeline, group) = self.kernels.get(self.ctx, p.key, p.parity, self.buffers)?;
-            let timestamp_writes = timestamps.map(|t| wgpu::ComputePassTimestampWrites {
-                query_set: &t.query_set,
-                beginning_of_pass_write_index: Some(2 * i as u32),
-                end_of_pass_write_index: Some(2 * i as u32 + 1),
-            });
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some(p.stage.name()),
-                timestamp_writes,
-            });
-            pass.set_pipeline(pipeline);
-            pass.set_bind_group(0, group, &[]);
-            pass.dispatch_workgroups(x, y, 1);
-            self.timings.dispatches += 1;
-        }
-        let cursor_bytes = tasks as u64 * 8;
-        if cursor_bytes > 0 {
-            encoder.copy_buffer_to_buffer(
-                &self.buffers.cursors,
-                0,
-                &self.buffers.cursors_readback,
-                0,
-                cursor_bytes,
-            );
-        }
-        let decision_bytes = if self.decisions.is_some() {
-            tasks as u64 * 16
-        } else {
-            0
-        };
-        if decision_bytes > 0 {
-            encoder.copy_buffer_to_buffer(
-                &self.buffers.decisions,
-                0,
-                &self.buffers.decisions_readback,
-                0,
-                decision_bytes,
-            );
-        }
-        if let Some(t) = timestamps {
-            let offset = self.timed.len() as u64 * TIMESTAMP_BYTES_PER_LEVEL;
-            encoder.resolve_query_set(&t.query_set, 0..2 * passes.len() as u32, &t.resolve, offset);
-            self.timed.push(passes.iter().map(|p| p.stage).collect());
-        } else if self.buffers.timestamps.is_some() {
-            self.timings.untimed_levels += 1;
-        }
-        let submitted = Instant::now();
-        self.timings.host_planning_ms += (submitted - self.host_since).as_secs_f64() * 1e3;
-        self.ctx.scoped("submitting a level", || {
-            self.ctx.queue().submit([encoder.finish()]);
-        })?;
-        let cursors: Vec<u32> = read(
-            self.ctx,
-            &self.buffers.cursors_readback,
-            cursor_bytes,
-            "reading the level summary",
-        )?;
-        self.last_decisions = read(
-            self.ctx,
-            &self.buffers.decisions_readback,
-            decision_bytes,
-            "reading split decisions",
-        )?;
-        self.host_since = Instant::now();
-        self.timings.gpu_wait_ms += (self.host_since - submitted).as_secs_f64() * 1e3;
-        Ok(cursors.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
-    }
-}
-
-impl GpuExecutor<'_> {
-    /// Reads every level's resolved timestamps back (one read-back per build) and adds each
-    /// pass's time to its stage.
-    fn collect_timestamps(&mut self) -> Result<(), GpuError> {
-        let Some(t) = &self.buffers.timestamps else {
-            return Ok(());
-        };
-        let bytes = self.timed.len() as u64 * TIMESTAMP_BYTES_PER_LEVEL;
-        if bytes == 0 {
-            return Ok(());
-        }
-        self.ctx.scoped("copying timestamps out", || {
-            let mut encoder =
-                self.ctx
-                    .device()
-                    .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                        label: Some("timestamps"),
-                    });
-            encoder.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, bytes);
-            self.ctx.queue().submit([encoder.finish()]);
-        })?;
-        let ticks: Vec<u64> = read(self.ctx, &t.readback, bytes, "reading timestamps")?;
-        let ns_per_tick = self.ctx.queue().get_timestamp_period() as f64;
-        let per_level = (TIMESTAMP_BYTES_PER_LEVEL / 8) as usize;
-        for (level, stages) in std::mem::take(&mut self.timed).into_iter().enumerate() {
-            let q = &ticks[level * per_level..];
-            for (i, stage) in stages.into_iter().enumerate() {
-                let elapsed = q[2 * i + 1].saturating_sub(q[2 * i]);
-                self.timings.add(stage, elapsed as f64 * ns_per_tick * 1e-6);
-            }
-        }
-        Ok(())
-    }
-}
-
-/// Maps the first `bytes` of `buffer` (MAP_READ) after the queue drains and copies them out.
-pub(crate) fn read<T: bytemuck::Pod>(
-    ctx: &GpuContext,
-    buffer: &wgpu::Buffer,
-    bytes: u64,
-    during: &str,
-) -> Result<Vec<T>, GpuError> {
-    if bytes == 0 {
-        return Ok(Vec::new());
-    }
-    let slice = buffer.slice(0..bytes);
-    let (tx, rx) = std::sync::mpsc::channel();
-    slice.map_async(wgpu::MapMode::Read, move |r| {
-        let _ = tx.send(r);
-    });
-    ctx.wait(during)?;
-    let mapped = rx
-        .recv()
-        .map_err(|_| GpuError::Map(format!("{during}: the mapping callback never ran")))?;
-    mapped.map_err(|e| GpuError::Map(format!("{during}: {e}")))?;
-    let out = {
-        let view = slice
-            .get_mapped_range()
-            .map_err(|e| GpuError::Map(format!("{during}: {e}")))?;
-        bytemuck::pod_collect_to_vec(&view)
-    };
-    buffer.unmap();
-    Ok(out)
-}
-
-impl LevelExecutor for GpuExecutor<'_> {
-    type Error = GpuError;
-
-    fn begin(&mut self, triangle_count: u32) -> Result<(), GpuError> {
-        self.triangle_count = triangle_count;
-        let root = NodeRecord::empty(0, 0, triangle_count);
-        let params = self.params(0, 1, 0, [TierRange::default(); 3]);
-        self.ctx.scoped("uploading the root record", || {
-            let q = self.ctx.queue();
-            q.write_buffer(&self.buffers.records[0], 0, bytemuck::bytes_of(&root));
-            q.write_buffer(&self.buffers.params, 0, bytemuck::bytes_of(&params));
-        })?;
-        self.prepare_pending = true;
-        Ok(())
-    }
-
-    fn run_level(&mut self, plan: &LevelPlan) -> Result<Vec<[u32; 2]>, GpuError> {
+    /// Uploads a host-made level plan and its uniform; returns the tiers' ranges.
+    fn upload_plan(&self, plan: &LevelPlan) -> Result<[TierRange; 3], GpuError> {
         let cap = &self.buffers.capacity;
         let (m, l, s) = (
             plan.medium.tasks.len() as u32,
@@ -350,8 +223,8 @@ impl LevelExecutor for GpuExecutor<'_> {
             && (mg + lg + lp) as u64 <= cap.groups + cap.partials;
         if !within {
             return Err(GpuError::Internal(format!(
-                "level {} needs more room than its bounds allow: {} tasks ({} medium/large), {} groups, {} partials; \
-                 capacity {} tasks ({} medium/large), {} groups, {} partials",
+                "level {} needs more room than its bounds allow: {} tasks ({} medium/large), {} groups, \
+                 {} partials; capacity {} tasks ({} medium/large), {} groups, {} partials",
                 plan.level,
                 plan.task_count(),
                 m + l,
@@ -418,31 +291,402 @@ impl LevelExecutor for GpuExecutor<'_> {
             }
             q.write_buffer(&self.buffers.params, 0, bytemuck::bytes_of(&params));
         })?;
-        let parity = (plan.level % 2) as usize;
+        Ok(tiers)
+    }
+
+    /// The passes of the tiers present in a host-made plan.
+    fn host_tier_passes(&self, tiers: &[TierRange; 3], parity: usize) -> Vec<Pass> {
         let mut passes = Vec::new();
-        if std::mem::take(&mut self.prepare_pending) {
-            passes.push(self.prepare_pass());
-        }
         for tier in [Tier::Large, Tier::Medium, Tier::Small] {
             let range = tiers[tier_index(tier)];
             if range.task_count == 0 {
                 continue;
             }
-            for &stage in stages_of(tier).iter().filter(|s| **s != Stage::Prepare) {
-                let groups = match stage {
-                    Stage::Bin | Stage::Partition => range.group_count,
-                    Stage::Reduce if tier == Tier::Large => range.partial_count,
-                    Stage::Emit => (2 * range.task_count).div_ceil(self.workgroup_size),
-                    _ => range.task_count,
-                };
+            for &stage in level_stages(tier) {
                 passes.push(Pass {
                     key: self.key(stage, tier),
                     stage: timed(stage),
                     parity,
-                    groups,
+                    dispatch: Dispatch::Direct(dispatch_count(
+                        stage,
+                        tier,
+                        &range,
+                        self.workgroup_size,
+                    )),
                 });
             }
         }
+        passes
+    }
+
+    /// Compiles what `passes` need and records them into `encoder`, with their timestamps
+    /// (resolved on the GPU into the level's slot) when the device has them.
+    fn encode(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        passes: &[Pass],
+    ) -> Result<(), GpuError> {
+        // Empty direct passes are dropped (every resolved timestamp must have been written).
+        let passes: Vec<&Pass> = passes
+            .iter()
+            .filter(|p| !matches!(p.dispatch, Dispatch::Direct(0)))
+            .collect();
+        assert!(
+            passes.len() as u32 <= MAX_PASSES_PER_LEVEL,
+            "query set sized for the passes of a level"
+        );
+        // Compilation happens once per variant; it is no part of the build's host time.
+        let compiling = Instant::now();
+        for p in &passes {
+            self.kernels.ensure(self.ctx, p.key)?;
+        }
+        self.host_since += compiling.elapsed();
+        let max_dim = self
+            .ctx
+            .device()
+            .limits()
+            .max_compute_workgroups_per_dimension;
+        // Timed while the resolve buffer has room for another level.
+        let timestamps = self
+            .buffers
+            .timestamps
+            .as_ref()
+            .filter(|_| (self.timed.len() as u32) < TIMED_LEVELS);
+        for (i, p) in passes.iter().enumerate() {
+            let (pipeline, group) = self.kernels.get(self.ctx, p.key, p.parity, self.buffers)?;
+            let timestamp_writes = timestamps.map(|t| wgpu::ComputePassTimestampWrites {
+                query_set: &t.query_set,
+                beginning_of_pass_write_index: Some(2 * i as u32),
+                end_of_pass_write_index: Some(2 * i as u32 + 1),
+            });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some(p.stage.name()),
+                timestamp_writes,
+            });
+            pass.set_pipeline(pipeline);
+            pass.set_bind_group(0, group, &[]);
+            match p.dispatch {
+                Dispatch::Direct(groups) => {
+                    // 2D dispatch: x capped by the adapter, y the rest; kernels linearise.
+                    let x = groups.min(max_dim);
+                    let y = groups.div_ceil(x);
+                    if y > max_dim {
+                        return Err(GpuError::Limit {
+                            limit: "max_compute_workgroups_per_dimension",
+                            available: max_dim as u64 * max_dim as u64,
+                            needed: groups as u64,
+                            unit: " work groups",
+                            what: format!("one dispatch of kernel {}", p.key),
+                        });
+                    }
+                    pass.dispatch_workgroups(x, y, 1);
+                }
+                Dispatch::Indirect(offset) => {
+                    pass.dispatch_workgroups_indirect(
+                        &self.buffers.dispatch_args[p.parity],
+                        offset,
+                    );
+                }
+            }
+            self.timings.dispatches += 1;
+        }
+        if let Some(t) = timestamps {
+            let offset = self.timed.len() as u64 * TIMESTAMP_BYTES_PER_LEVEL;
+            encoder.resolve_query_set(&t.query_set, 0..2 * passes.len() as u32, &t.resolve, offset);
+            self.timed.push(passes.iter().map(|p| p.stage).collect());
+        } else if self.buffers.timestamps.is_some() {
+            self.timings.untimed_levels += 1;
+        }
+        Ok(())
+    }
+
+    fn new_encoder(&self) -> wgpu::CommandEncoder {
+        self.ctx
+            .device()
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("sahbvh levels"),
+            })
+    }
+
+    /// Submits `encoder` and counts the host time before it as planning, the time until the
+    /// caller's read-backs end as waiting (see [`GpuExecutor::resume_host`]).
+    fn submit(&mut self, encoder: wgpu::CommandEncoder) -> Result<Instant, GpuError> {
+        let submitted = Instant::now();
+        self.timings.host_planning_ms += (submitted - self.host_since).as_secs_f64() * 1e3;
+        self.ctx.scoped("submitting levels", || {
+            self.ctx.queue().submit([encoder.finish()]);
+        })?;
+        Ok(submitted)
+    }
+
+    fn resume_host(&mut self, submitted: Instant) {
+        self.timings.round_trips += 1;
+        self.host_since = Instant::now();
+        self.timings.gpu_wait_ms += (self.host_since - submitted).as_secs_f64() * 1e3;
+    }
+
+    /// Records `passes`, copies the first `tasks` cursors (and decisions, when recorded) out,
+    /// submits, waits, and returns the cursors.
+    fn run(&mut self, passes: &[Pass], tasks: u32) -> Result<Vec<[u32; 2]>, GpuError> {
+        let mut encoder = self.new_encoder();
+        self.encode(&mut encoder, passes)?;
+        let cursor_bytes = tasks as u64 * 8;
+        if cursor_bytes > 0 {
+            encoder.copy_buffer_to_buffer(
+                &self.buffers.cursors,
+                0,
+                &self.buffers.cursors_readback,
+                0,
+                cursor_bytes,
+            );
+        }
+        let decision_bytes = if self.decisions.is_some() {
+            tasks as u64 * 16
+        } else {
+            0
+        };
+        if decision_bytes > 0 {
+            encoder.copy_buffer_to_buffer(
+                &self.buffers.decisions,
+                0,
+                &self.buffers.decisions_readback,
+                0,
+                decision_bytes,
+            );
+        }
+        let submitted = self.submit(encoder)?;
+        let cursors: Vec<u32> = read(
+            self.ctx,
+            &self.buffers.cursors_readback,
+            cursor_bytes,
+            "reading the level summary",
+        )?;
+        self.last_decisions = read(
+            self.ctx,
+            &self.buffers.decisions_readback,
+            decision_bytes,
+            "reading split decisions",
+        )?;
+        self.resume_host(submitted);
+        Ok(cursors.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
+    }
+
+    /// Builds with GPU planning (see the module doc); returns the schedule statistics, equal to
+    /// what `run_schedule` reports for the same scene and parameters.
+    pub fn run_gpu_planned(&mut self) -> Result<ScheduleStats, GpuError> {
+        let n = self.triangle_count;
+        self.begin(n)?;
+        if n <= self.config.leaf_size {
+            self.finish(1)?;
+            return Ok(ScheduleStats {
+                nodes: 1,
+                ..Default::default()
+            });
+        }
+        // Level 0 is planned by the host, as run_schedule does.
+        let root = [PendingTask {
+            record: 0,
+            count: n,
+        }];
+        let plan0 = plan_level(0, 1, &root, &self.config);
+        let tiers0 = self.upload_plan(&plan0)?;
+        let mut stats = PlanStats {
+            levels: 1,
+            nodes: 1,
+            ..Default::default()
+        };
+        for (i, t) in Tier::ALL.iter().enumerate() {
+            stats.tasks_per_tier[i] = plan0.tier(*t).tasks.len() as u32;
+            stats.groups_per_tier[i] = plan0.tier(*t).groups.len() as u32;
+        }
+        self.ctx.scoped("uploading the planner's statistics", || {
+            self.ctx
+                .queue()
+                .write_buffer(&self.buffers.stats, 0, bytemuck::bytes_of(&stats));
+        })?;
+        // Only tiers up to the largest present can occur below (counts shrink down the tree).
+        let mut max_tier = plan0.tiers[0];
+        let plan_tier = self.root_tier();
+        let mut level = 0u32;
+        loop {
+            let mut encoder = self.new_encoder();
+            for l in level..level + LEVELS_PER_SUBMISSION {
+                let parity = (l % 2) as usize;
+                let mut passes = Vec::new();
+                if l == 0 {
+                    passes.push(self.prepare_pass());
+                    self.prepare_pending = false;
+                    passes.extend(self.host_tier_passes(&tiers0, parity));
+                } else {
+                    // The uniform of level l, written by the planner of level l - 1.
+                    encoder.copy_buffer_to_buffer(
+                        &self.buffers.next_params,
+                        0,
+                        &self.buffers.params,
+                        0,
+                        std::mem::size_of::<LevelParams>() as u64,
+                    );
+                    for tier in [Tier::Large, Tier::Medium, Tier::Small]
+                        .into_iter()
+                        .filter(|t| *t <= max_tier)
+                    {
+                        for &stage in level_stages(tier) {
+                            passes.push(Pass {
+                                key: self.key(stage, tier),
+                                stage: timed(stage),
+                                parity,
+                                dispatch: Dispatch::Indirect(dispatch_offset(stage, tier)),
+                            });
+                        }
+                    }
+                }
+                let blocks = if l == 0 {
+                    Dispatch::Direct((2 * plan0.task_count()).div_ceil(self.workgroup_size))
+                } else {
+                    Dispatch::Indirect(offset_of!(LevelDispatches, plan_blocks) as u64)
+                };
+                for (stage, dispatch) in [
+                    (Stage::PlanScan, blocks),
+                    (Stage::PlanOffsets, Dispatch::Direct(1)),
+                    (Stage::PlanWrite, blocks),
+                ] {
+                    passes.push(Pass {
+                        key: self.key(stage, plan_tier),
+                        stage: TimedStage::Planning,
+                        parity,
+                        dispatch,
+                    });
+                }
+                self.encode(&mut encoder, &passes)?;
+            }
+            encoder.copy_buffer_to_buffer(
+                &self.buffers.stats,
+                0,
+                &self.buffers.stats_readback,
+                0,
+                std::mem::size_of::<PlanStats>() as u64,
+            );
+            let submitted = self.submit(encoder)?;
+            let read_stats: Vec<PlanStats> = read(
+                self.ctx,
+                &self.buffers.stats_readback,
+                std::mem::size_of::<PlanStats>() as u64,
+                "reading the planner's statistics",
+            )?;
+            self.resume_host(submitted);
+            stats = read_stats[0];
+            level += LEVELS_PER_SUBMISSION;
+            if stats.next_tasks == 0 {
+                break;
+            }
+            if stats.levels as u64 > 2 * self.buffers.capacity.triangles + 1 {
+                return Err(GpuError::Internal(format!(
+                    "the GPU planner ran {} levels for {n} triangles",
+                    stats.levels
+                )));
+            }
+            max_tier = if stats.next_large > 0 {
+                Tier::Large
+            } else if stats.next_medium > 0 {
+                Tier::Medium
+            } else {
+                Tier::Small
+            };
+        }
+        self.timings.levels = stats.levels;
+        self.finish(stats.nodes)?;
+        Ok(ScheduleStats {
+            levels: stats.levels,
+            nodes: stats.nodes,
+            tasks_per_tier: stats.tasks_per_tier,
+            groups_per_tier: stats.groups_per_tier,
+        })
+    }
+
+    /// Reads every level's resolved timestamps back (one read-back per build) and adds each
+    /// pass's time to its stage.
+    fn collect_timestamps(&mut self) -> Result<(), GpuError> {
+        let Some(t) = &self.buffers.timestamps else {
+            return Ok(());
+        };
+        let bytes = self.timed.len() as u64 * TIMESTAMP_BYTES_PER_LEVEL;
+        if bytes == 0 {
+            return Ok(());
+        }
+        self.ctx.scoped("copying timestamps out", || {
+            let mut encoder = self.new_encoder();
+            encoder.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, bytes);
+            self.ctx.queue().submit([encoder.finish()]);
+        })?;
+        let ticks: Vec<u64> = read(self.ctx, &t.readback, bytes, "reading timestamps")?;
+        self.timings.round_trips += 1;
+        let ns_per_tick = self.ctx.queue().get_timestamp_period() as f64;
+        let per_level = (TIMESTAMP_BYTES_PER_LEVEL / 8) as usize;
+        for (level, stages) in std::mem::take(&mut self.timed).into_iter().enumerate() {
+            let q = &ticks[level * per_level..];
+            for (i, stage) in stages.into_iter().enumerate() {
+                let elapsed = q[2 * i + 1].saturating_sub(q[2 * i]);
+                self.timings.add(stage, elapsed as f64 * ns_per_tick * 1e-6);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Maps the first `bytes` of `buffer` (MAP_READ) after the queue drains and copies them out.
+pub(crate) fn read<T: bytemuck::Pod>(
+    ctx: &GpuContext,
+    buffer: &wgpu::Buffer,
+    bytes: u64,
+    during: &str,
+) -> Result<Vec<T>, GpuError> {
+    if bytes == 0 {
+        return Ok(Vec::new());
+    }
+    let slice = buffer.slice(0..bytes);
+    let (tx, rx) = std::sync::mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        let _ = tx.send(r);
+    });
+    ctx.wait(during)?;
+    let mapped = rx
+        .recv()
+        .map_err(|_| GpuError::Map(format!("{during}: the mapping callback never ran")))?;
+    mapped.map_err(|e| GpuError::Map(format!("{during}: {e}")))?;
+    let out = {
+        let view = slice
+            .get_mapped_range()
+            .map_err(|e| GpuError::Map(format!("{during}: {e}")))?;
+        bytemuck::pod_collect_to_vec(&view)
+    };
+    buffer.unmap();
+    Ok(out)
+}
+
+impl LevelExecutor for GpuExecutor<'_> {
+    type Error = GpuError;
+
+    fn begin(&mut self, triangle_count: u32) -> Result<(), GpuError> {
+        self.triangle_count = triangle_count;
+        let root = NodeRecord::empty(0, 0, triangle_count);
+        let params = self.params(0, 1, 0, [TierRange::default(); 3]);
+        self.ctx.scoped("uploading the root record", || {
+            let q = self.ctx.queue();
+            q.write_buffer(&self.buffers.records[0], 0, bytemuck::bytes_of(&root));
+            q.write_buffer(&self.buffers.params, 0, bytemuck::bytes_of(&params));
+        })?;
+        self.prepare_pending = true;
+        Ok(())
+    }
+
+    fn run_level(&mut self, plan: &LevelPlan) -> Result<Vec<[u32; 2]>, GpuError> {
+        let tiers = self.upload_plan(plan)?;
+        let parity = (plan.level % 2) as usize;
+        let mut passes = Vec::new();
+        if std::mem::take(&mut self.prepare_pending) {
+            passes.push(self.prepare_pass());
+        }
+        passes.extend(self.host_tier_passes(&tiers, parity));
         let summary = self.run(&passes, plan.task_count())?;
         if let Some(recorded) = &mut self.decisions {
             for (task, d) in plan.tasks.iter().zip(&self.last_decisions) {

@@ -96,6 +96,20 @@ impl GpuError {
     }
 }
 
+/// Who plans the levels of a GPU build.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Planning {
+    /// The host, through the same `run_schedule` as the CPU backend: per level it uploads the
+    /// plan and reads the children's counts back (one round trip per level).
+    #[default]
+    Host,
+    /// The GPU: three planner kernels after each level write the next level's plan, uniform and
+    /// indirect dispatch sizes, so the host records 8 levels per submission and reads back only
+    /// the schedule statistics after each. Same plans, same tree.
+    Gpu,
+}
+
 /// The outcome of [`GpuBuilder::build`]; the tree itself stays on the GPU.
 #[derive(Clone, Debug)]
 pub struct GpuBuild {
@@ -132,8 +146,10 @@ pub struct GpuBuilder {
     workgroup_size: u32,
     /// `(node_count, triangle_count)` of the last build.
     built: Option<(u32, u32)>,
-    /// Whether builds read back every split decision (diagnostics).
+    /// Whether builds read back every split decision (diagnostics, host planning only).
     record_decisions: bool,
+    /// Who plans the levels.
+    planning: Planning,
     /// The split decision of every inner node of the last build, when recorded.
     decisions: std::collections::HashMap<u32, sahbvh_kernels::SplitDecision>,
 }
@@ -170,6 +186,7 @@ impl GpuBuilder {
             workgroup_size,
             built: None,
             record_decisions: false,
+            planning: Planning::default(),
             decisions: Default::default(),
         }
     }
@@ -185,8 +202,19 @@ impl GpuBuilder {
         Ok(())
     }
 
+    /// Chooses who plans the levels of later builds ([`Planning::Host`] by default).
+    pub fn set_planning(&mut self, planning: Planning) {
+        self.planning = planning;
+    }
+
+    /// Who plans the levels.
+    pub fn planning(&self) -> Planning {
+        self.planning
+    }
+
     /// Makes later builds read back the split decision of every node (one more read-back per
-    /// level), for [`GpuBuilder::recorded_decision`]; `sahbvh diff` uses it.
+    /// level), for [`GpuBuilder::recorded_decision`]; `sahbvh diff` uses it. Host planning only:
+    /// under [`Planning::Gpu`] nothing is recorded.
     pub fn set_record_decisions(&mut self, on: bool) {
         self.record_decisions = on;
     }
@@ -250,11 +278,14 @@ impl GpuBuilder {
             self.workgroup_size,
             n,
         );
-        if self.record_decisions {
+        if self.record_decisions && self.planning == Planning::Host {
             exec.decisions = Some(Vec::new());
         }
         self.decisions.clear();
-        let schedule = run_schedule(&mut exec, n, config)?;
+        let schedule = match self.planning {
+            Planning::Host => run_schedule(&mut exec, n, config)?,
+            Planning::Gpu => exec.run_gpu_planned()?,
+        };
         let timings = exec.timings;
         self.decisions.extend(exec.decisions.into_iter().flatten());
         let compile_ms: f64 =

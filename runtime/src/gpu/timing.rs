@@ -21,11 +21,13 @@ pub enum TimedStage {
     SmallTier,
     /// Node and leaf emission.
     Emission,
+    /// The GPU planner (GPU planning only).
+    Planning,
 }
 
 impl TimedStage {
     /// Every timed GPU stage, in report order.
-    pub const ALL: [TimedStage; 7] = [
+    pub const ALL: [TimedStage; 8] = [
         TimedStage::Prepare,
         TimedStage::Binning,
         TimedStage::Reduction,
@@ -33,6 +35,7 @@ impl TimedStage {
         TimedStage::Partition,
         TimedStage::SmallTier,
         TimedStage::Emission,
+        TimedStage::Planning,
     ];
 
     /// Name in reports.
@@ -45,6 +48,7 @@ impl TimedStage {
             TimedStage::Partition => "partition",
             TimedStage::SmallTier => "small tier",
             TimedStage::Emission => "emission",
+            TimedStage::Planning => "gpu planning",
         }
     }
 }
@@ -75,6 +79,9 @@ pub struct StageTimings {
     pub dispatches: u32,
     /// Levels run (the prepare pass not counted).
     pub levels: u32,
+    /// Times the host waited for the GPU (read-backs), timestamps included: one per level with
+    /// host planning, one per 8 levels with GPU planning.
+    pub round_trips: u32,
     /// Levels beyond the timestamp capacity, whose GPU time is in no stage (0 unless the tree
     /// is deeper than 256 levels).
     pub untimed_levels: u32,
@@ -94,6 +101,7 @@ impl StageTimings {
             host_planning_ms: 0.0,
             dispatches: 0,
             levels: 0,
+            round_trips: 0,
             untimed_levels: 0,
         }
     }
@@ -143,8 +151,8 @@ impl std::fmt::Display for StageTimings {
         }
         write!(
             f,
-            "; host planning {:.3} ms; {} levels, {} dispatches",
-            self.host_planning_ms, self.levels, self.dispatches
+            "; host planning {:.3} ms; {} levels, {} dispatches, {} round trips",
+            self.host_planning_ms, self.levels, self.dispatches, self.round_trips
         )
     }
 }
