@@ -126,7 +126,13 @@ impl fmt::Display for Stage {
 pub fn level_stages(tier: Tier) -> &'static [Stage] {
     match tier {
         Tier::Small => &[Stage::Small, Stage::Emit],
-        Tier::Medium => &[Stage::Bin, Stage::Reduce, Stage::Split, Stage::Partition, Stage::Emit],
+        Tier::Medium => &[
+            Stage::Bin,
+            Stage::Reduce,
+            Stage::Split,
+            Stage::Partition,
+            Stage::Emit,
+        ],
         Tier::Large => &[
             Stage::Bin,
             Stage::Reduce,

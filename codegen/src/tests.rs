@@ -65,7 +65,10 @@ fn interface_structs_match_rust_and_the_atomic_view_matches_node_record() {
         assert_eq!(*offset as usize, rust, "LevelDispatches::{name}");
     }
     let (_, plan_stats) = struct_layout(&module, &layouter, "PlanStats");
-    assert_eq!(plan_stats[4].1 as usize, std::mem::offset_of!(interface::PlanStats, next_tasks));
+    assert_eq!(
+        plan_stats[4].1 as usize,
+        std::mem::offset_of!(interface::PlanStats, next_tasks)
+    );
     let (_, params) = struct_layout(&module, &layouter, "LevelParams");
     assert_eq!(params[0], ("tiers".to_string(), 0));
     assert_eq!(
