@@ -13,6 +13,26 @@
 //! `child_or_first` and `child_or_first + 1`; a leaf covers
 //! `prim_indices[child_or_first .. child_or_first + count]`), and `prim_indices` an array of
 //! `u32` triangle numbers. Reading it back is an explicit call, [`GpuBuilder::read_back`].
+//!
+//! Levels are planned by the host through `run_schedule` (the CPU backend's driver; one round
+//! trip per level, reading back only the children's counts) or, with [`Planning::Gpu`], by
+//! planner kernels on the GPU (indirect dispatch, one round trip per 8 levels). Both give the
+//! same plans and the same tree.
+//!
+//! ```no_run
+//! use sahbvh::gpu::GpuBuilder;
+//! use sahbvh::{BuildConfig, TriangleMesh};
+//! # fn frames() -> Vec<Vec<[f32; 3]>> { Vec::new() }
+//! # fn main() -> Result<(), sahbvh::Error> {
+//! let triangles: Vec<[u32; 3]> = vec![[0, 1, 2]];
+//! let mut builder = GpuBuilder::new()?; // or GpuBuilder::from_device(device, queue)
+//! for positions in frames() {
+//!     builder.build(&TriangleMesh::new(&positions, &triangles), &BuildConfig::paper())?;
+//!     let tree = builder.tree().expect("built"); // bind tree.nodes / tree.prim_indices
+//!     # let _ = tree;
+//! }
+//! # Ok(()) }
+//! ```
 
 mod buffers;
 mod context;
