@@ -7,4 +7,6 @@ mod codegen;
 mod extremes;
 mod gpu_build;
 mod proptests;
+mod render;
 mod scenes;
+mod trace;
