@@ -153,8 +153,8 @@ impl SceneView {
     }
 }
 
-/// Finds a free eye position in a room: candidates from near one end of the longer horizontal
-/// axis towards the centre, at a few heights; the first from which the probe rays meet surfaces
+/// Finds a free eye position in a room: candidates between one end of the longer horizontal
+/// axis and the centre (two thirds of the way out first), at a few heights; the first from which the probe rays meet surfaces
 /// facing them (not the inside of a pillar or a cupboard: at most 10% back faces) no closer
 /// than 3% of the box diagonal (at most 2% of the rays), and whose view ahead is mostly open,
 /// wins. The eye looks along the axis at the far end, a little downwards.
@@ -170,7 +170,7 @@ fn room_eye(
     let half = (ext * long).max_element() * 0.5;
     let clearance = ext.length() * 0.03;
     let mut candidates = Vec::new();
-    for along in [0.8f32, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0] {
+    for along in [0.65f32, 0.8, 0.5, 0.35, 0.2, 0.0] {
         for height in [0.3f32, 0.4, 0.25, 0.5] {
             candidates
                 .push(centre - long * half * along + Vec3::Y * (lo.y + height * ext.y - centre.y));

@@ -71,11 +71,11 @@ impl Lighting {
                 vec![
                     PointLight {
                         position: key.into(),
-                        intensity: i(key, 1.0),
+                        intensity: i(key, 0.75),
                     },
                     PointLight {
                         position: fill.into(),
-                        intensity: i(fill, 0.25),
+                        intensity: i(fill, 0.2),
                     },
                 ]
             };
@@ -83,8 +83,8 @@ impl Lighting {
         Lighting {
             lights,
             ambient: [0.10; 3],
-            sky_horizon: [0.85, 0.88, 0.92],
-            sky_zenith: [0.32, 0.50, 0.85],
+            sky_horizon: [0.32, 0.38, 0.50],
+            sky_zenith: [0.10, 0.20, 0.48],
         }
     }
 

@@ -13,17 +13,31 @@ const INLINE_STACK: usize = 64;
 /// against rays of very different cost.
 const RAYS_PER_JOB: usize = 256;
 
+/// Two sibling nodes in one 64-byte cache line.
+///
+/// In the canonical order the children of every inner node are `2k + 1` and `2k + 2`; stored
+/// as is, every such pair straddles two cache lines. The tracer keeps the root apart and the
+/// siblings as aligned pairs, so testing both children of a node touches one line.
+#[repr(C, align(64))]
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct SiblingPair([GpuNode; 2]);
+const _: () = assert!(std::mem::size_of::<SiblingPair>() == 64);
+
 /// The CPU tracer: a copy of the tree and the triangles' vertices in leaf order.
 ///
 /// Traversal follows the paper: one full stack per ray. Of two children whose boxes the ray
 /// enters, the nearer is visited first and the farther is pushed with its entry distance, so
 /// that it can be dropped on pop when a closer hit was found meanwhile. The vertices of the
-/// triangles are stored in `prim_indices` order, so a leaf reads one contiguous run.
+/// triangles are stored in `prim_indices` order, so a leaf reads one contiguous run, and
+/// sibling nodes share a cache line.
 ///
 /// Reuse one tracer across frames: [`CpuTracer::update`] refills its arrays in place.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct CpuTracer {
-    nodes: Vec<GpuNode>,
+    root: GpuNode,
+    /// `pairs[k]` holds nodes `2k + 1` and `2k + 2`.
+    pairs: Vec<SiblingPair>,
+    node_count: usize,
     /// Vertices of the triangle at each slot of `prim_indices`.
     leaf_triangles: Vec<[[f32; 3]; 3]>,
     /// Triangle number at each slot (a copy of `prim_indices`).
@@ -35,7 +49,14 @@ pub struct CpuTracer {
 impl CpuTracer {
     /// A tracer over `bvh`, built from `mesh`.
     pub fn new(bvh: &Bvh, mesh: &TriangleMesh) -> CpuTracer {
-        let mut t = CpuTracer::default();
+        let mut t = CpuTracer {
+            root: bytemuck::Zeroable::zeroed(),
+            pairs: Vec::new(),
+            node_count: 0,
+            leaf_triangles: Vec::new(),
+            triangle_ids: Vec::new(),
+            depth: 0,
+        };
         t.update(bvh, mesh);
         t
     }
@@ -43,8 +64,16 @@ impl CpuTracer {
     /// Replaces the tree and geometry, reusing the arrays' memory (the per-frame path of a
     /// dynamic scene: no reallocation once the arrays have reached the scene's size).
     pub fn update(&mut self, bvh: &Bvh, mesh: &TriangleMesh) {
-        self.nodes.clear();
-        self.nodes.extend_from_slice(&bvh.nodes);
+        self.node_count = bvh.nodes.len();
+        self.root = bvh
+            .nodes
+            .first()
+            .copied()
+            .unwrap_or_else(bytemuck::Zeroable::zeroed);
+        self.pairs.clear();
+        let rest = bvh.nodes.get(1..).unwrap_or(&[]);
+        self.pairs
+            .extend(rest.chunks_exact(2).map(|p| SiblingPair([p[0], p[1]])));
         self.triangle_ids.clear();
         self.triangle_ids.extend_from_slice(&bvh.prim_indices);
         self.leaf_triangles.clear();
@@ -55,7 +84,13 @@ impl CpuTracer {
 
     /// Number of nodes of the current tree.
     pub fn node_count(&self) -> usize {
-        self.nodes.len()
+        self.node_count
+    }
+
+    /// Node `i` (`i >= 1`).
+    #[inline(always)]
+    fn node(&self, i: usize) -> &GpuNode {
+        &self.pairs[(i - 1) >> 1].0[(i - 1) & 1]
     }
 
     /// The closest hit of `ray` in `[tmin, tmax]` (ties: lower triangle number, see
@@ -89,19 +124,20 @@ impl CpuTracer {
             t: ray.tmax,
             ..Hit::MISS
         };
-        if ray.is_skip() || self.nodes.is_empty() {
+        if ray.is_skip() || self.node_count == 0 {
             return Hit::MISS;
         }
         let pre = RayPre::new(ray);
         let tmin = ray.tmin;
-        let root = &self.nodes[0];
-        if pre.slab(&root.min, &root.max, tmin, best.t).is_none() {
+        if pre
+            .slab(&self.root.min, &self.root.max, tmin, best.t)
+            .is_none()
+        {
             return Hit::MISS;
         }
-        let mut node = 0usize;
+        let mut n = self.root;
         let mut sp = 0usize;
         loop {
-            let n = &self.nodes[node];
             if n.count > 0 {
                 let first = n.child_or_first as usize;
                 for slot in first..first + n.count as usize {
@@ -118,30 +154,30 @@ impl CpuTracer {
                 }
             } else {
                 let left = n.child_or_first as usize;
-                let (l, r) = (&self.nodes[left], &self.nodes[left + 1]);
+                let pair = &self.pairs[(left - 1) >> 1].0;
                 // `best.t * SLAB_SLACK`: a box entered exactly at the current best distance may
                 // hold an equally distant triangle with a lower number.
                 let limit = best.t * SLAB_SLACK;
-                let dl = pre.slab_words(bytemuck::cast_ref(l), tmin, limit);
-                let dr = pre.slab_words(bytemuck::cast_ref(r), tmin, limit);
+                let dl = pre.slab_words(bytemuck::cast_ref(&pair[0]), tmin, limit);
+                let dr = pre.slab_words(bytemuck::cast_ref(&pair[1]), tmin, limit);
                 match (dl, dr) {
                     (Some(a), Some(b)) => {
                         let (near, far, far_t) = if a <= b {
-                            (left, left + 1, b)
+                            (0, left + 1, b)
                         } else {
-                            (left + 1, left, a)
+                            (1, left, a)
                         };
                         stack[sp] = (far as u32, far_t);
                         sp += 1;
-                        node = near;
+                        n = pair[near];
                         continue;
                     }
                     (Some(_), None) => {
-                        node = left;
+                        n = pair[0];
                         continue;
                     }
                     (None, Some(_)) => {
-                        node = left + 1;
+                        n = pair[1];
                         continue;
                     }
                     (None, None) => {}
@@ -155,7 +191,7 @@ impl CpuTracer {
                 sp -= 1;
                 let (next, entry) = stack[sp];
                 if entry <= best.t * SLAB_SLACK {
-                    node = next as usize;
+                    n = *self.node(next as usize);
                     break;
                 }
             }
