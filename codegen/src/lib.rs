@@ -14,6 +14,7 @@
 //! | large | `prepare`, `bin`, `reduce`, `reduce_final`, `split`, `partition`, `emit` |
 
 pub mod interface;
+pub mod trace;
 
 use interface::Role;
 use naga::valid::{Capabilities, ValidationFlags, Validator};

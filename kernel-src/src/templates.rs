@@ -5,7 +5,8 @@
 //! `partition`, `small`, `emit`); tier, bin count and work-group size are template context,
 //! never copies. The `partials/` pieces (keys and u64 helpers, the binning rules, the bin
 //! ownership scheme, the split search, child bounds, the prefix sum) are included by the stages
-//! that need them.
+//! that need them. `trace_module` (the public traversal module) and `trace` (the GPU tracer's
+//! kernels, which include it) are rendered by `sahbvh_codegen::trace`.
 
 /// `(name, source)` of every template file in `kernel-src/templates/`; names are the paths
 /// relative to that folder, as `{% include %}` refers to them.
@@ -62,6 +63,14 @@ pub const TEMPLATES: &[(&str, &str)] = &[
     (
         "emit.wgsl.tera",
         include_str!("../templates/emit.wgsl.tera"),
+    ),
+    (
+        "trace_module.wgsl.tera",
+        include_str!("../templates/trace_module.wgsl.tera"),
+    ),
+    (
+        "trace.wgsl.tera",
+        include_str!("../templates/trace.wgsl.tera"),
     ),
 ];
 

@@ -3,8 +3,10 @@
 use super::render::{load_scene, parse_vec3};
 use indicatif::{ProgressBar, ProgressStyle};
 use sahbvh::motion::{Animation, MotionKind};
-use sahbvh::render::{Camera, CameraOverrides, Lighting, RenderSettings, Renderer, SceneView};
-use sahbvh::trace::{RayTracer, Tracer};
+use sahbvh::render::{
+    Camera, CameraOverrides, Lighting, RenderSettings, Renderer, SceneTracer, SceneView,
+};
+use sahbvh::trace::RayTracer;
 use sahbvh::{Backend, BuildConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -25,7 +27,7 @@ pub struct Args {
     /// Folder for the frames (`frame_0000.png`, ...; `animation.gif` with `--gif`).
     #[arg(long, short, default_value = "frames")]
     pub out: PathBuf,
-    /// Which backend builds and traces.
+    /// Which backend builds and traces (`auto`: a hardware GPU when there is one, else the CPU).
     #[arg(long, value_enum, default_value = "auto")]
     pub backend: Backend,
     /// Also write an animated GIF of all frames.
@@ -85,8 +87,8 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
 
     // Camera and lights from the scene at rest, fixed for the whole animation.
     let rest = anim.rest_scene();
-    let rest_report = sahbvh::build(&rest.mesh(), &config, a.backend)?;
-    let mut tracer = Tracer::new(a.backend, &rest_report.bvh, &rest.mesh())?;
+    let mut tracer = SceneTracer::new(a.backend, &config)?;
+    tracer.build(&rest.mesh())?;
     let view = SceneView::probe(&mut tracer, &rest.mesh())?;
     let overrides = CameraOverrides {
         eye: a.eye,
@@ -110,7 +112,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         a.frames,
         a.width,
         a.height,
-        rest_report.backend,
+        tracer.build_backend(),
         tracer.describe()
     );
 
@@ -135,18 +137,17 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         let start = Instant::now();
         let frame_scene = anim.frame(f);
         let mesh = frame_scene.mesh();
-        let report = sahbvh::build(&mesh, &config, a.backend)?;
+        let build_ms = tracer.build(&mesh)?;
         if a.validate {
-            report
-                .bvh
+            tracer
+                .tree()?
                 .validate(&mesh, config.leaf_size)
                 .map_err(|e| format!("frame {f}: {e}"))?;
         }
-        tracer.update(&report.bvh, &mesh)?;
         let stats = renderer.render(frame_scene, &mut tracer, &camera, &lighting)?;
         let total = start.elapsed().as_secs_f64() * 1e3;
         times.push(FrameTimes {
-            build: report.build_ms,
+            build: build_ms,
             trace: stats.trace_ms,
             total,
         });
@@ -167,8 +168,8 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             ))?;
         }
         bar.set_message(format!(
-            "{:.0} ms build, {:.0} ms trace",
-            report.build_ms, stats.trace_ms
+            "{build_ms:.0} ms build, {:.0} ms trace",
+            stats.trace_ms
         ));
         bar.inc(1);
     }

@@ -1,7 +1,9 @@
 //! `sahbvh render`: build the tree of a scene, Whitted-trace it, write a PNG.
 
-use sahbvh::render::{Camera, CameraOverrides, Lighting, RenderSettings, Renderer, SceneView};
-use sahbvh::trace::{write_hits, RayTracer, Tracer};
+use sahbvh::render::{
+    Camera, CameraOverrides, Lighting, RenderSettings, Renderer, SceneTracer, SceneView,
+};
+use sahbvh::trace::{write_hits, RayTracer};
 use sahbvh::{Backend, BuildConfig, Scene, SceneSource};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -13,7 +15,8 @@ pub struct Args {
     /// (sphere:20000, soup:100000:seed=7, terrain:65536) or `default` (the bundled Cornell box
     /// with a mirror and a glass sphere, also used when SCENE is absent).
     pub scene: Option<String>,
-    /// Which backend builds the tree and traces the rays.
+    /// Which backend builds the tree and traces the rays (`auto`: a hardware GPU when there is
+    /// one, else the CPU; a software adapter such as lavapipe only when asked for by `gpu`).
     #[arg(long, value_enum, default_value = "auto")]
     pub backend: Backend,
     /// Image width in pixels.
@@ -93,14 +96,14 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let config = BuildConfig::parse(&a.config)?;
     let scene = load_scene(a.scene.as_deref())?;
     let mesh = scene.mesh();
-    let report = sahbvh::build(&mesh, &config, a.backend)?;
+    let mut tracer = SceneTracer::new(a.backend, &config)?;
+    let build_ms = tracer.build(&mesh)?;
     println!(
         "scene    {} ({} triangles)",
         scene.name,
         mesh.triangle_count()
     );
-    println!("build    {:.2} ms on {}", report.build_ms, report.backend);
-    let mut tracer = Tracer::new(a.backend, &report.bvh, &mesh)?;
+    println!("build    {build_ms:.2} ms on {}", tracer.build_backend());
     let view = SceneView::probe(&mut tracer, &mesh)?;
     let overrides = CameraOverrides {
         eye: a.eye,

@@ -117,6 +117,11 @@ pub struct GpuTree<'a> {
     pub nodes: &'a wgpu::Buffer,
     /// `triangle_count` `u32` triangle numbers, leaf by leaf.
     pub prim_indices: &'a wgpu::Buffer,
+    /// The scene's vertex positions as the build read them (three `f32` per vertex), for
+    /// shaders that intersect the triangles (the traversal module of `sahbvh::trace::gpu`).
+    pub positions: &'a wgpu::Buffer,
+    /// The scene's vertex indices (three `u32` per triangle).
+    pub indices: &'a wgpu::Buffer,
     /// Valid nodes at the start of `nodes` (the buffer may be larger).
     pub node_count: u32,
     /// Valid entries at the start of `prim_indices`.
@@ -276,6 +281,8 @@ impl GpuBuilder {
         Some(GpuTree {
             nodes: &b.nodes,
             prim_indices: &b.prim_indices,
+            positions: &b.positions,
+            indices: &b.indices,
             node_count,
             triangle_count,
         })

@@ -6,6 +6,7 @@
 //! | [`lights`] | point lights (under emitters, or placed from the bounds), ambient, sky |
 //! | [`whitted`] | shading: diffuse + highlight from lights, mirrors, Fresnel refraction |
 //! | [`normals`] | smooth shading normals with a crease angle |
+//! | [`pipeline`] | [`SceneTracer`]: build + trace on one backend, reused frame after frame |
 //! | [`image`] | tone mapping, sRGB, image comparison |
 //! | [`fixtures`] | small scenes built in code (a Cornell-like box with spheres) |
 //!
@@ -20,10 +21,12 @@ pub mod fixtures;
 pub mod image;
 pub mod lights;
 pub mod normals;
+pub mod pipeline;
 pub mod whitted;
 
 pub use camera::{Camera, CameraOverrides, SceneView};
 pub use lights::{Lighting, PointLight};
+pub use pipeline::{FrameError, SceneTracer};
 
 use crate::scene::Scene;
 use crate::trace::{Hit, HitRecord, Ray, RayTracer, TraceError};

@@ -200,7 +200,7 @@ impl CpuTracer {
 }
 
 /// Longest root-to-leaf path (in edges) of a canonical tree (children after parents).
-fn tree_depth(nodes: &[GpuNode]) -> usize {
+pub(crate) fn tree_depth(nodes: &[GpuNode]) -> usize {
     let mut depth = vec![0u32; nodes.len()];
     let mut max = 0;
     for (i, n) in nodes.iter().enumerate() {

@@ -5,6 +5,7 @@
 //! | [`ray`] | [`Ray`], [`Hit`] and the `--hits` file record [`HitRecord`] |
 //! | [`intersect`] | the robust slab test and the watertight ray/triangle test (Woop et al. 2013) |
 //! | [`cpu`] | [`CpuTracer`]: rayon, ordered traversal with a full per-ray stack |
+//! | [`gpu`] | [`GpuTracer`]: the same traversal in WGSL, and the public WGSL traversal module |
 //! | [`brute`] | every-triangle references for tests |
 //!
 //! Tracers work on batches of rays ([`RayTracer`]): the renderer shades on the CPU and hands
@@ -13,10 +14,12 @@
 
 pub mod brute;
 pub mod cpu;
+pub mod gpu;
 pub mod intersect;
 pub mod ray;
 
 pub use cpu::CpuTracer;
+pub use gpu::GpuTracer;
 pub use ray::{read_hits, write_hits, Hit, HitRecord, Ray, HITS_MAGIC};
 
 /// Why a batch could not be traced.
@@ -46,29 +49,41 @@ pub trait RayTracer {
     fn describe(&self) -> String;
 }
 
-/// The tracer of a backend, reusable from frame to frame: [`Tracer::update`] swaps in the
-/// next frame's tree and geometry, keeping the tracer's memory.
+/// The tracer of a backend over a tree on the host, reusable from frame to frame:
+/// [`Tracer::update`] swaps in the next frame's tree and geometry, keeping the tracer's memory.
+/// (To trace a tree the GPU builder left on the GPU, without a copy, see
+/// [`crate::render::SceneTracer`].)
 #[derive(Debug)]
 pub enum Tracer {
     /// The rayon CPU tracer.
     Cpu(CpuTracer),
+    /// The WGSL tracer on a GPU.
+    Gpu(Box<GpuTracer>),
 }
 
 impl Tracer {
-    /// A tracer of `backend` over `bvh` (built from `mesh`). `Auto` picks the CPU tracer until
-    /// the GPU tracer is available.
+    /// A tracer of `backend` over `bvh` (built from `mesh`). `Auto` takes a hardware GPU when
+    /// there is one and the CPU otherwise (a software adapter such as lavapipe traces slower
+    /// than the CPU tracer).
     pub fn new(
         backend: crate::Backend,
         bvh: &sahbvh_kernels::Bvh,
         mesh: &sahbvh_kernels::TriangleMesh,
     ) -> Result<Tracer, TraceError> {
+        let gpu = |ctx: &crate::gpu::GpuContext| -> Result<Tracer, TraceError> {
+            let mut t = GpuTracer::new(ctx)?;
+            t.set_tree(bvh, mesh)?;
+            Ok(Tracer::Gpu(Box::new(t)))
+        };
         match backend {
-            crate::Backend::Cpu | crate::Backend::Auto => {
-                Ok(Tracer::Cpu(CpuTracer::new(bvh, mesh)))
+            crate::Backend::Cpu => Ok(Tracer::Cpu(CpuTracer::new(bvh, mesh))),
+            crate::Backend::Gpu => {
+                gpu(&crate::gpu::GpuContext::new().map_err(|e| TraceError::Gpu(e.to_string()))?)
             }
-            crate::Backend::Gpu => Err(TraceError::Gpu(
-                "the GPU tracer is not available in this build yet; use the CPU backend".into(),
-            )),
+            crate::Backend::Auto => match hardware_gpu() {
+                Some(ctx) => gpu(&ctx),
+                None => Ok(Tracer::Cpu(CpuTracer::new(bvh, mesh))),
+            },
         }
     }
 
@@ -83,6 +98,26 @@ impl Tracer {
                 t.update(bvh, mesh);
                 Ok(())
             }
+            Tracer::Gpu(t) => t.set_tree(bvh, mesh),
+        }
+    }
+}
+
+/// A device on a hardware GPU, or `None` when there is no adapter or only a software one
+/// (`wgpu::DeviceType::Cpu`: lavapipe, WARP, SwiftShader).
+pub fn hardware_gpu() -> Option<crate::gpu::GpuContext> {
+    match crate::gpu::GpuContext::new() {
+        Ok(ctx) if ctx.adapter_info().device_type != wgpu::DeviceType::Cpu => Some(ctx),
+        Ok(ctx) => {
+            log::info!(
+                "only a software adapter ({}); tracing on the CPU",
+                ctx.description()
+            );
+            None
+        }
+        Err(e) => {
+            log::info!("{e}; tracing on the CPU");
+            None
         }
     }
 }
@@ -91,16 +126,19 @@ impl RayTracer for Tracer {
     fn closest_hits(&mut self, rays: &[Ray], hits: &mut [Hit]) -> Result<(), TraceError> {
         match self {
             Tracer::Cpu(t) => t.closest_hits(rays, hits),
+            Tracer::Gpu(t) => t.closest_hits(rays, hits),
         }
     }
     fn occluded(&mut self, rays: &[Ray], occluded: &mut [bool]) -> Result<(), TraceError> {
         match self {
             Tracer::Cpu(t) => t.occluded(rays, occluded),
+            Tracer::Gpu(t) => t.occluded(rays, occluded),
         }
     }
     fn describe(&self) -> String {
         match self {
             Tracer::Cpu(t) => t.describe(),
+            Tracer::Gpu(t) => t.describe(),
         }
     }
 }

@@ -1,0 +1,516 @@
+//! The GPU tracer: the WGSL traversal (`kernel-src/templates/trace*.wgsl.tera`, rendered by
+//! [`sahbvh_codegen::trace`]) dispatched over batches of rays, on a tree uploaded from the host
+//! or left on the GPU by [`GpuBuilder`](crate::gpu::GpuBuilder).
+//!
+//! The same traversal is a public WGSL module ([`traversal_module`]) for shaders of your own:
+//! bind the tree with [`tree_bind_group_layout_entries`] / [`tree_bind_group_entries`] and call
+//! `sahbvh_closest_hit(ray)` or `sahbvh_any_hit(ray)` (see `runtime/examples/gpu_ray_queries.rs`).
+//!
+//! Results equal the CPU tracer's wherever the device divides correctly rounded (lavapipe
+//! does); the kernel's header comment lists what WGSL forces to differ.
+
+use super::{Hit, Ray, RayTracer, TraceError};
+use crate::gpu::{GpuContext, GpuError, GpuTree};
+use sahbvh_codegen::trace::{trace_kernel, TraceMode, DEFAULT_STACK_SIZE, TRACE_WORKGROUP_SIZE};
+use sahbvh_kernels::{Bvh, GpuNode, TriangleMesh};
+
+pub use sahbvh_codegen::trace::{trace_module as traversal_module, ModuleOptions};
+
+/// The GPU tracer's "infinity": ray intervals end here at the latest (WGSL may assume that no
+/// value is infinite, so `+inf` is never uploaded).
+pub const GPU_FAR: f32 = 1e30;
+
+/// Most rays one dispatch traces (keeps every buffer far below lavapipe's 128 MiB per binding).
+const MAX_RAYS_PER_DISPATCH: u64 = 1 << 20;
+
+/// Work groups per row of a dispatch (further rows for more: 65535 per dimension at most).
+const GROUPS_PER_ROW: u32 = 32768;
+
+/// The layout entries of the tree at `first_binding ..= first_binding + 3`: nodes, prim
+/// indices, positions, indices, all read-only storage buffers, visible to `visibility`.
+pub fn tree_bind_group_layout_entries(
+    first_binding: u32,
+    visibility: wgpu::ShaderStages,
+) -> [wgpu::BindGroupLayoutEntry; 4] {
+    std::array::from_fn(|i| wgpu::BindGroupLayoutEntry {
+        visibility,
+        ..storage_entry(first_binding + i as u32, true)
+    })
+}
+
+/// The bind group entries of `tree` matching [`tree_bind_group_layout_entries`].
+pub fn tree_bind_group_entries<'a>(
+    tree: &GpuTree<'a>,
+    first_binding: u32,
+) -> [wgpu::BindGroupEntry<'a>; 4] {
+    let buffers = [tree.nodes, tree.prim_indices, tree.positions, tree.indices];
+    std::array::from_fn(|i| wgpu::BindGroupEntry {
+        binding: first_binding + i as u32,
+        resource: buffers[i].as_entire_binding(),
+    })
+}
+
+fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+/// `SahbvhTraceParams` of the kernel. 16 bytes.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+struct TraceParams {
+    ray_count: u32,
+    groups_x: u32,
+    _pad: [u32; 2],
+}
+
+/// The four tree buffers (nodes, prim indices, positions, indices).
+#[derive(Clone, Debug)]
+struct TreeBuffers {
+    buffers: [wgpu::Buffer; 4],
+}
+
+/// Batch buffers, grown on demand and then reused.
+struct BatchBuffers {
+    rays: wgpu::Buffer,
+    results: wgpu::Buffer,
+    staging: wgpu::Buffer,
+    /// Rays each buffer holds.
+    capacity: u64,
+}
+
+/// The GPU tracer. Keep one per device and call [`GpuTracer::set_tree`] or
+/// [`GpuTracer::set_resident_tree`] every frame: pipelines, tree and batch buffers are reused.
+pub struct GpuTracer {
+    ctx: GpuContext,
+    closest: wgpu::ComputePipeline,
+    occluded: wgpu::ComputePipeline,
+    layout: wgpu::BindGroupLayout,
+    params: wgpu::Buffer,
+    /// Uploaded trees (reused when the next one fits).
+    own: Option<(TreeBuffers, [u64; 4])>,
+    /// The tree traced now: `own`'s buffers or a builder's.
+    tree: Option<TreeBuffers>,
+    batch: Option<BatchBuffers>,
+    /// Host copy of a batch with `tmax` clamped to [`GPU_FAR`].
+    upload: Vec<Ray>,
+    stack_size: u32,
+}
+
+impl std::fmt::Debug for GpuTracer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuTracer")
+            .field("device", &self.ctx.description())
+            .finish()
+    }
+}
+
+fn gpu(e: GpuError) -> TraceError {
+    TraceError::Gpu(e.to_string())
+}
+
+impl GpuTracer {
+    /// A tracer on `ctx` (share the builder's context to trace its resident trees): renders,
+    /// validates and compiles the two trace kernels.
+    pub fn new(ctx: &GpuContext) -> Result<GpuTracer, TraceError> {
+        let stack_size = DEFAULT_STACK_SIZE;
+        let device = ctx.device();
+        let kernels = [TraceMode::Closest, TraceMode::Occluded]
+            .map(|m| trace_kernel(m, stack_size).map_err(|e| TraceError::Gpu(e.to_string())));
+        let [closest_src, occluded_src] = kernels;
+        let (closest_src, occluded_src) = (closest_src?, occluded_src?);
+        let built = ctx
+            .scoped("compiling the trace kernels", || {
+                let mut entries: Vec<wgpu::BindGroupLayoutEntry> =
+                    (0..4).map(|b| storage_entry(b, true)).collect();
+                entries.push(wgpu::BindGroupLayoutEntry {
+                    binding: 4,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                });
+                entries.push(storage_entry(5, true));
+                entries.push(storage_entry(6, false));
+                let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                    label: Some("sahbvh trace"),
+                    entries: &entries,
+                });
+                let pipeline_layout =
+                    device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                        label: Some("sahbvh trace"),
+                        bind_group_layouts: &[Some(&layout)],
+                        immediate_size: 0,
+                    });
+                let pipeline = |label: &str, src: &str| {
+                    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                        label: Some(label),
+                        source: wgpu::ShaderSource::Wgsl(src.into()),
+                    });
+                    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                        label: Some(label),
+                        layout: Some(&pipeline_layout),
+                        module: &module,
+                        entry_point: Some("main"),
+                        compilation_options: Default::default(),
+                        cache: None,
+                    })
+                };
+                let closest = pipeline("sahbvh trace closest", &closest_src);
+                let occluded = pipeline("sahbvh trace occluded", &occluded_src);
+                let params = device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("sahbvh trace params"),
+                    size: std::mem::size_of::<TraceParams>() as u64,
+                    usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                });
+                (closest, occluded, layout, params)
+            })
+            .map_err(gpu)?;
+        let (closest, occluded, layout, params) = built;
+        let mut tracer = GpuTracer {
+            ctx: ctx.clone(),
+            closest,
+            occluded,
+            layout,
+            params,
+            own: None,
+            tree: None,
+            batch: None,
+            upload: Vec::new(),
+            stack_size,
+        };
+        tracer.warm_up()?;
+        Ok(tracer)
+    }
+
+    /// Runs both kernels once on a one-triangle tree: drivers that compile pipelines on first
+    /// use (lavapipe does) then do it here, not inside the first frame's trace time.
+    fn warm_up(&mut self) -> Result<(), TraceError> {
+        let positions = [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let triangles = [[0u32, 1, 2]];
+        let mesh = TriangleMesh::new(&positions, &triangles);
+        let bvh = Bvh {
+            nodes: vec![GpuNode {
+                min: [0.0; 3],
+                child_or_first: 0,
+                max: [1.0, 1.0, 0.0],
+                count: 1,
+            }],
+            prim_indices: vec![0],
+        };
+        self.set_tree(&bvh, &mesh)?;
+        let ray = [Ray::new([0.25, 0.25, 1.0], [0.0, 0.0, -1.0])];
+        let (mut hit, mut blocked) = ([Hit::MISS], [false]);
+        self.closest_hits(&ray, &mut hit)?;
+        self.occluded(&ray, &mut blocked)?;
+        if hit[0].triangle != 0 || !blocked[0] {
+            return Err(TraceError::Gpu(format!(
+                "the trace kernels miss a ray through the middle of a triangle on {} (got {:?}, occluded {})",
+                self.ctx.description(),
+                hit[0],
+                blocked[0]
+            )));
+        }
+        self.tree = None;
+        Ok(())
+    }
+
+    /// The device.
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    /// Uploads `bvh` (built from `mesh`) as the tree to trace, into buffers kept from earlier
+    /// uploads when they are large enough.
+    pub fn set_tree(&mut self, bvh: &Bvh, mesh: &TriangleMesh) -> Result<(), TraceError> {
+        self.check_depth(super::cpu::tree_depth(&bvh.nodes) as u32)?;
+        let data: [&[u8]; 4] = [
+            bytemuck::cast_slice(&bvh.nodes),
+            bytemuck::cast_slice(&bvh.prim_indices),
+            bytemuck::cast_slice(mesh.positions),
+            bytemuck::cast_slice(mesh.triangles),
+        ];
+        let sizes = data.map(|d| (d.len() as u64).max(4).next_multiple_of(4));
+        let fits = self
+            .own
+            .as_ref()
+            .is_some_and(|(_, cap)| (0..4).all(|i| cap[i] >= sizes[i]));
+        if !fits {
+            self.tree = None;
+            self.own = None;
+            let device = self.ctx.device();
+            let names = [
+                "sahbvh trace nodes",
+                "sahbvh trace prim indices",
+                "sahbvh trace positions",
+                "sahbvh trace indices",
+            ];
+            let buffers = self
+                .ctx
+                .scoped("allocating the tracer's tree buffers", || {
+                    std::array::from_fn(|i| {
+                        device.create_buffer(&wgpu::BufferDescriptor {
+                            label: Some(names[i]),
+                            size: sizes[i],
+                            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+                            mapped_at_creation: false,
+                        })
+                    })
+                })
+                .map_err(gpu)?;
+            self.own = Some((TreeBuffers { buffers }, sizes));
+        }
+        let (own, _) = self.own.as_ref().expect("allocated");
+        self.ctx
+            .scoped("uploading the tree", || {
+                for (b, d) in own.buffers.iter().zip(data) {
+                    if !d.is_empty() {
+                        self.ctx.queue().write_buffer(b, 0, d);
+                    }
+                }
+            })
+            .map_err(gpu)?;
+        self.tree = Some(own.clone());
+        Ok(())
+    }
+
+    /// Traces the tree a [`GpuBuilder`](crate::gpu::GpuBuilder) on the same device left on the
+    /// GPU (no copy); `levels` is the build's `ScheduleStats::levels`, which bounds the depth.
+    pub fn set_resident_tree(&mut self, tree: &GpuTree<'_>, levels: u32) -> Result<(), TraceError> {
+        self.check_depth(levels)?;
+        self.tree = Some(TreeBuffers {
+            buffers: [tree.nodes, tree.prim_indices, tree.positions, tree.indices]
+                .map(|b| b.clone()),
+        });
+        Ok(())
+    }
+
+    fn check_depth(&self, depth: u32) -> Result<(), TraceError> {
+        if depth > self.stack_size {
+            return Err(TraceError::Gpu(format!(
+                "the tree is {depth} levels deep, above the GPU tracer's stack of {} entries",
+                self.stack_size
+            )));
+        }
+        Ok(())
+    }
+
+    /// Traces `rays` with `mode`, writing `result_size`-byte results per ray through `store`.
+    fn run(
+        &mut self,
+        rays: &[Ray],
+        mode: TraceMode,
+        mut store: impl FnMut(usize, &[u8]),
+    ) -> Result<(), TraceError> {
+        let tree = self.tree.clone().ok_or_else(|| {
+            TraceError::Gpu("no tree set (set_tree or set_resident_tree first)".into())
+        })?;
+        let result_size: u64 = match mode {
+            TraceMode::Closest => std::mem::size_of::<Hit>() as u64,
+            TraceMode::Occluded => 4,
+        };
+        let limit = self.ctx.device().limits().max_storage_buffer_binding_size;
+        let per_dispatch = MAX_RAYS_PER_DISPATCH
+            .min(limit / std::mem::size_of::<Ray>() as u64)
+            .max(1);
+        let mut done = 0usize;
+        while done < rays.len() {
+            let n = (rays.len() - done).min(per_dispatch as usize);
+            self.ensure_batch(n as u64)?;
+            let batch = self.batch.as_ref().expect("allocated");
+            self.upload.clear();
+            self.upload.extend(rays[done..done + n].iter().map(|r| Ray {
+                tmax: r.tmax.min(GPU_FAR),
+                ..*r
+            }));
+            let groups = (n as u32).div_ceil(TRACE_WORKGROUP_SIZE);
+            let (gx, gy) = (groups.min(GROUPS_PER_ROW), groups.div_ceil(GROUPS_PER_ROW));
+            let params = TraceParams {
+                ray_count: n as u32,
+                groups_x: gx,
+                _pad: [0; 2],
+            };
+            let bytes = n as u64 * result_size;
+            let pipeline = match mode {
+                TraceMode::Closest => &self.closest,
+                TraceMode::Occluded => &self.occluded,
+            };
+            self.ctx
+                .scoped("tracing a batch of rays", || {
+                    let device = self.ctx.device();
+                    let queue = self.ctx.queue();
+                    queue.write_buffer(&self.params, 0, bytemuck::bytes_of(&params));
+                    queue.write_buffer(&batch.rays, 0, bytemuck::cast_slice(&self.upload));
+                    let mut entries: Vec<wgpu::BindGroupEntry> = tree
+                        .buffers
+                        .iter()
+                        .enumerate()
+                        .map(|(i, b)| wgpu::BindGroupEntry {
+                            binding: i as u32,
+                            resource: b.as_entire_binding(),
+                        })
+                        .collect();
+                    entries.push(wgpu::BindGroupEntry {
+                        binding: 4,
+                        resource: self.params.as_entire_binding(),
+                    });
+                    entries.push(wgpu::BindGroupEntry {
+                        binding: 5,
+                        resource: batch.rays.as_entire_binding(),
+                    });
+                    entries.push(wgpu::BindGroupEntry {
+                        binding: 6,
+                        resource: batch.results.as_entire_binding(),
+                    });
+                    let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                        label: Some("sahbvh trace"),
+                        layout: &self.layout,
+                        entries: &entries,
+                    });
+                    let mut encoder =
+                        device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                            label: Some("sahbvh trace"),
+                        });
+                    {
+                        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                            label: Some("sahbvh trace"),
+                            timestamp_writes: None,
+                        });
+                        pass.set_pipeline(pipeline);
+                        pass.set_bind_group(0, &group, &[]);
+                        pass.dispatch_workgroups(gx, gy, 1);
+                    }
+                    encoder.copy_buffer_to_buffer(&batch.results, 0, &batch.staging, 0, bytes);
+                    queue.submit([encoder.finish()]);
+                })
+                .map_err(gpu)?;
+            read_mapped(&self.ctx, &batch.staging, bytes, |data| {
+                for (i, chunk) in data.chunks_exact(result_size as usize).enumerate() {
+                    store(done + i, chunk);
+                }
+            })
+            .map_err(gpu)?;
+            done += n;
+        }
+        Ok(())
+    }
+
+    fn ensure_batch(&mut self, rays: u64) -> Result<(), TraceError> {
+        if self.batch.as_ref().is_some_and(|b| b.capacity >= rays) {
+            return Ok(());
+        }
+        self.batch = None;
+        let capacity = rays
+            .next_power_of_two()
+            .min(MAX_RAYS_PER_DISPATCH)
+            .max(rays);
+        let device = self.ctx.device();
+        let buffer = |label, size: u64, usage| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        use wgpu::BufferUsages as U;
+        let batch = self
+            .ctx
+            .scoped("allocating the tracer's ray buffers", || BatchBuffers {
+                rays: buffer("sahbvh trace rays", capacity * 32, U::STORAGE | U::COPY_DST),
+                results: buffer(
+                    "sahbvh trace results",
+                    capacity * 16,
+                    U::STORAGE | U::COPY_SRC,
+                ),
+                staging: buffer(
+                    "sahbvh trace read-back",
+                    capacity * 16,
+                    U::MAP_READ | U::COPY_DST,
+                ),
+                capacity,
+            })
+            .map_err(gpu)?;
+        self.batch = Some(batch);
+        Ok(())
+    }
+}
+
+/// Maps the first `bytes` of `buffer`, hands them to `f`, unmaps.
+fn read_mapped(
+    ctx: &GpuContext,
+    buffer: &wgpu::Buffer,
+    bytes: u64,
+    f: impl FnOnce(&[u8]),
+) -> Result<(), GpuError> {
+    if bytes == 0 {
+        return Ok(());
+    }
+    let during = "reading traced results back";
+    let slice = buffer.slice(0..bytes);
+    let (tx, rx) = std::sync::mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        let _ = tx.send(r);
+    });
+    ctx.wait(during)?;
+    rx.recv()
+        .map_err(|_| GpuError::Map(format!("{during}: the mapping callback never ran")))?
+        .map_err(|e| GpuError::Map(format!("{during}: {e}")))?;
+    {
+        let view = slice
+            .get_mapped_range()
+            .map_err(|e| GpuError::Map(format!("{during}: {e}")))?;
+        f(&view);
+    }
+    buffer.unmap();
+    Ok(())
+}
+
+impl RayTracer for GpuTracer {
+    fn closest_hits(&mut self, rays: &[Ray], hits: &mut [Hit]) -> Result<(), TraceError> {
+        if rays.len() != hits.len() {
+            return Err(TraceError::Mismatch {
+                rays: rays.len(),
+                out: hits.len(),
+            });
+        }
+        self.run(rays, TraceMode::Closest, |i, bytes| {
+            let h: Hit = bytemuck::pod_read_unaligned(bytes);
+            hits[i] = if h.is_hit() { h } else { Hit::MISS };
+        })
+    }
+
+    fn occluded(&mut self, rays: &[Ray], occluded: &mut [bool]) -> Result<(), TraceError> {
+        if rays.len() != occluded.len() {
+            return Err(TraceError::Mismatch {
+                rays: rays.len(),
+                out: occluded.len(),
+            });
+        }
+        self.run(rays, TraceMode::Occluded, |i, bytes| {
+            occluded[i] = u32::from_le_bytes(bytes.try_into().expect("4 bytes")) != 0;
+        })
+    }
+
+    fn describe(&self) -> String {
+        format!("gpu ({})", self.ctx.description())
+    }
+}
+
+const _: () = assert!(
+    std::mem::size_of::<GpuNode>() == 32
+        && std::mem::size_of::<Ray>() == 32
+        && std::mem::size_of::<Hit>() == 16
+);
