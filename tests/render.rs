@@ -15,7 +15,13 @@ fn render_cpu(scene: &Scene, width: u32, height: u32, keep_hits: bool) -> (Rende
     let mesh = scene.mesh();
     let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).expect("build");
     let mut tracer = Tracer::new(Backend::Cpu, &bvh, &mesh).unwrap();
-    let view = SceneView::probe(&mut tracer, &mesh).unwrap();
+    render_with(&mut tracer, scene, width, height, keep_hits)
+}
+
+/// Renders `scene` (whose tree `tracer` holds) with the automatic camera and lights.
+fn render_with(tracer: &mut dyn RayTracer, scene: &Scene, width: u32, height: u32, keep_hits: bool) -> (Renderer, RenderStats) {
+    let mesh = scene.mesh();
+    let view = SceneView::probe(tracer, &mesh).unwrap();
     let camera = Camera::frame(
         &view,
         width as f32 / height as f32,
@@ -28,7 +34,7 @@ fn render_cpu(scene: &Scene, width: u32, height: u32, keep_hits: bool) -> (Rende
         keep_primary_hits: keep_hits,
         ..RenderSettings::default()
     });
-    let stats = r.render(scene, &mut tracer, &camera, &lighting).unwrap();
+    let stats = r.render(scene, tracer, &camera, &lighting).unwrap();
     (r, stats)
 }
 
@@ -125,6 +131,31 @@ fn sphere_field_reference_image() {
     let (r, stats) = render_cpu(&scene, 64, 48, false);
     check_reference("sphere-field-64x48", r.rgb8(), 64, 48);
     insta::assert_yaml_snapshot!("sphere-field-64x48", summary(&r, &stats));
+}
+
+/// GPU renders: within the reference images' tolerance, and the same triangle for every camera
+/// ray as the CPU render (the hits file of both backends agrees record by record).
+#[test]
+fn gpu_renders_match_the_cpu_renders() {
+    crate::trace::with_gpu_tracer("gpu_renders_match_the_cpu_renders", |gpu, ctx| {
+        for (name, scene) in [
+            ("cornell-box-64x48", Scene::load("default").unwrap()),
+            ("terrain-8192-64x48", Scene::load("terrain:8192").unwrap()),
+            ("sphere-field-64x48", fixtures::sphere_field(3)),
+        ] {
+            let mesh = scene.mesh();
+            let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
+            gpu.set_tree(&bvh, &mesh).unwrap();
+            let (g, gs) = render_with(gpu, &scene, 64, 48, true);
+            let (c, cs) = render_cpu(&scene, 64, 48, true);
+            check_reference(name, g.rgb8(), 64, 48);
+            assert_eq!(gs.primary_rays, cs.primary_rays);
+            let differing = g.primary_hits().iter().zip(c.primary_hits()).filter(|(a, b)| a.triangle != b.triangle).count();
+            assert_eq!(differing, 0, "{name}: {differing} camera rays hit another triangle on {}", ctx.description());
+            let d = diff_rgb8(g.rgb8(), c.rgb8());
+            eprintln!("{name}: GPU vs CPU image on {}: {d:?}", ctx.description());
+        }
+    });
 }
 
 #[test]
