@@ -19,7 +19,13 @@ fn render_cpu(scene: &Scene, width: u32, height: u32, keep_hits: bool) -> (Rende
 }
 
 /// Renders `scene` (whose tree `tracer` holds) with the automatic camera and lights.
-fn render_with(tracer: &mut dyn RayTracer, scene: &Scene, width: u32, height: u32, keep_hits: bool) -> (Renderer, RenderStats) {
+fn render_with(
+    tracer: &mut dyn RayTracer,
+    scene: &Scene,
+    width: u32,
+    height: u32,
+    keep_hits: bool,
+) -> (Renderer, RenderStats) {
     let mesh = scene.mesh();
     let view = SceneView::probe(tracer, &mesh).unwrap();
     let camera = Camera::frame(
@@ -150,8 +156,18 @@ fn gpu_renders_match_the_cpu_renders() {
             let (c, cs) = render_cpu(&scene, 64, 48, true);
             check_reference(name, g.rgb8(), 64, 48);
             assert_eq!(gs.primary_rays, cs.primary_rays);
-            let differing = g.primary_hits().iter().zip(c.primary_hits()).filter(|(a, b)| a.triangle != b.triangle).count();
-            assert_eq!(differing, 0, "{name}: {differing} camera rays hit another triangle on {}", ctx.description());
+            let differing = g
+                .primary_hits()
+                .iter()
+                .zip(c.primary_hits())
+                .filter(|(a, b)| a.triangle != b.triangle)
+                .count();
+            assert_eq!(
+                differing,
+                0,
+                "{name}: {differing} camera rays hit another triangle on {}",
+                ctx.description()
+            );
             let d = diff_rgb8(g.rgb8(), c.rgb8());
             eprintln!("{name}: GPU vs CPU image on {}: {d:?}", ctx.description());
         }
@@ -382,6 +398,39 @@ fn cli_animate_prints_the_frame_table() {
     for f in ["frame_0000.png", "frame_0002.png", "animation.gif"] {
         assert!(dir.path().join(f).is_file(), "{f} not written");
     }
+}
+
+#[test]
+fn gpu_ray_queries_example_runs() {
+    if let Err(e) = sahbvh::gpu::GpuContext::new() {
+        if std::env::var("SAHBVH_REQUIRE_GPU").as_deref() == Ok("1") {
+            panic!("gpu_ray_queries_example_runs: SAHBVH_REQUIRE_GPU=1 but no GPU: {e}");
+        }
+        sahbvh_tests::skip("gpu_ray_queries_example_runs", &e.to_string());
+        return;
+    }
+    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../runtime/Cargo.toml");
+    let example = escargot::CargoBuild::new()
+        .manifest_path(manifest)
+        .package("sahbvh")
+        .example("gpu_ray_queries")
+        .current_release()
+        .run()
+        .expect("building the example");
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("q.png");
+    let o = example.command().arg(&png).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let img = image::open(&png).unwrap().into_rgb8();
+    assert_eq!(img.dimensions(), (256, 256));
+    // The back wall (lit) is in the middle of the top half; the sky colour only outside the box.
+    let back_wall = img.get_pixel(128, 60).0;
+    assert!(
+        back_wall.iter().all(|&c| c > 150),
+        "back wall {back_wall:?}"
+    );
+    let corner = img.get_pixel(1, 1).0;
+    assert!(corner[2] > corner[0], "sky {corner:?}");
 }
 
 /// The `sahbvh` binary, built once per test run (see `tests/cli.rs`).

@@ -206,7 +206,11 @@ pub(crate) fn with_gpu_tracer(test: &str, f: impl FnOnce(&mut GpuTracer, &GpuCon
         Mutex::new(
             GpuContext::new()
                 .map_err(|e| e.to_string())
-                .and_then(|ctx| GpuTracer::new(&ctx).map(|t| (t, ctx)).map_err(|e| e.to_string())),
+                .and_then(|ctx| {
+                    GpuTracer::new(&ctx)
+                        .map(|t| (t, ctx))
+                        .map_err(|e| e.to_string())
+                }),
         )
     });
     let mut guard = shared.lock().unwrap_or_else(|p| p.into_inner());
@@ -243,16 +247,28 @@ fn check_gpu(tracer: &mut GpuTracer, ctx: &GpuContext, scene: &Scene, rays: &[Ra
     let mut exact = 0;
     for (i, r) in rays.iter().enumerate() {
         let want = brute::closest_hit(&mesh, r);
-        let tie = want.is_hit() && hits[i].is_hit() && (hits[i].t - want.t).abs() <= 1e-6 * want.t.abs();
+        let tie =
+            want.is_hit() && hits[i].is_hit() && (hits[i].t - want.t).abs() <= 1e-6 * want.t.abs();
         assert!(
             hits[i].triangle == want.triangle || tie,
             "{}: ray {i} {r:?}: GPU {:?}, brute force {want:?}",
             scene.name,
             hits[i]
         );
-        assert_eq!(occluded[i], brute::any_hit(&mesh, r), "{}: GPU any-hit of ray {i} {r:?}", scene.name);
+        assert_eq!(
+            occluded[i],
+            brute::any_hit(&mesh, r),
+            "{}: GPU any-hit of ray {i} {r:?}",
+            scene.name
+        );
         let c = cpu.closest_hit(r);
-        let same = (c.triangle, c.t.to_bits(), c.u.to_bits(), c.v.to_bits()) == (hits[i].triangle, hits[i].t.to_bits(), hits[i].u.to_bits(), hits[i].v.to_bits());
+        let same = (c.triangle, c.t.to_bits(), c.u.to_bits(), c.v.to_bits())
+            == (
+                hits[i].triangle,
+                hits[i].t.to_bits(),
+                hits[i].u.to_bits(),
+                hits[i].v.to_bits(),
+            );
         exact += same as usize;
         if !same && exact_division(ctx) {
             // Rays aimed exactly at a vertex or an edge (kinds 3 and 4 of `rays_for`) may make
@@ -266,40 +282,65 @@ fn check_gpu(tracer: &mut GpuTracer, ctx: &GpuContext, scene: &Scene, rays: &[Ra
             );
         }
     }
-    eprintln!("{}: GPU = CPU bit for bit on {exact} of {} rays ({})", scene.name, rays.len(), ctx.description());
+    eprintln!(
+        "{}: GPU = CPU bit for bit on {exact} of {} rays ({})",
+        scene.name,
+        rays.len(),
+        ctx.description()
+    );
 }
 
 #[test]
 fn gpu_tracer_matches_brute_force_and_the_cpu() {
-    with_gpu_tracer("gpu_tracer_matches_brute_force_and_the_cpu", |tracer, ctx| {
-        for (scene, seed) in [(fixtures::cornell_box(), 11), (fixtures::sphere_field(2), 12)] {
-            let rays = rays_for(&scene, 3000, seed);
-            check_gpu(tracer, ctx, &scene, &rays);
-        }
-    });
+    with_gpu_tracer(
+        "gpu_tracer_matches_brute_force_and_the_cpu",
+        |tracer, ctx| {
+            for (scene, seed) in [
+                (fixtures::cornell_box(), 11),
+                (fixtures::sphere_field(2), 12),
+            ] {
+                let rays = rays_for(&scene, 3000, seed);
+                check_gpu(tracer, ctx, &scene, &rays);
+            }
+        },
+    );
 }
 
 #[test]
 fn gpu_tracer_traces_the_builders_resident_tree() {
-    with_gpu_tracer("gpu_tracer_traces_the_builders_resident_tree", |tracer, ctx| {
-        let scene = fixtures::sphere_field(3);
-        let mesh = scene.mesh();
-        let mut builder = GpuBuilder::with_context(ctx.clone());
-        let outcome = builder.build(&mesh, &BuildConfig::paper()).unwrap();
-        tracer.set_resident_tree(&builder.tree().unwrap(), outcome.schedule.levels).unwrap();
-        let rays = rays_for(&scene, 2000, 13);
-        let mut hits = vec![Hit::MISS; rays.len()];
-        tracer.closest_hits(&rays, &mut hits).unwrap();
-        let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
-        let cpu = CpuTracer::new(&bvh, &mesh);
-        let differing: Vec<usize> = (0..rays.len()).filter(|&i| cpu.closest_hit(&rays[i]).triangle != hits[i].triangle).collect();
-        if exact_division(ctx) {
-            // Only rays aimed exactly at vertices or edges may differ (see `check_gpu`).
-            assert!(differing.iter().all(|i| matches!(i % 6, 3 | 4)), "{differing:?}");
-        }
-        let differing = differing.len();
-        assert!(differing * 100 <= rays.len(), "{differing} of {} rays hit another triangle", rays.len());
-    });
+    with_gpu_tracer(
+        "gpu_tracer_traces_the_builders_resident_tree",
+        |tracer, ctx| {
+            let scene = fixtures::sphere_field(3);
+            let mesh = scene.mesh();
+            let mut builder = GpuBuilder::with_context(ctx.clone());
+            let outcome = builder.build(&mesh, &BuildConfig::paper()).unwrap();
+            tracer
+                .set_resident_tree(&builder.tree().unwrap(), outcome.schedule.levels)
+                .unwrap();
+            let rays = rays_for(&scene, 2000, 13);
+            let mut hits = vec![Hit::MISS; rays.len()];
+            tracer.closest_hits(&rays, &mut hits).unwrap();
+            let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
+            let cpu = CpuTracer::new(&bvh, &mesh);
+            let differing: Vec<usize> = (0..rays.len())
+                .filter(|&i| cpu.closest_hit(&rays[i]).triangle != hits[i].triangle)
+                .collect();
+            if exact_division(ctx) {
+                // Only rays aimed exactly at vertices or edges may differ (see `check_gpu`).
+                assert!(
+                    differing.iter().all(|i| matches!(i % 6, 3 | 4)),
+                    "{differing:?}"
+                );
+            }
+            let differing = differing.len();
+            assert!(
+                differing * 100 <= rays.len(),
+                "{differing} of {} rays hit another triangle",
+                rays.len()
+            );
+        },
+    );
 }
 
 /// A canonical tree of `depth` levels: every inner node has a leaf (one triangle) on the left
@@ -312,7 +353,9 @@ fn chain(depth: u32) -> (Scene, sahbvh::Bvh) {
     for i in 0..=depth {
         let x = i as f32;
         let b = scene.positions.len() as u32;
-        scene.positions.extend([[x, 0.0, 0.0], [x + 0.5, 0.0, 0.0], [x, 0.5, 0.0]]);
+        scene
+            .positions
+            .extend([[x, 0.0, 0.0], [x + 0.5, 0.0, 0.0], [x, 0.5, 0.0]]);
         scene.triangles.push([b, b + 1, b + 2]);
         scene.material_of.push(0);
     }
@@ -330,21 +373,44 @@ fn chain(depth: u32) -> (Scene, sahbvh::Bvh) {
     }
     for k in 0..depth {
         let inner = boxes[k as usize];
-        nodes.push(sahbvh::GpuNode { min: inner.min, child_or_first: 2 * k + 1, max: inner.max, count: 0 });
+        nodes.push(sahbvh::GpuNode {
+            min: inner.min,
+            child_or_first: 2 * k + 1,
+            max: inner.max,
+            count: 0,
+        });
         let leaf = mesh.triangle_aabb(k);
-        nodes.push(sahbvh::GpuNode { min: leaf.min, child_or_first: k, max: leaf.max, count: 1 });
+        nodes.push(sahbvh::GpuNode {
+            min: leaf.min,
+            child_or_first: k,
+            max: leaf.max,
+            count: 1,
+        });
     }
     let last = mesh.triangle_aabb(depth);
-    nodes.push(sahbvh::GpuNode { min: last.min, child_or_first: depth, max: last.max, count: 1 });
+    nodes.push(sahbvh::GpuNode {
+        min: last.min,
+        child_or_first: depth,
+        max: last.max,
+        count: 1,
+    });
     // Children of node 2k are 2k+1 (the leaf) and 2k+2 (the next inner node): fix the order of
     // pushes above (inner, leaf) into canonical (leaf at 2k+1, inner at 2k+2).
     let mut canonical = vec![nodes[0]];
     for k in 0..depth as usize {
         canonical.push(nodes[2 * k + 1]);
-        canonical.push(if k + 1 < depth as usize { nodes[2 * k + 2] } else { *nodes.last().unwrap() });
+        canonical.push(if k + 1 < depth as usize {
+            nodes[2 * k + 2]
+        } else {
+            *nodes.last().unwrap()
+        });
     }
-    let bvh = sahbvh::Bvh { nodes: canonical, prim_indices: (0..=depth).collect() };
-    bvh.validate(&mesh, 1).expect("the chain is a canonical tree");
+    let bvh = sahbvh::Bvh {
+        nodes: canonical,
+        prim_indices: (0..=depth).collect(),
+    };
+    bvh.validate(&mesh, 1)
+        .expect("the chain is a canonical tree");
     (scene, bvh)
 }
 
@@ -354,20 +420,32 @@ fn deep_trees_use_a_heap_stack_on_the_cpu_and_are_refused_on_the_gpu() {
     let mesh = scene.mesh();
     let cpu = CpuTracer::new(&bvh, &mesh);
     // Rays along the chain visit every level; others hit single triangles.
-    let mut rays = vec![Ray::new([-1.0, 0.1, 0.0], [1.0, 0.0, 0.0]), Ray::new([80.1, 0.1, -1.0], [0.0, 0.0, 1.0])];
+    let mut rays = vec![
+        Ray::new([-1.0, 0.1, 0.0], [1.0, 0.0, 0.0]),
+        Ray::new([80.1, 0.1, -1.0], [0.0, 0.0, 1.0]),
+    ];
     rays.extend(rays_for(&scene, 500, 14));
     for r in &rays {
         let want = brute::closest_hit(&mesh, r);
         assert_eq!(cpu.closest_hit(r).triangle, want.triangle, "{r:?}");
     }
-    assert_eq!(cpu.closest_hit(&Ray::new([40.1, 0.1, -1.0], [0.0, 0.0, 1.0])).triangle, 40);
+    assert_eq!(
+        cpu.closest_hit(&Ray::new([40.1, 0.1, -1.0], [0.0, 0.0, 1.0]))
+            .triangle,
+        40
+    );
     with_gpu_tracer("deep_trees_are_refused_on_the_gpu", |tracer, _| {
         let e = tracer.set_tree(&bvh, &mesh).unwrap_err().to_string();
-        assert!(e.contains("80 levels deep, above the GPU tracer's stack of 64"), "{e}");
+        assert!(
+            e.contains("80 levels deep, above the GPU tracer's stack of 64"),
+            "{e}"
+        );
         let (shallow_scene, shallow) = chain(60);
         tracer.set_tree(&shallow, &shallow_scene.mesh()).unwrap();
         let mut h = [Hit::MISS];
-        tracer.closest_hits(&[Ray::new([59.1, 0.1, -1.0], [0.0, 0.0, 1.0])], &mut h).unwrap();
+        tracer
+            .closest_hits(&[Ray::new([59.1, 0.1, -1.0], [0.0, 0.0, 1.0])], &mut h)
+            .unwrap();
         assert_eq!(h[0].triangle, 59);
     });
 }
