@@ -18,6 +18,7 @@
 //! compiles them in the variant of its root's tier.
 
 pub mod interface;
+pub mod trace;
 
 use interface::Role;
 use naga::valid::{Capabilities, ValidationFlags, Validator};

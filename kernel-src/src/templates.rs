@@ -6,7 +6,8 @@
 //! `plan_write`); tier, bin count and work-group size are template context,
 //! never copies. The `partials/` pieces (keys and u64 helpers, the binning rules, the bin
 //! ownership scheme, the split search, child bounds, the prefix sum) are included by the stages
-//! that need them.
+//! that need them. `trace_module` (the public traversal module) and `trace` (the GPU tracer's
+//! kernels, which include it) are rendered by `sahbvh_codegen::trace`.
 
 /// `(name, source)` of every template file in `kernel-src/templates/`; names are the paths
 /// relative to that folder, as `{% include %}` refers to them.
@@ -79,6 +80,14 @@ pub const TEMPLATES: &[(&str, &str)] = &[
     (
         "plan_write.wgsl.tera",
         include_str!("../templates/plan_write.wgsl.tera"),
+    ),
+    (
+        "trace_module.wgsl.tera",
+        include_str!("../templates/trace_module.wgsl.tera"),
+    ),
+    (
+        "trace.wgsl.tera",
+        include_str!("../templates/trace.wgsl.tera"),
     ),
 ];
 
