@@ -29,6 +29,35 @@ const FAMILIES: [Family; 6] = [
     Family::Embree,
 ];
 
+/// A short axis label: `1234` -> `1.2K`, `0.5` -> `0.5`, `2000000` -> `2M`.
+fn short(v: f64) -> String {
+    let (x, unit) = if v >= 1e6 {
+        (v / 1e6, "M")
+    } else if v >= 1e3 {
+        (v / 1e3, "K")
+    } else {
+        (v, "")
+    };
+    let digits = if x >= 10.0 || x == x.round() { 0 } else { 1 };
+    format!("{x:.digits$}{unit}")
+}
+
+/// Tick positions 1, 2, 5 times powers of ten inside `[lo, hi]` (log axes).
+fn ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let mut out = Vec::new();
+    let mut p = 10f64.powf(lo.log10().floor());
+    while p <= hi {
+        for m in [1.0, 2.0, 5.0] {
+            let v = p * m;
+            if v >= lo && v <= hi {
+                out.push(v);
+            }
+        }
+        p *= 10.0;
+    }
+    out
+}
+
 /// The points no other point beats on both axes (lower is better on both), by increasing x.
 pub fn pareto_front(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
     let mut sorted: Vec<(f64, f64)> = points.to_vec();
@@ -73,9 +102,12 @@ where
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(52)
-        .build_cartesian_2d((x0..x1).log_scale(), y0..y1)?;
+        .build_cartesian_2d((x0..x1).log_scale().with_key_points(ticks(x0, x1)), y0..y1)?;
     chart
         .configure_mesh()
+        .light_line_style(WHITE)
+        .x_labels(8)
+        .x_label_formatter(&|v| short(*v))
         .x_desc("build time, ms (log)")
         .y_desc(y_desc)
         .draw()?;
@@ -155,15 +187,23 @@ pub fn write_all(res: &Results, dir: &Path) -> DrawResult {
         let (y0, y1) = range(res.scaling.iter().map(|r| r.timing.median_ms), true);
         let mut chart = ChartBuilder::on(&root)
             .caption(
-                "build time vs triangles (seeded soup, log-log)",
+                "build time vs triangles (sahbvh::procedural::soup, log-log)",
                 ("sans-serif", 18),
             )
             .margin(14)
             .x_label_area_size(40)
             .y_label_area_size(56)
-            .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())?;
+            .build_cartesian_2d(
+                (x0..x1).log_scale().with_key_points(ticks(x0, x1)),
+                (y0..y1).log_scale().with_key_points(ticks(y0, y1)),
+            )?;
         chart
             .configure_mesh()
+            .light_line_style(WHITE)
+            .x_labels(8)
+            .y_labels(8)
+            .x_label_formatter(&|v| short(*v))
+            .y_label_formatter(&|v| short(*v))
             .x_desc("triangles")
             .y_desc("build ms")
             .draw()?;

@@ -17,9 +17,11 @@ pub fn count_label(n: usize) -> String {
     }
 }
 
-/// `32768` -> `32K` (powers of 1024, as `BuildConfig::parse` reads them).
+/// `32768` -> `32K`, `4194304` -> `4M` (powers of 1024, as `BuildConfig::parse` reads them).
 pub fn pow2_label(n: u32) -> String {
-    if n >= 1024 && n.is_multiple_of(1024) {
+    if n >= 1 << 20 && n.is_multiple_of(1 << 20) {
+        format!("{}M", n >> 20)
+    } else if n >= 1024 && n.is_multiple_of(1024) {
         format!("{}K", n / 1024)
     } else {
         n.to_string()
@@ -42,6 +44,16 @@ pub fn today() -> String {
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
     format!("{y:04}-{m:02}-{d:02}")
+}
+
+/// The 1-minute load average (Linux), to show how busy the shared machine was.
+pub fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
 }
 
 /// CPU model and core count from `lscpu` (or the thread count when `lscpu` is missing).
@@ -152,6 +164,13 @@ pub fn markdown(res: &Results, args: &Args) -> String {
     );
     let _ = writeln!(out, "- date: {}", today());
     let _ = writeln!(out, "- machine: {}", machine());
+    let _ = writeln!(
+        out,
+        "- machine load (1-minute load average) at the start and the end of the run: {} and {} — this \
+         machine is shared; a load above its core count means the timings include waiting for a core",
+        opt(res.load_before, |l| format!("{l:.1}")),
+        opt(load_average(), |l| format!("{l:.1}"))
+    );
     let _ = writeln!(
         out,
         "- GPU: none used (the GPU backend's rows appear once it lands)"
@@ -399,10 +418,10 @@ fn scaling_table(out: &mut String, res: &Results) {
     }
     let _ = write!(
         out,
-        "Build ms (median) of a seeded soup of n triangles.\n\n| builder |"
+        "Build ms (median) of `sahbvh::procedural::soup(n)` (default seed; K = 1024, M = 1024²).\n\n| builder |"
     );
     for n in &sizes {
-        let _ = write!(out, " {} |", count_label(*n));
+        let _ = write!(out, " {} |", pow2_label(*n as u32));
     }
     let _ = write!(out, "\n|---|");
     for _ in &sizes {
@@ -473,6 +492,7 @@ mod tests {
         assert_eq!(count_label(36), "36");
         assert_eq!(pow2_label(32768), "32K");
         assert_eq!(pow2_label(300), "300");
+        assert_eq!(pow2_label(1 << 22), "4M");
     }
 
     #[test]

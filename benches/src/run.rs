@@ -25,7 +25,7 @@ pub struct Plan {
     /// Real scenes to run when `--only` is not given.
     pub scenes: &'static [&'static str],
     /// Triangle counts of the procedural series.
-    pub series: &'static [usize],
+    pub series: &'static [u32],
     /// Repeats in the series.
     pub series_repeats: Repeats,
     /// True for `--full`.
@@ -48,7 +48,7 @@ impl Plan {
                 image: (1024, 768),
                 all_tiers: true,
                 scenes: &["sponza", "bunny", "sibenik", "conference", "dragon"],
-                series: &[10_000, 30_000, 100_000, 300_000, 1_000_000, 4_000_000],
+                series: &[1 << 14, 1 << 16, 1 << 18, 1 << 20, 1 << 22],
                 series_repeats: Repeats {
                     warmup: 1,
                     measured: 3,
@@ -68,7 +68,7 @@ impl Plan {
                 image: (256, 192),
                 all_tiers: false,
                 scenes: &["sponza", "conference"],
-                series: &[10_000, 100_000, 300_000],
+                series: &[1 << 14, 1 << 16, 1 << 18],
                 series_repeats: Repeats {
                     warmup: 0,
                     measured: 2,
@@ -155,6 +155,8 @@ pub struct Results {
     pub plan: Plan,
     /// Wall time of the whole run.
     pub wall_s: f64,
+    /// The 1-minute load average when the run started.
+    pub load_before: Option<f64>,
 }
 
 /// A builder run inside a one-thread rayon pool (the single-thread figure of our builder).
@@ -333,6 +335,7 @@ impl Built for KeepAlive {
 /// Runs everything the arguments ask for.
 pub fn run(args: &Args) -> Result<(), String> {
     let start = Instant::now();
+    let load_before = crate::report::load_average();
     let plan = Plan::from_args(args);
     let mut notes = Vec::new();
     let only: Vec<String> = if args.only.is_empty() {
@@ -429,6 +432,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         notes,
         plan,
         wall_s: start.elapsed().as_secs_f64(),
+        load_before,
     };
     let md = crate::report::markdown(&results, args);
     match &args.out {
@@ -476,7 +480,7 @@ fn scaling(plan: &Plan, no_peers: bool) -> Vec<ScalingRow> {
     }
     let mut out = Vec::new();
     for &n in plan.series {
-        let scene = scenes::soup(n, 0x50c0 + n as u64);
+        let scene = scenes::soup(n);
         eprintln!("== {} (series)", scene.name);
         for b in &builders {
             let input = b.prepare(&scene);
@@ -486,7 +490,7 @@ fn scaling(plan: &Plan, no_peers: bool) -> Vec<ScalingRow> {
             out.push(ScalingRow {
                 builder: b.name(),
                 family: b.family(),
-                triangles: n,
+                triangles: n as usize,
                 timing,
             });
         }

@@ -1,5 +1,5 @@
-//! The scenes the benchmark runs on: the real meshes from a scenes folder and a seeded
-//! procedural series for the scaling plot.
+//! The scenes the benchmark runs on: the real meshes from a scenes folder (loaded with
+//! `sahbvh::Scene::load`) and the seeded procedural soup series for the scaling plot.
 
 use std::path::{Path, PathBuf};
 
@@ -35,50 +35,13 @@ pub const REAL_SCENES: &[(&str, &str)] = &[
     ("dragon", "dragon/dragon.obj.gz"),
 ];
 
-/// Loads an `.obj` or `.obj.gz` file (all its models merged into one triangle list).
+/// Loads an `.obj` or `.obj.gz` file with the library's loader (`sahbvh::Scene::load`).
 pub fn load_obj(path: &Path) -> Result<BenchScene, String> {
-    let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let opts = tobj::LoadOptions {
-        triangulate: true,
-        single_index: false,
-        ..Default::default()
-    };
-    // Materials do not matter to a build; an unreadable .mtl must not stop the benchmark.
-    let no_mtl = |_: &Path| Ok((Vec::new(), Default::default()));
-    let gz = path.extension().is_some_and(|e| e == "gz");
-    let (models, _) = if gz {
-        let mut rd = std::io::BufReader::new(flate2::read::GzDecoder::new(file));
-        tobj::load_obj_buf(&mut rd, &opts, no_mtl)
-    } else {
-        let mut rd = std::io::BufReader::new(file);
-        tobj::load_obj_buf(&mut rd, &opts, no_mtl)
-    }
-    .map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut positions = Vec::new();
-    let mut triangles = Vec::new();
-    for m in &models {
-        let base = positions.len() as u32;
-        positions.extend(m.mesh.positions.chunks_exact(3).map(|p| [p[0], p[1], p[2]]));
-        triangles.extend(
-            m.mesh
-                .indices
-                .chunks_exact(3)
-                .map(|t| [base + t[0], base + t[1], base + t[2]]),
-        );
-    }
-    let name = path
-        .file_name()
-        .and_then(|n| n.to_str())
-        .map(|n| {
-            n.trim_end_matches(".gz")
-                .trim_end_matches(".obj")
-                .to_string()
-        })
-        .unwrap_or_else(|| path.display().to_string());
+    let scene = sahbvh::Scene::load(&path.display().to_string()).map_err(|e| e.to_string())?;
     Ok(BenchScene {
-        name,
-        positions,
-        triangles,
+        name: scene.name,
+        positions: scene.positions,
+        triangles: scene.triangles,
     })
 }
 
@@ -105,35 +68,14 @@ pub fn load_real(dir: &Path, only: &[String]) -> Vec<BenchScene> {
     out
 }
 
-/// A seeded soup of `n` small random triangles in the unit cube (xorshift64), the stand-in
-/// for `sahbvh::procedural` in the scaling series. Triangle edges are about `0.5 / cbrt(n)`
-/// so that density, and hence overlap, stays the same along the series.
-pub fn soup(n: usize, seed: u64) -> BenchScene {
-    let mut s = seed | 1;
-    let mut next = move || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 40) as f32 / (1u64 << 24) as f32
-    };
-    let size = 1.5 / (n as f32).cbrt();
-    let mut positions = Vec::with_capacity(3 * n);
-    for _ in 0..n {
-        let c = [next(), next(), next()];
-        for _ in 0..3 {
-            positions.push([
-                c[0] + size * (next() - 0.5),
-                c[1] + size * (next() - 0.5),
-                c[2] + size * (next() - 0.5),
-            ]);
-        }
-    }
-    let triangles = (0..n as u32)
-        .map(|i| [3 * i, 3 * i + 1, 3 * i + 2])
-        .collect();
+/// The procedural scaling series' soup of `n` triangles (`sahbvh::procedural::soup`, default
+/// seed): random triangles whose size follows the mean spacing, so overlap stays the same
+/// along the series.
+pub fn soup(n: u32) -> BenchScene {
+    let scene = sahbvh::procedural::soup(n, sahbvh::procedural::DEFAULT_SEED);
     BenchScene {
-        name: format!("soup-{}", crate::report::count_label(n)),
-        positions,
-        triangles,
+        name: format!("soup-{}", crate::report::pow2_label(n)),
+        positions: scene.positions,
+        triangles: scene.triangles,
     }
 }

@@ -14,7 +14,6 @@
 use indicatif::{ProgressBar, ProgressStyle};
 use sahbvh::kernels::config::parse_count;
 use sahbvh::{Backend, BuildConfig, Scene};
-use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -30,9 +29,9 @@ pub enum Objective {
 /// Arguments of `sahbvh tune`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Scene file (`.obj` or `.obj.gz`).
-    #[arg(default_value = "scenes/cornell-box/CornellBox-Original.obj")]
-    pub scene: PathBuf,
+    /// Scene: an `.obj`/`.obj.gz` file, a generator spec (`soup:100000`), or `default`.
+    #[arg(default_value = "default")]
+    pub scene: String,
     /// Backend that builds.
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: Backend,
@@ -75,46 +74,6 @@ fn counts(flag: &str, values: &[String]) -> Result<Vec<u32>, String> {
         .collect()
 }
 
-/// Loads an `.obj` / `.obj.gz` scene (geometry only; tuning does not shade).
-fn load(path: &Path) -> Result<Scene, String> {
-    let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let opts = tobj::LoadOptions {
-        triangulate: true,
-        ..Default::default()
-    };
-    let no_mtl = |_: &Path| Ok((Vec::new(), Default::default()));
-    let loaded = if path.extension().is_some_and(|e| e == "gz") {
-        tobj::load_obj_buf(
-            &mut std::io::BufReader::new(flate2::read::GzDecoder::new(file)),
-            &opts,
-            no_mtl,
-        )
-    } else {
-        tobj::load_obj_buf(&mut std::io::BufReader::new(file), &opts, no_mtl)
-    };
-    let (models, _) = loaded.map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut scene = Scene {
-        name: path
-            .file_name()
-            .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
-        ..Scene::default()
-    };
-    for m in &models {
-        let base = scene.positions.len() as u32;
-        scene
-            .positions
-            .extend(m.mesh.positions.chunks_exact(3).map(|p| [p[0], p[1], p[2]]));
-        scene.triangles.extend(
-            m.mesh
-                .indices
-                .chunks_exact(3)
-                .map(|t| [base + t[0], base + t[1], base + t[2]]),
-        );
-    }
-    scene.material_of = vec![0; scene.triangles.len()];
-    Ok(scene)
-}
-
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
@@ -139,10 +98,12 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let leaves = counts("leaf", &a.leaf)?;
     let mediums = counts("medium", &a.medium)?;
     let larges = counts("large", &a.large)?;
-    let scene = load(&a.scene)?;
+    let scene = Scene::load(&a.scene)?;
+    for w in &scene.warnings {
+        eprintln!("warning: {w}");
+    }
     let mesh = scene.mesh();
-    mesh.check()
-        .map_err(|e| format!("{}: {e}", a.scene.display()))?;
+    mesh.check().map_err(|e| format!("{}: {e}", a.scene))?;
 
     // Every combination that is a valid config; the invalid ones are named, not silently lost.
     let mut combos = Vec::new();
