@@ -3,6 +3,10 @@
 
 mod bad_input;
 mod cli;
+mod codegen;
 mod extremes;
+mod gpu_build;
 mod proptests;
+mod render;
 mod scenes;
+mod trace;
