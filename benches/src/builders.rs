@@ -55,6 +55,10 @@ pub trait Builder: Sync {
     fn leaf_size_to_validate(&self) -> Option<u32> {
         None
     }
+    /// Whether to trace its tree (false where the tree equals another row's).
+    fn worth_tracing(&self) -> bool {
+        true
+    }
     /// True for builders slow enough to run fewer repeats (the plan's `sweep_repeats`).
     fn is_slow(&self) -> bool {
         false
@@ -76,8 +80,9 @@ pub trait Built: Send + Sync {
     /// The tree as a canonical [`Bvh`], when the library exposes its structure. Trees with
     /// spatial splits reference some triangles more than once; `Bvh::stats` still applies.
     fn canonical(&self) -> Option<Bvh>;
-    /// Its traversal, when the bench drives one.
-    fn tracer(&self) -> Option<&dyn Tracer> {
+    /// Its traversal over `scene`, when the bench drives one (any setup it needs, such as
+    /// our tracer's copy of the triangles in leaf order, is made here, untimed).
+    fn tracer<'a>(&'a self, _scene: &BenchScene) -> Option<Box<dyn Tracer + 'a>> {
         None
     }
 }
@@ -88,4 +93,13 @@ pub trait Tracer: Sync {
     fn closest(&self, ray: &Ray) -> Option<f32>;
     /// Whether anything is hit within `ray.tmax` (shadow rays; may stop at the first hit).
     fn occluded(&self, ray: &Ray) -> bool;
+}
+
+impl<T: Tracer + ?Sized> Tracer for &T {
+    fn closest(&self, ray: &Ray) -> Option<f32> {
+        (**self).closest(ray)
+    }
+    fn occluded(&self, ray: &Ray) -> bool {
+        (**self).occluded(ray)
+    }
 }

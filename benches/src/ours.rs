@@ -1,7 +1,9 @@
 //! Our builders as benchmark entries: the binned builder in every configuration, the
 //! full-sweep reference, the LBVH and the hybrid.
 
-use crate::builders::{Builder, Built, Family};
+use crate::builders::{Builder, Built, Family, Tracer};
+use crate::rays::Ray;
+use sahbvh::trace::{CpuTracer, Ray as TraceRay};
 use crate::scenes::BenchScene;
 use sahbvh_kernels::{BuildConfig, Bvh, TriangleMesh};
 use std::any::Any;
@@ -31,6 +33,23 @@ struct OurTree(Bvh);
 impl Built for OurTree {
     fn canonical(&self) -> Option<Bvh> {
         Some(self.0.clone())
+    }
+    fn tracer<'a>(&'a self, scene: &BenchScene) -> Option<Box<dyn Tracer + 'a>> {
+        Some(Box::new(OurTracer(CpuTracer::new(&self.0, &scene.mesh()))))
+    }
+}
+
+/// sahbvh's CPU tracer (`sahbvh::trace::CpuTracer`: ordered traversal, full per-ray stack,
+/// watertight triangle test) over one of our trees.
+pub struct OurTracer(pub CpuTracer);
+
+impl Tracer for OurTracer {
+    fn closest(&self, r: &Ray) -> Option<f32> {
+        let h = self.0.closest_hit(&TraceRay::segment(r.origin, r.dir, r.tmax));
+        h.is_hit().then_some(h.t)
+    }
+    fn occluded(&self, r: &Ray) -> bool {
+        self.0.any_hit(&TraceRay::segment(r.origin, r.dir, r.tmax))
     }
 }
 
@@ -90,6 +109,14 @@ impl Builder for Ours {
 
     fn is_slow(&self) -> bool {
         matches!(self, Ours::Sweep(_))
+    }
+
+    /// Only trees that differ are traced: tier thresholds never change the tree, so those
+    /// variants (and the one-thread row) share the paper config's trace figures.
+    fn worth_tracing(&self) -> bool {
+        let c = self.config();
+        let p = BuildConfig::paper();
+        c.small_below == p.small_below && c.large_above == p.large_above
     }
 
     fn leaf_size_to_validate(&self) -> Option<u32> {

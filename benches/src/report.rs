@@ -202,8 +202,9 @@ pub fn markdown(res: &Results, args: &Args) -> String {
     );
     let _ = writeln!(
         out,
-        "- our tracer: not measured yet — sahbvh's CPU/GPU tracers come from the `trace` branch, which had not \
-         landed when this ran; our rows have no trace columns rather than made-up ones."
+        "- our tracer: `sahbvh::trace::CpuTracer` (rayon, ordered traversal, full per-ray stack, watertight \
+         triangle test); its setup (the triangles copied into leaf order) is added to our frame time. Rows \
+         whose tree equals another's (tier thresholds, one thread) are not traced again."
     );
     let _ = writeln!(
         out,
@@ -356,11 +357,40 @@ fn targets(out: &mut String, res: &Results) {
             p.builder, p.timing.median_ms, ps, ours.timing.median_ms, ours_sah
         );
     }
-    let _ = writeln!(
-        out,
-        "- Tracing faster than every Rust peer's traversal in the same tree-quality class: not measurable yet \
-         (our tracer is on the `trace` branch)."
-    );
+    tracing_target(out, res, scene, ours);
+}
+
+/// Our tracer against each Rust peer whose tree is in our quality class (SAH within 10% of
+/// ours either way), per ray kind, on all threads.
+fn tracing_target(out: &mut String, res: &Results, scene: &str, ours: &Row) {
+    let (Some(ot), Some(os)) = (ours.trace, ours.sah()) else {
+        let _ = writeln!(out, "- Tracing: our paper-config tree was not traced in this run.");
+        return;
+    };
+    let peers: Vec<&Row> = res
+        .rows
+        .iter()
+        .filter(|r| r.scene == scene && matches!(r.family, Family::Obvhs | Family::BvhRs | Family::Parry))
+        .filter(|r| r.trace.is_some() && r.sah().is_some_and(|s| (s / os - 1.0).abs() <= 0.10))
+        .collect();
+    if peers.is_empty() {
+        let _ = writeln!(out, "- Tracing: no traced Rust peer has a tree within 10% of our SAH ({os:.2}).");
+        return;
+    }
+    for p in peers {
+        let pt = p.trace.expect("filtered");
+        let kinds = [("primary", ot.primary[0], pt.primary[0]), ("shadow", ot.shadow[0], pt.shadow[0]), ("random", ot.random[0], pt.random[0])];
+        let wins = kinds.iter().filter(|k| k.1 > k.2).count();
+        let detail: Vec<String> = kinds.iter().map(|k| format!("{} {:.2} vs {:.2}", k.0, k.1, k.2)).collect();
+        let _ = writeln!(
+            out,
+            "- Tracing vs {} (SAH {:.2}, same class as ours {os:.2}), Mrays/s all threads, ours vs theirs: {} — {}.",
+            p.builder,
+            p.sah().unwrap_or(f64::NAN),
+            detail.join(", "),
+            if wins == 3 { "faster on all three (target met)".to_string() } else { format!("faster on {wins} of 3 (target NOT met)") }
+        );
+    }
 }
 
 fn reading(out: &mut String, res: &Results, scenes: &[&str]) {

@@ -45,7 +45,7 @@ impl Plan {
                     warmup: 0,
                     measured: 3,
                 },
-                image: (1024, 768),
+                image: (512, 384),
                 all_tiers: true,
                 scenes: &["sponza", "bunny", "sibenik", "conference", "dragon"],
                 series: &[1 << 14, 1 << 16, 1 << 18, 1 << 20, 1 << 22],
@@ -90,7 +90,9 @@ pub struct TraceRow {
     pub random: [f64; 2],
     /// Primary rays that hit something.
     pub primary_hits: usize,
-    /// Build plus the primary and shadow rays of a 1024x768 frame at the all-thread rates.
+    /// Tracer setup after the build (ours: the triangles copied into leaf order), ms.
+    pub setup_ms: f64,
+    /// Build plus tracer setup plus the primary and shadow rays of a 1024x768 frame at the all-thread rates.
     pub frame_ms: f64,
 }
 
@@ -177,6 +179,9 @@ impl Builder for OneThread {
     }
     fn leaf_size_to_validate(&self) -> Option<u32> {
         self.inner.leaf_size_to_validate()
+    }
+    fn worth_tracing(&self) -> bool {
+        false
     }
     fn build(&self, input: &(dyn std::any::Any + Send + Sync)) -> Box<dyn Built> {
         self.pool.install(|| self.inner.build(input))
@@ -265,7 +270,7 @@ fn rays_per_s(rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)) -> f64 {
 }
 
 /// Traces the three sets with `tracer` on all threads and on one.
-fn trace(tracer: &dyn Tracer, sets: &RaySets, build_ms: f64, one: &rayon::ThreadPool) -> TraceRow {
+fn trace(tracer: &dyn Tracer, sets: &RaySets, build_ms: f64, setup_ms: f64, one: &rayon::ThreadPool) -> TraceRow {
     let closest = |r: &Ray| tracer.closest(r).is_some();
     let occluded = |r: &Ray| tracer.occluded(r);
     let both = |rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)| {
@@ -284,6 +289,7 @@ fn trace(tracer: &dyn Tracer, sets: &RaySets, build_ms: f64, one: &rayon::Thread
     let pixels = 1024.0 * 768.0;
     let shadow_per_pixel = sets.shadow.len() as f64 / sets.primary.len() as f64;
     let frame_ms = build_ms
+        + setup_ms
         + 1e-3 * pixels / primary[0]
         + 1e-3 * pixels * shadow_per_pixel / shadow[0].max(1e-9);
     TraceRow {
@@ -291,6 +297,7 @@ fn trace(tracer: &dyn Tracer, sets: &RaySets, build_ms: f64, one: &rayon::Thread
         shadow,
         random,
         primary_hits,
+        setup_ms,
         frame_ms,
     }
 }
@@ -327,8 +334,8 @@ impl Built for KeepAlive {
     fn canonical(&self) -> Option<sahbvh_kernels::Bvh> {
         self.built.canonical()
     }
-    fn tracer(&self) -> Option<&dyn Tracer> {
-        self.built.tracer()
+    fn tracer<'a>(&'a self, _scene: &BenchScene) -> Option<Box<dyn Tracer + 'a>> {
+        self.built.tracer(_scene)
     }
 }
 
@@ -368,17 +375,13 @@ pub fn run(args: &Args) -> Result<(), String> {
         if !args.no_peers {
             builders.extend(peer_builders());
         }
-        // The shadow rays start where the primary rays hit: placed once per scene with a
-        // reference tracer (obvhs medium_build), then the same rays go to every tracer.
+        // The shadow rays start where the primary rays hit: placed once per scene with our
+        // tracer over the paper-config tree, then the same rays go to every tracer.
         let bounds = scene.mesh().bounds();
-        let reference = peers::obvhs::Obvhs::presets().remove(3);
-        let ref_built = reference.build(reference.prepare(&scene).as_ref());
-        let sets = RaySets::new(
-            &bounds,
-            plan.image,
-            ref_built.tracer().expect("obvhs traces"),
-        );
-        drop(ref_built);
+        let reference = Ours::Binned(BuildConfig::paper()).build_mesh(&scene.mesh());
+        let reference = crate::ours::OurTracer(sahbvh::trace::CpuTracer::new(&reference, &scene.mesh()));
+        let sets = RaySets::new(&bounds, plan.image, &reference);
+        drop(reference);
         for b in &builders {
             let t0 = Instant::now();
             let repeats = if b.is_slow() {
@@ -396,9 +399,15 @@ pub fn run(args: &Args) -> Result<(), String> {
                 }
                 stats = Some(bvh.stats(1.0, 1.0));
             }
-            let trace = built
-                .tracer()
-                .map(|t| trace(t, &sets, timing.median_ms, &one));
+            let trace = if b.worth_tracing() {
+                let t0 = Instant::now();
+                built.tracer(&scene).map(|t| {
+                    let setup_ms = t0.elapsed().as_secs_f64() * 1e3;
+                    trace(t.as_ref(), &sets, timing.median_ms, setup_ms, &one)
+                })
+            } else {
+                None
+            };
             eprintln!(
                 "  {:<40} {:>9.2} ms  sah {:>8}  {:.1}s",
                 b.name(),

@@ -111,8 +111,8 @@ impl Built for Tree {
         });
         Some(Bvh::from_tree(&tree, 0, &prims))
     }
-    fn tracer(&self) -> Option<&dyn Tracer> {
-        Some(self)
+    fn tracer<'a>(&'a self, _scene: &BenchScene) -> Option<Box<dyn Tracer + 'a>> {
+        Some(Box::new(self))
     }
 }
 

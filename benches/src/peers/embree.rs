@@ -614,8 +614,8 @@ mod imp {
         fn canonical(&self) -> Option<Bvh> {
             None
         }
-        fn tracer(&self) -> Option<&dyn Tracer> {
-            Some(self)
+        fn tracer<'a>(&'a self, _scene: &BenchScene) -> Option<Box<dyn Tracer + 'a>> {
+            Some(Box::new(self))
         }
     }
 

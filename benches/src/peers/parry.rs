@@ -123,8 +123,8 @@ impl Built for Tree {
         nodes[0].aabb = nodes[1].aabb.union(&nodes[2].aabb);
         Some(Bvh::from_tree(&nodes, 0, &prims))
     }
-    fn tracer(&self) -> Option<&dyn Tracer> {
-        Some(self)
+    fn tracer<'a>(&'a self, _scene: &BenchScene) -> Option<Box<dyn Tracer + 'a>> {
+        Some(Box::new(self))
     }
 }
 
