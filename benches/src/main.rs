@@ -13,6 +13,7 @@
 
 mod alloc;
 mod builders;
+mod gpu;
 mod ours;
 mod peers;
 mod plots;

@@ -237,6 +237,10 @@ pub fn markdown(res: &Results, args: &Args) -> String {
         ratios(&mut out, res, s);
     }
 
+    if !res.gpu.is_empty() {
+        gpu_table(&mut out, res);
+    }
+
     let _ = writeln!(out, "## Reading the trade\n");
     reading(&mut out, res, &scenes);
 
@@ -364,24 +368,39 @@ fn targets(out: &mut String, res: &Results) {
 /// ours either way), per ray kind, on all threads.
 fn tracing_target(out: &mut String, res: &Results, scene: &str, ours: &Row) {
     let (Some(ot), Some(os)) = (ours.trace, ours.sah()) else {
-        let _ = writeln!(out, "- Tracing: our paper-config tree was not traced in this run.");
+        let _ = writeln!(
+            out,
+            "- Tracing: our paper-config tree was not traced in this run."
+        );
         return;
     };
     let peers: Vec<&Row> = res
         .rows
         .iter()
-        .filter(|r| r.scene == scene && matches!(r.family, Family::Obvhs | Family::BvhRs | Family::Parry))
+        .filter(|r| {
+            r.scene == scene && matches!(r.family, Family::Obvhs | Family::BvhRs | Family::Parry)
+        })
         .filter(|r| r.trace.is_some() && r.sah().is_some_and(|s| (s / os - 1.0).abs() <= 0.10))
         .collect();
     if peers.is_empty() {
-        let _ = writeln!(out, "- Tracing: no traced Rust peer has a tree within 10% of our SAH ({os:.2}).");
+        let _ = writeln!(
+            out,
+            "- Tracing: no traced Rust peer has a tree within 10% of our SAH ({os:.2})."
+        );
         return;
     }
     for p in peers {
         let pt = p.trace.expect("filtered");
-        let kinds = [("primary", ot.primary[0], pt.primary[0]), ("shadow", ot.shadow[0], pt.shadow[0]), ("random", ot.random[0], pt.random[0])];
+        let kinds = [
+            ("primary", ot.primary[0], pt.primary[0]),
+            ("shadow", ot.shadow[0], pt.shadow[0]),
+            ("random", ot.random[0], pt.random[0]),
+        ];
         let wins = kinds.iter().filter(|k| k.1 > k.2).count();
-        let detail: Vec<String> = kinds.iter().map(|k| format!("{} {:.2} vs {:.2}", k.0, k.1, k.2)).collect();
+        let detail: Vec<String> = kinds
+            .iter()
+            .map(|k| format!("{} {:.2} vs {:.2}", k.0, k.1, k.2))
+            .collect();
         let _ = writeln!(
             out,
             "- Tracing vs {} (SAH {:.2}, same class as ours {os:.2}), Mrays/s all threads, ours vs theirs: {} — {}.",
@@ -435,6 +454,55 @@ fn reading(out: &mut String, res: &Results, scenes: &[&str]) {
         }
         let _ = writeln!(out, "{line}.");
     }
+}
+
+fn gpu_table(out: &mut String, res: &Results) {
+    let _ = writeln!(
+        out,
+        "## GPU backend ({})\n\nbins=16, leaf=4; build ms is host wall time (uploads, every level, summary \
+         read-backs; kernel compilation in the warm-up); stages from GPU timestamps, summed over levels.\n",
+        res.gpu_adapter
+    );
+    let stages = sahbvh::gpu::TimedStage::ALL;
+    let _ = write!(
+        out,
+        "| scene | triangles | build ms: median (min–max) | Mtris/s |"
+    );
+    for s in stages {
+        let _ = write!(out, " {} ms |", s.name());
+    }
+    let _ = writeln!(out, " host planning ms | tree identical to CPU |");
+    let _ = write!(out, "|---|---:|---:|---:|");
+    for _ in stages {
+        out.push_str("---:|");
+    }
+    out.push_str("---:|---|\n");
+    for r in &res.gpu {
+        let _ = write!(
+            out,
+            "| {} | {} | {:.2} ({:.2}–{:.2}) | {:.2} |",
+            r.scene,
+            r.triangles,
+            r.timing.median_ms,
+            r.timing.min_ms,
+            r.timing.max_ms,
+            r.triangles as f64 / r.timing.median_ms / 1e3
+        );
+        for s in stages {
+            let _ = write!(
+                out,
+                " {} |",
+                opt(r.stages.stage_ms(s), |v| format!("{v:.2}"))
+            );
+        }
+        let _ = writeln!(
+            out,
+            " {:.2} | {} |",
+            r.stages.host_planning_ms,
+            if r.identical { "yes" } else { "NO" }
+        );
+    }
+    out.push('\n');
 }
 
 fn scaling_table(out: &mut String, res: &Results) {

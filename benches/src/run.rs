@@ -159,6 +159,10 @@ pub struct Results {
     pub wall_s: f64,
     /// The 1-minute load average when the run started.
     pub load_before: Option<f64>,
+    /// Our GPU backend per scene, when a hardware adapter exists.
+    pub gpu: Vec<crate::gpu::GpuRow>,
+    /// The GPU adapter used, or why there are no GPU rows.
+    pub gpu_adapter: String,
 }
 
 /// A builder run inside a one-thread rayon pool (the single-thread figure of our builder).
@@ -270,7 +274,13 @@ fn rays_per_s(rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)) -> f64 {
 }
 
 /// Traces the three sets with `tracer` on all threads and on one.
-fn trace(tracer: &dyn Tracer, sets: &RaySets, build_ms: f64, setup_ms: f64, one: &rayon::ThreadPool) -> TraceRow {
+fn trace(
+    tracer: &dyn Tracer,
+    sets: &RaySets,
+    build_ms: f64,
+    setup_ms: f64,
+    one: &rayon::ThreadPool,
+) -> TraceRow {
     let closest = |r: &Ray| tracer.closest(r).is_some();
     let occluded = |r: &Ray| tracer.occluded(r);
     let both = |rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)| {
@@ -358,6 +368,12 @@ pub fn run(args: &Args) -> Result<(), String> {
         .build()
         .map_err(|e| e.to_string())?;
     let mut rows = Vec::new();
+    let mut gpu_rows = Vec::new();
+    let mut adapter = crate::gpu::open();
+    let gpu_adapter = match &adapter {
+        crate::gpu::Adapter::Hardware(d, _) => d.clone(),
+        crate::gpu::Adapter::Missing(why) => why.clone(),
+    };
     for name in &only {
         let Some(scene) = scenes::load_real(&args.scenes, std::slice::from_ref(name)).pop() else {
             notes.push(format!(
@@ -375,11 +391,24 @@ pub fn run(args: &Args) -> Result<(), String> {
         if !args.no_peers {
             builders.extend(peer_builders());
         }
+        if let crate::gpu::Adapter::Hardware(_, builder) = &mut adapter {
+            match crate::gpu::run(builder, &scene, plan.repeats) {
+                Ok(row) => {
+                    eprintln!(
+                        "  {:<40} {:>9.2} ms  identical to CPU: {}",
+                        "GPU bins=16,leaf=4", row.timing.median_ms, row.identical
+                    );
+                    gpu_rows.push(row);
+                }
+                Err(e) => notes.push(format!("GPU build of {} failed: {e}", scene.name)),
+            }
+        }
         // The shadow rays start where the primary rays hit: placed once per scene with our
         // tracer over the paper-config tree, then the same rays go to every tracer.
         let bounds = scene.mesh().bounds();
         let reference = Ours::Binned(BuildConfig::paper()).build_mesh(&scene.mesh());
-        let reference = crate::ours::OurTracer(sahbvh::trace::CpuTracer::new(&reference, &scene.mesh()));
+        let reference =
+            crate::ours::OurTracer(sahbvh::trace::CpuTracer::new(&reference, &scene.mesh()));
         let sets = RaySets::new(&bounds, plan.image, &reference);
         drop(reference);
         for b in &builders {
@@ -442,6 +471,8 @@ pub fn run(args: &Args) -> Result<(), String> {
         plan,
         wall_s: start.elapsed().as_secs_f64(),
         load_before,
+        gpu: gpu_rows,
+        gpu_adapter,
     };
     let md = crate::report::markdown(&results, args);
     match &args.out {
