@@ -8,11 +8,14 @@
 //! `--medium` is where the medium tier starts (`small_below`), `--large` where the large tier
 //! starts (`large_above`); counts take `K`/`M` suffixes (powers of 1024). Every build is
 //! timed after a warm-up; the ranking is by the median build time (`--objective build`) or by
-//! build plus trace time (`--objective frame`). Tree quality (SAH, `Bvh::stats` with the
+//! build plus the tracing time of a 1024x768 Whitted frame with the `render` command's camera
+//! and lights (`--objective frame`, shading excluded). Tree quality (SAH, `Bvh::stats` with the
 //! config's K_T, K_I) is printed beside, so the trade stays visible.
 
 use indicatif::{ProgressBar, ProgressStyle};
 use sahbvh::kernels::config::parse_count;
+use sahbvh::render::{Camera, CameraOverrides, Lighting, RenderSettings, Renderer, SceneView};
+use sahbvh::trace::Tracer;
 use sahbvh::{Backend, BuildConfig, Scene};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -22,7 +25,7 @@ use std::time::Instant;
 pub enum Objective {
     /// Median build time.
     Build,
-    /// Build time plus the time to trace a 1024x768 frame (needs the tracer).
+    /// Build time plus the tracing time of a 1024x768 Whitted frame (the `render` camera).
     Frame,
 }
 
@@ -63,6 +66,46 @@ struct Trial {
     config: BuildConfig,
     build_ms: f64,
     sah: f64,
+    /// Tracing time of one frame (objective `frame` only).
+    trace_ms: Option<f64>,
+}
+
+impl Trial {
+    /// What the objective minimises.
+    fn score(&self) -> f64 {
+        self.build_ms + self.trace_ms.unwrap_or(0.0)
+    }
+}
+
+/// Tracing time of one 1024x768 Whitted frame (1 sample per pixel, depth 5, the `render`
+/// command's camera and lights) over `bvh`: all ray batches, shading excluded, median of
+/// `repeats` frames after one warm-up frame.
+fn frame_trace_ms(
+    scene: &Scene,
+    bvh: &sahbvh::Bvh,
+    backend: Backend,
+    repeats: usize,
+) -> Result<f64, Box<dyn std::error::Error>> {
+    let mesh = scene.mesh();
+    let mut tracer = Tracer::new(backend, bvh, &mesh)?;
+    let view = SceneView::probe(&mut tracer, &mesh)?;
+    let camera = Camera::frame(&view, 1024.0 / 768.0, &CameraOverrides::default());
+    let lighting = Lighting::for_scene(scene, &view, camera.eye);
+    let mut renderer = Renderer::new(RenderSettings {
+        width: 1024,
+        height: 768,
+        ..RenderSettings::default()
+    });
+    renderer.render(scene, &mut tracer, &camera, &lighting)?;
+    let mut times = Vec::with_capacity(repeats);
+    for _ in 0..repeats {
+        times.push(
+            renderer
+                .render(scene, &mut tracer, &camera, &lighting)?
+                .trace_ms,
+        );
+    }
+    Ok(median(times))
 }
 
 fn counts(flag: &str, values: &[String]) -> Result<Vec<u32>, String> {
@@ -86,13 +129,6 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// Runs `sahbvh tune`.
 pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
-    if a.objective == Objective::Frame {
-        return Err(
-            "--objective frame needs sahbvh's tracer, which this build does not have yet; \
-                    use --objective build"
-                .into(),
-        );
-    }
     let base = BuildConfig::parse(&a.config)?;
     let bins = counts("bins", &a.bins)?;
     let leaves = counts("leaf", &a.leaf)?;
@@ -158,27 +194,44 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         for _ in 0..a.repeats.max(1) {
             times.push(sahbvh::build(&mesh, &config, a.backend)?.build_ms);
         }
+        let trace_ms = match a.objective {
+            Objective::Build => None,
+            Objective::Frame => Some(frame_trace_ms(
+                &scene,
+                &warm.bvh,
+                a.backend,
+                a.repeats.max(1),
+            )?),
+        };
         trials.push(Trial {
             config,
             build_ms: median(times),
             sah,
+            trace_ms,
         });
         bar.inc(1);
     }
     bar.finish_and_clear();
-    trials.sort_by(|x, y| x.build_ms.total_cmp(&y.build_ms));
+    trials.sort_by(|x, y| x.score().total_cmp(&y.score()));
     let best_sah = trials.iter().map(|t| t.sah).fold(f64::INFINITY, f64::min);
     println!(
-        "{} on {} ({} triangles), {:.1} s, ranked by median build time (objective: build):\n",
+        "{} on {} ({} triangles), {:.1} s, ranked by {}:\n",
         a.backend_name(),
         scene.name,
         mesh.triangle_count(),
-        start.elapsed().as_secs_f64()
+        start.elapsed().as_secs_f64(),
+        match a.objective {
+            Objective::Build => "median build time (objective: build)",
+            Objective::Frame => "build + trace time of a 1024x768 Whitted frame (objective: frame)",
+        }
     );
-    println!("| rank | bins | leaf | medium from | large from | build ms | Mtris/s | SAH | SAH vs best |");
-    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let frame = a.objective == Objective::Frame;
+    print!("| rank | bins | leaf | medium from | large from | build ms | Mtris/s | SAH | SAH vs best |");
+    println!("{}", if frame { " trace ms | frame ms |" } else { "" });
+    print!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("{}", if frame { "---:|---:|" } else { "" });
     for (i, t) in trials.iter().enumerate() {
-        println!(
+        print!(
             "| {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.3} | {:+.1}% |",
             i + 1,
             t.config.bins,
@@ -190,6 +243,10 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             t.sah,
             100.0 * (t.sah / best_sah - 1.0)
         );
+        match t.trace_ms {
+            Some(tr) => println!(" {tr:.2} | {:.2} |", t.score()),
+            None => println!(),
+        }
     }
     let winner = &trials[0];
     println!(
