@@ -17,9 +17,11 @@ pub fn count_label(n: usize) -> String {
     }
 }
 
-/// `32768` -> `32K` (powers of 1024, as `BuildConfig::parse` reads them).
+/// `32768` -> `32K`, `4194304` -> `4M` (powers of 1024, as `BuildConfig::parse` reads them).
 pub fn pow2_label(n: u32) -> String {
-    if n >= 1024 && n.is_multiple_of(1024) {
+    if n >= 1 << 20 && n.is_multiple_of(1 << 20) {
+        format!("{}M", n >> 20)
+    } else if n >= 1024 && n.is_multiple_of(1024) {
         format!("{}K", n / 1024)
     } else {
         n.to_string()
@@ -42,6 +44,16 @@ pub fn today() -> String {
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
     format!("{y:04}-{m:02}-{d:02}")
+}
+
+/// The 1-minute load average (Linux), to show how busy the shared machine was.
+pub fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
 }
 
 /// CPU model and core count from `lscpu` (or the thread count when `lscpu` is missing).
@@ -154,6 +166,13 @@ pub fn markdown(res: &Results, args: &Args) -> String {
     let _ = writeln!(out, "- machine: {}", machine());
     let _ = writeln!(
         out,
+        "- machine load (1-minute load average) at the start and the end of the run: {} and {} — this \
+         machine is shared; a load above its core count means the timings include waiting for a core",
+        opt(res.load_before, |l| format!("{l:.1}")),
+        opt(load_average(), |l| format!("{l:.1}"))
+    );
+    let _ = writeln!(
+        out,
         "- GPU: none used (the GPU backend's rows appear once it lands)"
     );
     let _ = writeln!(
@@ -183,8 +202,9 @@ pub fn markdown(res: &Results, args: &Args) -> String {
     );
     let _ = writeln!(
         out,
-        "- our tracer: not measured yet — sahbvh's CPU/GPU tracers come from the `trace` branch, which had not \
-         landed when this ran; our rows have no trace columns rather than made-up ones."
+        "- our tracer: `sahbvh::trace::CpuTracer` (rayon, ordered traversal, full per-ray stack, watertight \
+         triangle test); its setup (the triangles copied into leaf order) is added to our frame time. Rows \
+         whose tree equals another's (tier thresholds, one thread) are not traced again."
     );
     let _ = writeln!(
         out,
@@ -215,6 +235,10 @@ pub fn markdown(res: &Results, args: &Args) -> String {
         scene_table(&mut out, &rows);
         let _ = writeln!(out, "\n![build time vs SAH, {s}](pareto-{s}.svg)\n");
         ratios(&mut out, res, s);
+    }
+
+    if !res.gpu.is_empty() {
+        gpu_table(&mut out, res);
     }
 
     let _ = writeln!(out, "## Reading the trade\n");
@@ -337,11 +361,55 @@ fn targets(out: &mut String, res: &Results) {
             p.builder, p.timing.median_ms, ps, ours.timing.median_ms, ours_sah
         );
     }
-    let _ = writeln!(
-        out,
-        "- Tracing faster than every Rust peer's traversal in the same tree-quality class: not measurable yet \
-         (our tracer is on the `trace` branch)."
-    );
+    tracing_target(out, res, scene, ours);
+}
+
+/// Our tracer against each Rust peer whose tree is in our quality class (SAH within 10% of
+/// ours either way), per ray kind, on all threads.
+fn tracing_target(out: &mut String, res: &Results, scene: &str, ours: &Row) {
+    let (Some(ot), Some(os)) = (ours.trace, ours.sah()) else {
+        let _ = writeln!(
+            out,
+            "- Tracing: our paper-config tree was not traced in this run."
+        );
+        return;
+    };
+    let peers: Vec<&Row> = res
+        .rows
+        .iter()
+        .filter(|r| {
+            r.scene == scene && matches!(r.family, Family::Obvhs | Family::BvhRs | Family::Parry)
+        })
+        .filter(|r| r.trace.is_some() && r.sah().is_some_and(|s| (s / os - 1.0).abs() <= 0.10))
+        .collect();
+    if peers.is_empty() {
+        let _ = writeln!(
+            out,
+            "- Tracing: no traced Rust peer has a tree within 10% of our SAH ({os:.2})."
+        );
+        return;
+    }
+    for p in peers {
+        let pt = p.trace.expect("filtered");
+        let kinds = [
+            ("primary", ot.primary[0], pt.primary[0]),
+            ("shadow", ot.shadow[0], pt.shadow[0]),
+            ("random", ot.random[0], pt.random[0]),
+        ];
+        let wins = kinds.iter().filter(|k| k.1 > k.2).count();
+        let detail: Vec<String> = kinds
+            .iter()
+            .map(|k| format!("{} {:.2} vs {:.2}", k.0, k.1, k.2))
+            .collect();
+        let _ = writeln!(
+            out,
+            "- Tracing vs {} (SAH {:.2}, same class as ours {os:.2}), Mrays/s all threads, ours vs theirs: {} — {}.",
+            p.builder,
+            p.sah().unwrap_or(f64::NAN),
+            detail.join(", "),
+            if wins == 3 { "faster on all three (target met)".to_string() } else { format!("faster on {wins} of 3 (target NOT met)") }
+        );
+    }
 }
 
 fn reading(out: &mut String, res: &Results, scenes: &[&str]) {
@@ -388,6 +456,55 @@ fn reading(out: &mut String, res: &Results, scenes: &[&str]) {
     }
 }
 
+fn gpu_table(out: &mut String, res: &Results) {
+    let _ = writeln!(
+        out,
+        "## GPU backend ({})\n\nbins=16, leaf=4; build ms is host wall time (uploads, every level, summary \
+         read-backs; kernel compilation in the warm-up); stages from GPU timestamps, summed over levels.\n",
+        res.gpu_adapter
+    );
+    let stages = sahbvh::gpu::TimedStage::ALL;
+    let _ = write!(
+        out,
+        "| scene | triangles | build ms: median (min–max) | Mtris/s |"
+    );
+    for s in stages {
+        let _ = write!(out, " {} ms |", s.name());
+    }
+    let _ = writeln!(out, " host planning ms | tree identical to CPU |");
+    let _ = write!(out, "|---|---:|---:|---:|");
+    for _ in stages {
+        out.push_str("---:|");
+    }
+    out.push_str("---:|---|\n");
+    for r in &res.gpu {
+        let _ = write!(
+            out,
+            "| {} | {} | {:.2} ({:.2}–{:.2}) | {:.2} |",
+            r.scene,
+            r.triangles,
+            r.timing.median_ms,
+            r.timing.min_ms,
+            r.timing.max_ms,
+            r.triangles as f64 / r.timing.median_ms / 1e3
+        );
+        for s in stages {
+            let _ = write!(
+                out,
+                " {} |",
+                opt(r.stages.stage_ms(s), |v| format!("{v:.2}"))
+            );
+        }
+        let _ = writeln!(
+            out,
+            " {:.2} | {} |",
+            r.stages.host_planning_ms,
+            if r.identical { "yes" } else { "NO" }
+        );
+    }
+    out.push('\n');
+}
+
 fn scaling_table(out: &mut String, res: &Results) {
     let mut sizes: Vec<usize> = res.scaling.iter().map(|r| r.triangles).collect();
     sizes.dedup();
@@ -399,10 +516,10 @@ fn scaling_table(out: &mut String, res: &Results) {
     }
     let _ = write!(
         out,
-        "Build ms (median) of a seeded soup of n triangles.\n\n| builder |"
+        "Build ms (median) of `sahbvh::procedural::soup(n)` (default seed; K = 1024, M = 1024²).\n\n| builder |"
     );
     for n in &sizes {
-        let _ = write!(out, " {} |", count_label(*n));
+        let _ = write!(out, " {} |", pow2_label(*n as u32));
     }
     let _ = write!(out, "\n|---|");
     for _ in &sizes {
@@ -473,6 +590,7 @@ mod tests {
         assert_eq!(count_label(36), "36");
         assert_eq!(pow2_label(32768), "32K");
         assert_eq!(pow2_label(300), "300");
+        assert_eq!(pow2_label(1 << 22), "4M");
     }
 
     #[test]

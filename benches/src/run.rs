@@ -25,7 +25,7 @@ pub struct Plan {
     /// Real scenes to run when `--only` is not given.
     pub scenes: &'static [&'static str],
     /// Triangle counts of the procedural series.
-    pub series: &'static [usize],
+    pub series: &'static [u32],
     /// Repeats in the series.
     pub series_repeats: Repeats,
     /// True for `--full`.
@@ -45,10 +45,10 @@ impl Plan {
                     warmup: 0,
                     measured: 3,
                 },
-                image: (1024, 768),
+                image: (512, 384),
                 all_tiers: true,
                 scenes: &["sponza", "bunny", "sibenik", "conference", "dragon"],
-                series: &[10_000, 30_000, 100_000, 300_000, 1_000_000, 4_000_000],
+                series: &[1 << 14, 1 << 16, 1 << 18, 1 << 20, 1 << 22],
                 series_repeats: Repeats {
                     warmup: 1,
                     measured: 3,
@@ -68,7 +68,7 @@ impl Plan {
                 image: (256, 192),
                 all_tiers: false,
                 scenes: &["sponza", "conference"],
-                series: &[10_000, 100_000, 300_000],
+                series: &[1 << 14, 1 << 16, 1 << 18],
                 series_repeats: Repeats {
                     warmup: 0,
                     measured: 2,
@@ -90,7 +90,9 @@ pub struct TraceRow {
     pub random: [f64; 2],
     /// Primary rays that hit something.
     pub primary_hits: usize,
-    /// Build plus the primary and shadow rays of a 1024x768 frame at the all-thread rates.
+    /// Tracer setup after the build (ours: the triangles copied into leaf order), ms.
+    pub setup_ms: f64,
+    /// Build plus tracer setup plus the primary and shadow rays of a 1024x768 frame at the all-thread rates.
     pub frame_ms: f64,
 }
 
@@ -155,6 +157,12 @@ pub struct Results {
     pub plan: Plan,
     /// Wall time of the whole run.
     pub wall_s: f64,
+    /// The 1-minute load average when the run started.
+    pub load_before: Option<f64>,
+    /// Our GPU backend per scene, when a hardware adapter exists.
+    pub gpu: Vec<crate::gpu::GpuRow>,
+    /// The GPU adapter used, or why there are no GPU rows.
+    pub gpu_adapter: String,
 }
 
 /// A builder run inside a one-thread rayon pool (the single-thread figure of our builder).
@@ -175,6 +183,9 @@ impl Builder for OneThread {
     }
     fn leaf_size_to_validate(&self) -> Option<u32> {
         self.inner.leaf_size_to_validate()
+    }
+    fn worth_tracing(&self) -> bool {
+        false
     }
     fn build(&self, input: &(dyn std::any::Any + Send + Sync)) -> Box<dyn Built> {
         self.pool.install(|| self.inner.build(input))
@@ -263,7 +274,13 @@ fn rays_per_s(rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)) -> f64 {
 }
 
 /// Traces the three sets with `tracer` on all threads and on one.
-fn trace(tracer: &dyn Tracer, sets: &RaySets, build_ms: f64, one: &rayon::ThreadPool) -> TraceRow {
+fn trace(
+    tracer: &dyn Tracer,
+    sets: &RaySets,
+    build_ms: f64,
+    setup_ms: f64,
+    one: &rayon::ThreadPool,
+) -> TraceRow {
     let closest = |r: &Ray| tracer.closest(r).is_some();
     let occluded = |r: &Ray| tracer.occluded(r);
     let both = |rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)| {
@@ -282,6 +299,7 @@ fn trace(tracer: &dyn Tracer, sets: &RaySets, build_ms: f64, one: &rayon::Thread
     let pixels = 1024.0 * 768.0;
     let shadow_per_pixel = sets.shadow.len() as f64 / sets.primary.len() as f64;
     let frame_ms = build_ms
+        + setup_ms
         + 1e-3 * pixels / primary[0]
         + 1e-3 * pixels * shadow_per_pixel / shadow[0].max(1e-9);
     TraceRow {
@@ -289,6 +307,7 @@ fn trace(tracer: &dyn Tracer, sets: &RaySets, build_ms: f64, one: &rayon::Thread
         shadow,
         random,
         primary_hits,
+        setup_ms,
         frame_ms,
     }
 }
@@ -325,14 +344,15 @@ impl Built for KeepAlive {
     fn canonical(&self) -> Option<sahbvh_kernels::Bvh> {
         self.built.canonical()
     }
-    fn tracer(&self) -> Option<&dyn Tracer> {
-        self.built.tracer()
+    fn tracer<'a>(&'a self, _scene: &BenchScene) -> Option<Box<dyn Tracer + 'a>> {
+        self.built.tracer(_scene)
     }
 }
 
 /// Runs everything the arguments ask for.
 pub fn run(args: &Args) -> Result<(), String> {
     let start = Instant::now();
+    let load_before = crate::report::load_average();
     let plan = Plan::from_args(args);
     let mut notes = Vec::new();
     let only: Vec<String> = if args.only.is_empty() {
@@ -348,6 +368,12 @@ pub fn run(args: &Args) -> Result<(), String> {
         .build()
         .map_err(|e| e.to_string())?;
     let mut rows = Vec::new();
+    let mut gpu_rows = Vec::new();
+    let mut adapter = crate::gpu::open();
+    let gpu_adapter = match &adapter {
+        crate::gpu::Adapter::Hardware(d, _) => d.clone(),
+        crate::gpu::Adapter::Missing(why) => why.clone(),
+    };
     for name in &only {
         let Some(scene) = scenes::load_real(&args.scenes, std::slice::from_ref(name)).pop() else {
             notes.push(format!(
@@ -365,17 +391,26 @@ pub fn run(args: &Args) -> Result<(), String> {
         if !args.no_peers {
             builders.extend(peer_builders());
         }
-        // The shadow rays start where the primary rays hit: placed once per scene with a
-        // reference tracer (obvhs medium_build), then the same rays go to every tracer.
+        if let crate::gpu::Adapter::Hardware(_, builder) = &mut adapter {
+            match crate::gpu::run(builder, &scene, plan.repeats) {
+                Ok(row) => {
+                    eprintln!(
+                        "  {:<40} {:>9.2} ms  identical to CPU: {}",
+                        "GPU bins=16,leaf=4", row.timing.median_ms, row.identical
+                    );
+                    gpu_rows.push(row);
+                }
+                Err(e) => notes.push(format!("GPU build of {} failed: {e}", scene.name)),
+            }
+        }
+        // The shadow rays start where the primary rays hit: placed once per scene with our
+        // tracer over the paper-config tree, then the same rays go to every tracer.
         let bounds = scene.mesh().bounds();
-        let reference = peers::obvhs::Obvhs::presets().remove(3);
-        let ref_built = reference.build(reference.prepare(&scene).as_ref());
-        let sets = RaySets::new(
-            &bounds,
-            plan.image,
-            ref_built.tracer().expect("obvhs traces"),
-        );
-        drop(ref_built);
+        let reference = Ours::Binned(BuildConfig::paper()).build_mesh(&scene.mesh());
+        let reference =
+            crate::ours::OurTracer(sahbvh::trace::CpuTracer::new(&reference, &scene.mesh()));
+        let sets = RaySets::new(&bounds, plan.image, &reference);
+        drop(reference);
         for b in &builders {
             let t0 = Instant::now();
             let repeats = if b.is_slow() {
@@ -393,9 +428,15 @@ pub fn run(args: &Args) -> Result<(), String> {
                 }
                 stats = Some(bvh.stats(1.0, 1.0));
             }
-            let trace = built
-                .tracer()
-                .map(|t| trace(t, &sets, timing.median_ms, &one));
+            let trace = if b.worth_tracing() {
+                let t0 = Instant::now();
+                built.tracer(&scene).map(|t| {
+                    let setup_ms = t0.elapsed().as_secs_f64() * 1e3;
+                    trace(t.as_ref(), &sets, timing.median_ms, setup_ms, &one)
+                })
+            } else {
+                None
+            };
             eprintln!(
                 "  {:<40} {:>9.2} ms  sah {:>8}  {:.1}s",
                 b.name(),
@@ -429,6 +470,9 @@ pub fn run(args: &Args) -> Result<(), String> {
         notes,
         plan,
         wall_s: start.elapsed().as_secs_f64(),
+        load_before,
+        gpu: gpu_rows,
+        gpu_adapter,
     };
     let md = crate::report::markdown(&results, args);
     match &args.out {
@@ -476,7 +520,7 @@ fn scaling(plan: &Plan, no_peers: bool) -> Vec<ScalingRow> {
     }
     let mut out = Vec::new();
     for &n in plan.series {
-        let scene = scenes::soup(n, 0x50c0 + n as u64);
+        let scene = scenes::soup(n);
         eprintln!("== {} (series)", scene.name);
         for b in &builders {
             let input = b.prepare(&scene);
@@ -486,7 +530,7 @@ fn scaling(plan: &Plan, no_peers: bool) -> Vec<ScalingRow> {
             out.push(ScalingRow {
                 builder: b.name(),
                 family: b.family(),
-                triangles: n,
+                triangles: n as usize,
                 timing,
             });
         }
