@@ -175,6 +175,13 @@ fn cases() -> Vec<Case> {
             soup::far_from_origin(10_000, 14),
             vec![paper()],
         ),
+        // Minimal cases on which another backend once diverged (see their docs).
+        case(
+            "far_from_origin_min",
+            soup::far_from_origin_minimal(),
+            param_extremes(),
+        ),
+        case("huge_max_min", soup::full_range_minimal(), param_extremes()),
     ]);
     // Exactly at the tier thresholds of the root (small below 256, large above 32768) and of a
     // work group (512 triangles).

@@ -285,3 +285,58 @@ pub fn far_from_origin(n: usize, seed: u64) -> Soup {
     }
     s
 }
+
+/// Five point triangles near `(1e7, 1e7, 1e7)` (float spacing 1): a minimal case, cut down by
+/// delta debugging from [`far_from_origin`], on which the GPU backend on lavapipe chose another
+/// split than the rules and then split a node into 0 and 5 forever (found by the extremes table).
+pub fn far_from_origin_minimal() -> Soup {
+    let mut s = Soup::default();
+    s.push([[10000004.0, 9999996.0, 9999996.0]; 3]);
+    s.push([
+        [10000008.0, 9999992.0, 9999997.0],
+        [10000008.0, 9999992.0, 9999996.0],
+        [10000008.0, 9999992.0, 9999997.0],
+    ]);
+    s.push([[10000003.0, 9999993.0, 9999999.0]; 3]);
+    s.push([[10000004.0, 9999994.0, 9999994.0]; 3]);
+    s.push([[10000004.0, 9999992.0, 9999993.0]; 3]);
+    s
+}
+
+/// Five triangles with coordinates up to about `3.2e38`, where `min + max` overflows although
+/// `min * 0.25 + max * 0.25` does not: a minimal case, cut down by delta debugging from
+/// [`full_range`], on which the GPU backend on lavapipe built another tree (Mesa rewrote the
+/// centroid as `(min + max) * 0.25`, which is infinite there).
+pub fn full_range_minimal() -> Soup {
+    let mut s = Soup::default();
+    for t in [
+        [
+            [4270774849, 4278927215, 2134959797],
+            [4271238270, 4278989080, 2135007393],
+            [4270849936, 4278993767, 2135272857],
+        ],
+        [
+            [2130948836, 2129268617, 4285033627],
+            [2131238194, 2129633170, 4285142279],
+            [2131197610, 2129351251, 4284971570],
+        ],
+        [
+            [4266081908, 4274821498, 4285585626],
+            [4265459285, 4274795650, 4285425790],
+            [4265818239, 4274614943, 4285331241],
+        ],
+        [
+            [4278629191, 4283095084, 4281895937],
+            [4278724939, 4283229807, 4281762306],
+            [4278771958, 4283293041, 4281878571],
+        ],
+        [
+            [2096878714, 2137507571, 2137226165],
+            [2089601399, 2137423696, 2137125534],
+            [2093917917, 2137285420, 2137245891],
+        ],
+    ] {
+        s.push(t.map(|v: [u32; 3]| v.map(f32::from_bits)));
+    }
+    s
+}
