@@ -1,6 +1,12 @@
 //! The one integration-test binary: every test module of `tests/` is a `mod` here, so the
 //! workspace links one test executable instead of one per file.
 
-mod extremes;
 mod bad_input;
+mod cli;
+mod codegen;
+mod extremes;
+mod gpu_build;
 mod proptests;
+mod render;
+mod scenes;
+mod trace;

@@ -1,6 +1,10 @@
 //! Subcommands of the `sahbvh` tool, one file each.
 
+pub mod animate;
 pub mod build;
+pub mod codegen;
+pub mod diff;
+pub mod render;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -19,11 +23,23 @@ pub struct Cli {
 pub enum Command {
     /// Build the BVH of a scene and print its figures.
     Build(build::Args),
+    /// Render the WGSL kernel variants (validated with naga) and their manifest.
+    Codegen(codegen::Args),
+    /// Build a scene on the CPU and the GPU and compare the trees bit for bit.
+    Diff(diff::Args),
+    /// Whitted-trace a scene into a PNG (prints build ms, trace ms, Mrays/s).
+    Render(render::Args),
+    /// Animate a scene (every vertex moves), rebuilding and rendering every frame.
+    Animate(animate::Args),
 }
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<ExitCode, Box<dyn std::error::Error>> {
     match cli.command {
         Command::Build(a) => build::run(a),
+        Command::Codegen(a) => codegen::run(a),
+        Command::Diff(a) => diff::run(a),
+        Command::Render(a) => render::run(a),
+        Command::Animate(a) => animate::run(a),
     }
 }
