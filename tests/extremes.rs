@@ -19,8 +19,7 @@ struct Builder {
     same_tree_as: Option<&'static str>,
 }
 
-/// Every builder the table exercises. The GPU column is one more line here once the GPU
-/// executor lands: `Builder { name: "gpu", build: gpu, same_tree_as: Some("binned") }`.
+/// Every builder the table exercises.
 const BUILDERS: &[Builder] = &[
     Builder {
         name: "binned",
@@ -32,7 +31,26 @@ const BUILDERS: &[Builder] = &[
         build: sweep,
         same_tree_as: None,
     },
+    Builder {
+        name: "gpu",
+        build: gpu,
+        same_tree_as: Some("binned"),
+    },
 ];
+
+/// The GPU backend on the shared test device (kernels compile once per variant); skips loudly
+/// without an adapter, and fails instead under `SAHBVH_REQUIRE_GPU=1` (see `gpu_build`).
+fn gpu(mesh: &TriangleMesh, cfg: &BuildConfig) -> Result<Option<Bvh>, String> {
+    let mut out = Ok(None);
+    crate::gpu_build::with_gpu("extremes on the gpu backend", |g| {
+        out = g
+            .build(mesh, cfg)
+            .and_then(|_| Ok(g.read_back()?))
+            .map(Some)
+            .map_err(|e| e.to_string());
+    });
+    out
+}
 
 fn binned(mesh: &TriangleMesh, cfg: &BuildConfig) -> Result<Option<Bvh>, String> {
     sahbvh::build(mesh, cfg, Backend::Cpu)
