@@ -452,3 +452,72 @@ fn sahbvh_bin() -> std::process::Command {
     cmd.current_dir(std::env::temp_dir());
     cmd
 }
+
+/// Rays leaving a huge triangle far from the origin (like the conference room's floor) must not
+/// hit it again: the Wächter-Binder offset alone does not suffice there (the triangle test's
+/// own error grows with the distance to the vertices), the renderer's `tmin` does.
+#[test]
+fn no_self_hits_from_huge_triangles() {
+    use glam::Vec3;
+    use sahbvh::render::whitted::{offset_ray, self_hit_tmin};
+    use sahbvh::trace::{CpuTracer, Ray};
+    // The conference room's floor (triangle 59 of conference.obj.gz), and a small triangle far
+    // above it in the same leaf, so that the leaf's box is not flat and rays reach the floor's
+    // triangle test.
+    let positions: [[f32; 3]; 6] = [
+        [-946.8875, -1.572159, -1016.10486],
+        [-946.8875, -1.572159, 668.4894],
+        [1653.2471, -1.572159, -1016.10486],
+        [1500.0, 600.0, 600.0],
+        [1501.0, 600.0, 600.0],
+        [1500.0, 601.0, 600.0],
+    ];
+    let triangles = [[0u32, 1, 2], [3, 4, 5]];
+    let mesh = sahbvh::TriangleMesh::new(&positions, &triangles);
+    let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
+    let tracer = CpuTracer::new(&bvh, &mesh);
+    let v = [positions[0], positions[1], positions[2]].map(Vec3::from);
+    let n = (v[1] - v[0]).cross(v[2] - v[0]).normalize();
+    let n = if n.y < 0.0 { -n } else { n };
+    let (mut offset_only, mut with_tmin, mut on_floor) = (0, 0, 0);
+    // The conference camera's view of its floor, and its light: hit points from camera rays.
+    let (eye, light) = (
+        Vec3::new(-343.6452, 258.4416, -193.58344),
+        Vec3::new(-343.64517, 454.36707, -193.58344),
+    );
+    for i in 0..4000 {
+        // Over the part of the floor in front of the camera (x -600..1000, z -1000..200).
+        let target = Vec3::new(
+            -600.0 + (i % 63) as f32 * 25.4,
+            -1.572159,
+            -1000.0 + (i / 63) as f32 * 18.75,
+        );
+        let hit = tracer.closest_hit(&Ray::new(eye.into(), (target - eye).normalize().into()));
+        if hit.triangle != 0 {
+            continue; // beyond the floor triangle's long edge
+        }
+        on_floor += 1;
+        let p = v[0] * (1.0 - hit.u - hit.v) + v[1] * hit.u + v[2] * hit.v;
+        let o = offset_ray(p, n);
+        let to_light = light - o;
+        let (d, dist) = (to_light.normalize(), to_light.length());
+        offset_only += tracer
+            .closest_hit(&Ray::segment(o.into(), d.into(), dist))
+            .is_hit() as usize;
+        let r = Ray {
+            tmin: self_hit_tmin(p, v),
+            ..Ray::segment(o.into(), d.into(), dist)
+        };
+        with_tmin += tracer.closest_hit(&r).is_hit() as usize;
+    }
+    eprintln!(
+        "self hits: {offset_only} with the offset alone, {with_tmin} with the tmin, of {on_floor}"
+    );
+    assert!(on_floor > 2000);
+    assert_eq!(with_tmin, 0, "rays leaving the triangle hit it again");
+    // Why the tmin is there: the offset alone lets some of these rays hit their own triangle.
+    assert!(
+        offset_only > 0,
+        "the offset alone sufficed here; the test no longer shows the problem"
+    );
+}

@@ -115,6 +115,7 @@ impl ShadeContext<'_> {
         let albedo = Vec3::from(m.color);
         let mut direct = w * emission;
         let p_out = offset_ray(p, n_geo);
+        let tmin = self_hit_tmin(p, [v0, v1, v2]);
         if kd > 0.0 || reflectivity + transparency > 0.0 {
             direct += w * kd * albedo * Vec3::from(self.lighting.ambient);
             let diffuse = w * kd * albedo;
@@ -140,8 +141,10 @@ impl ShadeContext<'_> {
                 if gain.max_element() <= 0.0 {
                     continue;
                 }
-                out.shadow_rays
-                    .push(Ray::segment(p_out.into(), l.into(), dist));
+                out.shadow_rays.push(Ray {
+                    tmin,
+                    ..Ray::segment(p_out.into(), l.into(), dist)
+                });
                 out.shadow_gain.push((path.pixel, gain.into()));
             }
         }
@@ -170,8 +173,10 @@ impl ShadeContext<'_> {
                 if t_dir.dot(n_geo) < 0.0 {
                     self.spawn(
                         out,
-                        offset_ray(p, -n_geo),
-                        t_dir,
+                        Ray {
+                            tmin,
+                            ..Ray::new(offset_ray(p, -n_geo).into(), t_dir.into())
+                        },
                         w * (transparency * (1.0 - f)),
                         path,
                     );
@@ -183,28 +188,52 @@ impl ShadeContext<'_> {
             if r.dot(n_geo) <= 0.0 {
                 r = d - n_geo * (2.0 * d.dot(n_geo));
             }
-            self.spawn(out, p_out, r.normalize_or_zero(), w * mirror, path);
+            let r = r.normalize_or_zero();
+            self.spawn(
+                out,
+                Ray {
+                    tmin,
+                    ..Ray::new(p_out.into(), r.into())
+                },
+                w * mirror,
+                path,
+            );
         }
     }
 
-    fn spawn(
-        &self,
-        out: &mut ShadeOutput,
-        origin: Vec3,
-        dir: Vec3,
-        weight: Vec3,
-        path: &PathState,
-    ) {
-        if weight.max_element() < MIN_WEIGHT || dir == Vec3::ZERO {
+    fn spawn(&self, out: &mut ShadeOutput, ray: Ray, weight: Vec3, path: &PathState) {
+        if weight.max_element() < MIN_WEIGHT || ray.dir == [0.0; 3] {
             return;
         }
-        out.next_rays.push(Ray::new(origin.into(), dir.into()));
+        out.next_rays.push(ray);
         out.next_paths.push(PathState {
             pixel: path.pixel,
             depth: path.depth + 1,
             weight: weight.into(),
         });
     }
+}
+
+/// Relative bound, in units of `f32::EPSILON` times the largest vertex-to-origin distance, on how
+/// far from 0 the watertight test may put the distance to the triangle a ray starts on.
+const SELF_HIT_EPSILONS: f32 = 32.0;
+
+/// The `tmin` of rays leaving a hit at `p` on the triangle `v`: beyond the rounding error of
+/// the intersection test itself on that triangle.
+///
+/// The Wächter-Binder offset moves the origin off the surface by ulps of the origin's own
+/// coordinates, which beats the error of the hit point; but the triangle test's distance has an
+/// absolute error proportional to the distance from the origin to the triangle's vertices (it
+/// subtracts the origin from each vertex). For a large triangle (the conference room's floor is
+/// one triangle 2,600 units across) that error exceeds the offset, and shadow rays hit the very
+/// floor they start on: speckled shadow acne. Starting the interval past that error bound
+/// removes it, at the price of ignoring occluders closer than `~4e-6` times the triangle's size.
+pub fn self_hit_tmin(p: Vec3, v: [Vec3; 3]) -> f32 {
+    let reach = v
+        .iter()
+        .map(|q| (*q - p).abs().max_element())
+        .fold(0.0f32, f32::max);
+    SELF_HIT_EPSILONS * f32::EPSILON * reach
 }
 
 /// Unpolarised Fresnel reflectance of a dielectric interface; `eta` = n_incident / n_transmitted,
