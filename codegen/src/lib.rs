@@ -448,8 +448,7 @@ impl TemplateContext {
             key_neg_zero: hex(ordered_key(-0.0)),
             key_pos_zero: hex(ordered_key(0.0)),
             quant_levels: QUANT_LEVELS,
-            // rules::QUANT_FLUSH_BELOW (private there): 2^-64.
-            quant_flush_below: f32_literal(rules::pow2(-64)),
+            quant_flush_below: f32_literal(rules::QUANT_FLUSH_BELOW),
             bins_pow2: key.bins.next_power_of_two(),
             half_span: key.bins.next_power_of_two() / 2,
             bin_fractions: rules::bin_fractions(key.bins)

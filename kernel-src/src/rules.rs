@@ -19,6 +19,12 @@
 //!   comparisons against `extent * (j / 2^15)` (one isotropic grid per node) (again one exact-input product), then areas and
 //!   `area * count` are computed in `u32`/`u64`, where arithmetic is exact.
 //!
+//! Single rounding is necessary but not sufficient on real GPU compilers: Mesa's compiler was
+//! seen rewriting `(min * 0.25 + max * 0.25) - origin` into `fma(min, 0.25, max * 0.25 - origin)`,
+//! i.e. reassociating ACROSS operations, which moved one bunny triangle to the next bin. The
+//! kernels therefore pass each decision operand through `opaque()` (an XOR with a uniform that is
+//! always zero), which no compiler can see through, so every value is computed exactly as here.
+//!
 //! Approximations are used only to *guess* a bin or grid index, which is then corrected with
 //! the exact comparisons above, so the guess never changes the result.
 //!
@@ -181,8 +187,8 @@ pub fn floor_log2(x: f32) -> i32 {
     }
 }
 
-/// Values of `X` below this are taken as 0 (see [`Quantizer`]).
-const QUANT_FLUSH_BELOW: f32 = 5.421_011e-20; // 2^-64, exactly
+/// Values of `X` below this (2^-64) are taken as 0 (see [`Quantizer`]); the kernels bake the same constant.
+pub const QUANT_FLUSH_BELOW: f32 = 5.421_011e-20; // 2^-64, exactly
 
 impl Quantizer {
     /// Quantizer over the box `b`.
