@@ -36,7 +36,8 @@ pub struct Args {
     /// Do not write PNG frames (timing only, or the GIF only).
     #[arg(long)]
     pub no_png: bool,
-    /// Check every frame's tree with `Bvh::validate` (slow on big scenes).
+    /// Check every frame's tree with `Bvh::validate` (slow on big scenes; not counted in the
+    /// frame times).
     #[arg(long)]
     pub validate: bool,
     /// Image width in pixels.
@@ -67,8 +68,12 @@ pub struct Args {
 
 /// Times of one frame, in milliseconds.
 struct FrameTimes {
+    /// The from-scratch BVH build.
     build: f64,
+    /// The tracer's share of the render (all ray batches).
     trace: f64,
+    /// Moving the vertices, the build and the whole render (normals, shading, image); writing
+    /// PNG/GIF files excluded.
     total: f64,
 }
 
@@ -138,14 +143,18 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         let frame_scene = anim.frame(f);
         let mesh = frame_scene.mesh();
         let build_ms = tracer.build(&mesh)?;
+        let mut check_ms = 0.0;
         if a.validate {
+            let check = Instant::now();
             tracer
                 .tree()?
                 .validate(&mesh, config.leaf_size)
                 .map_err(|e| format!("frame {f}: {e}"))?;
+            check_ms = check.elapsed().as_secs_f64() * 1e3;
         }
         let stats = renderer.render(frame_scene, &mut tracer, &camera, &lighting)?;
-        let total = start.elapsed().as_secs_f64() * 1e3;
+        // The frame: motion, build, render (validation is not part of it).
+        let total = start.elapsed().as_secs_f64() * 1e3 - check_ms;
         times.push(FrameTimes {
             build: build_ms,
             trace: stats.trace_ms,
