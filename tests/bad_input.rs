@@ -233,3 +233,156 @@ fn config_strings_name_what_is_wrong() {
         BuildConfig::fast()
     );
 }
+
+/// A gzip stream of `bytes` (flate2, which the loader reads it with).
+fn gzip(bytes: &[u8]) -> Vec<u8> {
+    use std::io::Write;
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    e.write_all(bytes).unwrap();
+    e.finish().unwrap()
+}
+
+/// Every way a scene file can be bad, with the cause its error must name after `file:`.
+fn bad_files() -> Vec<(&'static str, Vec<u8>, &'static str)> {
+    let tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
+    let good = format!("{tri}f 1 2 3\n");
+    let gz = gzip(good.repeat(200).as_bytes());
+    let mut corrupt_gz = gz.clone();
+    corrupt_gz[12..40].fill(0x55);
+    vec![
+        (
+            "nan.obj",
+            format!("{tri}v nan 0 0\nf 1 2 4\n").into_bytes(),
+            "corner 2: vertex 4 (line 4) has a non-finite x coordinate (NaN)",
+        ),
+        (
+            "inf.obj",
+            format!("{tri}v 0 1e39 0\nf 4 2 3\n").into_bytes(),
+            "vertex 4 (line 4) has a non-finite y coordinate (inf)",
+        ),
+        (
+            "zero_index.obj",
+            format!("{tri}f 1 0 3\n").into_bytes(),
+            "OBJ indices start at 1",
+        ),
+        (
+            "past_the_end.obj",
+            format!("{tri}f 1 2 7\n").into_bytes(),
+            "out of range",
+        ),
+        (
+            "negative_past.obj",
+            format!("{tri}f -1 -2 -9\n").into_bytes(),
+            "points before the first vertex",
+        ),
+        (
+            "two_vertices.obj",
+            format!("{tri}f 1 2\n").into_bytes(),
+            "at least 3 vertices",
+        ),
+        (
+            "truncated.obj",
+            format!("{tri}f 1 2 3\nv 0.5 0").into_bytes(),
+            ":5:",
+        ),
+        (
+            "not_utf8.obj",
+            [tri.as_bytes(), b"# caf\xe9\nf 1 2 3\n"].concat(),
+            "not UTF-8",
+        ),
+        ("empty.obj", Vec::new(), "no triangles"),
+        ("vertices_only.obj", tri.as_bytes().to_vec(), "no triangles"),
+        ("corrupt.obj.gz", corrupt_gz, "corrupt or truncated gzip"),
+        (
+            "truncated.obj.gz",
+            gz[..gz.len() / 2].to_vec(),
+            "the data ends early",
+        ),
+        (
+            "not_gzip.obj.gz",
+            good.clone().into_bytes(),
+            "corrupt or truncated gzip",
+        ),
+    ]
+}
+
+#[test]
+fn every_bad_file_is_refused_naming_file_and_cause() {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, bytes, cause) in bad_files() {
+        let path = dir.path().join(name);
+        std::fs::write(&path, bytes).unwrap();
+        let e = sahbvh::Scene::load(path.to_str().unwrap())
+            .expect_err(name)
+            .to_string();
+        let file = path.display().to_string();
+        assert!(
+            e.starts_with(&file),
+            "{name}: {e:?} should start with the file"
+        );
+        assert!(e.contains(cause), "{name}: {e:?} should name {cause:?}");
+    }
+    // A missing file, and a folder where a file should be.
+    for (path, cause) in [
+        (dir.path().join("missing.obj"), "cannot read"),
+        (dir.path().to_path_buf(), "cannot read"),
+    ] {
+        let e = sahbvh::Scene::load(path.to_str().unwrap())
+            .expect_err("unreadable")
+            .to_string();
+        assert!(
+            e.starts_with(&format!("{}: {cause}", path.display())),
+            "{e}"
+        );
+    }
+}
+
+#[test]
+fn the_cli_refuses_bad_input_with_one_line_and_exit_code_1() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cases: Vec<(Vec<String>, String)> = Vec::new();
+    for (name, bytes, cause) in bad_files() {
+        let path = dir.path().join(name);
+        std::fs::write(&path, bytes).unwrap();
+        let p = path.display().to_string();
+        cases.push((vec!["build".into(), p.clone()], cause.into()));
+    }
+    let folder = dir.path().display().to_string();
+    let params = [
+        (vec!["--bins", "1"], "`bins` = 1: allowed 2..=64"),
+        (vec!["--bins", "65"], "`bins` = 65"),
+        (vec!["--leaf-size", "0"], "`leaf_size` = 0"),
+        (
+            vec!["--config", "small=300,large=200"],
+            "`large_above` = 200",
+        ),
+        (vec!["--config", "bins=x"], "`bins`: `x` is not a count"),
+    ];
+    for (args, cause) in params {
+        let mut a = vec![
+            "build".to_string(),
+            "soup:100".into(),
+            "--backend".into(),
+            "cpu".into(),
+        ];
+        a.extend(args.iter().map(|s| s.to_string()));
+        cases.push((a, cause.into()));
+    }
+    cases.push((vec!["build".into(), folder.clone()], "cannot read".into()));
+    for (args, cause) in cases {
+        let argv: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = crate::cli::run(&argv);
+        let err = crate::cli::stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.starts_with("error: "), "{args:?}: {err:?}");
+        assert!(
+            err.contains(&cause),
+            "{args:?}: {err:?} should name {cause:?}"
+        );
+        assert_eq!(err.lines().count(), 1, "{args:?}: one line: {err:?}");
+        assert!(
+            crate::cli::stdout(&o).is_empty(),
+            "{args:?}: nothing on stdout"
+        );
+    }
+}
