@@ -15,7 +15,19 @@ fn render_cpu(scene: &Scene, width: u32, height: u32, keep_hits: bool) -> (Rende
     let mesh = scene.mesh();
     let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).expect("build");
     let mut tracer = Tracer::new(Backend::Cpu, &bvh, &mesh).unwrap();
-    let view = SceneView::probe(&mut tracer, &mesh).unwrap();
+    render_with(&mut tracer, scene, width, height, keep_hits)
+}
+
+/// Renders `scene` (whose tree `tracer` holds) with the automatic camera and lights.
+fn render_with(
+    tracer: &mut dyn RayTracer,
+    scene: &Scene,
+    width: u32,
+    height: u32,
+    keep_hits: bool,
+) -> (Renderer, RenderStats) {
+    let mesh = scene.mesh();
+    let view = SceneView::probe(tracer, &mesh).unwrap();
     let camera = Camera::frame(
         &view,
         width as f32 / height as f32,
@@ -28,7 +40,7 @@ fn render_cpu(scene: &Scene, width: u32, height: u32, keep_hits: bool) -> (Rende
         keep_primary_hits: keep_hits,
         ..RenderSettings::default()
     });
-    let stats = r.render(scene, &mut tracer, &camera, &lighting).unwrap();
+    let stats = r.render(scene, tracer, &camera, &lighting).unwrap();
     (r, stats)
 }
 
@@ -125,6 +137,41 @@ fn sphere_field_reference_image() {
     let (r, stats) = render_cpu(&scene, 64, 48, false);
     check_reference("sphere-field-64x48", r.rgb8(), 64, 48);
     insta::assert_yaml_snapshot!("sphere-field-64x48", summary(&r, &stats));
+}
+
+/// GPU renders: within the reference images' tolerance, and the same triangle for every camera
+/// ray as the CPU render (the hits file of both backends agrees record by record).
+#[test]
+fn gpu_renders_match_the_cpu_renders() {
+    crate::trace::with_gpu_tracer("gpu_renders_match_the_cpu_renders", |gpu, ctx| {
+        for (name, scene) in [
+            ("cornell-box-64x48", Scene::load("default").unwrap()),
+            ("terrain-8192-64x48", Scene::load("terrain:8192").unwrap()),
+            ("sphere-field-64x48", fixtures::sphere_field(3)),
+        ] {
+            let mesh = scene.mesh();
+            let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
+            gpu.set_tree(&bvh, &mesh).unwrap();
+            let (g, gs) = render_with(gpu, &scene, 64, 48, true);
+            let (c, cs) = render_cpu(&scene, 64, 48, true);
+            check_reference(name, g.rgb8(), 64, 48);
+            assert_eq!(gs.primary_rays, cs.primary_rays);
+            let differing = g
+                .primary_hits()
+                .iter()
+                .zip(c.primary_hits())
+                .filter(|(a, b)| a.triangle != b.triangle)
+                .count();
+            assert_eq!(
+                differing,
+                0,
+                "{name}: {differing} camera rays hit another triangle on {}",
+                ctx.description()
+            );
+            let d = diff_rgb8(g.rgb8(), c.rgb8());
+            eprintln!("{name}: GPU vs CPU image on {}: {d:?}", ctx.description());
+        }
+    });
 }
 
 #[test]
@@ -353,6 +400,39 @@ fn cli_animate_prints_the_frame_table() {
     }
 }
 
+#[test]
+fn gpu_ray_queries_example_runs() {
+    if let Err(e) = sahbvh::gpu::GpuContext::new() {
+        if std::env::var("SAHBVH_REQUIRE_GPU").as_deref() == Ok("1") {
+            panic!("gpu_ray_queries_example_runs: SAHBVH_REQUIRE_GPU=1 but no GPU: {e}");
+        }
+        sahbvh_tests::skip("gpu_ray_queries_example_runs", &e.to_string());
+        return;
+    }
+    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../runtime/Cargo.toml");
+    let example = escargot::CargoBuild::new()
+        .manifest_path(manifest)
+        .package("sahbvh")
+        .example("gpu_ray_queries")
+        .current_release()
+        .run()
+        .expect("building the example");
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("q.png");
+    let o = example.command().arg(&png).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let img = image::open(&png).unwrap().into_rgb8();
+    assert_eq!(img.dimensions(), (256, 256));
+    // The back wall (lit) is in the middle of the top half; the sky colour only outside the box.
+    let back_wall = img.get_pixel(128, 60).0;
+    assert!(
+        back_wall.iter().all(|&c| c > 150),
+        "back wall {back_wall:?}"
+    );
+    let corner = img.get_pixel(1, 1).0;
+    assert!(corner[2] > corner[0], "sky {corner:?}");
+}
+
 /// The `sahbvh` binary, built once per test run (see `tests/cli.rs`).
 fn sahbvh_bin() -> std::process::Command {
     static BIN: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
@@ -371,4 +451,73 @@ fn sahbvh_bin() -> std::process::Command {
     let mut cmd = std::process::Command::new(bin);
     cmd.current_dir(std::env::temp_dir());
     cmd
+}
+
+/// Rays leaving a huge triangle far from the origin (like the conference room's floor) must not
+/// hit it again: the Wächter-Binder offset alone does not suffice there (the triangle test's
+/// own error grows with the distance to the vertices), the renderer's `tmin` does.
+#[test]
+fn no_self_hits_from_huge_triangles() {
+    use glam::Vec3;
+    use sahbvh::render::whitted::{offset_ray, self_hit_tmin};
+    use sahbvh::trace::{CpuTracer, Ray};
+    // The conference room's floor (triangle 59 of conference.obj.gz), and a small triangle far
+    // above it in the same leaf, so that the leaf's box is not flat and rays reach the floor's
+    // triangle test.
+    let positions: [[f32; 3]; 6] = [
+        [-946.8875, -1.572159, -1016.10486],
+        [-946.8875, -1.572159, 668.4894],
+        [1653.2471, -1.572159, -1016.10486],
+        [1500.0, 600.0, 600.0],
+        [1501.0, 600.0, 600.0],
+        [1500.0, 601.0, 600.0],
+    ];
+    let triangles = [[0u32, 1, 2], [3, 4, 5]];
+    let mesh = sahbvh::TriangleMesh::new(&positions, &triangles);
+    let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
+    let tracer = CpuTracer::new(&bvh, &mesh);
+    let v = [positions[0], positions[1], positions[2]].map(Vec3::from);
+    let n = (v[1] - v[0]).cross(v[2] - v[0]).normalize();
+    let n = if n.y < 0.0 { -n } else { n };
+    let (mut offset_only, mut with_tmin, mut on_floor) = (0, 0, 0);
+    // The conference camera's view of its floor, and its light: hit points from camera rays.
+    let (eye, light) = (
+        Vec3::new(-343.6452, 258.4416, -193.58344),
+        Vec3::new(-343.64517, 454.36707, -193.58344),
+    );
+    for i in 0..4000 {
+        // Over the part of the floor in front of the camera (x -600..1000, z -1000..200).
+        let target = Vec3::new(
+            -600.0 + (i % 63) as f32 * 25.4,
+            -1.572159,
+            -1000.0 + (i / 63) as f32 * 18.75,
+        );
+        let hit = tracer.closest_hit(&Ray::new(eye.into(), (target - eye).normalize().into()));
+        if hit.triangle != 0 {
+            continue; // beyond the floor triangle's long edge
+        }
+        on_floor += 1;
+        let p = v[0] * (1.0 - hit.u - hit.v) + v[1] * hit.u + v[2] * hit.v;
+        let o = offset_ray(p, n);
+        let to_light = light - o;
+        let (d, dist) = (to_light.normalize(), to_light.length());
+        offset_only += tracer
+            .closest_hit(&Ray::segment(o.into(), d.into(), dist))
+            .is_hit() as usize;
+        let r = Ray {
+            tmin: self_hit_tmin(p, v),
+            ..Ray::segment(o.into(), d.into(), dist)
+        };
+        with_tmin += tracer.closest_hit(&r).is_hit() as usize;
+    }
+    eprintln!(
+        "self hits: {offset_only} with the offset alone, {with_tmin} with the tmin, of {on_floor}"
+    );
+    assert!(on_floor > 2000);
+    assert_eq!(with_tmin, 0, "rays leaving the triangle hit it again");
+    // Why the tmin is there: the offset alone lets some of these rays hit their own triangle.
+    assert!(
+        offset_only > 0,
+        "the offset alone sufficed here; the test no longer shows the problem"
+    );
 }

@@ -13,6 +13,26 @@
 //! `child_or_first` and `child_or_first + 1`; a leaf covers
 //! `prim_indices[child_or_first .. child_or_first + count]`), and `prim_indices` an array of
 //! `u32` triangle numbers. Reading it back is an explicit call, [`GpuBuilder::read_back`].
+//!
+//! Levels are planned by the host through `run_schedule` (the CPU backend's driver; one round
+//! trip per level, reading back only the children's counts) or, with [`Planning::Gpu`], by
+//! planner kernels on the GPU (indirect dispatch, one round trip per 8 levels). Both give the
+//! same plans and the same tree.
+//!
+//! ```no_run
+//! use sahbvh::gpu::GpuBuilder;
+//! use sahbvh::{BuildConfig, TriangleMesh};
+//! # fn frames() -> Vec<Vec<[f32; 3]>> { Vec::new() }
+//! # fn main() -> Result<(), sahbvh::Error> {
+//! let triangles: Vec<[u32; 3]> = vec![[0, 1, 2]];
+//! let mut builder = GpuBuilder::new()?; // or GpuBuilder::from_device(device, queue)
+//! for positions in frames() {
+//!     builder.build(&TriangleMesh::new(&positions, &triangles), &BuildConfig::paper())?;
+//!     let tree = builder.tree().expect("built"); // bind tree.nodes / tree.prim_indices
+//!     # let _ = tree;
+//! }
+//! # Ok(()) }
+//! ```
 
 mod buffers;
 mod context;
@@ -96,6 +116,20 @@ impl GpuError {
     }
 }
 
+/// Who plans the levels of a GPU build.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Planning {
+    /// The host, through the same `run_schedule` as the CPU backend: per level it uploads the
+    /// plan and reads the children's counts back (one round trip per level).
+    #[default]
+    Host,
+    /// The GPU: three planner kernels after each level write the next level's plan, uniform and
+    /// indirect dispatch sizes, so the host records 8 levels per submission and reads back only
+    /// the schedule statistics after each. Same plans, same tree.
+    Gpu,
+}
+
 /// The outcome of [`GpuBuilder::build`]; the tree itself stays on the GPU.
 #[derive(Clone, Debug)]
 pub struct GpuBuild {
@@ -117,6 +151,11 @@ pub struct GpuTree<'a> {
     pub nodes: &'a wgpu::Buffer,
     /// `triangle_count` `u32` triangle numbers, leaf by leaf.
     pub prim_indices: &'a wgpu::Buffer,
+    /// The scene's vertex positions as the build read them (three `f32` per vertex), for
+    /// shaders that intersect the triangles (the traversal module of `sahbvh::trace::gpu`).
+    pub positions: &'a wgpu::Buffer,
+    /// The scene's vertex indices (three `u32` per triangle).
+    pub indices: &'a wgpu::Buffer,
     /// Valid nodes at the start of `nodes` (the buffer may be larger).
     pub node_count: u32,
     /// Valid entries at the start of `prim_indices`.
@@ -132,8 +171,10 @@ pub struct GpuBuilder {
     workgroup_size: u32,
     /// `(node_count, triangle_count)` of the last build.
     built: Option<(u32, u32)>,
-    /// Whether builds read back every split decision (diagnostics).
+    /// Whether builds read back every split decision (diagnostics, host planning only).
     record_decisions: bool,
+    /// Who plans the levels.
+    planning: Planning,
     /// The split decision of every inner node of the last build, when recorded.
     decisions: std::collections::HashMap<u32, sahbvh_kernels::SplitDecision>,
 }
@@ -170,6 +211,7 @@ impl GpuBuilder {
             workgroup_size,
             built: None,
             record_decisions: false,
+            planning: Planning::default(),
             decisions: Default::default(),
         }
     }
@@ -185,8 +227,19 @@ impl GpuBuilder {
         Ok(())
     }
 
+    /// Chooses who plans the levels of later builds ([`Planning::Host`] by default).
+    pub fn set_planning(&mut self, planning: Planning) {
+        self.planning = planning;
+    }
+
+    /// Who plans the levels.
+    pub fn planning(&self) -> Planning {
+        self.planning
+    }
+
     /// Makes later builds read back the split decision of every node (one more read-back per
-    /// level), for [`GpuBuilder::recorded_decision`]; `sahbvh diff` uses it.
+    /// level), for [`GpuBuilder::recorded_decision`]; `sahbvh diff` uses it. Host planning only:
+    /// under [`Planning::Gpu`] nothing is recorded.
     pub fn set_record_decisions(&mut self, on: bool) {
         self.record_decisions = on;
     }
@@ -250,11 +303,14 @@ impl GpuBuilder {
             self.workgroup_size,
             n,
         );
-        if self.record_decisions {
+        if self.record_decisions && self.planning == Planning::Host {
             exec.decisions = Some(Vec::new());
         }
         self.decisions.clear();
-        let schedule = run_schedule(&mut exec, n, config)?;
+        let schedule = match self.planning {
+            Planning::Host => run_schedule(&mut exec, n, config)?,
+            Planning::Gpu => exec.run_gpu_planned()?,
+        };
         let timings = exec.timings;
         self.decisions.extend(exec.decisions.into_iter().flatten());
         let compile_ms: f64 =
@@ -276,6 +332,8 @@ impl GpuBuilder {
         Some(GpuTree {
             nodes: &b.nodes,
             prim_indices: &b.prim_indices,
+            positions: &b.positions,
+            indices: &b.indices,
             node_count,
             triangle_count,
         })
