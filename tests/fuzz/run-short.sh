@@ -14,6 +14,13 @@ export RUSTC_BOOTSTRAP=1
 seconds="${FUZZ_SECONDS:-60}"
 command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
 cargo fuzz build --fuzz-dir tests/fuzz
+# Seeds for the scene parser from the bundled Cornell box (CC BY 3.0, scenes/cornell-box):
+# plain and gzipped, with its MTL as `m.mtl` (the layout of sahbvh_fuzz::scene_parse).
+seeds=tests/fuzz/corpus/scene_parse
+mkdir -p "$seeds"
+box=scenes/cornell-box/CornellBox-Original
+{ printf '\000'; sed 's/^mtllib .*/mtllib m.mtl/' "$box.obj"; printf '\377'; cat "$box.mtl"; } >"$seeds/seed-cornell"
+{ printf '\001'; sed 's/^mtllib .*/mtllib m.mtl/' "$box.obj" | gzip -c; } >"$seeds/seed-cornell-gz"
 for target in $(cargo fuzz list --fuzz-dir tests/fuzz); do
   echo "== $target: ${seconds} s"
   log="$(mktemp)"

@@ -7,6 +7,9 @@
 //! - [`build_soup`]: bytes become always-valid soups built from a small palette of extreme
 //!   coordinates (heavy ties, flat axes, coincident and full-range triangles) and always-valid
 //!   configs that reach every tier: both builders must give valid trees over the same box.
+//! - [`scene_parse`]: bytes become an OBJ file (plain or, as the loader sees them, gzip) and
+//!   the MTL library `m.mtl` beside it, loaded from disk like any scene: the load fails with
+//!   a message naming the file, or gives a scene every builder accepts.
 
 use sahbvh_kernels::{BuildConfig, Bvh, TriangleMesh};
 
@@ -248,6 +251,66 @@ pub fn build_soup(data: &[u8]) {
     build_both(&mesh, &config);
 }
 
+/// The folder this process writes its scene files to (one per process: libFuzzer's `-jobs`
+/// runs several).
+fn scratch_dir() -> &'static std::path::Path {
+    static DIR: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let d = std::env::temp_dir().join(format!("sahbvh-fuzz-{}", std::process::id()));
+        std::fs::create_dir_all(&d).expect("fuzz scratch folder");
+        d
+    })
+}
+
+/// Layout: one flag byte (bit 0: write the OBJ as `s.obj.gz`, so the loader gunzips it, valid
+/// or not), then the OBJ bytes, then, after the first `0xFF` byte (never in UTF-8 text), the
+/// bytes of `m.mtl`.
+pub fn scene_parse(data: &[u8]) {
+    let Some((&flags, rest)) = data.split_first() else {
+        return;
+    };
+    let (obj, mtl) = match rest.iter().position(|&b| b == 0xff) {
+        Some(i) => (&rest[..i], &rest[i + 1..]),
+        None => (rest, &[][..]),
+    };
+    let dir = scratch_dir();
+    let path = dir.join(if flags & 1 != 0 { "s.obj.gz" } else { "s.obj" });
+    std::fs::write(&path, obj).expect("write the OBJ");
+    std::fs::write(dir.join("m.mtl"), mtl).expect("write the MTL");
+    let loaded = sahbvh::scene::load_obj_file(&path);
+    let _ = std::fs::remove_file(&path);
+    let scene = match loaded {
+        Ok(scene) => scene,
+        Err(e) => {
+            let msg = e.to_string();
+            assert!(
+                msg.starts_with(&path.display().to_string()),
+                "the error does not name the file: {msg}"
+            );
+            return;
+        }
+    };
+    let mesh = scene.mesh();
+    if let Err(e) = mesh.check() {
+        panic!("the loader accepted a scene no builder takes: {e}");
+    }
+    assert_eq!(
+        scene.material_of.len(),
+        scene.triangles.len(),
+        "one material per triangle"
+    );
+    assert!(
+        scene
+            .material_of
+            .iter()
+            .all(|&m| (m as usize) < scene.materials.len()),
+        "material index out of range"
+    );
+    if scene.triangles.len() <= 4096 {
+        build_both(&mesh, &BuildConfig::paper());
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -279,6 +342,18 @@ mod tests {
         for data in random_inputs(300, 2) {
             build_soup(&data);
         }
+    }
+
+    #[test]
+    fn random_bytes_never_panic_scene_parse() {
+        for data in random_inputs(200, 4) {
+            scene_parse(&data);
+        }
+        // And one that loads: OBJ text with its material library.
+        let mut data = b"\0mtllib m.mtl\nusemtl red\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n".to_vec();
+        data.push(0xff);
+        data.extend_from_slice(b"newmtl red\nKd 1 0 0\n");
+        scene_parse(&data);
     }
 
     #[test]
