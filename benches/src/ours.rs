@@ -3,8 +3,8 @@
 
 use crate::builders::{Builder, Built, Family, Tracer};
 use crate::rays::Ray;
-use sahbvh::trace::{CpuTracer, Ray as TraceRay};
 use crate::scenes::BenchScene;
+use sahbvh::trace::{CpuTracer, Ray as TraceRay};
 use sahbvh_kernels::{BuildConfig, Bvh, TriangleMesh};
 use std::any::Any;
 
@@ -45,7 +45,9 @@ pub struct OurTracer(pub CpuTracer);
 
 impl Tracer for OurTracer {
     fn closest(&self, r: &Ray) -> Option<f32> {
-        let h = self.0.closest_hit(&TraceRay::segment(r.origin, r.dir, r.tmax));
+        let h = self
+            .0
+            .closest_hit(&TraceRay::segment(r.origin, r.dir, r.tmax));
         h.is_hit().then_some(h.t)
     }
     fn occluded(&self, r: &Ray) -> bool {

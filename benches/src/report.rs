@@ -171,10 +171,7 @@ pub fn markdown(res: &Results, args: &Args) -> String {
         opt(res.load_before, |l| format!("{l:.1}")),
         opt(load_average(), |l| format!("{l:.1}"))
     );
-    let _ = writeln!(
-        out,
-        "- GPU: none used (the GPU backend's rows appear once it lands)"
-    );
+    let _ = writeln!(out, "- GPU adapter: {}", res.gpu_adapter);
     let _ = writeln!(
         out,
         "- build timing: {} warm-up + {} measured runs per entry (slow ones: full sweep, obvhs slow_build, \
