@@ -139,6 +139,36 @@ fn sphere_field_reference_image() {
     insta::assert_yaml_snapshot!("sphere-field-64x48", summary(&r, &stats));
 }
 
+/// The conference room reflects (issue 4's done-when): its materials are all `illum 2`, whose
+/// `Ks` is the Whitted mirror coefficient, so a render differs visibly from the same render with
+/// every reflectivity set to zero.
+#[test]
+fn conference_render_shows_reflections() {
+    let Some(dir) = sahbvh_tests::shared_scenes() else {
+        sahbvh_tests::skip("conference_render_shows_reflections", "../shared/scenes absent");
+        return;
+    };
+    let path = dir.join("conference/conference.obj.gz");
+    if !path.exists() {
+        sahbvh_tests::skip("conference_render_shows_reflections", "no conference scene");
+        return;
+    }
+    let scene = sahbvh::scene::load_obj_file(&path).unwrap();
+    let reflective = scene.materials.iter().filter(|m| m.reflectivity > 0.0).count();
+    assert!(reflective >= 30, "only {reflective} reflective materials");
+    let mut matte = scene.clone();
+    matte.materials.iter_mut().for_each(|m| m.reflectivity = 0.0);
+    let (with, _) = render_cpu(&scene, 64, 48, false);
+    let (without, _) = render_cpu(&matte, 64, 48, false);
+    let d = diff_rgb8(with.rgb8(), without.rgb8());
+    assert!(
+        d.pixels_differing * 4 > 64 * 48,
+        "reflections change only {} of {} pixels",
+        d.pixels_differing,
+        64 * 48
+    );
+}
+
 /// GPU renders: within the reference images' tolerance, and the same triangle for every camera
 /// ray as the CPU render (the hits file of both backends agrees record by record).
 #[test]

@@ -29,7 +29,8 @@ use std::str::FromStr;
 /// A material, as much of MTL as Whitted shading uses.
 ///
 /// From an MTL entry: `color` = `Kd`; `reflectivity` = the largest component of `Ks` when the
-/// illumination model (`illum`) ray-traces reflections (3 to 7 and 9), else 0; `transparency` =
+/// illumination model (`illum`) has a specular term (2 to 7 and 9), else 0 (`illum` 0, 1, 8 and
+/// 10: no specular, or reflection without ray tracing); `transparency` =
 /// 1 - `d` (or `Tr` when there is no `d`), and for the glass models (`illum` 4, 6, 7, 9) with an
 /// opaque `d` the mean of the transmission filter `Tf`; `ior` = `Ni`; `emission` = `Ke`.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -78,7 +79,11 @@ impl Material {
         };
         let illum = m.illumination_model.unwrap_or(2);
         let reflectivity = match (illum, m.specular) {
-            (3..=7 | 9, Some(ks)) => unit(ks[0].max(ks[1]).max(ks[2])),
+            // `illum 2` is Phong highlights in the MTL specification, but a Whitted tracer's
+            // specular coefficient is exactly `Ks` (Whitted 1980 uses one `k_s` for both), and
+            // exporters write `illum 2` for nearly everything (every conference material): a
+            // ray tracer that ignored it would lose every reflection those scenes have.
+            (2..=7 | 9, Some(ks)) => unit(ks[0].max(ks[1]).max(ks[2])),
             _ => 0.0,
         };
         let tr = m
@@ -419,8 +424,15 @@ mod tests {
         };
         let m = Material::from_mtl(&plain);
         assert_eq!(m.color, [0.5, 0.25, 1.0]);
-        // illum 2 is highlights only: no mirror.
-        assert_eq!((m.reflectivity, m.transparency, m.ior), (0.0, 0.75, 1.0));
+        // illum 2: Ks is the Whitted specular (mirror) coefficient.
+        assert_eq!((m.reflectivity, m.transparency, m.ior), (1.0, 0.75, 1.0));
+        let flat = tobj::Material {
+            specular: Some([1.0; 3]),
+            illumination_model: Some(1),
+            ..Default::default()
+        };
+        // illum 1 has no specular term at all.
+        assert_eq!(Material::from_mtl(&flat).reflectivity, 0.0);
         assert_eq!(m.emission, [17.0, 12.0, 4.0]);
     }
 }
