@@ -145,7 +145,10 @@ fn sphere_field_reference_image() {
 #[test]
 fn conference_render_shows_reflections() {
     let Some(dir) = sahbvh_tests::shared_scenes() else {
-        sahbvh_tests::skip("conference_render_shows_reflections", "../shared/scenes absent");
+        sahbvh_tests::skip(
+            "conference_render_shows_reflections",
+            "../shared/scenes absent",
+        );
         return;
     };
     let path = dir.join("conference/conference.obj.gz");
@@ -154,10 +157,17 @@ fn conference_render_shows_reflections() {
         return;
     }
     let scene = sahbvh::scene::load_obj_file(&path).unwrap();
-    let reflective = scene.materials.iter().filter(|m| m.reflectivity > 0.0).count();
+    let reflective = scene
+        .materials
+        .iter()
+        .filter(|m| m.reflectivity > 0.0)
+        .count();
     assert!(reflective >= 30, "only {reflective} reflective materials");
     let mut matte = scene.clone();
-    matte.materials.iter_mut().for_each(|m| m.reflectivity = 0.0);
+    matte
+        .materials
+        .iter_mut()
+        .for_each(|m| m.reflectivity = 0.0);
     let (with, _) = render_cpu(&scene, 64, 48, false);
     let (without, _) = render_cpu(&matte, 64, 48, false);
     let d = diff_rgb8(with.rgb8(), without.rgb8());

@@ -46,23 +46,19 @@ fn key(x: f32) -> u32 {
     bits ^ (((bits as i32) >> 31) as u32 | 0x8000_0000)
 }
 
-/// Adds a reference's box to a bin. Plain float min/max equals key order here: reference boxes
-/// never hold `-0.0` (see `Aabb::of_triangle`) nor NaN, so the bits are those the GPU gets.
+/// Adds a box, given as four lanes per corner, to a bin. Plain float min/max equals key order
+/// here: reference boxes never hold `-0.0` (see `Aabb::of_triangle`) nor NaN, so the bits are
+/// those the GPU gets. Lane 3 of `min` is the count, which is put back after the lane-wise
+/// min/max (written so the compiler emits one SIMD min and one SIMD max per bin).
 #[inline(always)]
-fn bin_add(bin: &mut Bin, r: &PrimRef) {
-    for a in 0..3 {
-        bin.min[a] = if r.min[a] < bin.min[a] {
-            r.min[a]
-        } else {
-            bin.min[a]
-        };
-        bin.max[a] = if r.max[a] > bin.max[a] {
-            r.max[a]
-        } else {
-            bin.max[a]
-        };
+fn bin_add(bin: &mut Bin, min: [f32; 4], max: [f32; 4]) {
+    let v: &mut [f32; 8] = bytemuck::cast_mut(bin);
+    let count = v[3].to_bits() + 1;
+    for a in 0..4 {
+        v[a] = if min[a] < v[a] { min[a] } else { v[a] };
+        v[a + 4] = if max[a] > v[a + 4] { max[a] } else { v[a + 4] };
     }
-    bin.count += 1;
+    v[3] = f32::from_bits(count);
 }
 
 /// Merges bin `o` into `bin` (same argument as [`bin_add`]).
@@ -89,31 +85,35 @@ fn bin_refs(binning: &NodeBinning, min_triangle: u32, refs: &[PrimRef], out: &mu
     let mut bits = 0;
     for r in refs {
         let k = binning.bins_of(&r.aabb());
-        bin_add(&mut out[k[0] as usize], r);
-        bin_add(&mut out[b + k[1] as usize], r);
-        bin_add(&mut out[2 * b + k[2] as usize], r);
+        // Lane 3: +inf / -inf leave the bin's count and padding lanes alone.
+        let min = [r.min[0], r.min[1], r.min[2], f32::INFINITY];
+        let max = [r.max[0], r.max[1], r.max[2], f32::NEG_INFINITY];
+        bin_add(&mut out[k[0] as usize], min, max);
+        bin_add(&mut out[b + k[1] as usize], min, max);
+        bin_add(&mut out[2 * b + k[2] as usize], min, max);
         bits |= r.triangle ^ min_triangle;
     }
     bits
 }
 
 /// Bounds of one side of a partition, accumulated as the partition writes it (the GPU merges
-/// the same values with atomics; min/max makes the order irrelevant).
+/// the same values with atomics; min/max makes the order irrelevant). Four lanes per corner
+/// (lane 3 stays at its empty value) so the updates compile to SIMD min/max.
 #[derive(Clone, Copy)]
 struct SideBounds {
-    tri_min: [f32; 3],
-    tri_max: [f32; 3],
-    cen_min: [u32; 3],
-    cen_max: [u32; 3],
+    tri_min: [f32; 4],
+    tri_max: [f32; 4],
+    cen_min: [u32; 4],
+    cen_max: [u32; 4],
     min_triangle: u32,
 }
 
 impl SideBounds {
     const EMPTY: SideBounds = SideBounds {
-        tri_min: [f32::INFINITY; 3],
-        tri_max: [f32::NEG_INFINITY; 3],
-        cen_min: [u32::MAX; 3],
-        cen_max: [0; 3],
+        tri_min: [f32::INFINITY; 4],
+        tri_max: [f32::NEG_INFINITY; 4],
+        cen_min: [u32::MAX; 4],
+        cen_max: [0; 4],
         min_triangle: u32::MAX,
     };
 
@@ -122,27 +122,34 @@ impl SideBounds {
         self.add_with_centroid(r, &centroid_quarter(&r.aabb()));
     }
 
+    /// Plain float min/max equals key order for the triangle box: reference boxes hold no
+    /// `-0.0` and no NaN. Centroids may be `-0.0` (a product by 0.25 that underflows), so they
+    /// are compared as keys.
     #[inline(always)]
     fn add_with_centroid(&mut self, r: &PrimRef, c: &[f32; 3]) {
-        for a in 0..3 {
-            self.tri_min[a] = if r.min[a] < self.tri_min[a] {
-                r.min[a]
+        let rmin = [r.min[0], r.min[1], r.min[2], f32::INFINITY];
+        let rmax = [r.max[0], r.max[1], r.max[2], f32::NEG_INFINITY];
+        let ck = [key(c[0]), key(c[1]), key(c[2]), 0];
+        let ck_min = [ck[0], ck[1], ck[2], u32::MAX];
+        for a in 0..4 {
+            self.tri_min[a] = if rmin[a] < self.tri_min[a] {
+                rmin[a]
             } else {
                 self.tri_min[a]
             };
-            self.tri_max[a] = if r.max[a] > self.tri_max[a] {
-                r.max[a]
+            self.tri_max[a] = if rmax[a] > self.tri_max[a] {
+                rmax[a]
             } else {
                 self.tri_max[a]
             };
-            self.cen_min[a] = self.cen_min[a].min(key(c[a]));
-            self.cen_max[a] = self.cen_max[a].max(key(c[a]));
+            self.cen_min[a] = self.cen_min[a].min(ck_min[a]);
+            self.cen_max[a] = self.cen_max[a].max(ck[a]);
         }
         self.min_triangle = self.min_triangle.min(r.triangle);
     }
 
     fn merge(&mut self, o: &SideBounds) {
-        for a in 0..3 {
+        for a in 0..4 {
             self.tri_min[a] = if o.tri_min[a] < self.tri_min[a] {
                 o.tri_min[a]
             } else {
@@ -160,14 +167,15 @@ impl SideBounds {
     }
 
     fn record(&self, node: u32, start: u32, count: u32) -> NodeRecord {
+        let three = |v: [u32; 4]| [v[0], v[1], v[2]];
         NodeRecord {
-            tri_min: self.tri_min.map(key),
+            tri_min: three(self.tri_min.map(key)),
             node,
-            tri_max: self.tri_max.map(key),
+            tri_max: three(self.tri_max.map(key)),
             start,
-            cen_min: self.cen_min,
+            cen_min: three(self.cen_min),
             count,
-            cen_max: self.cen_max,
+            cen_max: three(self.cen_max),
             min_triangle: self.min_triangle,
         }
     }
@@ -223,6 +231,22 @@ fn partition_into(
     sides
 }
 
+/// Splits `buf` into the disjoint windows `start..start + count` of `records` (which ascend:
+/// task ranges follow the ordinal, in BFS order), one per task.
+fn task_windows<'a, T>(buf: &'a mut [T], records: &[NodeRecord]) -> Vec<&'a mut [T]> {
+    let mut windows = Vec::with_capacity(records.len());
+    let mut rest = buf;
+    let mut at = 0u32;
+    for r in records {
+        let (_, tail) = std::mem::take(&mut rest).split_at_mut((r.start - at) as usize);
+        let (mine, tail) = tail.split_at_mut(r.count as usize);
+        windows.push(mine);
+        rest = tail;
+        at = r.start + r.count;
+    }
+    windows
+}
+
 impl LevelExecutor for CpuExecutor<'_> {
     type Error = std::convert::Infallible;
 
@@ -276,10 +300,20 @@ impl LevelExecutor for CpuExecutor<'_> {
             .iter()
             .map(|t| self.records[t.record as usize])
             .collect();
-        let binnings: Vec<NodeBinning> = records
-            .par_iter()
-            .map(|r| NodeBinning::new(&r.centroid_bounds(), &self.fractions))
+        // Binnings of the medium and large tasks, which several work groups share; a small
+        // task builds its own on the stack (most tasks are small, and a binning is 800 bytes).
+        let mut binning_of = vec![u32::MAX; task_count];
+        let shared_tasks: Vec<usize> = (0..task_count)
+            .filter(|&t| plan.tiers[t] != Tier::Small)
             .collect();
+        for (i, &t) in shared_tasks.iter().enumerate() {
+            binning_of[t] = i as u32;
+        }
+        let shared_binnings: Vec<NodeBinning> = shared_tasks
+            .par_iter()
+            .map(|&t| NodeBinning::new(&records[t].centroid_bounds(), &self.fractions))
+            .collect();
+        let binning = |t: usize| &shared_binnings[binning_of[t] as usize];
         let (refs_a, refs_b) = self.refs.split_at_mut(1);
         let (refs_in, refs_out): (&[PrimRef], &mut [PrimRef]) = if parity == 0 {
             (&refs_a[0], &mut refs_b[0])
@@ -309,7 +343,7 @@ impl LevelExecutor for CpuExecutor<'_> {
             .for_each(|((out, bits), &(t, g))| {
                 let t = t as usize;
                 *bits = bin_refs(
-                    &binnings[t],
+                    binning(t),
                     records[t].min_triangle,
                     &refs_in[group_range(t, g)],
                     out,
@@ -347,12 +381,16 @@ impl LevelExecutor for CpuExecutor<'_> {
         //    the large tier (final pass over its partials). Small nodes do theirs in step 4.
         let decisions: Vec<Option<SplitDecision>> = (0..task_count)
             .into_par_iter()
-            .map(|t| {
+            .map_init(Vec::new, |scratch: &mut Vec<Bin>, t| {
                 let task = &plan.tasks[t];
-                let mut bins_store = [Bin::EMPTY; 3 * rules::MAX_BINS as usize];
-                let bins = &mut bins_store[..stride];
+                if plan.tiers[t] == Tier::Small {
+                    return None;
+                }
+                scratch.clear();
+                scratch.resize(stride, Bin::EMPTY);
+                let bins = &mut scratch[..];
                 let bits = match plan.tiers[t] {
-                    Tier::Small => return None,
+                    Tier::Small => unreachable!("returned above"),
                     Tier::Medium => reduce_groups(t, 0..task.group_count, bins),
                     Tier::Large => {
                         let mut bits = 0;
@@ -378,55 +416,46 @@ impl LevelExecutor for CpuExecutor<'_> {
         //    group yields, made deterministic), left from the node's start, right from its end.
         //    A small node is one work group doing bin, split and partition back to back, as the
         //    small kernel does on-chip (its references stay in cache here).
-        let goes_left = |t: usize, d: &SplitDecision, p: &PrimRef, c: &[f32; 3]| {
+        let goes_left = |b: &NodeBinning, d: &SplitDecision, p: &PrimRef, c: &[f32; 3]| {
             if d.axis == SplitDecision::INDEX_BIT {
                 rules::index_bit_goes_left(p.triangle, d.split)
             } else {
-                binnings[t].axes[d.axis as usize].goes_left(c[d.axis as usize], d.split)
+                b.axes[d.axis as usize].goes_left(c[d.axis as usize], d.split)
             }
         };
-        let count_left = |t: usize, d: &SplitDecision, refs: &[PrimRef]| {
+        let count_left = |b: &NodeBinning, d: &SplitDecision, refs: &[PrimRef]| {
             refs.iter()
-                .filter(|p| goes_left(t, d, p, &centroid_quarter(&p.aabb())))
+                .filter(|p| goes_left(b, d, p, &centroid_quarter(&p.aabb())))
                 .count() as u32
         };
         let group_left = |t: usize, d: &SplitDecision, g: u32| -> u32 {
             if d.axis == SplitDecision::INDEX_BIT {
-                count_left(t, d, &refs_in[group_range(t, g)])
+                count_left(binning(t), d, &refs_in[group_range(t, g)])
             } else {
                 let slot = (plan.tasks[t].group_base + g) as usize;
                 let axis_bins = &group_bins[slot * stride + d.axis as usize * nb..];
                 axis_bins[..=d.split as usize].iter().map(|b| b.count).sum()
             }
         };
-        // Disjoint output slices per task: task ranges ascend with the ordinal (BFS order).
-        let mut task_slices: Vec<&mut [PrimRef]> = Vec::with_capacity(task_count);
-        let mut rest: &mut [PrimRef] = refs_out;
-        let mut at = 0u32;
-        for r in &records {
-            let (_, tail) = std::mem::take(&mut rest).split_at_mut((r.start - at) as usize);
-            let (mine, tail) = tail.split_at_mut(r.count as usize);
-            task_slices.push(mine);
-            rest = tail;
-            at = r.start + r.count;
-        }
+        let task_slices = task_windows(refs_out, &records);
         let child_bounds: Vec<([SideBounds; 2], u32)> = task_slices
             .into_par_iter()
             .enumerate()
-            .map(|(t, out)| {
+            .map_init(Vec::new, |scratch: &mut Vec<Bin>, (t, out)| {
                 let Some(d) = decisions[t] else {
                     let src = &refs_in[group_range(t, 0)];
-                    let mut bins_store = [Bin::EMPTY; 3 * rules::MAX_BINS as usize];
-                    let bins = &mut bins_store[..stride];
-                    let bits = bin_refs(&binnings[t], records[t].min_triangle, src, bins);
-                    let d = rules::choose_split(bins, &records[t].tri_bounds(), bits);
+                    let b = NodeBinning::new(&records[t].centroid_bounds(), &self.fractions);
+                    scratch.clear();
+                    scratch.resize(stride, Bin::EMPTY);
+                    let bits = bin_refs(&b, records[t].min_triangle, src, scratch);
+                    let d = rules::choose_split(scratch, &records[t].tri_bounds(), bits);
                     let n_left = if d.axis == SplitDecision::INDEX_BIT {
-                        count_left(t, &d, src)
+                        count_left(&b, &d, src)
                     } else {
                         d.left_count
                     };
                     let (lw, rw) = out.split_at_mut(n_left as usize);
-                    let sides = partition_into(src, lw, rw, |p, c| goes_left(t, &d, p, c));
+                    let sides = partition_into(src, lw, rw, |p, c| goes_left(&b, &d, p, c));
                     return (sides, n_left);
                 };
                 let groups = plan.tasks[t].group_count;
@@ -446,7 +475,9 @@ impl LevelExecutor for CpuExecutor<'_> {
                 }
                 let sides = jobs
                     .into_par_iter()
-                    .map(|(src, lw, rw)| partition_into(src, lw, rw, |p, c| goes_left(t, &d, p, c)))
+                    .map(|(src, lw, rw)| {
+                        partition_into(src, lw, rw, |p, c| goes_left(binning(t), &d, p, c))
+                    })
                     .reduce(
                         || [SideBounds::EMPTY; 2],
                         |mut a, b| {
@@ -459,17 +490,11 @@ impl LevelExecutor for CpuExecutor<'_> {
             })
             .collect();
 
-        // 5. Child records and node emission.
+        // 5. Child records and node emission, per task in parallel: a task writes its two
+        //    child slots, and the triangle numbers of a leaf child into its own range.
         let child_base = plan.child_node_base;
         let leaf_size = self.config.leaf_size;
-        self.nodes.resize(
-            child_base as usize + 2 * task_count,
-            bytemuck::Zeroable::zeroed(),
-        );
-        let mut new_records = Vec::with_capacity(2 * task_count);
-        let mut summary = Vec::with_capacity(task_count);
-        for (t, (sides, n_left)) in child_bounds.iter().enumerate() {
-            let r = &records[t];
+        for (t, r) in records.iter().enumerate() {
             let b = r.tri_bounds();
             self.nodes[r.node as usize] = GpuNode {
                 min: b.min,
@@ -477,28 +502,50 @@ impl LevelExecutor for CpuExecutor<'_> {
                 max: b.max,
                 count: 0,
             };
-            let n_right = r.count - n_left;
-            let kids = [(r.start, *n_left), (r.start + n_left, n_right)];
-            for (side, &(start, count)) in kids.iter().enumerate() {
-                let c = sides[side].record(child_base + (2 * t + side) as u32, start, count);
-                if count <= leaf_size {
-                    let cb = c.tri_bounds();
-                    self.nodes[c.node as usize] = GpuNode {
-                        min: cb.min,
-                        child_or_first: start,
-                        max: cb.max,
-                        count,
-                    };
-                    let dst = &mut self.prim_indices[start as usize..(start + count) as usize];
-                    for (d, p) in dst.iter_mut().zip(&refs_out[start as usize..]) {
-                        *d = p.triangle;
-                    }
-                    dst.sort_unstable();
-                }
-                new_records.push(c);
-            }
-            summary.push([*n_left, n_right]);
         }
+        self.nodes.resize(
+            child_base as usize + 2 * task_count,
+            bytemuck::Zeroable::zeroed(),
+        );
+        let refs_out: &[PrimRef] = refs_out;
+        let child_slots = self.nodes[child_base as usize..].par_chunks_mut(2);
+        let prim_windows = task_windows(&mut self.prim_indices, &records);
+        let new_records: Vec<[NodeRecord; 2]> = child_bounds
+            .par_iter()
+            .zip(child_slots)
+            .zip(prim_windows)
+            .enumerate()
+            .map(|(t, (((sides, n_left), slots), prims))| {
+                let r = &records[t];
+                let kids = [(r.start, *n_left), (r.start + n_left, r.count - n_left)];
+                std::array::from_fn(|side| {
+                    let (start, count) = kids[side];
+                    let c = sides[side].record(child_base + (2 * t + side) as u32, start, count);
+                    if count <= leaf_size {
+                        let cb = c.tri_bounds();
+                        slots[side] = GpuNode {
+                            min: cb.min,
+                            child_or_first: start,
+                            max: cb.max,
+                            count,
+                        };
+                        let local = (start - r.start) as usize..(start - r.start + count) as usize;
+                        let dst = &mut prims[local];
+                        for (d, p) in dst.iter_mut().zip(&refs_out[start as usize..]) {
+                            *d = p.triangle;
+                        }
+                        dst.sort_unstable();
+                    }
+                    c
+                })
+            })
+            .collect();
+        let summary = child_bounds
+            .iter()
+            .zip(&records)
+            .map(|((_, n_left), r)| [*n_left, r.count - n_left])
+            .collect();
+        let new_records: Vec<NodeRecord> = new_records.into_iter().flatten().collect();
         self.records = new_records;
         Ok(summary)
     }

@@ -65,20 +65,29 @@ pub fn bin_fractions(bins: u32) -> Vec<f32> {
     (0..bins).map(|k| k as f32 / bins as f32).collect()
 }
 
+/// Threshold slots of an [`AxisBinning`]: `t[0..=MAX_BINS]`, padded to a power of two so that
+/// a mask bounds every index.
+const EDGE_SLOTS: usize = 2 * MAX_BINS as usize;
+
 /// Binning of one axis of one node.
 ///
 /// Definition: with `d = c - origin` (one rounded subtraction) and thresholds
 /// `t[k] = extent * F[k]`, the bin of `c` is the number of `k` in `1..bins` with `d >= t[k]`.
-/// Thresholds are non-decreasing in `k`, so this is the last `k` whose threshold `d` reaches,
-/// found here by a branch-free binary search over thresholds padded with `+inf` (cheaper on the
-/// CPU than a float guess plus correction, measured with callgrind).
+/// Thresholds are non-decreasing in `k`, so this is the one `k` with `t[k] <= d < t[k + 1]`
+/// (taking `t[0] = -inf` and `t[bins] = +inf`). The CPU finds it from a float guess
+/// `d * bins / extent`, corrected by one step each way and then verified against the exact
+/// thresholds; only when the verification fails (NaN, zero or subnormal extents) does it count
+/// the definition out. Branch-free in the common case: a binary search over the thresholds
+/// mispredicted about half of its steps (perf: binning was 43% of a conference build).
 #[derive(Clone, Debug)]
 pub struct AxisBinning {
     origin: f32,
-    /// Half the search span: the smallest power of two `>= bins`, halved.
-    half_span: usize,
-    /// `t[0..bins]` with `t[0] = 0`, then `+inf` up to the end.
-    thresholds: [f32; MAX_BINS as usize],
+    /// `bins / extent`: only steers the guess, which is verified, so its rounding is harmless.
+    inverse_width: f32,
+    /// `bins - 1`, the highest bin.
+    last: u32,
+    /// `t[k]` for `k` in `1..bins`; `-inf` at 0 and `+inf` from `bins` on.
+    edges: [f32; EDGE_SLOTS],
 }
 
 impl AxisBinning {
@@ -86,15 +95,16 @@ impl AxisBinning {
     pub fn new(cmin: f32, cmax: f32, fractions: &[f32]) -> AxisBinning {
         let bins = fractions.len();
         let extent = cmax - cmin;
-        let mut thresholds = [f32::INFINITY; MAX_BINS as usize];
-        thresholds[0] = 0.0;
+        let mut edges = [f32::INFINITY; EDGE_SLOTS];
+        edges[0] = f32::NEG_INFINITY;
         for k in 1..bins {
-            thresholds[k] = extent * fractions[k];
+            edges[k] = extent * fractions[k];
         }
         AxisBinning {
             origin: cmin,
-            half_span: bins.next_power_of_two() / 2,
-            thresholds,
+            inverse_width: bins as f32 / extent,
+            last: bins as u32 - 1,
+            edges,
         }
     }
 
@@ -102,21 +112,34 @@ impl AxisBinning {
     #[inline]
     pub fn bin(&self, c: f32) -> u32 {
         let d = c - self.origin;
-        let t = &self.thresholds;
-        let mut k = 0usize;
-        let mut step = self.half_span;
-        while step > 0 {
-            // `& 63` only proves the index in range (k + step < 64 always holds).
-            k += step * (d >= t[(k + step) & (MAX_BINS as usize - 1)]) as usize;
-            step >>= 1;
+        let e = &self.edges;
+        let x = d * self.inverse_width;
+        let last = self.last as f32;
+        // Written as selects so they compile to minss/maxss; a NaN guess becomes `last`.
+        let x = if x < last { x } else { last };
+        let x = if x > 0.0 { x } else { 0.0 };
+        // The nearest integer, not the floor: a guess either way, and far cheaper than a cast.
+        let mut k = small_to_u32(round_small(x));
+        // The masks only prove the indices in range (they are `<= bins` always).
+        const M: usize = EDGE_SLOTS - 1;
+        k -= (d < e[k as usize & M]) as u32;
+        k += (d >= e[(k as usize + 1) & M]) as u32;
+        let lo = e[k as usize & M];
+        let hi = e[(k as usize + 1) & M];
+        if (lo <= d) & (d < hi) {
+            k
+        } else {
+            self.edges[1..=self.last as usize]
+                .iter()
+                .filter(|&&t| d >= t)
+                .count() as u32
         }
-        k as u32
     }
 
     /// True when a centroid goes left of the plane after bin `split` (its bin is `<= split`).
     #[inline]
     pub fn goes_left(&self, c: f32, split: u32) -> bool {
-        c - self.origin < self.thresholds[split as usize + 1]
+        c - self.origin < self.edges[split as usize + 1]
     }
 }
 
@@ -314,7 +337,13 @@ impl QuantBox {
 /// holds at most `leaf_size` triangles), so they are left out of the comparison.
 #[inline]
 pub fn split_cost(left: &QuantBox, n_left: u32, right: &QuantBox, n_right: u32) -> u64 {
-    left.half_area() as u64 * n_left as u64 + right.half_area() as u64 * n_right as u64
+    split_cost_of_areas(left.half_area(), n_left, right.half_area(), n_right)
+}
+
+/// [`split_cost`] from the two sides' grid half areas.
+#[inline]
+pub fn split_cost_of_areas(left_area: u32, n_left: u32, right_area: u32, n_right: u32) -> u64 {
+    left_area as u64 * n_left as u64 + right_area as u64 * n_right as u64
 }
 
 /// Chooses the split of a node from its reduced bins.
@@ -335,33 +364,30 @@ pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDe
         let axis_bins = &bins[axis * b..(axis + 1) * b];
         // Planes between two consecutive non-empty bins `i < j` all split the same way and
         // cost the same; the lowest, `s = i`, wins the tie. So only the non-empty bins matter.
-        let mut used = [0u8; MAX_BINS as usize];
+        // Branch-free compaction: which bins are empty is data, and mispredicted.
+        let mut used = [0u8; MAX_BINS as usize + 1];
         let mut n_used = 0;
         for (i, x) in axis_bins.iter().enumerate() {
-            if x.count > 0 {
-                used[n_used] = i as u8;
-                n_used += 1;
-            }
+            used[n_used] = i as u8;
+            n_used += (x.count > 0) as usize;
         }
         if n_used < 2 {
             continue;
         }
         let used = &used[..n_used];
-        // Quantizing the merged float box equals merging the quantized bin boxes (lo and hi
-        // are monotonic), so each side is quantized only where its float box grows.
-        let mut right = [QuantBox::EMPTY; MAX_BINS as usize];
-        let mut acc = GrowingQuantBox::new(&q);
+        // Only the right side's area is needed later, so that is all that is kept.
+        let mut right_area = [0u32; MAX_BINS as usize];
+        let mut acc = GrowingBox4::new(&q);
         for u in (1..n_used).rev() {
-            acc.grow(&axis_bins[used[u] as usize]);
-            right[u - 1] = acc.quantized;
+            right_area[u - 1] = acc.grow(&axis_bins[used[u] as usize]);
         }
-        let mut left = GrowingQuantBox::new(&q);
+        let mut left = GrowingBox4::new(&q);
         let mut n_left = 0u32;
         for u in 0..n_used - 1 {
             let bin = &axis_bins[used[u] as usize];
-            left.grow(bin);
+            let left_area = left.grow(bin);
             n_left += bin.count;
-            let cost = split_cost(&left.quantized, n_left, &right[u], total - n_left);
+            let cost = split_cost_of_areas(left_area, n_left, right_area[u], total - n_left);
             if best.is_none_or(|(c, ..)| cost < c) {
                 best = Some((cost, axis as u32, used[u] as u32, n_left));
             }
@@ -384,37 +410,117 @@ pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDe
     }
 }
 
-/// A float box grown bin by bin, with its quantized twin updated only for corners that moved.
-struct GrowingQuantBox<'q> {
+/// A float box grown bin by bin in four lanes (x, y, z and an unused zero), with its grid half
+/// area recomputed after every step: straight-line lane code the compiler turns into SIMD,
+/// where growing only the corners that moved branched on data and mispredicted (perf: the split
+/// search was 15% of a conference build, most of it in small nodes).
+struct GrowingBox4<'q> {
     q: &'q Quantizer,
-    float: Aabb,
-    quantized: QuantBox,
+    min: [f32; 4],
+    max: [f32; 4],
 }
 
-impl<'q> GrowingQuantBox<'q> {
+impl<'q> GrowingBox4<'q> {
     fn new(q: &'q Quantizer) -> Self {
-        GrowingQuantBox {
+        GrowingBox4 {
             q,
-            float: Aabb::EMPTY,
-            quantized: QuantBox::EMPTY,
+            min: [f32::INFINITY, f32::INFINITY, f32::INFINITY, 0.0],
+            max: [f32::NEG_INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY, 0.0],
         }
     }
 
-    /// Grows by a non-empty bin.
-    #[inline]
-    fn grow(&mut self, bin: &Bin) {
-        for a in 0..3 {
+    /// Grows by a non-empty bin and returns the grid half area of the grown box. The box is
+    /// quantized whole each time; quantizing is monotonic, so this equals merging the bins'
+    /// quantized boxes.
+    #[inline(always)]
+    fn grow(&mut self, bin: &Bin) -> u32 {
+        let bmin = [bin.min[0], bin.min[1], bin.min[2], 0.0];
+        let bmax = [bin.max[0], bin.max[1], bin.max[2], 0.0];
+        for a in 0..4 {
             // Bin boxes hold no -0.0 and no NaN, so float order is key order here.
-            if bin.min[a] < self.float.min[a] {
-                self.float.min[a] = bin.min[a];
-                self.quantized.lo[a] = self.q.lo(a, bin.min[a]);
-            }
-            if bin.max[a] > self.float.max[a] {
-                self.float.max[a] = bin.max[a];
-                self.quantized.hi[a] = self.q.hi(a, bin.max[a]);
-            }
+            self.min[a] = if bmin[a] < self.min[a] {
+                bmin[a]
+            } else {
+                self.min[a]
+            };
+            self.max[a] = if bmax[a] > self.max[a] {
+                bmax[a]
+            } else {
+                self.max[a]
+            };
         }
+        let lo = self.q.lo4(self.min);
+        let hi = self.q.hi4(self.max);
+        let d: [u32; 4] = std::array::from_fn(|a| hi[a].saturating_sub(lo[a]));
+        d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
     }
+}
+
+impl Quantizer {
+    /// [`Quantizer::cell`] of four lanes (lane 3 is 0), clamped to the grid's top (which
+    /// [`Quantizer::lo`] and [`Quantizer::hi`] clamp to anyway).
+    #[inline(always)]
+    fn cells4(&self, x: [f32; 4]) -> [f32; 4] {
+        let origin = [
+            self.origin_half[0],
+            self.origin_half[1],
+            self.origin_half[2],
+            0.0,
+        ];
+        let (s0, s1) = if self.active {
+            (self.scale0, self.scale1)
+        } else {
+            (0.0, 0.0)
+        };
+        std::array::from_fn(|a| {
+            let d = x[a] * 0.5 - origin[a];
+            let xq = d * s0 * s1;
+            let xq = if xq < QUANT_FLUSH_BELOW { 0.0 } else { xq };
+            if xq < QUANT_LEVELS as f32 {
+                xq
+            } else {
+                QUANT_LEVELS as f32
+            }
+        })
+    }
+
+    /// [`Quantizer::lo`] of lanes 0..3 (lane 3: 0).
+    #[inline(always)]
+    fn lo4(&self, x: [f32; 4]) -> [u32; 4] {
+        let c = self.cells4(x);
+        std::array::from_fn(|a| {
+            let r = round_small(c[a]);
+            small_to_u32(if r > c[a] { r - 1.0 } else { r })
+        })
+    }
+
+    /// [`Quantizer::hi`] of lanes 0..3 (lane 3: 0).
+    #[inline(always)]
+    fn hi4(&self, x: [f32; 4]) -> [u32; 4] {
+        let c = self.cells4(x);
+        std::array::from_fn(|a| {
+            let r = round_small(c[a]);
+            small_to_u32(if r < c[a] { r + 1.0 } else { r })
+        })
+    }
+}
+
+/// `2^23`: adding it to a float in `0..2^23` rounds to an integer (the unit in the last place
+/// becomes 1), and the integer is then the low mantissa bits.
+const MAGIC_2_23: f32 = 8_388_608.0;
+
+/// `x` rounded to the nearest integer (ties to even), exactly, for `0 <= x < 2^22`. Plain float
+/// operations, unlike a float-to-int cast (which Rust saturates with a branchy sequence), so
+/// lanes of it vectorize.
+#[inline(always)]
+fn round_small(x: f32) -> f32 {
+    (x + MAGIC_2_23) - MAGIC_2_23
+}
+
+/// An integral float in `0..2^22` as an integer, exactly (see [`round_small`]).
+#[inline(always)]
+fn small_to_u32(x: f32) -> u32 {
+    (x + MAGIC_2_23).to_bits() - MAGIC_2_23.to_bits()
 }
 
 /// True when triangle number `triangle` goes left under an index-bit fallback split on `bit`.
@@ -506,6 +612,23 @@ mod tests {
         }
 
         #[test]
+        fn quantizer_lanes_equal_the_scalar_definition(min in -1e30f32..1e30, span in 0f32..1e30, ts in proptest::array::uniform4(0f32..=1.0)) {
+            let max = min + span;
+            let b = Aabb { min: [min, min - span, min], max: [max, max, max + span] };
+            let q = Quantizer::new(&b);
+            let x: [f32; 4] = std::array::from_fn(|a| {
+                let a3 = a.min(2);
+                (b.min[a3] + (b.max[a3] - b.min[a3]) * ts[a]).clamp(b.min[a3], b.max[a3])
+            });
+            let xs = [x[0], x[1], x[2], 0.0];
+            let (lo, hi) = (q.lo4(xs), q.hi4(xs));
+            for a in 0..3 {
+                prop_assert_eq!(lo[a], q.lo(a, x[a]));
+                prop_assert_eq!(hi[a], q.hi(a, x[a]));
+            }
+        }
+
+        #[test]
         fn quantizer_is_monotonic_and_bounded(min in -1e30f32..1e30, span in 0f32..1e30, t0 in 0f32..=1.0, t1 in 0f32..=1.0) {
             let max = min + span;
             let b = Aabb { min: [min; 3], max: [max; 3] };
@@ -518,6 +641,44 @@ mod tests {
             prop_assert!(q.hi(0, max) <= QUANT_LEVELS);
             if max * 0.5 - min * 0.5 > 0.0 {
                 prop_assert!(q.hi(0, max) >= QUANT_LEVELS / 2, "longest axis spans 2^14..=2^15 cells");
+            }
+        }
+    }
+
+    #[test]
+    fn bin_matches_definition_at_the_edges() {
+        let tiny = f32::from_bits(1);
+        let cases = [
+            (0.0, 0.0),
+            (1.0, 1.0),
+            (0.0, tiny),
+            (-tiny, tiny),
+            (0.0, f32::MIN_POSITIVE),
+            (1e-30, 3e-30),
+            (-1e30, 1e30),
+            (-f32::MAX / 2.0, f32::MAX / 2.0),
+            (1.0, 1.0 + f32::EPSILON),
+        ];
+        for (cmin, cmax) in cases {
+            for bins in [2, 3, 16, 17, 64] {
+                let fr = bin_fractions(bins);
+                let ab = AxisBinning::new(cmin, cmax, &fr);
+                let samples = (0..=64).map(|i| cmin + (cmax - cmin) * (i as f32 / 64.0));
+                for c in samples.chain([cmin, cmax, f32::NAN]) {
+                    let k = ab.bin(c);
+                    assert_eq!(
+                        k,
+                        reference_bin(c - cmin, cmax - cmin, &fr),
+                        "{cmin} {cmax} {c} {bins}"
+                    );
+                    assert!(k < bins);
+                }
+                // Every threshold itself lands in its own bin, and just below it in the previous.
+                for k in 1..bins as usize {
+                    let t = (cmax - cmin) * fr[k];
+                    let c = cmin + t;
+                    assert_eq!(ab.bin(c), reference_bin(c - cmin, cmax - cmin, &fr));
+                }
             }
         }
     }
