@@ -5,6 +5,7 @@
 //! Reference: the paper restated in `shared/design/paper.md`; the step semantics are defined in
 //! [`sahbvh_kernels::plan::LevelExecutor`] and [`sahbvh_kernels::rules`].
 
+use crate::lanes::{max4, min4};
 use rayon::prelude::*;
 use sahbvh_kernels::plan::{LevelExecutor, LevelPlan};
 use sahbvh_kernels::rules::{self, centroid_quarter, NodeBinning};
@@ -48,17 +49,15 @@ fn key(x: f32) -> u32 {
 
 /// Adds a box, given as four lanes per corner, to a bin. Plain float min/max equals key order
 /// here: reference boxes never hold `-0.0` (see `Aabb::of_triangle`) nor NaN, so the bits are
-/// those the GPU gets. Lane 3 of `min` is the count, which is put back after the lane-wise
-/// min/max (written so the compiler emits one SIMD min and one SIMD max per bin).
+/// those the GPU gets. Lane 3 of the bin's lower corner is its count.
 #[inline(always)]
 fn bin_add(bin: &mut Bin, min: [f32; 4], max: [f32; 4]) {
-    let v: &mut [f32; 8] = bytemuck::cast_mut(bin);
-    let count = v[3].to_bits() + 1;
-    for a in 0..4 {
-        v[a] = if min[a] < v[a] { min[a] } else { v[a] };
-        v[a + 4] = if max[a] > v[a + 4] { max[a] } else { v[a + 4] };
-    }
-    v[3] = f32::from_bits(count);
+    let v: &mut [[f32; 4]; 2] = bytemuck::cast_mut(bin);
+    // `min4` keeps the bin's lane on equality (and lane 3's +inf never wins), so the count's
+    // bits pass through untouched.
+    v[0] = min4(min, v[0]);
+    v[1] = max4(max, v[1]);
+    bin.count += 1;
 }
 
 /// Merges bin `o` into `bin` (same argument as [`bin_add`]).
@@ -131,17 +130,9 @@ impl SideBounds {
         let rmax = [r.max[0], r.max[1], r.max[2], f32::NEG_INFINITY];
         let ck = [key(c[0]), key(c[1]), key(c[2]), 0];
         let ck_min = [ck[0], ck[1], ck[2], u32::MAX];
+        self.tri_min = min4(rmin, self.tri_min);
+        self.tri_max = max4(rmax, self.tri_max);
         for a in 0..4 {
-            self.tri_min[a] = if rmin[a] < self.tri_min[a] {
-                rmin[a]
-            } else {
-                self.tri_min[a]
-            };
-            self.tri_max[a] = if rmax[a] > self.tri_max[a] {
-                rmax[a]
-            } else {
-                self.tri_max[a]
-            };
             self.cen_min[a] = self.cen_min[a].min(ck_min[a]);
             self.cen_max[a] = self.cen_max[a].max(ck[a]);
         }

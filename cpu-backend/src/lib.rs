@@ -11,6 +11,7 @@
 
 pub mod binned;
 pub mod hybrid;
+mod lanes;
 pub mod lbvh;
 pub mod sweep;
 

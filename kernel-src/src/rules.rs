@@ -65,29 +65,25 @@ pub fn bin_fractions(bins: u32) -> Vec<f32> {
     (0..bins).map(|k| k as f32 / bins as f32).collect()
 }
 
-/// Threshold slots of an [`AxisBinning`]: `t[0..=MAX_BINS]`, padded to a power of two so that
-/// a mask bounds every index.
-const EDGE_SLOTS: usize = 2 * MAX_BINS as usize;
+/// Thresholds per chunk of an [`AxisBinning`]: sixteen compares that vectorize into four SIMD
+/// compares (or one on wider machines).
+const CHUNK: usize = 16;
 
 /// Binning of one axis of one node.
 ///
 /// Definition: with `d = c - origin` (one rounded subtraction) and thresholds
 /// `t[k] = extent * F[k]`, the bin of `c` is the number of `k` in `1..bins` with `d >= t[k]`.
-/// Thresholds are non-decreasing in `k`, so this is the one `k` with `t[k] <= d < t[k + 1]`
-/// (taking `t[0] = -inf` and `t[bins] = +inf`). The CPU finds it from a float guess
-/// `d * bins / extent`, corrected by one step each way and then verified against the exact
-/// thresholds; only when the verification fails (NaN, zero or subnormal extents) does it count
-/// the definition out. Branch-free in the common case: a binary search over the thresholds
-/// mispredicted about half of its steps (perf: binning was 43% of a conference build).
+/// The CPU counts exactly that, sixteen thresholds at a time (padded with `+inf`, which `d`
+/// never reaches): straight-line SIMD compares, where a binary search over the thresholds
+/// mispredicted about half of its steps (perf: binning was 43% of a conference build) and a
+/// guess-and-verify needed three dependent loads per axis.
 #[derive(Clone, Debug)]
 pub struct AxisBinning {
     origin: f32,
-    /// `bins / extent`: only steers the guess, which is verified, so its rounding is harmless.
-    inverse_width: f32,
-    /// `bins - 1`, the highest bin.
-    last: u32,
-    /// `t[k]` for `k` in `1..bins`; `-inf` at 0 and `+inf` from `bins` on.
-    edges: [f32; EDGE_SLOTS],
+    /// Chunks of sixteen thresholds that hold `t[1..bins]`.
+    chunks: usize,
+    /// `t[k + 1]` at index `k`, `+inf` after `t[bins - 1]`.
+    thresholds: [[f32; CHUNK]; MAX_BINS as usize / CHUNK],
 }
 
 impl AxisBinning {
@@ -95,51 +91,39 @@ impl AxisBinning {
     pub fn new(cmin: f32, cmax: f32, fractions: &[f32]) -> AxisBinning {
         let bins = fractions.len();
         let extent = cmax - cmin;
-        let mut edges = [f32::INFINITY; EDGE_SLOTS];
-        edges[0] = f32::NEG_INFINITY;
+        let mut thresholds = [[f32::INFINITY; CHUNK]; MAX_BINS as usize / CHUNK];
         for k in 1..bins {
-            edges[k] = extent * fractions[k];
+            thresholds[(k - 1) / CHUNK][(k - 1) % CHUNK] = extent * fractions[k];
         }
         AxisBinning {
             origin: cmin,
-            inverse_width: bins as f32 / extent,
-            last: bins as u32 - 1,
-            edges,
+            chunks: (bins - 1).div_ceil(CHUNK),
+            thresholds,
         }
     }
 
     /// Bin index of a quarter-space centroid coordinate.
-    #[inline]
+    #[inline(always)]
     pub fn bin(&self, c: f32) -> u32 {
         let d = c - self.origin;
-        let e = &self.edges;
-        let x = d * self.inverse_width;
-        let last = self.last as f32;
-        // Written as selects so they compile to minss/maxss; a NaN guess becomes `last`.
-        let x = if x < last { x } else { last };
-        let x = if x > 0.0 { x } else { 0.0 };
-        // The nearest integer, not the floor: a guess either way, and far cheaper than a cast.
-        let mut k = small_to_u32(round_small(x));
-        // The masks only prove the indices in range (they are `<= bins` always).
-        const M: usize = EDGE_SLOTS - 1;
-        k -= (d < e[k as usize & M]) as u32;
-        k += (d >= e[(k as usize + 1) & M]) as u32;
-        let lo = e[k as usize & M];
-        let hi = e[(k as usize + 1) & M];
-        if (lo <= d) & (d < hi) {
-            k
-        } else {
-            self.edges[1..=self.last as usize]
-                .iter()
-                .filter(|&&t| d >= t)
-                .count() as u32
+        // Four lane counters that each compare adds its 0/1 to (one SIMD compare and one
+        // integer subtract of the mask per four thresholds), summed once at the end.
+        let mut lanes = [0u32; 4];
+        for chunk in &self.thresholds[..self.chunks] {
+            for four in chunk.chunks_exact(4) {
+                for (n, t) in lanes.iter_mut().zip(four) {
+                    *n += (d >= *t) as u32;
+                }
+            }
         }
+        lanes[0] + lanes[1] + lanes[2] + lanes[3]
     }
 
     /// True when a centroid goes left of the plane after bin `split` (its bin is `<= split`).
     #[inline]
     pub fn goes_left(&self, c: f32, split: u32) -> bool {
-        c - self.origin < self.edges[split as usize + 1]
+        let s = split as usize;
+        c - self.origin < self.thresholds[s / CHUNK][s % CHUNK]
     }
 }
 
@@ -154,7 +138,12 @@ impl NodeBinning {
     /// Binning for centroid bounds `cb` (quarter space) with the given fractions.
     pub fn new(cb: &Aabb, fractions: &[f32]) -> NodeBinning {
         NodeBinning {
-            axes: std::array::from_fn(|a| AxisBinning::new(cb.min[a], cb.max[a], fractions)),
+            // Spelled out: `array::from_fn` moved each 260-byte axis through several copies.
+            axes: [
+                AxisBinning::new(cb.min[0], cb.max[0], fractions),
+                AxisBinning::new(cb.min[1], cb.max[1], fractions),
+                AxisBinning::new(cb.min[2], cb.max[2], fractions),
+            ],
         }
     }
 
@@ -360,6 +349,7 @@ pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDe
     let q = Quantizer::new(tri_bounds);
     let total: u32 = bins[..b].iter().map(|x| x.count).sum();
     let mut best: Option<(u64, u32, u32, u32)> = None;
+    let mut grid = [GridBox4::EMPTY; MAX_BINS as usize];
     for axis in 0..3 {
         let axis_bins = &bins[axis * b..(axis + 1) * b];
         // Planes between two consecutive non-empty bins `i < j` all split the same way and
@@ -375,19 +365,28 @@ pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDe
             continue;
         }
         let used = &used[..n_used];
+        // Each used bin is quantized once; the sweeps then merge grid boxes with integer
+        // min/max. Quantizing is monotonic, so this equals quantizing the merged float boxes.
+        for (u, &i) in used.iter().enumerate() {
+            let bin = &axis_bins[i as usize];
+            grid[u] = GridBox4 {
+                lo: q.lo4([bin.min[0], bin.min[1], bin.min[2], 0.0]),
+                hi: q.hi4([bin.max[0], bin.max[1], bin.max[2], 0.0]),
+            };
+        }
         // Only the right side's area is needed later, so that is all that is kept.
         let mut right_area = [0u32; MAX_BINS as usize];
-        let mut acc = GrowingBox4::new(&q);
+        let mut acc = GridBox4::EMPTY;
         for u in (1..n_used).rev() {
-            right_area[u - 1] = acc.grow(&axis_bins[used[u] as usize]);
+            acc.merge(&grid[u]);
+            right_area[u - 1] = acc.half_area();
         }
-        let mut left = GrowingBox4::new(&q);
+        let mut left = GridBox4::EMPTY;
         let mut n_left = 0u32;
         for u in 0..n_used - 1 {
-            let bin = &axis_bins[used[u] as usize];
-            let left_area = left.grow(bin);
-            n_left += bin.count;
-            let cost = split_cost_of_areas(left_area, n_left, right_area[u], total - n_left);
+            left.merge(&grid[u]);
+            n_left += axis_bins[used[u] as usize].count;
+            let cost = split_cost_of_areas(left.half_area(), n_left, right_area[u], total - n_left);
             if best.is_none_or(|(c, ..)| cost < c) {
                 best = Some((cost, axis as u32, used[u] as u32, n_left));
             }
@@ -410,48 +409,34 @@ pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDe
     }
 }
 
-/// A float box grown bin by bin in four lanes (x, y, z and an unused zero), with its grid half
-/// area recomputed after every step: straight-line lane code the compiler turns into SIMD,
-/// where growing only the corners that moved branched on data and mispredicted (perf: the split
-/// search was 15% of a conference build, most of it in small nodes).
-struct GrowingBox4<'q> {
-    q: &'q Quantizer,
-    min: [f32; 4],
-    max: [f32; 4],
+/// A box on the quantization grid in four lanes (x, y, z and an unused zero), so that merging
+/// and the area compile to SIMD integer min/max (grid indices are at most 2^15, so signed
+/// compares work on every SIMD level).
+#[derive(Clone, Copy)]
+struct GridBox4 {
+    lo: [u32; 4],
+    hi: [u32; 4],
 }
 
-impl<'q> GrowingBox4<'q> {
-    fn new(q: &'q Quantizer) -> Self {
-        GrowingBox4 {
-            q,
-            min: [f32::INFINITY, f32::INFINITY, f32::INFINITY, 0.0],
-            max: [f32::NEG_INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY, 0.0],
+impl GridBox4 {
+    const EMPTY: GridBox4 = GridBox4 {
+        lo: [QUANT_LEVELS; 4],
+        hi: [0; 4],
+    };
+
+    #[inline(always)]
+    fn merge(&mut self, o: &GridBox4) {
+        for a in 0..4 {
+            let (lo, hi) = (self.lo[a] as i32, self.hi[a] as i32);
+            self.lo[a] = lo.min(o.lo[a] as i32) as u32;
+            self.hi[a] = hi.max(o.hi[a] as i32) as u32;
         }
     }
 
-    /// Grows by a non-empty bin and returns the grid half area of the grown box. The box is
-    /// quantized whole each time; quantizing is monotonic, so this equals merging the bins'
-    /// quantized boxes.
+    /// [`QuantBox::half_area`] of the box.
     #[inline(always)]
-    fn grow(&mut self, bin: &Bin) -> u32 {
-        let bmin = [bin.min[0], bin.min[1], bin.min[2], 0.0];
-        let bmax = [bin.max[0], bin.max[1], bin.max[2], 0.0];
-        for a in 0..4 {
-            // Bin boxes hold no -0.0 and no NaN, so float order is key order here.
-            self.min[a] = if bmin[a] < self.min[a] {
-                bmin[a]
-            } else {
-                self.min[a]
-            };
-            self.max[a] = if bmax[a] > self.max[a] {
-                bmax[a]
-            } else {
-                self.max[a]
-            };
-        }
-        let lo = self.q.lo4(self.min);
-        let hi = self.q.hi4(self.max);
-        let d: [u32; 4] = std::array::from_fn(|a| hi[a].saturating_sub(lo[a]));
+    fn half_area(&self) -> u32 {
+        let d: [u32; 4] = std::array::from_fn(|a| self.hi[a].saturating_sub(self.lo[a]));
         d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
     }
 }
