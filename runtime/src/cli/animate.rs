@@ -1,13 +1,12 @@
 //! `sahbvh animate`: a fully dynamic scene, rebuilt from scratch and rendered every frame.
 
-use super::render::{load_scene, parse_vec3};
+use super::args::{CameraArgs, ConfigArgs};
+use super::render::load_scene;
 use indicatif::{ProgressBar, ProgressStyle};
 use sahbvh::motion::{Animation, MotionKind};
-use sahbvh::render::{
-    Camera, CameraOverrides, Lighting, RenderSettings, Renderer, SceneTracer, SceneView,
-};
+use sahbvh::render::{Camera, Lighting, RenderSettings, Renderer, SceneTracer, SceneView};
 use sahbvh::trace::RayTracer;
-use sahbvh::{Backend, BuildConfig};
+use sahbvh::Backend;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -52,18 +51,12 @@ pub struct Args {
     /// Deepest mirror/refraction bounce.
     #[arg(long, default_value_t = 5)]
     pub depth: u32,
-    /// Camera position `x,y,z` (default: framed from the scene at rest).
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
-    pub eye: Option<[f32; 3]>,
-    /// Point looked at, `x,y,z`.
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
-    pub target: Option<[f32; 3]>,
-    /// Vertical field of view in degrees.
-    #[arg(long)]
-    pub fov: Option<f32>,
-    /// Build parameters: a preset (`paper`, `fast`, `quality`) and/or `key=value` pairs.
-    #[arg(long, default_value = "paper")]
-    pub config: String,
+    /// The camera (framed from the scene at rest when not given).
+    #[command(flatten)]
+    pub camera: CameraArgs,
+    /// The build parameters.
+    #[command(flatten)]
+    pub build: ConfigArgs,
 }
 
 /// Times of one frame, in milliseconds.
@@ -82,7 +75,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     if a.frames == 0 || a.width == 0 || a.height == 0 || a.spp == 0 {
         return Err("--frames, --width, --height and --spp must be positive".into());
     }
-    let config = BuildConfig::parse(&a.config)?;
+    let config = a.build.resolve()?;
     let scene = load_scene(a.scene.as_deref())?;
     let mut anim = Animation::new(&scene, a.motion, a.frames);
     if !a.no_png || a.gif {
@@ -95,11 +88,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let mut tracer = SceneTracer::new(a.backend, &config)?;
     tracer.build(&rest.mesh())?;
     let view = SceneView::probe(&mut tracer, &rest.mesh())?;
-    let overrides = CameraOverrides {
-        eye: a.eye,
-        target: a.target,
-        fov_deg: a.fov,
-    };
+    let overrides = a.camera.overrides();
     let camera = Camera::frame(&view, a.width as f32 / a.height as f32, &overrides);
     let lighting = Lighting::for_scene(&rest, &view, camera.eye);
     let mut renderer = Renderer::new(RenderSettings {

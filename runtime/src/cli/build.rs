@@ -1,6 +1,7 @@
 //! `sahbvh build`: load a scene, build its BVH, print the figures (or JSON), optionally dump
 //! the tree.
 
+use super::args::ConfigArgs;
 use sahbvh::{Backend, BuildConfig, Bvh, Scene, SceneSource};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -18,16 +19,9 @@ pub struct Args {
     /// otherwise. Both give the same tree.
     #[arg(long, value_enum, default_value_t = Backend::Auto)]
     pub backend: Backend,
-    /// Bins per axis (overrides --config).
-    #[arg(long)]
-    pub bins: Option<u32>,
-    /// Largest leaf, in triangles (overrides --config).
-    #[arg(long)]
-    pub leaf_size: Option<u32>,
-    /// Build parameters: a preset (paper, fast, quality) and/or key=value pairs, e.g.
-    /// `bins=8,leaf=4,small=256,large=32768` (the format `sahbvh tune` prints).
-    #[arg(long, default_value = "paper")]
-    pub config: String,
+    /// The build parameters.
+    #[command(flatten)]
+    pub build: ConfigArgs,
     /// Which builder: the paper's binned SAH (CPU or GPU), or the full-sweep SAH reference (CPU
     /// only; its tree is not the binned one, but is built and reported the same way).
     #[arg(long, value_enum, default_value_t = Builder::Binned)]
@@ -62,14 +56,7 @@ fn cost_model(config: &BuildConfig) -> String {
 
 /// Runs `sahbvh build`.
 pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
-    let mut config = BuildConfig::parse(&a.config)?;
-    if let Some(bins) = a.bins {
-        config.bins = bins;
-    }
-    if let Some(leaf) = a.leaf_size {
-        config.leaf_size = leaf;
-    }
-    config.validate()?;
+    let config = a.build.resolve()?;
     if a.builder == Builder::Sweep && a.backend == Backend::Gpu {
         return Err("the sweep builder runs on the CPU only (use --backend cpu or auto)".into());
     }

@@ -1,5 +1,6 @@
 //! `sahbvh diff`: builds a scene on both backends and compares the trees bit for bit.
 
+use super::args::ConfigArgs;
 use sahbvh::gpu::{GpuBuilder, Planning, StageTimings, TimedStage, TimingSource};
 use sahbvh::kernels::rules::{self, NodeBinning};
 use sahbvh::kernels::{Aabb, Bin, NodeRecord, PrimRef, SplitDecision};
@@ -12,16 +13,9 @@ pub struct Args {
     /// The scenes: .obj or .obj.gz files, generator specs (sphere:20000, soup:100000:seed=7,
     /// terrain:65536) or `default`. Without any: the bundled default scene.
     pub scenes: Vec<String>,
-    /// Bins per axis (overrides --config).
-    #[arg(long)]
-    pub bins: Option<u32>,
-    /// Largest leaf, in triangles (overrides --config).
-    #[arg(long)]
-    pub leaf_size: Option<u32>,
-    /// Build parameters: a preset (paper, fast, quality) and/or key=value pairs, e.g.
-    /// `bins=8,leaf=4,small=256,large=32768`.
-    #[arg(long, default_value = "paper")]
-    pub config: String,
+    /// The build parameters.
+    #[command(flatten)]
+    pub build: ConfigArgs,
     /// After the comparison, time this many more builds on each backend (kernels already
     /// compiled, buffers already allocated) and report the median.
     #[arg(long, default_value_t = 0)]
@@ -54,14 +48,7 @@ struct Row {
 /// first differing node; with several scenes (or `--repeat`) a summary table. Exits non-zero
 /// when any pair of trees differs.
 pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
-    let mut config = BuildConfig::parse(&a.config)?;
-    if let Some(b) = a.bins {
-        config.bins = b;
-    }
-    if let Some(l) = a.leaf_size {
-        config.leaf_size = l;
-    }
-    config.validate()?;
+    let config = a.build.resolve()?;
     println!("config {}", config.to_config_string());
     let mut gpu = GpuBuilder::new()?;
     gpu.set_planning(a.planning);

@@ -1,6 +1,7 @@
 //! Subcommands of the `sahbvh` tool, one file each.
 
 pub mod animate;
+pub mod args;
 pub mod build;
 pub mod codegen;
 pub mod diff;

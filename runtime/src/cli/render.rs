@@ -1,10 +1,9 @@
 //! `sahbvh render`: build the tree of a scene, Whitted-trace it, write a PNG.
 
-use sahbvh::render::{
-    Camera, CameraOverrides, Lighting, RenderSettings, Renderer, SceneTracer, SceneView,
-};
+use super::args::{CameraArgs, ConfigArgs};
+use sahbvh::render::{Camera, Lighting, RenderSettings, Renderer, SceneTracer, SceneView};
 use sahbvh::trace::{write_hits, RayTracer};
-use sahbvh::{Backend, BuildConfig, Scene, SceneSource};
+use sahbvh::{Backend, Scene, SceneSource};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -31,15 +30,9 @@ pub struct Args {
     /// Camera rays per pixel.
     #[arg(long, default_value_t = 1)]
     pub spp: u32,
-    /// Camera position `x,y,z` (default: framed from the scene's bounds).
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
-    pub eye: Option<[f32; 3]>,
-    /// Point looked at, `x,y,z` (default: the scene's centre, or along the room).
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
-    pub target: Option<[f32; 3]>,
-    /// Vertical field of view in degrees.
-    #[arg(long)]
-    pub fov: Option<f32>,
+    /// The camera.
+    #[command(flatten)]
+    pub camera: CameraArgs,
     /// Write the camera rays and their closest hits to this file (`SAHHITS1` format).
     #[arg(long)]
     pub hits: Option<PathBuf>,
@@ -49,29 +42,9 @@ pub struct Args {
     /// Exposure multiplier before tone mapping.
     #[arg(long, default_value_t = 1.0)]
     pub exposure: f32,
-    /// Build parameters: a preset (`paper`, `fast`, `quality`) and/or `key=value` pairs.
-    #[arg(long, default_value = "paper")]
-    pub config: String,
-}
-
-/// Parses `x,y,z`.
-pub fn parse_vec3(s: &str) -> Result<[f32; 3], String> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    if parts.len() != 3 {
-        return Err(format!(
-            "`{s}`: expected three comma-separated numbers x,y,z"
-        ));
-    }
-    let mut v = [0.0f32; 3];
-    for (k, p) in parts.iter().enumerate() {
-        v[k] = p
-            .parse()
-            .map_err(|_| format!("`{s}`: `{p}` is not a number"))?;
-        if !v[k].is_finite() {
-            return Err(format!("`{s}`: `{p}` is not finite"));
-        }
-    }
-    Ok(v)
+    /// The build parameters.
+    #[command(flatten)]
+    pub build: ConfigArgs,
 }
 
 /// Loads the scene argument: a file, a generator spec, or the bundled default scene.
@@ -93,7 +66,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         )
         .into());
     }
-    let config = BuildConfig::parse(&a.config)?;
+    let config = a.build.resolve()?;
     let scene = load_scene(a.scene.as_deref())?;
     let mesh = scene.mesh();
     let mut tracer = SceneTracer::new(a.backend, &config)?;
@@ -105,11 +78,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     );
     println!("build    {build_ms:.2} ms on {}", tracer.build_backend());
     let view = SceneView::probe(&mut tracer, &mesh)?;
-    let overrides = CameraOverrides {
-        eye: a.eye,
-        target: a.target,
-        fov_deg: a.fov,
-    };
+    let overrides = a.camera.overrides();
     let camera = Camera::frame(&view, a.width as f32 / a.height as f32, &overrides);
     let lighting = Lighting::for_scene(&scene, &view, camera.eye);
     let mut renderer = Renderer::new(RenderSettings {
