@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use sahbvh_kernels::plan::{LevelExecutor, LevelPlan};
 use sahbvh_kernels::rules::{self, centroid_quarter, NodeBinning};
 use sahbvh_kernels::{
-    run_schedule, Bin, BuildConfig, Bvh, GpuNode, NodeRecord, PrimRef, ScheduleStats,
+    run_schedule, Bin, BuildConfig, Bvh, GpuNode, NoProgress, NodeRecord, PrimRef, ScheduleStats,
     SplitDecision, Tier, TriangleMesh,
 };
 
@@ -22,8 +22,7 @@ pub fn build(
     mesh.check()?;
     config.validate()?;
     let mut exec = CpuExecutor::new(mesh, config);
-    let stats = run_schedule(&mut exec, mesh.triangle_count(), config)
-        .unwrap_or_else(|e: std::convert::Infallible| match e {});
+    let stats = run_schedule(&mut exec, mesh.triangle_count(), config)?;
     Ok((exec.into_bvh(), stats))
 }
 
@@ -239,7 +238,8 @@ fn task_windows<'a, T>(buf: &'a mut [T], records: &[NodeRecord]) -> Vec<&'a mut 
 }
 
 impl LevelExecutor for CpuExecutor<'_> {
-    type Error = std::convert::Infallible;
+    /// The CPU steps cannot fail; only the schedule's progress check can stop a build.
+    type Error = NoProgress;
 
     fn begin(&mut self, triangle_count: u32) -> Result<(), Self::Error> {
         let refs: Vec<PrimRef> = (0..triangle_count)

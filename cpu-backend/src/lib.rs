@@ -26,4 +26,7 @@ pub enum BuildError {
     /// The parameters are not usable.
     #[error(transparent)]
     Config(#[from] sahbvh_kernels::ConfigError),
+    /// The schedule stopped a build that made no progress (a bug, never bad input).
+    #[error(transparent)]
+    NoProgress(#[from] sahbvh_kernels::NoProgress),
 }

@@ -222,12 +222,39 @@ pub struct ScheduleStats {
     pub groups_per_tier: [u32; 3],
 }
 
-/// Drives an executor through the whole breadth-first schedule.
+/// A level whose split of a task left a side empty (or lost triangles): the schedule would
+/// split that task again and again without end. The split rules never do this (a chosen plane
+/// has triangles on both sides, the index-bit fallback separates two differing numbers); an
+/// executor that does is wrong, and the build stops with this error instead of hanging.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "the build made no progress at level {level}: task {task} of {count} triangles was split \
+     {left} / {right} (an executor bug; please report it with the scene)"
+)]
+pub struct NoProgress {
+    /// The level.
+    pub level: u32,
+    /// The task's ordinal in the level.
+    pub task: u32,
+    /// Its triangle count.
+    pub count: u32,
+    /// Triangles the executor sent left.
+    pub left: u32,
+    /// Triangles the executor sent right.
+    pub right: u32,
+}
+
+/// Drives an executor through the whole breadth-first schedule. Every level's split counts are
+/// checked: a task split with an empty side, or counts that do not add up, is a [`NoProgress`]
+/// error (which would otherwise repeat forever).
 pub fn run_schedule<E: LevelExecutor>(
     exec: &mut E,
     triangle_count: u32,
     config: &BuildConfig,
-) -> Result<ScheduleStats, E::Error> {
+) -> Result<ScheduleStats, E::Error>
+where
+    E::Error: From<NoProgress>,
+{
     exec.begin(triangle_count)?;
     let mut stats = ScheduleStats {
         nodes: 1,
@@ -250,6 +277,18 @@ pub fn run_schedule<E: LevelExecutor>(
         }
         let summary = exec.run_level(&plan)?;
         debug_assert_eq!(summary.len(), pending.len());
+        for (t, (&[left, right], task)) in summary.iter().zip(&pending).enumerate() {
+            if left == 0 || right == 0 || left.checked_add(right) != Some(task.count) {
+                return Err(NoProgress {
+                    level,
+                    task: t as u32,
+                    count: task.count,
+                    left,
+                    right,
+                }
+                .into());
+            }
+        }
         stats.nodes += 2 * plan.task_count();
         pending = next_pending(&summary, config.leaf_size);
         level += 1;
@@ -338,5 +377,44 @@ mod tests {
                 }
             ]
         );
+    }
+
+    /// An executor that splits every task by a fixed rule, to test the driver alone.
+    struct Splitter(fn(u32) -> [u32; 2]);
+
+    impl LevelExecutor for Splitter {
+        type Error = NoProgress;
+        fn begin(&mut self, _: u32) -> Result<(), NoProgress> {
+            Ok(())
+        }
+        fn run_level(&mut self, plan: &LevelPlan) -> Result<Vec<[u32; 2]>, NoProgress> {
+            Ok(plan.counts.iter().map(|&c| (self.0)(c)).collect())
+        }
+        fn finish(&mut self, _: u32) -> Result<(), NoProgress> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn a_split_with_an_empty_side_stops_the_build() {
+        let c = BuildConfig::paper();
+        let halves = run_schedule(&mut Splitter(|n| [n / 2, n - n / 2]), 1000, &c).unwrap();
+        assert_eq!(halves.levels, 8);
+        // Peeling one triangle per level is slow but progresses.
+        assert!(run_schedule(&mut Splitter(|n| [1, n - 1]), 100, &c).is_ok());
+        let stuck = run_schedule(&mut Splitter(|n| [0, n]), 1000, &c).unwrap_err();
+        assert_eq!(
+            stuck,
+            NoProgress {
+                level: 0,
+                task: 0,
+                count: 1000,
+                left: 0,
+                right: 1000
+            }
+        );
+        assert!(stuck.to_string().contains("no progress at level 0"));
+        let lossy = run_schedule(&mut Splitter(|n| [n / 2, n / 2 - 1]), 1000, &c).unwrap_err();
+        assert_eq!((lossy.left, lossy.right), (500, 499));
     }
 }

@@ -29,6 +29,9 @@ pub enum Error {
     /// A GPU problem (no adapter, limits, device lost, ...).
     #[error(transparent)]
     Gpu(#[from] crate::gpu::GpuError),
+    /// A build that made no progress, stopped by the schedule (a bug, never bad input).
+    #[error(transparent)]
+    NoProgress(#[from] sahbvh_kernels::NoProgress),
 }
 
 impl From<sahbvh_cpu::BuildError> for Error {
@@ -36,6 +39,7 @@ impl From<sahbvh_cpu::BuildError> for Error {
         match e {
             sahbvh_cpu::BuildError::Mesh(m) => Error::Mesh(m),
             sahbvh_cpu::BuildError::Config(c) => Error::Config(c),
+            sahbvh_cpu::BuildError::NoProgress(p) => Error::NoProgress(p),
         }
     }
 }

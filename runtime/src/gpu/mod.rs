@@ -106,6 +106,9 @@ pub enum GpuError {
     /// A bug: an invariant of the builder does not hold.
     #[error("internal error in the GPU builder: {0}")]
     Internal(String),
+    /// The schedule stopped a build whose level made no progress (a bug, never bad input).
+    #[error(transparent)]
+    NoProgress(#[from] sahbvh_kernels::NoProgress),
 }
 
 impl GpuError {
