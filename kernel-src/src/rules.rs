@@ -335,12 +335,23 @@ pub fn split_cost_of_areas(left_area: u32, n_left: u32, right_area: u32, n_right
     left_area as u64 * n_left as u64 + right_area as u64 * n_right as u64
 }
 
+/// True when a candidate of cost `cost` with `n_left` of `total` on its left replaces `best`
+/// (cost, axis, split, n_left) in candidate order: cheaper, or as cheap and more balanced.
+#[inline]
+fn better(best: Option<(u64, u32, u32, u32)>, cost: u64, n_left: u32, total: u32) -> bool {
+    let imbalance = |l: u32| l.abs_diff(total - l);
+    best.is_none_or(|(c, _, _, l)| cost < c || (cost == c && imbalance(n_left) < imbalance(l)))
+}
+
 /// Chooses the split of a node from its reduced bins.
 ///
 /// `bins` holds `3 * B` bins, axis-major (`bins[axis * B + bin]`); `tri_bounds` is the node's
 /// triangle box (the quantization grid); `index_bits` is the OR over the node's triangles of
 /// `triangle ^ min_triangle` (for the fallback). The cheapest valid candidate wins (a candidate
-/// is valid when both sides are non-empty); ties go to the lower axis, then the lower bin.
+/// is valid when both sides are non-empty); among equal costs the more balanced one (smaller
+/// `|n_left - n_right|`), then the lower axis, then the lower bin. Balance matters where costs
+/// tie at zero (every triangle degenerate, e.g. all on one line): taking the first candidate
+/// there peeled a few triangles per level (a 10K-triangle line built 107 levels deep).
 /// With no valid candidate (all centroids in one bin on every axis) the node is split on the
 /// highest bit in which its triangle numbers differ: deterministic, independent of reference
 /// order, and it always separates a node of two or more triangles.
@@ -387,7 +398,7 @@ pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDe
             left.merge(&grid[u]);
             n_left += axis_bins[used[u] as usize].count;
             let cost = split_cost_of_areas(left.half_area(), n_left, right_area[u], total - n_left);
-            if best.is_none_or(|(c, ..)| cost < c) {
+            if better(best, cost, n_left, total) {
                 best = Some((cost, axis as u32, used[u] as u32, n_left));
             }
         }
@@ -553,7 +564,10 @@ mod tests {
                     continue;
                 }
                 let cost = split_cost(&left, n_left, &right[s], n_right);
-                if best.is_none_or(|(c, ..)| cost < c) {
+                let replaces = best.is_none_or(|(c, _, _, l)| {
+                    cost < c || (cost == c && n_left.abs_diff(n_right) < l.abs_diff(total - l))
+                });
+                if replaces {
                     best = Some((cost, axis as u32, s as u32, n_left));
                 }
             }
