@@ -34,28 +34,10 @@ pub fn with_gpu(test: &str, f: impl FnOnce(&mut GpuBuilder)) {
 /// Positions and triangles.
 type Soup = (Vec<[f32; 3]>, Vec<[u32; 3]>);
 
-/// A seeded soup of `n` small triangles in the unit cube (xorshift).
+/// A seeded soup of `n` small triangles in a unit cube (the tests' shared generator).
 fn soup(n: u32, seed: u64) -> Soup {
-    let mut s = seed | 1;
-    let mut next = move || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 40) as f32 / (1u64 << 24) as f32
-    };
-    let mut p = Vec::new();
-    for _ in 0..n {
-        let c = [next(), next(), next()];
-        for _ in 0..3 {
-            p.push([
-                c[0] + 0.02 * next(),
-                c[1] + 0.02 * next(),
-                c[2] + 0.02 * next(),
-            ]);
-        }
-    }
-    let t = (0..n).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
-    (p, t)
+    let s = sahbvh_tests::soup::random(n as usize, seed, 0.5, 0.01);
+    (s.positions, s.triangles)
 }
 
 /// Builds `mesh` on both backends and asserts the trees are identical; returns the GPU tree.
