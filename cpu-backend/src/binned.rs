@@ -242,15 +242,19 @@ impl LevelExecutor for CpuExecutor<'_> {
     type Error = NoProgress;
 
     fn begin(&mut self, triangle_count: u32) -> Result<(), Self::Error> {
-        let refs: Vec<PrimRef> = (0..triangle_count)
-            .into_par_iter()
-            .map(|t| PrimRef::new(t, &self.mesh.triangle_aabb(t)))
-            .collect();
+        // References and the root's bounds in one parallel pass.
+        const CHUNK: usize = 4096;
+        let mut refs: Vec<PrimRef> = vec![bytemuck::Zeroable::zeroed(); triangle_count as usize];
         let root = refs
-            .par_chunks(4096)
-            .map(|c| {
+            .par_chunks_mut(CHUNK)
+            .enumerate()
+            .map(|(c, chunk)| {
                 let mut s = SideBounds::EMPTY;
-                c.iter().for_each(|r| s.add(r));
+                for (i, r) in chunk.iter_mut().enumerate() {
+                    let t = (c * CHUNK + i) as u32;
+                    *r = PrimRef::new(t, &self.mesh.triangle_aabb(t));
+                    s.add(r);
+                }
                 s
             })
             .reduce(

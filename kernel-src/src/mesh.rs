@@ -92,6 +92,18 @@ impl<'a> TriangleMesh<'a> {
         }
         check_triangle_count(self.triangles.len())?;
         let nv = self.positions.len();
+        // Fast path, run every build: every index in range and every vertex finite (two
+        // vectorized passes). Only when it fails is the slow search below needed, to name the
+        // first offending triangle (or to find that the bad vertices are unused: fine).
+        let max_index = self.triangles.iter().flatten().fold(0u32, |m, &i| m.max(i));
+        let finite = self
+            .positions
+            .iter()
+            .flatten()
+            .fold(true, |ok, v| ok & v.is_finite());
+        if (max_index as usize) < nv && finite {
+            return Ok(());
+        }
         for (t, tri) in self.triangles.iter().enumerate() {
             for (corner, &i) in tri.iter().enumerate() {
                 if i as usize >= nv {
