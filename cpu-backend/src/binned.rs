@@ -62,19 +62,13 @@ fn bin_add(bin: &mut Bin, min: [f32; 4], max: [f32; 4]) {
 /// Merges bin `o` into `bin` (same argument as [`bin_add`]).
 #[inline(always)]
 fn bin_merge(bin: &mut Bin, o: &Bin) {
-    for a in 0..3 {
-        bin.min[a] = if o.min[a] < bin.min[a] {
-            o.min[a]
-        } else {
-            bin.min[a]
-        };
-        bin.max[a] = if o.max[a] > bin.max[a] {
-            o.max[a]
-        } else {
-            bin.max[a]
-        };
-    }
-    bin.count += o.count;
+    let count = bin.count + o.count;
+    let ov: &[[f32; 4]; 2] = bytemuck::cast_ref(o);
+    let v: &mut [[f32; 4]; 2] = bytemuck::cast_mut(bin);
+    v[0] = min4(ov[0], v[0]);
+    v[1] = max4(ov[1], v[1]);
+    // Lane 3 of the lower corners held the two counts; the sum replaces what min4 kept.
+    bin.count = count;
 }
 
 /// Bins `refs` into `out` (`3 * B` bins, axis-major); returns the OR of `triangle ^ min_triangle`.
@@ -139,17 +133,9 @@ impl SideBounds {
     }
 
     fn merge(&mut self, o: &SideBounds) {
+        self.tri_min = min4(o.tri_min, self.tri_min);
+        self.tri_max = max4(o.tri_max, self.tri_max);
         for a in 0..4 {
-            self.tri_min[a] = if o.tri_min[a] < self.tri_min[a] {
-                o.tri_min[a]
-            } else {
-                self.tri_min[a]
-            };
-            self.tri_max[a] = if o.tri_max[a] > self.tri_max[a] {
-                o.tri_max[a]
-            } else {
-                self.tri_max[a]
-            };
             self.cen_min[a] = self.cen_min[a].min(o.cen_min[a]);
             self.cen_max[a] = self.cen_max[a].max(o.cen_max[a]);
         }
