@@ -325,15 +325,34 @@ fn limits_are_reported_by_name_with_the_scene_size() {
             "a scene of 3000 triangles: buffer `positions` holds 9000 vertices of 12 bytes needs \
              108000 bytes, above the adapter's max_storage_buffer_binding_size of 65536 bytes"
         );
-        // 100 triangles fit the buffers, but the small kernel needs more than 16 KiB of
-        // workgroup memory.
-        let (p, t) = soup(100, 1);
-        let e = small
-            .build(&TriangleMesh::new(&p, &t), &BuildConfig::paper())
-            .unwrap_err()
-            .to_string();
-        assert!(e.starts_with("kernel small.small.b16.w256 needs "), "{e}");
-        assert!(e.ends_with("bytes of workgroup memory, above the adapter's max_compute_workgroup_storage_size of 16384 bytes of workgroup memory"), "{e}");
+        // 1000 triangles fit the buffers. The default small kernel (512 references staged)
+        // needs more than 16 KiB of workgroup memory, so the builder takes a smaller capacity
+        // and plans with a lower small-tier threshold: the tree is still the CPU's.
+        let (p, t) = soup(1000, 1);
+        let mesh = TriangleMesh::new(&p, &t);
+        let report = small.build(&mesh, &BuildConfig::paper()).unwrap();
+        assert!(
+            report.small_below < 256,
+            "planned with small_below {}",
+            report.small_below
+        );
+        let (cpu, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
+        assert_eq!(small.read_back().unwrap(), cpu);
+        // The GPU's own planner plans with the same lowered threshold.
+        small.set_planning(sahbvh::gpu::Planning::Gpu);
+        small.build(&mesh, &BuildConfig::paper()).unwrap();
+        assert_eq!(small.read_back().unwrap(), cpu);
+        let compiled: Vec<String> = small
+            .compiled_variants()
+            .iter()
+            .map(|(k, _)| k.to_string())
+            .collect();
+        assert!(
+            compiled
+                .iter()
+                .any(|k| k.starts_with("small.small.b16.w256.c")),
+            "{compiled:?}"
+        );
     });
 }
 

@@ -32,9 +32,12 @@ use std::fmt;
 /// Largest `BuildConfig::leaf_size` (its validation range is `1..=32`): the emit kernel sorts a
 /// leaf in a private array of this many entries.
 pub const MAX_LEAF_SIZE: u32 = 32;
-/// References the `small` kernel keeps in workgroup memory: `BuildConfig::small_below` is at
-/// most 512, so a small node has at most 511.
+/// References the `small` kernel keeps in workgroup memory by default: `BuildConfig::small_below`
+/// is at most 512, so a small node has at most 511.
 pub const SMALL_CAPACITY: u32 = 512;
+/// The smallest `small` kernel capacity (a device with very little workgroup memory gets this,
+/// and the GPU then plans with `small_below` lowered to it).
+pub const MIN_SMALL_CAPACITY: u32 = 32;
 /// Work-group sizes a variant may use.
 pub const WORKGROUP_SIZES: [u32; 5] = [64, 128, 256, 512, 1024];
 /// The work-group size the runtime uses.
@@ -179,6 +182,10 @@ pub struct VariantKey {
     pub bins: u32,
     /// Invocations per work group, one of [`WORKGROUP_SIZES`].
     pub workgroup_size: u32,
+    /// References the `small` stage stages in workgroup memory: a power of two in
+    /// [`MIN_SMALL_CAPACITY`]`..=`[`SMALL_CAPACITY`]; its tasks must have fewer. Other stages
+    /// ignore it and keep the default.
+    pub small_capacity: u32,
 }
 
 impl VariantKey {
@@ -189,11 +196,13 @@ impl VariantKey {
             tier,
             bins,
             workgroup_size: DEFAULT_WORKGROUP_SIZE,
+            small_capacity: SMALL_CAPACITY,
         }
     }
 
     /// File name of the rendered kernel: `bin.medium.b16.wgsl`, with `.w<N>` before the
-    /// extension when the work-group size is not the default.
+    /// extension when the work-group size is not the default and `.c<N>` when a small
+    /// kernel's capacity is not.
     pub fn file_name(&self) -> String {
         let wg = if self.workgroup_size == DEFAULT_WORKGROUP_SIZE {
             String::new()
@@ -201,11 +210,21 @@ impl VariantKey {
             format!(".w{}", self.workgroup_size)
         };
         format!(
-            "{}.{}.b{}{wg}.wgsl",
+            "{}.{}.b{}{wg}{}.wgsl",
             self.stage.name(),
             self.tier.name(),
-            self.bins
+            self.bins,
+            self.capacity_suffix()
         )
+    }
+
+    /// `.c<N>` for a small kernel of non-default capacity, else empty.
+    fn capacity_suffix(&self) -> String {
+        if self.small_capacity == SMALL_CAPACITY {
+            String::new()
+        } else {
+            format!(".c{}", self.small_capacity)
+        }
     }
 
     /// Checks bins, work-group size, and that the stage exists in the tier.
@@ -219,6 +238,15 @@ impl VariantKey {
         if !stages_of(self.tier).contains(&self.stage) {
             return Err(CodegenError::StageNotInTier { key: *self });
         }
+        let capacity_ok = if self.stage == Stage::Small {
+            self.small_capacity.is_power_of_two()
+                && (MIN_SMALL_CAPACITY..=SMALL_CAPACITY).contains(&self.small_capacity)
+        } else {
+            self.small_capacity == SMALL_CAPACITY
+        };
+        if !capacity_ok {
+            return Err(CodegenError::SmallCapacity { key: *self });
+        }
         Ok(())
     }
 }
@@ -227,11 +255,12 @@ impl fmt::Display for VariantKey {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "{}.{}.b{}.w{}",
+            "{}.{}.b{}.w{}{}",
             self.stage.name(),
             self.tier.name(),
             self.bins,
-            self.workgroup_size
+            self.workgroup_size,
+            self.capacity_suffix()
         )
     }
 }
@@ -250,10 +279,8 @@ pub fn variants(
             for stage in stages_of(tier) {
                 if stages.is_none_or(|s| s.contains(&stage)) {
                     out.push(VariantKey {
-                        stage,
-                        tier,
-                        bins: b,
                         workgroup_size,
+                        ..VariantKey::new(stage, tier, b)
                     });
                 }
             }
@@ -274,6 +301,17 @@ pub enum CodegenError {
     /// A work-group size not in [`WORKGROUP_SIZES`].
     #[error("variant {key}: work-group size {} is not one of {WORKGROUP_SIZES:?}", key.workgroup_size)]
     WorkgroupSize {
+        /// The variant.
+        key: VariantKey,
+    },
+    /// A small-kernel capacity that is not a power of two in range (or one given to another
+    /// stage).
+    #[error(
+        "variant {key}: small capacity {} must be a power of two in \
+         {MIN_SMALL_CAPACITY}..={SMALL_CAPACITY}, and only the small stage takes one",
+        key.small_capacity
+    )]
+    SmallCapacity {
         /// The variant.
         key: VariantKey,
     },
@@ -440,7 +478,7 @@ impl TemplateContext {
             team_slots,
             owned: team_slots.div_ceil(key.workgroup_size),
             candidates: 3 * (key.bins - 1),
-            small_capacity: SMALL_CAPACITY,
+            small_capacity: key.small_capacity,
             max_leaf_size: MAX_LEAF_SIZE,
             index_bit_axis: layout::SplitDecision::INDEX_BIT,
             empty_min_key: hex(ordered_key(f32::INFINITY)),

@@ -128,6 +128,23 @@ fn rejects_stages_a_tier_does_not_have() {
     })
     .unwrap_err();
     assert!(matches!(e, CodegenError::WorkgroupSize { .. }), "{e}");
+    // Small-kernel capacities: powers of two in range, for the small stage only.
+    for bad in [0, 100, 16, 1024] {
+        let key = VariantKey {
+            small_capacity: bad,
+            ..VariantKey::new(Stage::Small, Tier::Small, 16)
+        };
+        assert!(
+            matches!(render(&key), Err(CodegenError::SmallCapacity { .. })),
+            "{bad}"
+        );
+    }
+    let e = render(&VariantKey {
+        small_capacity: 128,
+        ..VariantKey::new(Stage::Emit, Tier::Small, 16)
+    })
+    .unwrap_err();
+    assert!(matches!(e, CodegenError::SmallCapacity { .. }), "{e}");
 }
 
 #[test]
@@ -190,6 +207,31 @@ fn stages_per_tier_are_data() {
         .file_name(),
         "bin.medium.b8.w64.wgsl"
     );
+    assert_eq!(
+        VariantKey {
+            small_capacity: 128,
+            ..VariantKey::new(Stage::Small, Tier::Small, 16)
+        }
+        .file_name(),
+        "small.small.b16.c128.wgsl"
+    );
+}
+
+/// Every small capacity renders and validates, and a smaller capacity needs less workgroup
+/// memory (what lets a device with little of it run the small tier).
+#[test]
+fn small_capacities_shrink_workgroup_memory() {
+    let mut last = u32::MAX;
+    for capacity in [512, 256, 128, 64, 32] {
+        let key = VariantKey {
+            small_capacity: capacity,
+            ..VariantKey::new(Stage::Small, Tier::Small, 16)
+        };
+        let k = render_kernel(&key).unwrap();
+        assert!(k.workgroup_memory_bytes < last, "{capacity}");
+        last = k.workgroup_memory_bytes;
+    }
+    assert!(last <= 16 * 1024, "capacity 32 needs {last} bytes");
 }
 
 #[test]

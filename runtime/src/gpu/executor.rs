@@ -18,7 +18,7 @@ use super::kernels::KernelCache;
 use super::timing::{StageTimings, TimedStage, TimingSource};
 use super::GpuError;
 use sahbvh_codegen::interface::{LevelDispatches, LevelParams, PlanStats, TierRange};
-use sahbvh_codegen::{level_stages, Stage, VariantKey};
+use sahbvh_codegen::{level_stages, Stage, VariantKey, SMALL_CAPACITY};
 use sahbvh_kernels::layout::{GroupAssignment, NodeRecord, SplitDecision};
 use sahbvh_kernels::plan::{plan_level, LevelExecutor, LevelPlan, PendingTask};
 use sahbvh_kernels::{BuildConfig, ScheduleStats, Tier};
@@ -34,8 +34,11 @@ pub(crate) struct GpuExecutor<'b> {
     ctx: &'b GpuContext,
     kernels: &'b mut KernelCache,
     buffers: &'b BuildBuffers,
+    /// The configuration the GPU plans with (`small_below` possibly lowered to fit the device).
     config: BuildConfig,
     workgroup_size: u32,
+    /// References the small kernel stages in workgroup memory.
+    small_capacity: u32,
     triangle_count: u32,
     /// The prepare pass is recorded by `begin` and submitted with level 0 (or by `finish`).
     prepare_pending: bool,
@@ -126,6 +129,7 @@ impl<'b> GpuExecutor<'b> {
         buffers: &'b BuildBuffers,
         config: &BuildConfig,
         workgroup_size: u32,
+        small_capacity: u32,
         triangle_count: u32,
     ) -> Self {
         let source = if buffers.timestamps.is_some() {
@@ -139,6 +143,7 @@ impl<'b> GpuExecutor<'b> {
             buffers,
             config: *config,
             workgroup_size,
+            small_capacity,
             triangle_count,
             prepare_pending: false,
             host_since: Instant::now(),
@@ -156,6 +161,11 @@ impl<'b> GpuExecutor<'b> {
             tier,
             bins: self.config.bins,
             workgroup_size: self.workgroup_size,
+            small_capacity: if stage == Stage::Small {
+                self.small_capacity
+            } else {
+                SMALL_CAPACITY
+            },
         }
     }
 

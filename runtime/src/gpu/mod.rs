@@ -49,8 +49,11 @@ use crate::backend::Error;
 use buffers::{BuildBuffers, Capacity};
 use executor::GpuExecutor;
 use kernels::KernelCache;
-use sahbvh_codegen::{CodegenError, VariantKey, DEFAULT_WORKGROUP_SIZE, WORKGROUP_SIZES};
-use sahbvh_kernels::{run_schedule, BuildConfig, Bvh, GpuNode, ScheduleStats, TriangleMesh};
+use sahbvh_codegen::{
+    CodegenError, Stage, VariantKey, DEFAULT_WORKGROUP_SIZE, MIN_SMALL_CAPACITY, SMALL_CAPACITY,
+    WORKGROUP_SIZES,
+};
+use sahbvh_kernels::{run_schedule, BuildConfig, Bvh, GpuNode, ScheduleStats, Tier, TriangleMesh};
 use std::time::Instant;
 
 /// A GPU problem. Every variant says what was being done and why it failed.
@@ -145,6 +148,10 @@ pub struct GpuBuild {
     pub build_ms: f64,
     /// True when this build had to (re)allocate the buffers.
     pub allocated: bool,
+    /// The small-tier threshold the GPU planned with: the configuration's, or lower where the
+    /// device's workgroup memory cannot hold that many references (tier thresholds never
+    /// change the tree).
+    pub small_below: u32,
 }
 
 /// The GPU-resident tree of the last build.
@@ -180,6 +187,8 @@ pub struct GpuBuilder {
     planning: Planning,
     /// The split decision of every inner node of the last build, when recorded.
     decisions: std::collections::HashMap<u32, sahbvh_kernels::SplitDecision>,
+    /// The small-kernel capacity chosen per `(bins, workgroup size)` on this device.
+    small_capacities: std::collections::HashMap<(u32, u32), u32>,
 }
 
 impl GpuBuilder {
@@ -216,7 +225,51 @@ impl GpuBuilder {
             record_decisions: false,
             planning: Planning::default(),
             decisions: Default::default(),
+            small_capacities: Default::default(),
         }
+    }
+
+    /// The largest small-kernel capacity whose workgroup memory this device has
+    /// ([`SMALL_CAPACITY`] where it fits; halved down to [`MIN_SMALL_CAPACITY`]), and the
+    /// configuration the GPU plans with: `small_below` lowered to that capacity. Tier thresholds
+    /// only choose which kernels run a task, never its split, so the tree stays the CPU's. A
+    /// device that cannot hold even the smallest capacity gets the limit error when the kernel
+    /// is compiled.
+    fn fit_small_tier(&mut self, config: &BuildConfig) -> Result<(BuildConfig, u32), GpuError> {
+        let slot = (config.bins, self.workgroup_size);
+        let capacity = match self.small_capacities.get(&slot) {
+            Some(&c) => c,
+            None => {
+                let limit = self
+                    .ctx
+                    .device()
+                    .limits()
+                    .max_compute_workgroup_storage_size;
+                let mut capacity = SMALL_CAPACITY;
+                while capacity > MIN_SMALL_CAPACITY {
+                    let key = VariantKey {
+                        workgroup_size: self.workgroup_size,
+                        small_capacity: capacity,
+                        ..VariantKey::new(Stage::Small, Tier::Small, config.bins)
+                    };
+                    if sahbvh_codegen::render_kernel(&key)?.workgroup_memory_bytes <= limit {
+                        break;
+                    }
+                    capacity /= 2;
+                }
+                if capacity < SMALL_CAPACITY {
+                    log::info!(
+                        "small tier: {capacity} references per work group (the device has \
+                         {limit} bytes of workgroup memory)"
+                    );
+                }
+                self.small_capacities.insert(slot, capacity);
+                capacity
+            }
+        };
+        let mut planned = *config;
+        planned.small_below = planned.small_below.min(capacity);
+        Ok((planned, capacity))
     }
 
     /// Uses work groups of `size` invocations (one of [`WORKGROUP_SIZES`]) from the next build.
@@ -273,6 +326,8 @@ impl GpuBuilder {
         config.validate()?;
         self.built = None;
         let n = mesh.triangle_count();
+        let (planned, small_capacity) = self.fit_small_tier(config)?;
+        let config = &planned;
         let cap = Capacity::needed(n, mesh.positions.len(), config);
         let allocated = !self.buffers.as_ref().is_some_and(|b| b.fits(&cap));
         if allocated {
@@ -304,6 +359,7 @@ impl GpuBuilder {
             buffers,
             config,
             self.workgroup_size,
+            small_capacity,
             n,
         );
         if self.record_decisions && self.planning == Planning::Host {
@@ -325,6 +381,7 @@ impl GpuBuilder {
             timings,
             build_ms,
             allocated,
+            small_below: config.small_below,
         })
     }
 
