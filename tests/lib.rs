@@ -13,6 +13,21 @@ pub fn skip(what: &str, why: &str) {
     eprintln!("SKIPPED {what}: {why}");
 }
 
+/// The shared scene file `file` (relative to `../shared/scenes`), or `None` after a skip
+/// message for `what` when the folder or the file is absent.
+pub fn shared_scene_file(what: &str, file: &str) -> Option<PathBuf> {
+    let Some(root) = shared_scenes() else {
+        skip(what, "../shared/scenes is absent");
+        return None;
+    };
+    let path = root.join(file);
+    if !path.is_file() {
+        skip(what, &format!("{} is absent", path.display()));
+        return None;
+    }
+    Some(path)
+}
+
 /// The snapshot text of a tree, the same from every backend: node, leaf and depth figures, the
 /// SAH cost (K_T = K_I = 1, normalised by root area) to 6 significant digits, and
 /// [`Bvh::digest`](sahbvh_kernels::Bvh::digest), which pins the tree bit for bit.

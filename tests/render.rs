@@ -144,18 +144,12 @@ fn sphere_field_reference_image() {
 /// every reflectivity set to zero.
 #[test]
 fn conference_render_shows_reflections() {
-    let Some(dir) = sahbvh_tests::shared_scenes() else {
-        sahbvh_tests::skip(
-            "conference_render_shows_reflections",
-            "../shared/scenes absent",
-        );
+    let Some(path) = sahbvh_tests::shared_scene_file(
+        "conference_render_shows_reflections",
+        "conference/conference.obj.gz",
+    ) else {
         return;
     };
-    let path = dir.join("conference/conference.obj.gz");
-    if !path.exists() {
-        sahbvh_tests::skip("conference_render_shows_reflections", "no conference scene");
-        return;
-    }
     let scene = sahbvh::scene::load_obj_file(&path).unwrap();
     let reflective = scene
         .materials

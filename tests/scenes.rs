@@ -4,7 +4,7 @@
 //! assert the same snapshots through [`assert_tree_snapshot`].
 
 use sahbvh::{Backend, BuildConfig, Bvh, Scene};
-use sahbvh_tests::{shared_scenes, skip, tree_digest};
+use sahbvh_tests::{shared_scene_file, shared_scenes, skip, tree_digest};
 
 /// Asserts the reviewed snapshot `tree@<name>` of a tree built with the paper's config. Any
 /// backend's tree must match the CPU backend's, so every backend's test calls this. `:` and `=`
@@ -34,16 +34,9 @@ struct Shared {
 }
 
 fn shared_scene(name: &str, s: Shared) {
-    let Some(root) = shared_scenes() else {
-        return skip(&format!("scene {name}"), "../shared/scenes is absent");
+    let Some(path) = shared_scene_file(&format!("scene {name}"), s.file) else {
+        return;
     };
-    let path = root.join(s.file);
-    if !path.is_file() {
-        return skip(
-            &format!("scene {name}"),
-            &format!("{} is absent", path.display()),
-        );
-    }
     let scene = sahbvh::scene::load_obj_file(&path).unwrap();
     assert_eq!(scene.triangle_count(), s.triangles, "{name}: triangles");
     assert_eq!(
