@@ -140,6 +140,17 @@ impl Aabb {
         })
     }
 
+    /// Corner `i` of the box (`0..8`): bit 0 picks `max` over `min` on x, bit 1 on y, bit 2 on z.
+    pub fn corner(&self, i: usize) -> [f32; 3] {
+        std::array::from_fn(|a| {
+            if i >> a & 1 == 0 {
+                self.min[a]
+            } else {
+                self.max[a]
+            }
+        })
+    }
+
     /// Surface area in `f64`, so that boxes near `f32::MAX` do not overflow. Empty boxes have 0.
     pub fn surface_area_f64(&self) -> f64 {
         if self.is_empty() {

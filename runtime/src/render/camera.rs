@@ -346,23 +346,7 @@ fn fit_distance(bounds: &Aabb, centre: Vec3, dir: Vec3, fov_deg: f32, aspect: f3
     let tan_x = tan_y * aspect;
     let mut dist = 0.0f32;
     for i in 0..8 {
-        let c = Vec3::new(
-            if i & 1 == 0 {
-                bounds.min[0]
-            } else {
-                bounds.max[0]
-            },
-            if i & 2 == 0 {
-                bounds.min[1]
-            } else {
-                bounds.max[1]
-            },
-            if i & 4 == 0 {
-                bounds.min[2]
-            } else {
-                bounds.max[2]
-            },
-        ) - centre;
+        let c = Vec3::from(bounds.corner(i)) - centre;
         // Depth of the corner seen from an eye at distance d is d + z.
         let z = c.dot(forward);
         dist = dist
@@ -399,23 +383,7 @@ mod tests {
         let rays = cam.rays(64, 48);
         let (f, rt, up) = (rays.forward, rays.right, rays.up);
         for i in 0..8 {
-            let c = Vec3::new(
-                if i & 1 == 0 {
-                    bounds.min[0]
-                } else {
-                    bounds.max[0]
-                },
-                if i & 2 == 0 {
-                    bounds.min[1]
-                } else {
-                    bounds.max[1]
-                },
-                if i & 4 == 0 {
-                    bounds.min[2]
-                } else {
-                    bounds.max[2]
-                },
-            ) - Vec3::from(cam.eye);
+            let c = Vec3::from(bounds.corner(i)) - Vec3::from(cam.eye);
             let z = c.dot(f);
             assert!(z > 0.0);
             assert!((c.dot(rt) / rt.length_squared() / z).abs() <= 1.0);
