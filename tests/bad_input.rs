@@ -222,12 +222,18 @@ fn config_strings_name_what_is_wrong() {
         ("colour=red", "unknown key `colour`"),
         ("turbo", "unknown preset `turbo`"),
         ("bins=8=9", "`bins`: `8=9` is not a count"),
+        ("bins=12", "a power of two >= 4 when refine > 0"),
+        ("refine=7", "`refine` = 7"),
     ] {
         let e = BuildConfig::parse(s).unwrap_err().to_string();
         assert!(e.contains(names), "{s:?}: {e:?} should contain {names:?}");
     }
     // Odd but valid spellings still parse.
-    assert_eq!(BuildConfig::parse("").unwrap(), BuildConfig::paper());
+    assert_eq!(BuildConfig::parse("").unwrap(), BuildConfig::default());
+    assert_eq!(
+        BuildConfig::parse("refine=0").unwrap(),
+        BuildConfig::paper()
+    );
     assert_eq!(
         BuildConfig::parse(" ,, fast ,").unwrap(),
         BuildConfig::fast()

@@ -57,7 +57,7 @@ fn default_scene_text_report() {
     let digest = sahbvh_tests::tree_digest(
         &sahbvh::build(
             &sahbvh::Scene::load("default").unwrap().mesh(),
-            &sahbvh::BuildConfig::paper(),
+            &sahbvh::BuildConfig::default(),
             sahbvh::Backend::Cpu,
         )
         .unwrap()

@@ -112,6 +112,55 @@ fn soups_across_tiers_bins_and_leaf_sizes() {
     });
 }
 
+/// Refinement rounds (the default config has two) on both tiers that have them, with several
+/// partials per large task, bin counts from 4 to 64, and identical centroids (the index-bit
+/// fallback, whose decision later rounds must keep), on both planning modes.
+#[test]
+fn refinement_rounds_give_the_cpu_tree() {
+    use sahbvh::gpu::Planning;
+    with_gpu("refinement_rounds_give_the_cpu_tree", |gpu| {
+        let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let copies = vec![[0, 1, 2]; 1500];
+        let mut scenes: Vec<(String, Soup, BuildConfig)> = Vec::new();
+        for (n, bins, refine, large, fan_in) in [
+            (3000, 16, 2, 1024, 2),
+            (3000, 4, 3, 600, 3),
+            (2000, 64, 1, 1024, 64),
+            (4000, 32, 3, 32768, 64),
+        ] {
+            scenes.push((
+                format!("soup of {n}, {bins} bins, {refine} rounds, large above {large}"),
+                soup(n, 53 + n as u64),
+                BuildConfig {
+                    refine,
+                    ..config(bins, 4, large, fan_in)
+                },
+            ));
+        }
+        scenes.push((
+            "1500 copies, default config".into(),
+            (p, copies),
+            BuildConfig {
+                large_above: 512,
+                ..BuildConfig::default()
+            },
+        ));
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            for planning in [Planning::Host, Planning::Gpu] {
+                gpu.set_planning(planning);
+                for (what, (p, t), cfg) in &scenes {
+                    let mesh = TriangleMesh::new(p, t);
+                    assert_same_tree(gpu, &format!("{planning:?} planning, {what}"), &mesh, cfg);
+                }
+            }
+        }));
+        gpu.set_planning(Planning::Host);
+        if let Err(e) = result {
+            std::panic::resume_unwind(e);
+        }
+    });
+}
+
 #[test]
 fn more_than_32k_triangles_with_the_paper_config() {
     with_gpu("more_than_32k_triangles_with_the_paper_config", |gpu| {

@@ -174,3 +174,38 @@ fn obj_file_errors_from_disk() {
         )
     );
 }
+
+/// The foundation issue's quality bar: with the default config (two refinement rounds) the
+/// binned tree's SAH cost is within 3% of the full sweep's on these scenes; the paper's config
+/// alone is not on conference (12% above). Costs with K_T = K_I = 1.
+fn within_three_percent_of_the_sweep(name: &str, file: &str) {
+    let Some(path) = shared_scene_file(&format!("quality on {name}"), file) else {
+        return;
+    };
+    let scene = sahbvh::scene::load_obj_file(&path).unwrap();
+    let mesh = scene.mesh();
+    let sah = |bvh: &Bvh| bvh.stats(1.0, 1.0).sah;
+    let config = BuildConfig::default();
+    let binned = sahbvh::build(&mesh, &config, Backend::Cpu).unwrap().bvh;
+    binned.validate(&mesh, config.leaf_size).unwrap();
+    let sweep = sahbvh_cpu::sweep::build(&mesh, &config).unwrap();
+    let ratio = sah(&binned) / sah(&sweep);
+    eprintln!(
+        "{name}: binned {:.3}, sweep {:.3}, ratio {ratio:.4}",
+        sah(&binned),
+        sah(&sweep)
+    );
+    assert!(ratio <= 1.03, "{name}: binned/sweep SAH {ratio:.4} > 1.03");
+}
+
+#[test]
+fn default_config_is_within_three_percent_of_the_sweep() {
+    for (name, file) in [
+        ("bunny", "bunny/bunny.obj.gz"),
+        ("sponza", "sponza-dabrovic/sponza.obj.gz"),
+        ("sibenik", "sibenik/sibenik.obj.gz"),
+        ("conference", "conference/conference.obj.gz"),
+    ] {
+        within_three_percent_of_the_sweep(name, file);
+    }
+}

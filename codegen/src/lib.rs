@@ -148,6 +148,32 @@ pub fn level_stages(tier: Tier) -> &'static [Stage] {
     }
 }
 
+/// The passes of one level of `tier` with `refine` refinement rounds, in dispatch order:
+/// [`level_stages`], with the binning, reduction and split search of the medium and large
+/// tiers repeated once per round (`(stage, round)`).
+pub fn level_passes(tier: Tier, refine: u32) -> Vec<(Stage, u32)> {
+    let stages = level_stages(tier);
+    let split_at = stages
+        .iter()
+        .position(|s| *s == Stage::Split)
+        .map_or(0, |i| i + 1);
+    let mut out: Vec<(Stage, u32)> = stages[..split_at].iter().map(|s| (*s, 0)).collect();
+    if split_at > 0 {
+        for round in 1..=refine {
+            out.extend(stages[..split_at].iter().map(|s| {
+                let r = if VariantKey::has_rounds(*s, tier) {
+                    round
+                } else {
+                    0
+                };
+                (*s, r)
+            }));
+        }
+    }
+    out.extend(stages[split_at..].iter().map(|s| (*s, 0)));
+    out
+}
+
 /// The GPU planner's stages, in dispatch order (after a level's tier stages).
 pub const PLAN_STAGES: [Stage; 3] = [Stage::PlanScan, Stage::PlanOffsets, Stage::PlanWrite];
 
@@ -186,6 +212,10 @@ pub struct VariantKey {
     /// [`MIN_SMALL_CAPACITY`]`..=`[`SMALL_CAPACITY`]; its tasks must have fewer. Other stages
     /// ignore it and keep the default.
     pub small_capacity: u32,
+    /// Binning round of the `bin` and `split` stages of the medium and large tiers: 0, or a
+    /// refinement round `1..=MAX_REFINE` (`BuildConfig::refine`), which bins over the windows
+    /// the previous round's split search left in the task's `SplitDecision`. Other stages: 0.
+    pub round: u32,
 }
 
 impl VariantKey {
@@ -197,12 +227,18 @@ impl VariantKey {
             bins,
             workgroup_size: DEFAULT_WORKGROUP_SIZE,
             small_capacity: SMALL_CAPACITY,
+            round: 0,
         }
     }
 
+    /// True when `stage` of `tier` has refinement-round variants.
+    pub fn has_rounds(stage: Stage, tier: Tier) -> bool {
+        matches!(stage, Stage::Bin | Stage::Split) && tier != Tier::Small
+    }
+
     /// File name of the rendered kernel: `bin.medium.b16.wgsl`, with `.w<N>` before the
-    /// extension when the work-group size is not the default and `.c<N>` when a small
-    /// kernel's capacity is not.
+    /// extension when the work-group size is not the default, `.c<N>` when a small
+    /// kernel's capacity is not, and `.r<N>` for refinement round `N`.
     pub fn file_name(&self) -> String {
         let wg = if self.workgroup_size == DEFAULT_WORKGROUP_SIZE {
             String::new()
@@ -218,13 +254,17 @@ impl VariantKey {
         )
     }
 
-    /// `.c<N>` for a small kernel of non-default capacity, else empty.
+    /// `.c<N>` for a small kernel of non-default capacity, `.r<N>` for a refinement round,
+    /// else empty.
     fn capacity_suffix(&self) -> String {
-        if self.small_capacity == SMALL_CAPACITY {
-            String::new()
-        } else {
-            format!(".c{}", self.small_capacity)
+        let mut s = String::new();
+        if self.small_capacity != SMALL_CAPACITY {
+            s += &format!(".c{}", self.small_capacity);
         }
+        if self.round != 0 {
+            s += &format!(".r{}", self.round);
+        }
+        s
     }
 
     /// Checks bins, work-group size, and that the stage exists in the tier.
@@ -246,6 +286,13 @@ impl VariantKey {
         };
         if !capacity_ok {
             return Err(CodegenError::SmallCapacity { key: *self });
+        }
+        if self.round != 0
+            && (!VariantKey::has_rounds(self.stage, self.tier)
+                || self.round > rules::MAX_REFINE
+                || !rules::refinable_bins(self.bins))
+        {
+            return Err(CodegenError::Round { key: *self });
         }
         Ok(())
     }
@@ -312,6 +359,17 @@ pub enum CodegenError {
         key.small_capacity
     )]
     SmallCapacity {
+        /// The variant.
+        key: VariantKey,
+    },
+    /// A refinement round for a stage without rounds, above `MAX_REFINE`, or with a bin count
+    /// that cannot be refined.
+    #[error(
+        "variant {key}: refinement round {} needs the bin or split stage of the medium or \
+         large tier, a round <= {}, and a power-of-two bin count >= 4",
+        key.round, rules::MAX_REFINE
+    )]
+    Round {
         /// The variant.
         key: VariantKey,
     },
@@ -444,6 +502,10 @@ struct TemplateContext {
     bins_pow2: u32,
     half_span: u32,
     bin_fractions: Vec<String>,
+    round: u32,
+    refinable: bool,
+    half_bins: u32,
+    round_scale: String,
     structs: String,
     interface_structs: String,
     binding: BTreeMap<&'static str, u32>,
@@ -493,6 +555,13 @@ impl TemplateContext {
                 .into_iter()
                 .map(f32_literal)
                 .collect(),
+            round: key.round,
+            refinable: rules::refinable_bins(key.bins),
+            half_bins: key.bins / 2,
+            // 2^-shift of the round's window fractions (exact; only read by refinable variants).
+            round_scale: f32_literal(rules::pow2(
+                -(rules::BinWindow::shift_of_round(key.bins, key.round) as i32),
+            )),
             structs: layout::wgsl_struct_declarations(),
             interface_structs: interface::wgsl_interface_declarations(),
             binding: Role::ALL.iter().map(|r| (r.name(), r.binding())).collect(),

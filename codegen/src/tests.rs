@@ -269,6 +269,83 @@ fn snapshots_of_the_default_variants() {
             insta::assert_snapshot!(key.file_name(), render(&key).unwrap());
         }
     }
+    // The refinement rounds differ from round 0 only in the window setup and the search.
+    for stage in [Stage::Bin, Stage::Split] {
+        let key = VariantKey {
+            round: 1,
+            ..VariantKey::new(stage, Tier::Medium, 16)
+        };
+        insta::assert_snapshot!(key.file_name(), render(&key).unwrap());
+    }
+}
+
+/// Every refinement-round variant of every refinable bin count renders, validates, and fits
+/// lavapipe's limits; rounds are refused where they do not exist.
+#[test]
+fn refinement_round_variants_validate() {
+    for bins in [4, 8, 16, 32, 64] {
+        for tier in [Tier::Medium, Tier::Large] {
+            for stage in [Stage::Bin, Stage::Split] {
+                for round in 1..=rules::MAX_REFINE {
+                    let key = VariantKey {
+                        round,
+                        ..VariantKey::new(stage, tier, bins)
+                    };
+                    let k = render_kernel(&key).unwrap_or_else(|e| panic!("{e}"));
+                    assert!(k.workgroup_memory_bytes <= 32 * 1024, "{key}");
+                    assert!(k.bindings.len() <= 9, "{key}");
+                }
+            }
+        }
+    }
+    for key in [
+        VariantKey {
+            round: 1,
+            ..VariantKey::new(Stage::Partition, Tier::Medium, 16)
+        },
+        VariantKey {
+            round: 1,
+            ..VariantKey::new(Stage::Small, Tier::Small, 16)
+        },
+        VariantKey {
+            round: rules::MAX_REFINE + 1,
+            ..VariantKey::new(Stage::Bin, Tier::Medium, 16)
+        },
+        VariantKey {
+            round: 1,
+            ..VariantKey::new(Stage::Bin, Tier::Medium, 12)
+        },
+    ] {
+        assert!(
+            matches!(render(&key), Err(CodegenError::Round { .. })),
+            "{key}"
+        );
+    }
+    assert_eq!(
+        VariantKey {
+            round: 2,
+            ..VariantKey::new(Stage::Split, Tier::Large, 16)
+        }
+        .file_name(),
+        "split.large.b16.r2.wgsl"
+    );
+    assert_eq!(
+        level_passes(Tier::Medium, 1),
+        vec![
+            (Stage::Bin, 0),
+            (Stage::Reduce, 0),
+            (Stage::Split, 0),
+            (Stage::Bin, 1),
+            (Stage::Reduce, 0),
+            (Stage::Split, 1),
+            (Stage::Partition, 0),
+            (Stage::Emit, 0),
+        ]
+    );
+    assert_eq!(
+        level_passes(Tier::Small, 2),
+        vec![(Stage::Small, 0), (Stage::Emit, 0)]
+    );
 }
 
 #[test]

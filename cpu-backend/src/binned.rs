@@ -207,6 +207,48 @@ fn partition_into(
     sides
 }
 
+/// A split decision as the partition applies it: one compare per reference.
+#[derive(Clone, Copy)]
+enum SideTest {
+    /// Binned: left when `c[axis] - origin < threshold`, the threshold being the same product
+    /// `extent * fraction` the winning round binned with ([`rules::goes_left_of_plane`]).
+    Plane {
+        axis: usize,
+        origin: f32,
+        threshold: f32,
+    },
+    /// Index-bit fallback on this bit.
+    IndexBit(u32),
+}
+
+impl SideTest {
+    fn of(r: &NodeRecord, d: &SplitDecision) -> SideTest {
+        if d.axis == SplitDecision::INDEX_BIT {
+            return SideTest::IndexBit(d.split);
+        }
+        let axis = d.axis as usize;
+        let cb = r.centroid_bounds();
+        let extent = cb.max[axis] - cb.min[axis];
+        SideTest::Plane {
+            axis,
+            origin: cb.min[axis],
+            threshold: extent * d.fraction,
+        }
+    }
+
+    #[inline(always)]
+    fn goes_left(self, p: &PrimRef, c: &[f32; 3]) -> bool {
+        match self {
+            SideTest::Plane {
+                axis,
+                origin,
+                threshold,
+            } => c[axis] - origin < threshold,
+            SideTest::IndexBit(bit) => rules::index_bit_goes_left(p.triangle, bit),
+        }
+    }
+}
+
 /// Splits `buf` into the disjoint windows `start..start + count` of `records` (which ascend:
 /// task ranges follow the ordinal, in BFS order), one per task.
 fn task_windows<'a, T>(buf: &'a mut [T], records: &[NodeRecord]) -> Vec<&'a mut [T]> {
@@ -281,20 +323,6 @@ impl LevelExecutor for CpuExecutor<'_> {
             .iter()
             .map(|t| self.records[t.record as usize])
             .collect();
-        // Binnings of the medium and large tasks, which several work groups share; a small
-        // task builds its own on the stack (most tasks are small, and a binning is 800 bytes).
-        let mut binning_of = vec![u32::MAX; task_count];
-        let shared_tasks: Vec<usize> = (0..task_count)
-            .filter(|&t| plan.tiers[t] != Tier::Small)
-            .collect();
-        for (i, &t) in shared_tasks.iter().enumerate() {
-            binning_of[t] = i as u32;
-        }
-        let shared_binnings: Vec<NodeBinning> = shared_tasks
-            .par_iter()
-            .map(|&t| NodeBinning::new(&records[t].centroid_bounds(), &self.fractions))
-            .collect();
-        let binning = |t: usize| &shared_binnings[binning_of[t] as usize];
         let (refs_a, refs_b) = self.refs.split_at_mut(1);
         let (refs_in, refs_out): (&[PrimRef], &mut [PrimRef]) = if parity == 0 {
             (&refs_a[0], &mut refs_b[0])
@@ -307,88 +335,146 @@ impl LevelExecutor for CpuExecutor<'_> {
             let e = (r.start + r.count).min(r.start + (g + 1) * tpg) as usize;
             s..e
         };
-
-        // 1. Binning: one job per work group of the medium and large tiers, into the level's
-        //    per-group bin storage (slot = task's group_base + group index).
+        // The medium and large tasks, which several work groups share, by ordinal.
+        let shared_tasks: Vec<usize> = (0..task_count)
+            .filter(|&t| plan.tiers[t] != Tier::Small)
+            .collect();
         let mut owner = vec![(0u32, 0u32); plan.total_groups as usize];
         for ga in plan.medium.groups.iter().chain(&plan.large.groups) {
             owner[(plan.tasks[ga.task as usize].group_base + ga.group_in_task) as usize] =
                 (ga.task, ga.group_in_task);
         }
-        let mut group_bins = vec![Bin::EMPTY; plan.total_groups as usize * stride];
-        let mut group_bits = vec![0u32; plan.total_groups as usize];
-        group_bins
-            .par_chunks_mut(stride)
-            .zip(group_bits.par_iter_mut())
-            .zip(owner.par_iter())
-            .for_each(|((out, bits), &(t, g))| {
-                let t = t as usize;
-                *bits = bin_refs(
-                    binning(t),
-                    records[t].min_triangle,
-                    &refs_in[group_range(t, g)],
-                    out,
-                );
-            });
-
-        // 2. Large tier: partial reductions of `reduction_fan_in` groups each, in group order
-        //    (exact anyway: integer counts and min/max boxes).
-        let reduce_groups = |t: usize, groups: std::ops::Range<u32>, out: &mut [Bin]| {
-            let mut bits = 0;
-            for g in groups {
-                let slot = (plan.tasks[t].group_base + g) as usize;
-                for (o, x) in out
-                    .iter_mut()
-                    .zip(&group_bins[slot * stride..(slot + 1) * stride])
-                {
-                    bin_merge(o, x);
-                }
-                bits |= group_bits[slot];
-            }
-            bits
-        };
-        let mut partial_bins = vec![Bin::EMPTY; plan.large_partials.len() * stride];
-        let partial_bits: Vec<u32> = partial_bins
-            .par_chunks_mut(stride)
-            .zip(plan.large_partials.par_iter())
-            .map(|(out, p)| {
-                let gc = plan.tasks[p.task as usize].group_count;
-                let first = p.group_in_task * fan_in;
-                reduce_groups(p.task as usize, first..(first + fan_in).min(gc), out)
-            })
+        let mut searches: Vec<rules::SplitSearch> = shared_tasks
+            .iter()
+            .map(|_| rules::SplitSearch::new(self.config.bins))
             .collect();
-
-        // 3. Per-node bins and split search for the medium tier (one pass over its groups) and
-        //    the large tier (final pass over its partials). Small nodes do theirs in step 4.
-        let decisions: Vec<Option<SplitDecision>> = (0..task_count)
-            .into_par_iter()
-            .map_init(Vec::new, |scratch: &mut Vec<Bin>, t| {
-                let task = &plan.tasks[t];
-                if plan.tiers[t] == Tier::Small {
-                    return None;
-                }
-                scratch.clear();
-                scratch.resize(stride, Bin::EMPTY);
-                let bins = &mut scratch[..];
-                let bits = match plan.tiers[t] {
-                    Tier::Small => unreachable!("returned above"),
-                    Tier::Medium => reduce_groups(t, 0..task.group_count, bins),
-                    Tier::Large => {
-                        let mut bits = 0;
-                        for c in 0..task.group_count.div_ceil(fan_in) {
-                            let slot = (task.partial_base + c) as usize;
-                            for (o, x) in bins
-                                .iter_mut()
-                                .zip(&partial_bins[slot * stride..(slot + 1) * stride])
-                            {
-                                bin_merge(o, x);
-                            }
-                            bits |= partial_bits[slot];
-                        }
-                        bits
+        let mut search_of = vec![u32::MAX; task_count];
+        for (i, &t) in shared_tasks.iter().enumerate() {
+            search_of[t] = i as u32;
+        }
+        // Per binning round (round 0, then the refinement rounds), the per-group bins: the
+        // partition counts each group's left side from the bins of the round that won.
+        let mut round_group_bins: Vec<Vec<Bin>> = Vec::new();
+        let mut index_bits = vec![0u32; task_count];
+        for round in 0..=self.config.refine {
+            if round > 0 && shared_tasks.is_empty() {
+                break;
+            }
+            // Binnings of this round: the whole centroid extent, then each axis' window (an
+            // axis out of the search keeps an arbitrary binning; its candidates are ignored).
+            let binnings: Vec<NodeBinning> = shared_tasks
+                .par_iter()
+                .zip(&searches)
+                .map(|(&t, search)| {
+                    let cb = records[t].centroid_bounds();
+                    if round == 0 {
+                        NodeBinning::new(&cb, &self.fractions)
+                    } else {
+                        NodeBinning::windowed(&cb, &search.windows(), self.config.bins)
                     }
-                };
-                Some(rules::choose_split(bins, &records[t].tri_bounds(), bits))
+                })
+                .collect();
+            let binning = |t: usize| &binnings[search_of[t] as usize];
+
+            // 1. Binning: one job per work group of the medium and large tiers, into the
+            //    level's per-group bin storage (slot = task's group_base + group index).
+            let mut group_bins = vec![Bin::EMPTY; plan.total_groups as usize * stride];
+            let mut group_bits = vec![0u32; plan.total_groups as usize];
+            group_bins
+                .par_chunks_mut(stride)
+                .zip(group_bits.par_iter_mut())
+                .zip(owner.par_iter())
+                .for_each(|((out, bits), &(t, g))| {
+                    let t = t as usize;
+                    *bits = bin_refs(
+                        binning(t),
+                        records[t].min_triangle,
+                        &refs_in[group_range(t, g)],
+                        out,
+                    );
+                });
+
+            // 2. Large tier: partial reductions of `reduction_fan_in` groups each, in group
+            //    order (exact anyway: integer counts and min/max boxes).
+            let reduce_groups = |t: usize, groups: std::ops::Range<u32>, out: &mut [Bin]| {
+                let mut bits = 0;
+                for g in groups {
+                    let slot = (plan.tasks[t].group_base + g) as usize;
+                    for (o, x) in out
+                        .iter_mut()
+                        .zip(&group_bins[slot * stride..(slot + 1) * stride])
+                    {
+                        bin_merge(o, x);
+                    }
+                    bits |= group_bits[slot];
+                }
+                bits
+            };
+            let mut partial_bins = vec![Bin::EMPTY; plan.large_partials.len() * stride];
+            let partial_bits: Vec<u32> = partial_bins
+                .par_chunks_mut(stride)
+                .zip(plan.large_partials.par_iter())
+                .map(|(out, p)| {
+                    let gc = plan.tasks[p.task as usize].group_count;
+                    let first = p.group_in_task * fan_in;
+                    reduce_groups(p.task as usize, first..(first + fan_in).min(gc), out)
+                })
+                .collect();
+
+            // 3. Per-node bins and this round of the split search for the medium tier (one
+            //    pass over its groups) and the large tier (final pass over its partials).
+            //    Small nodes do theirs in step 4.
+            let bits: Vec<u32> = shared_tasks
+                .par_iter()
+                .zip(searches.par_iter_mut())
+                .map_init(Vec::new, |scratch: &mut Vec<Bin>, (&t, search)| {
+                    let task = &plan.tasks[t];
+                    scratch.clear();
+                    scratch.resize(stride, Bin::EMPTY);
+                    let bins = &mut scratch[..];
+                    let bits = match plan.tiers[t] {
+                        Tier::Small => unreachable!("shared tasks are medium or large"),
+                        Tier::Medium => reduce_groups(t, 0..task.group_count, bins),
+                        Tier::Large => {
+                            let mut bits = 0;
+                            for c in 0..task.group_count.div_ceil(fan_in) {
+                                let slot = (task.partial_base + c) as usize;
+                                for (o, x) in bins
+                                    .iter_mut()
+                                    .zip(&partial_bins[slot * stride..(slot + 1) * stride])
+                                {
+                                    bin_merge(o, x);
+                                }
+                                bits |= partial_bits[slot];
+                            }
+                            bits
+                        }
+                    };
+                    let windows = search.windows();
+                    search.add_round(bins, &records[t].tri_bounds(), |axis, k| {
+                        if round == 0 {
+                            self.fractions[k as usize]
+                        } else {
+                            windows[axis]
+                                .expect("only axes in the search win")
+                                .fraction(k)
+                        }
+                    });
+                    bits
+                })
+                .collect();
+            if round == 0 {
+                for (&t, b) in shared_tasks.iter().zip(bits) {
+                    index_bits[t] = b;
+                }
+            }
+            round_group_bins.push(group_bins);
+        }
+        let decisions: Vec<Option<SplitDecision>> = (0..task_count)
+            .map(|t| {
+                let i = search_of[t];
+                (i != u32::MAX)
+                    .then(|| searches[i as usize].decision(records[t].count, index_bits[t]))
             })
             .collect();
 
@@ -397,23 +483,17 @@ impl LevelExecutor for CpuExecutor<'_> {
         //    group yields, made deterministic), left from the node's start, right from its end.
         //    A small node is one work group doing bin, split and partition back to back, as the
         //    small kernel does on-chip (its references stay in cache here).
-        let goes_left = |b: &NodeBinning, d: &SplitDecision, p: &PrimRef, c: &[f32; 3]| {
-            if d.axis == SplitDecision::INDEX_BIT {
-                rules::index_bit_goes_left(p.triangle, d.split)
-            } else {
-                b.axes[d.axis as usize].goes_left(c[d.axis as usize], d.split)
-            }
-        };
-        let count_left = |b: &NodeBinning, d: &SplitDecision, refs: &[PrimRef]| {
+        let count_left = |side: SideTest, refs: &[PrimRef]| {
             refs.iter()
-                .filter(|p| goes_left(b, d, p, &centroid_quarter(&p.aabb())))
+                .filter(|p| side.goes_left(p, &centroid_quarter(&p.aabb())))
                 .count() as u32
         };
         let group_left = |t: usize, d: &SplitDecision, g: u32| -> u32 {
             if d.axis == SplitDecision::INDEX_BIT {
-                count_left(binning(t), d, &refs_in[group_range(t, g)])
+                count_left(SideTest::of(&records[t], d), &refs_in[group_range(t, g)])
             } else {
                 let slot = (plan.tasks[t].group_base + g) as usize;
+                let group_bins = &round_group_bins[d.round as usize];
                 let axis_bins = &group_bins[slot * stride + d.axis as usize * nb..];
                 axis_bins[..=d.split as usize].iter().map(|b| b.count).sum()
             }
@@ -430,16 +510,18 @@ impl LevelExecutor for CpuExecutor<'_> {
                     scratch.resize(stride, Bin::EMPTY);
                     let bits = bin_refs(&b, records[t].min_triangle, src, scratch);
                     let d = rules::choose_split(scratch, &records[t].tri_bounds(), bits);
+                    let side = SideTest::of(&records[t], &d);
                     let n_left = if d.axis == SplitDecision::INDEX_BIT {
-                        count_left(&b, &d, src)
+                        count_left(side, src)
                     } else {
                         d.left_count
                     };
                     let (lw, rw) = out.split_at_mut(n_left as usize);
-                    let sides = partition_into(src, lw, rw, |p, c| goes_left(&b, &d, p, c));
+                    let sides = partition_into(src, lw, rw, |p, c| side.goes_left(p, c));
                     return (sides, n_left);
                 };
                 let groups = plan.tasks[t].group_count;
+                let side = SideTest::of(&records[t], &d);
                 let lefts: Vec<u32> = (0..groups).map(|g| group_left(t, &d, g)).collect();
                 let n_left: u32 = lefts.iter().sum();
                 let (mut lrest, mut rrest) = out.split_at_mut(n_left as usize);
@@ -456,9 +538,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                 }
                 let sides = jobs
                     .into_par_iter()
-                    .map(|(src, lw, rw)| {
-                        partition_into(src, lw, rw, |p, c| goes_left(binning(t), &d, p, c))
-                    })
+                    .map(|(src, lw, rw)| partition_into(src, lw, rw, |p, c| side.goes_left(p, c)))
                     .reduce(
                         || [SideBounds::EMPTY; 2],
                         |mut a, b| {
@@ -622,11 +702,42 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn refinement_rounds_build_valid_trees_independent_of_threads() {
+        let (p, t) = soup(20_000, 5);
+        let mesh = TriangleMesh::new(&p, &t);
+        let paper = build(&mesh, &BuildConfig::paper()).unwrap().0;
+        for refine in 1..=rules::MAX_REFINE {
+            for bins in [4, 16, 64] {
+                let cfg = BuildConfig {
+                    bins,
+                    refine,
+                    large_above: 4096,
+                    ..BuildConfig::paper()
+                };
+                let one = rayon::ThreadPoolBuilder::new()
+                    .num_threads(1)
+                    .build()
+                    .unwrap();
+                let a = one.install(|| build(&mesh, &cfg).unwrap().0);
+                let b = build(&mesh, &cfg).unwrap().0;
+                a.validate(&mesh, cfg.leaf_size).unwrap();
+                assert_eq!(a, b, "{bins} bins, {refine} rounds");
+                if bins == 16 {
+                    assert_ne!(a.digest(), paper.digest(), "refinement changes some plane");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn identical_centroids_use_the_index_fallback() {
         let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
         let t = vec![[0, 1, 2]; 1000];
         let mesh = TriangleMesh::new(&p, &t);
+        // With refinement too: the fallback decision survives the later rounds.
+        let (refined, _) = build(&mesh, &BuildConfig::standard()).unwrap();
         let (bvh, _) = build(&mesh, &BuildConfig::paper()).unwrap();
+        assert_eq!(refined, bvh);
         bvh.validate(&mesh, 4).unwrap();
         assert!(
             bvh.stats(1.0, 1.0).depth <= 10,

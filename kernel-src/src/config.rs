@@ -1,6 +1,6 @@
 //! Build parameters shared by both backends.
 
-use crate::rules::{MAX_BINS, MIN_BINS};
+use crate::rules::{refinable_bins, MAX_BINS, MAX_REFINE, MIN_BINS};
 use serde::{Deserialize, Serialize};
 
 /// Parameters of a binned SAH build. Every field changes the tree or the schedule; the same
@@ -23,6 +23,13 @@ pub struct BuildConfig {
     pub triangles_per_group: u32,
     /// Work groups whose bins one partial reduction of the large tier merges.
     pub reduction_fan_in: u32,
+    /// Refinement rounds of the split search of medium and large nodes (the paper: 0; at most
+    /// [`MAX_REFINE`]). Each round bins the node's references again, on every axis, over just
+    /// the two bins around that axis' best plane so far, `bins` finer bins at a time, and keeps
+    /// the cheapest plane of all rounds (see [`crate::rules::BinWindow`]). Two rounds resolve
+    /// planes to `1 / (B * (B/2)^2)` of the centroid extent (1/1024 with 16 bins) where it
+    /// matters, at the price of binning those nodes three times. Needs a power-of-two `bins`.
+    pub refine: u32,
     /// SAH cost of a traversal step, used in reported costs (the paper's K_T; default 1).
     pub k_t: f32,
     /// SAH cost of a triangle intersection, used in reported costs (the paper's K_I; default 1).
@@ -30,8 +37,9 @@ pub struct BuildConfig {
 }
 
 impl Default for BuildConfig {
+    /// [`BuildConfig::standard`].
     fn default() -> Self {
-        BuildConfig::paper()
+        BuildConfig::standard()
     }
 }
 
@@ -46,12 +54,24 @@ impl BuildConfig {
             large_above: 32768,
             triangles_per_group: 512,
             reduction_fan_in: 64,
+            refine: 0,
             k_t: 1.0,
             k_i: 1.0,
         }
     }
 
-    /// Faster build, somewhat worse tree: 8 bins.
+    /// The default: the paper's parameters plus two refinement rounds for medium and large
+    /// nodes ([`BuildConfig::refine`]), which bring the SAH cost within 3% of the full sweep's
+    /// on the shared scenes (conference: 12% above it without them) for about 1.7x the CPU
+    /// build time (see the README's figures).
+    pub const fn standard() -> BuildConfig {
+        BuildConfig {
+            refine: 2,
+            ..BuildConfig::paper()
+        }
+    }
+
+    /// Faster build, somewhat worse tree: 8 bins, no refinement.
     pub const fn fast() -> BuildConfig {
         BuildConfig {
             bins: 8,
@@ -59,19 +79,21 @@ impl BuildConfig {
         }
     }
 
-    /// Slower build, better tree: 32 bins, leaves of at most 2.
+    /// Slower build, better tree: 32 bins, leaves of at most 2, two refinement rounds.
     pub const fn quality() -> BuildConfig {
         BuildConfig {
             bins: 32,
             leaf_size: 2,
+            refine: 2,
             ..BuildConfig::paper()
         }
     }
 
-    /// The preset of that name (`paper`/`default`, `fast`, `quality`).
+    /// The preset of that name (`default`, `paper`, `fast`, `quality`).
     pub fn preset(name: &str) -> Option<BuildConfig> {
         match name {
-            "paper" | "default" => Some(BuildConfig::paper()),
+            "default" => Some(BuildConfig::standard()),
+            "paper" => Some(BuildConfig::paper()),
             "fast" => Some(BuildConfig::fast()),
             "quality" => Some(BuildConfig::quality()),
             _ => None,
@@ -129,6 +151,20 @@ impl BuildConfig {
                 "2..=1024".into(),
             );
         }
+        if self.refine > MAX_REFINE {
+            return bad(
+                "refine",
+                self.refine.to_string(),
+                format!("0..={MAX_REFINE}"),
+            );
+        }
+        if self.refine > 0 && !refinable_bins(self.bins) {
+            return bad(
+                "bins",
+                self.bins.to_string(),
+                "a power of two >= 4 when refine > 0 (refined bins subdivide by halves)".into(),
+            );
+        }
         if !(self.k_t.is_finite() && self.k_t >= 0.0) {
             return bad("k_t", self.k_t.to_string(), "finite, >= 0".into());
         }
@@ -143,12 +179,12 @@ impl BuildConfig {
     /// format `sahbvh tune` prints and `--config` accepts; [`BuildConfig::to_config_string`]
     /// writes it.
     pub fn parse(s: &str) -> Result<BuildConfig, ConfigError> {
-        let mut c = BuildConfig::paper();
+        let mut c = BuildConfig::standard();
         for item in s.split([',', ' ']).filter(|t| !t.is_empty()) {
             let Some((k, v)) = item.split_once('=') else {
                 c = BuildConfig::preset(item).ok_or_else(|| {
                     ConfigError::Syntax(format!(
-                        "unknown preset `{item}` (known: paper, fast, quality)"
+                        "unknown preset `{item}` (known: default, paper, fast, quality)"
                     ))
                 })?;
                 continue;
@@ -168,6 +204,7 @@ impl BuildConfig {
                 "large" | "large_above" => c.large_above = int()?,
                 "group" | "triangles_per_group" => c.triangles_per_group = int()?,
                 "fan_in" | "reduction_fan_in" => c.reduction_fan_in = int()?,
+                "refine" => c.refine = int()?,
                 "kt" | "k_t" => c.k_t = float()?,
                 "ki" | "k_i" => c.k_i = float()?,
                 _ => return Err(ConfigError::Syntax(format!("unknown key `{k}`"))),
@@ -180,13 +217,14 @@ impl BuildConfig {
     /// The config as a string [`BuildConfig::parse`] reads back to the same value.
     pub fn to_config_string(&self) -> String {
         format!(
-            "bins={},leaf={},small={},large={},group={},fan_in={},kt={},ki={}",
+            "bins={},leaf={},small={},large={},group={},fan_in={},refine={},kt={},ki={}",
             self.bins,
             self.leaf_size,
             self.small_below,
             self.large_above,
             self.triangles_per_group,
             self.reduction_fan_in,
+            self.refine,
             self.k_t,
             self.k_i
         )
@@ -229,7 +267,7 @@ mod tests {
 
     #[test]
     fn presets_are_valid_and_round_trip() {
-        for name in ["paper", "fast", "quality"] {
+        for name in ["default", "paper", "fast", "quality"] {
             let c = BuildConfig::preset(name).unwrap();
             c.validate().unwrap();
             assert_eq!(BuildConfig::parse(&c.to_config_string()).unwrap(), c);
@@ -245,6 +283,8 @@ mod tests {
             "small=300,large=200",
             "small=4",
             "bogus=1",
+            "refine=4",
+            "bins=12,refine=1",
             "nope",
         ] {
             assert!(BuildConfig::parse(s).is_err(), "{s}");

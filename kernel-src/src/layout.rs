@@ -396,26 +396,50 @@ impl NodeRecord {
     }
 }
 
-/// The split chosen for a task: written by split search, read by partition and emission.
-/// 16 bytes.
+/// The split chosen for a task: written by split search (and rewritten by each refinement
+/// round that finds a cheaper plane), read by the next round's binning, the partition and
+/// emission. 48 bytes.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct SplitDecision {
     /// 0, 1, 2: binned split on that axis; [`SplitDecision::INDEX_BIT`]: fallback on a bit of
     /// the triangle number.
     pub axis: u32,
-    /// Binned split: the last bin that goes left. Fallback: the bit tested.
+    /// Binned split: the last bin (of its round's binning) that goes left. Fallback: the bit
+    /// tested.
     pub split: u32,
     /// References going to the left child.
     pub left_count: u32,
     /// References going to the right child.
     pub right_count: u32,
+    /// Binned split: the plane's fraction `F` of the node's centroid extent; a reference goes
+    /// left when `c - origin < extent * F` (see [`crate::rules::goes_left_of_plane`]). Exactly
+    /// the threshold its round binned with. 0 for the fallback.
+    pub fraction: f32,
+    /// The binning round that found the plane: 0, or a refinement round `1..=refine`.
+    pub round: u32,
+    /// Low word of the plane's integer SAH cost ([`crate::rules::split_cost`]), which later
+    /// rounds must beat. 0 for the fallback.
+    pub cost_lo: u32,
+    /// High word of the cost.
+    pub cost_hi: u32,
+    /// Per axis, the next refinement round's [`crate::rules::BinWindow::base`] (its shift
+    /// depends only on the round); 0 on axes out of the search.
+    pub window: [u32; 3],
+    /// Bit `a` set: axis `a` is still in the search (it had a valid plane in every round so
+    /// far, and the bin count allows refinement).
+    pub searching: u32,
 }
-const _: () = assert!(std::mem::size_of::<SplitDecision>() == 16);
+const _: () = assert!(std::mem::size_of::<SplitDecision>() == 48);
 
 impl SplitDecision {
     /// `axis` value of the index-bit fallback split.
     pub const INDEX_BIT: u32 = 3;
+
+    /// The integer SAH cost of a binned split.
+    pub fn cost(&self) -> u64 {
+        self.cost_lo as u64 | (self.cost_hi as u64) << 32
+    }
 }
 
 /// WGSL declarations of every contract struct, generated from the Rust definitions above.
@@ -515,6 +539,12 @@ pub const STRUCTS: &[WgslStruct] = &[
             ("split", "u32"),
             ("left_count", "u32"),
             ("right_count", "u32"),
+            ("fraction", "f32"),
+            ("round", "u32"),
+            ("cost_lo", "u32"),
+            ("cost_hi", "u32"),
+            ("window", "vec3<u32>"),
+            ("searching", "u32"),
         ],
         rust_size: std::mem::size_of::<SplitDecision>(),
     },

@@ -147,6 +147,18 @@ impl NodeBinning {
         }
     }
 
+    /// Binning of a refinement round: each axis over its window (an axis out of the search,
+    /// `None`, is binned over its whole extent; the split search ignores its bins).
+    pub fn windowed(cb: &Aabb, windows: &[Option<BinWindow>; 3], bins: u32) -> NodeBinning {
+        let axis = |a: usize| {
+            let w = windows[a].unwrap_or(BinWindow::whole(bins));
+            AxisBinning::new(cb.min[a], cb.max[a], &w.fractions(bins))
+        };
+        NodeBinning {
+            axes: [axis(0), axis(1), axis(2)],
+        }
+    }
+
     /// Bin index on each axis of a triangle with box `b`.
     #[inline]
     pub fn bins_of(&self, b: &Aabb) -> [u32; 3] {
@@ -335,15 +347,244 @@ pub fn split_cost_of_areas(left_area: u32, n_left: u32, right_area: u32, n_right
     left_area as u64 * n_left as u64 + right_area as u64 * n_right as u64
 }
 
-/// True when a candidate of cost `cost` with `n_left` of `total` on its left replaces `best`
-/// (cost, axis, split, n_left) in candidate order: cheaper, or as cheap and more balanced.
-#[inline]
-fn better(best: Option<(u64, u32, u32, u32)>, cost: u64, n_left: u32, total: u32) -> bool {
-    let imbalance = |l: u32| l.abs_diff(total - l);
-    best.is_none_or(|(c, _, _, l)| cost < c || (cost == c && imbalance(n_left) < imbalance(l)))
+/// The best candidate plane of one axis in one binning round: `(cost, split, n_left)`.
+pub type AxisBest = (u64, u32, u32);
+
+/// The cheapest valid plane on one axis of a node's reduced bins (`axis_bins`, `B` bins), under
+/// the grid `q`, with `total` references in the node: [`choose_split`]'s order (cheaper, then
+/// more balanced, then the lower bin). `None` when no plane has references on both sides.
+pub fn best_on_axis(axis_bins: &[Bin], q: &Quantizer, total: u32) -> Option<AxisBest> {
+    let mut grid = [GridBox4::EMPTY; MAX_BINS as usize];
+    // Planes between two consecutive non-empty bins `i < j` all split the same way and
+    // cost the same; the lowest, `s = i`, wins the tie. So only the non-empty bins matter.
+    // Branch-free compaction: which bins are empty is data, and mispredicted.
+    let mut used = [0u8; MAX_BINS as usize + 1];
+    let mut n_used = 0;
+    for (i, x) in axis_bins.iter().enumerate() {
+        used[n_used] = i as u8;
+        n_used += (x.count > 0) as usize;
+    }
+    if n_used < 2 {
+        return None;
+    }
+    let used = &used[..n_used];
+    // Each used bin is quantized once; the sweeps then merge grid boxes with integer
+    // min/max. Quantizing is monotonic, so this equals quantizing the merged float boxes.
+    for (u, &i) in used.iter().enumerate() {
+        let bin = &axis_bins[i as usize];
+        grid[u] = GridBox4 {
+            lo: q.lo4([bin.min[0], bin.min[1], bin.min[2], 0.0]),
+            hi: q.hi4([bin.max[0], bin.max[1], bin.max[2], 0.0]),
+        };
+    }
+    // Only the right side's area is needed later, so that is all that is kept.
+    let mut right_area = [0u32; MAX_BINS as usize];
+    let mut acc = GridBox4::EMPTY;
+    for u in (1..n_used).rev() {
+        acc.merge(&grid[u]);
+        right_area[u - 1] = acc.half_area();
+    }
+    let mut best: Option<AxisBest> = None;
+    let mut left = GridBox4::EMPTY;
+    let mut n_left = 0u32;
+    for u in 0..n_used - 1 {
+        left.merge(&grid[u]);
+        n_left += axis_bins[used[u] as usize].count;
+        let cost = split_cost_of_areas(left.half_area(), n_left, right_area[u], total - n_left);
+        if better(best.map(|(c, _, l)| (c, l)), cost, n_left, total) {
+            best = Some((cost, used[u] as u32, n_left));
+        }
+    }
+    best
 }
 
-/// Chooses the split of a node from its reduced bins.
+/// True when a candidate of cost `cost` with `n_left` of `total` on its left replaces `best`
+/// (cost, n_left) in candidate order: cheaper, or as cheap and more balanced.
+#[inline]
+fn better(best: Option<(u64, u32)>, cost: u64, n_left: u32, total: u32) -> bool {
+    let imbalance = |l: u32| l.abs_diff(total - l);
+    best.is_none_or(|(c, l)| cost < c || (cost == c && imbalance(n_left) < imbalance(l)))
+}
+
+/// Most refinement rounds a build may use ([`crate::BuildConfig::refine`]).
+pub const MAX_REFINE: u32 = 3;
+
+/// The part of one axis' centroid extent that a binning round divides into its `B` bins: the
+/// bin fractions are `F[j] = (base + j) / 2^shift` for `j = 0..=B` (every one exact in `f32`).
+///
+/// Round 0 covers the whole extent (`base = 0`, `2^shift = B`, so `F[j] = j / B`, the same
+/// floats as [`bin_fractions`]). A refinement round re-bins the two bins around the previous
+/// round's best plane of that axis into `B` finer bins ([`BinWindow::refine`]); each of its
+/// thresholds is the same one-rounding product `extent * F` as in round 0, so every rule above
+/// applies unchanged, and its lowest and highest thresholds are exactly the previous round's
+/// neighbours of the plane. References outside the window fall into its first or last bin
+/// (the definition of a bin counts thresholds, so it clamps). Needs a power-of-two `B >= 4`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BinWindow {
+    /// Numerator of the window's lower end.
+    pub base: u32,
+    /// The fractions' denominator is `2^shift`.
+    pub shift: u32,
+}
+
+impl BinWindow {
+    /// Round 0: the whole extent.
+    pub fn whole(bins: u32) -> BinWindow {
+        BinWindow {
+            base: 0,
+            shift: bins.trailing_zeros(),
+        }
+    }
+
+    /// `F[j] = (base + j) * 2^-shift`, exact.
+    #[inline]
+    pub fn fraction(&self, j: u32) -> f32 {
+        (self.base + j) as f32 * pow2(-(self.shift as i32))
+    }
+
+    /// The fractions `F[0..B]` of this window (what [`AxisBinning::new`] takes).
+    pub fn fractions(&self, bins: u32) -> Vec<f32> {
+        (0..bins).map(|j| self.fraction(j)).collect()
+    }
+
+    /// The next round's window around the plane after bin `split` of this one: the plane sits
+    /// at numerator `p = base + split + 1`; the new window is `[p - 1, p + 1]`, in units
+    /// `B / 2` times finer.
+    pub fn refine(&self, split: u32, bins: u32) -> BinWindow {
+        BinWindow {
+            base: (self.base + split) * (bins / 2),
+            shift: self.shift + bins.trailing_zeros() - 1,
+        }
+    }
+
+    /// The window of refinement round `round` on an axis is `whole(bins).refine(..)` applied
+    /// `round` times; its shift only depends on the round.
+    pub fn shift_of_round(bins: u32, round: u32) -> u32 {
+        bins.trailing_zeros() + round * bins.trailing_zeros().saturating_sub(1)
+    }
+}
+
+/// True when `bins` allows refinement rounds (a power of two, at least 4).
+pub fn refinable_bins(bins: u32) -> bool {
+    bins.is_power_of_two() && bins >= 4
+}
+
+/// The split search of one node across its binning rounds (round 0, then `refine` refinement
+/// rounds): the best plane so far over every round, axis and bin, in that order (a later
+/// candidate replaces the best only when cheaper, or as cheap and more balanced), and per axis
+/// the window the next round bins. An axis without a valid plane in a round drops out of the
+/// later rounds. Both backends run exactly these steps.
+#[derive(Clone, Debug)]
+pub struct SplitSearch {
+    bins: u32,
+    /// Rounds evaluated so far.
+    rounds: u32,
+    /// Best plane: (cost, axis, split, n_left, fraction, round).
+    best: Option<(u64, u32, u32, u32, f32, u32)>,
+    /// Per axis, the window of the next round (`None`: out of the search).
+    next: [Option<BinWindow>; 3],
+}
+
+impl SplitSearch {
+    /// A search with `bins` bins per axis, before round 0.
+    pub fn new(bins: u32) -> SplitSearch {
+        SplitSearch {
+            bins,
+            rounds: 0,
+            best: None,
+            next: [Some(BinWindow::whole(bins)); 3],
+        }
+    }
+
+    /// The windows of the next (refinement) round, per axis.
+    pub fn windows(&self) -> [Option<BinWindow>; 3] {
+        self.next
+    }
+
+    /// Evaluates one round's reduced bins (`3 * B`, axis-major). `fractions` are the round's
+    /// bin fractions per axis (for round 0, [`bin_fractions`]; else the windows' fractions):
+    /// only `fractions[axis][split + 1]` is read, as the plane of a winning candidate.
+    pub fn add_round(
+        &mut self,
+        bins: &[Bin],
+        tri_bounds: &Aabb,
+        fraction: impl Fn(usize, u32) -> f32,
+    ) {
+        let b = self.bins as usize;
+        let q = Quantizer::new(tri_bounds);
+        let total: u32 = bins[..b].iter().map(|x| x.count).sum();
+        let round = self.rounds;
+        for axis in 0..3 {
+            let Some(window) = self.next[axis] else {
+                continue;
+            };
+            match best_on_axis(&bins[axis * b..(axis + 1) * b], &q, total) {
+                Some((cost, split, n_left)) => {
+                    if better(self.best.map(|c| (c.0, c.3)), cost, n_left, total) {
+                        let f = fraction(axis, split + 1);
+                        self.best = Some((cost, axis as u32, split, n_left, f, round));
+                    }
+                    self.next[axis] = if refinable_bins(self.bins) {
+                        Some(window.refine(split, self.bins))
+                    } else {
+                        None
+                    };
+                }
+                None => self.next[axis] = None,
+            }
+        }
+        self.rounds += 1;
+    }
+
+    /// The decision after the rounds so far; `total` and `index_bits` as in [`choose_split`].
+    pub fn decision(&self, total: u32, index_bits: u32) -> SplitDecision {
+        let mut window = [0u32; 3];
+        let mut searching = 0u32;
+        for (a, w) in self.next.iter().enumerate() {
+            if let Some(w) = w {
+                window[a] = w.base;
+                searching |= 1 << a;
+            }
+        }
+        match self.best {
+            Some((cost, axis, split, n_left, fraction, round)) => SplitDecision {
+                axis,
+                split,
+                left_count: n_left,
+                right_count: total - n_left,
+                fraction,
+                round,
+                cost_lo: cost as u32,
+                cost_hi: (cost >> 32) as u32,
+                window,
+                searching,
+            },
+            None => SplitDecision {
+                axis: SplitDecision::INDEX_BIT,
+                split: 31 - index_bits.max(1).leading_zeros(),
+                // Filled in by the partition, which counts the sides.
+                left_count: 0,
+                right_count: 0,
+                fraction: 0.0,
+                round: 0,
+                cost_lo: 0,
+                cost_hi: 0,
+                window,
+                searching,
+            },
+        }
+    }
+}
+
+/// The side of a centroid coordinate `c` under a binned decision on its axis, whose centroid
+/// range starts at `origin` and spans `extent`: left when `c - origin < extent * fraction`,
+/// which is exactly "its bin is at most `split`" in the round that found the plane.
+#[inline]
+pub fn goes_left_of_plane(c: f32, origin: f32, extent: f32, fraction: f32) -> bool {
+    c - origin < extent * fraction
+}
+
+/// Chooses the split of a node from its reduced bins, in one round (no refinement).
 ///
 /// `bins` holds `3 * B` bins, axis-major (`bins[axis * B + bin]`); `tri_bounds` is the node's
 /// triangle box (the quantization grid); `index_bits` is the OR over the node's triangles of
@@ -357,67 +598,11 @@ fn better(best: Option<(u64, u32, u32, u32)>, cost: u64, n_left: u32, total: u32
 /// order, and it always separates a node of two or more triangles.
 pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDecision {
     let b = bins.len() / 3;
-    let q = Quantizer::new(tri_bounds);
     let total: u32 = bins[..b].iter().map(|x| x.count).sum();
-    let mut best: Option<(u64, u32, u32, u32)> = None;
-    let mut grid = [GridBox4::EMPTY; MAX_BINS as usize];
-    for axis in 0..3 {
-        let axis_bins = &bins[axis * b..(axis + 1) * b];
-        // Planes between two consecutive non-empty bins `i < j` all split the same way and
-        // cost the same; the lowest, `s = i`, wins the tie. So only the non-empty bins matter.
-        // Branch-free compaction: which bins are empty is data, and mispredicted.
-        let mut used = [0u8; MAX_BINS as usize + 1];
-        let mut n_used = 0;
-        for (i, x) in axis_bins.iter().enumerate() {
-            used[n_used] = i as u8;
-            n_used += (x.count > 0) as usize;
-        }
-        if n_used < 2 {
-            continue;
-        }
-        let used = &used[..n_used];
-        // Each used bin is quantized once; the sweeps then merge grid boxes with integer
-        // min/max. Quantizing is monotonic, so this equals quantizing the merged float boxes.
-        for (u, &i) in used.iter().enumerate() {
-            let bin = &axis_bins[i as usize];
-            grid[u] = GridBox4 {
-                lo: q.lo4([bin.min[0], bin.min[1], bin.min[2], 0.0]),
-                hi: q.hi4([bin.max[0], bin.max[1], bin.max[2], 0.0]),
-            };
-        }
-        // Only the right side's area is needed later, so that is all that is kept.
-        let mut right_area = [0u32; MAX_BINS as usize];
-        let mut acc = GridBox4::EMPTY;
-        for u in (1..n_used).rev() {
-            acc.merge(&grid[u]);
-            right_area[u - 1] = acc.half_area();
-        }
-        let mut left = GridBox4::EMPTY;
-        let mut n_left = 0u32;
-        for u in 0..n_used - 1 {
-            left.merge(&grid[u]);
-            n_left += axis_bins[used[u] as usize].count;
-            let cost = split_cost_of_areas(left.half_area(), n_left, right_area[u], total - n_left);
-            if better(best, cost, n_left, total) {
-                best = Some((cost, axis as u32, used[u] as u32, n_left));
-            }
-        }
-    }
-    match best {
-        Some((_, axis, split, n_left)) => SplitDecision {
-            axis,
-            split,
-            left_count: n_left,
-            right_count: total - n_left,
-        },
-        None => SplitDecision {
-            axis: SplitDecision::INDEX_BIT,
-            split: 31 - index_bits.max(1).leading_zeros(),
-            // Filled in by the partition, which counts the sides.
-            left_count: 0,
-            right_count: 0,
-        },
-    }
+    let mut search = SplitSearch::new(b as u32);
+    // `k / B` correctly rounded: the same float as `bin_fractions(B)[k]`.
+    search.add_round(bins, tri_bounds, |_, k| k as f32 / b as f32);
+    search.decision(total, index_bits)
 }
 
 /// A box on the quantization grid in four lanes (x, y, z and an unused zero), so that merging
@@ -573,11 +758,17 @@ mod tests {
             }
         }
         match best {
-            Some((_, axis, split, n_left)) => SplitDecision {
+            Some((cost, axis, split, n_left)) => SplitDecision {
                 axis,
                 split,
                 left_count: n_left,
                 right_count: total - n_left,
+                fraction: bin_fractions(b as u32)[split as usize + 1],
+                round: 0,
+                cost_lo: cost as u32,
+                cost_hi: (cost >> 32) as u32,
+                window: [0; 3],
+                searching: 0,
             },
             None => SplitDecision {
                 axis: SplitDecision::INDEX_BIT,
@@ -585,6 +776,12 @@ mod tests {
                 // Filled in by the partition, which counts the sides.
                 left_count: 0,
                 right_count: 0,
+                fraction: 0.0,
+                round: 0,
+                cost_lo: 0,
+                cost_hi: 0,
+                window: [0; 3],
+                searching: 0,
             },
         }
     }
@@ -732,7 +929,39 @@ mod tests {
                 all[2 * bins + i] = all[(i + 1) % bins];
             }
             prop_assume!(!node.is_empty());
-            prop_assert_eq!(choose_split(&all, &node, 5), choose_split_reference(&all, &node, 5));
+            // The reference knows nothing of refinement windows.
+            let fast = SplitDecision { window: [0; 3], searching: 0, ..choose_split(&all, &node, 5) };
+            prop_assert_eq!(fast, choose_split_reference(&all, &node, 5));
+        }
+    }
+
+    proptest! {
+        /// A refinement window's lowest and highest thresholds are exactly the previous round's
+        /// thresholds around the plane (so a window never disagrees with the round before about
+        /// which references lie outside it), and its inner thresholds ascend strictly inside.
+        #[test]
+        fn refinement_windows_nest_exactly(
+            cmin in -1e30f32..1e30,
+            span in 1e-30f32..1e30,
+            bins in prop_oneof![Just(4u32), Just(16u32), Just(64u32)],
+            splits in proptest::array::uniform3(0u32..62),
+        ) {
+            let extent = (cmin + span) - cmin;
+            prop_assume!(extent > 0.0 && extent.is_finite());
+            let t = |w: &BinWindow, j: u32| extent * w.fraction(j);
+            let mut w = BinWindow::whole(bins);
+            for (r, s) in splits.iter().enumerate() {
+                let s = s % (bins - 1);
+                let next = w.refine(s, bins);
+                prop_assert_eq!(next.shift, BinWindow::shift_of_round(bins, r as u32 + 1));
+                prop_assert_eq!(t(&next, 0).to_bits(), t(&w, s).to_bits());
+                prop_assert_eq!(t(&next, bins).to_bits(), t(&w, s + 2).to_bits());
+                for j in 1..=bins {
+                    prop_assert!(next.fraction(j) > next.fraction(j - 1));
+                }
+                w = next;
+            }
+            prop_assert_eq!(BinWindow::whole(bins).fractions(bins), bin_fractions(bins));
         }
     }
 

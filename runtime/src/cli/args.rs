@@ -13,9 +13,14 @@ pub struct ConfigArgs {
     /// Largest leaf, in triangles (overrides --config).
     #[arg(long)]
     pub leaf_size: Option<u32>,
-    /// Build parameters: a preset (paper, fast, quality) and/or key=value pairs, e.g.
-    /// `bins=8,leaf=4,small=256,large=32768` (the format `sahbvh tune` prints).
-    #[arg(long, default_value = "paper")]
+    /// Refinement rounds of the split search of medium and large nodes, 0..=3 (overrides
+    /// --config; the default config has 2, the paper 0).
+    #[arg(long)]
+    pub refine: Option<u32>,
+    /// Build parameters: a preset (default, paper, fast, quality) and/or key=value pairs on top
+    /// of the default, e.g. `bins=8,leaf=4,small=256,large=32768,refine=2` (the format
+    /// `sahbvh tune` prints).
+    #[arg(long, default_value = "default")]
     pub config: String,
 }
 
@@ -25,6 +30,9 @@ impl ConfigArgs {
         let mut config = BuildConfig::parse(&self.config)?;
         if let Some(bins) = self.bins {
             config.bins = bins;
+        }
+        if let Some(refine) = self.refine {
+            config.refine = refine;
         }
         if let Some(leaf) = self.leaf_size {
             config.leaf_size = leaf;

@@ -51,7 +51,7 @@ pub struct Args {
     #[arg(long, value_delimiter = ',', default_value = "32K")]
     pub large: Vec<String>,
     /// Base configuration for every other field (a config string, as `--config` takes).
-    #[arg(long, default_value = "paper")]
+    #[arg(long, default_value = "default")]
     pub config: String,
     /// What to minimise.
     #[arg(long, value_enum, default_value = "build")]

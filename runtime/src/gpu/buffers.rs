@@ -12,9 +12,17 @@ use sahbvh_kernels::layout::{
 use sahbvh_kernels::BuildConfig;
 use std::mem::size_of;
 
-/// Timestamp queries per level: at most one pass per stage of every tier (2 + 5 + 6), the
-/// prepare pass and the three planner passes (17), rounded up; two timestamps each.
-pub(crate) const MAX_PASSES_PER_LEVEL: u32 = 32;
+/// Timestamp queries per level: at most one pass per stage of every tier, with the medium and
+/// large tiers' bin, reduce and split passes repeated for up to `MAX_REFINE` = 3 refinement
+/// rounds (2 + 14 + 18), the prepare pass and the three planner passes (38), rounded up to a
+/// multiple of the resolve alignment; two timestamps each.
+pub(crate) const MAX_PASSES_PER_LEVEL: u32 = 48;
+const _: () = assert!(
+    2 + (3 * (1 + sahbvh_kernels::rules::MAX_REFINE) + 2)
+        + (4 * (1 + sahbvh_kernels::rules::MAX_REFINE) + 2)
+        + 4
+        <= MAX_PASSES_PER_LEVEL
+);
 /// Levels whose timestamps one build keeps (resolved on the GPU, read back once at the end);
 /// deeper levels run untimed. 256 bytes each: one level's queries, at the resolve alignment.
 pub(crate) const TIMED_LEVELS: u32 = 256;
@@ -207,7 +215,11 @@ fn specs(cap: &Capacity) -> Vec<Spec> {
         Spec {
             name: "decisions",
             bytes: cap.tasks * size_of::<SplitDecision>() as u64,
-            holds: format!("{} SplitDecisions of 16 bytes", cap.tasks),
+            holds: format!(
+                "{} SplitDecisions of {} bytes",
+                cap.tasks,
+                size_of::<SplitDecision>()
+            ),
             usage: STORAGE_OUT,
         },
         Spec {

@@ -18,7 +18,7 @@ use super::kernels::KernelCache;
 use super::timing::{StageTimings, TimedStage, TimingSource};
 use super::GpuError;
 use sahbvh_codegen::interface::{LevelDispatches, LevelParams, PlanStats, TierRange};
-use sahbvh_codegen::{level_stages, Stage, VariantKey, SMALL_CAPACITY};
+use sahbvh_codegen::{level_passes, Stage, VariantKey, SMALL_CAPACITY};
 use sahbvh_kernels::layout::{GroupAssignment, NodeRecord, SplitDecision};
 use sahbvh_kernels::plan::{plan_level, LevelExecutor, LevelPlan, PendingTask};
 use sahbvh_kernels::{BuildConfig, ScheduleStats, Tier};
@@ -156,6 +156,11 @@ impl<'b> GpuExecutor<'b> {
     }
 
     fn key(&self, stage: Stage, tier: Tier) -> VariantKey {
+        self.round_key(stage, tier, 0)
+    }
+
+    /// The variant of `stage` of `tier` for binning round `round` (0 outside refinement).
+    fn round_key(&self, stage: Stage, tier: Tier, round: u32) -> VariantKey {
         VariantKey {
             stage,
             tier,
@@ -166,6 +171,7 @@ impl<'b> GpuExecutor<'b> {
             } else {
                 SMALL_CAPACITY
             },
+            round,
         }
     }
 
@@ -312,9 +318,9 @@ impl<'b> GpuExecutor<'b> {
             if range.task_count == 0 {
                 continue;
             }
-            for &stage in level_stages(tier) {
+            for (stage, round) in level_passes(tier, self.config.refine) {
                 passes.push(Pass {
-                    key: self.key(stage, tier),
+                    key: self.round_key(stage, tier, round),
                     stage: timed(stage),
                     parity,
                     dispatch: Dispatch::Direct(dispatch_count(
@@ -540,9 +546,9 @@ impl<'b> GpuExecutor<'b> {
                         .into_iter()
                         .filter(|t| *t <= max_tier)
                     {
-                        for &stage in level_stages(tier) {
+                        for (stage, round) in level_passes(tier, self.config.refine) {
                             passes.push(Pass {
-                                key: self.key(stage, tier),
+                                key: self.round_key(stage, tier, round),
                                 stage: timed(stage),
                                 parity,
                                 dispatch: Dispatch::Indirect(dispatch_offset(stage, tier)),
