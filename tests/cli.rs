@@ -220,3 +220,38 @@ fn bad_input_is_one_error_line_and_a_failure_code() {
         assert!(stdout(&o).is_empty());
     }
 }
+
+#[test]
+fn codegen_writes_the_refinement_round_variants() {
+    let dir = std::env::temp_dir().join(format!("sahbvh-cli-codegen-{}", std::process::id()));
+    let out = dir.to_str().unwrap();
+    let o = run(&[
+        "codegen", "--bins", "16,12", "--tiers", "medium", "--refine", "1", "--out", out,
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    for expected in [
+        "bin.medium.b16.r1.wgsl",
+        "split.medium.b16.r1.wgsl",
+        "bin.medium.b12.wgsl",
+    ] {
+        assert!(
+            names.iter().any(|n| n == expected),
+            "{expected} missing: {names:?}"
+        );
+    }
+    // 12 bins cannot be refined; no stage but bin and split has rounds.
+    assert!(!names
+        .iter()
+        .any(|n| n.contains("b12.r") || n.contains("partition.medium.b16.r")));
+    assert!(!names.iter().any(|n| n.contains(".r2")), "{names:?}");
+    let manifest = std::fs::read_to_string(dir.join("manifest.json")).unwrap();
+    assert!(manifest.contains("\"round\": 1"), "{manifest}");
+    std::fs::remove_dir_all(&dir).unwrap();
+    let o = run(&["codegen", "--refine", "4", "--out", out]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--refine 4"), "{}", stderr(&o));
+}

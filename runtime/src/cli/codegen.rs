@@ -1,6 +1,8 @@
 //! `sahbvh codegen`: writes the WGSL kernel variants and their manifest.
 
-use sahbvh_codegen::{stages_of, tier_from_name, variants, Stage, DEFAULT_WORKGROUP_SIZE};
+use sahbvh_codegen::{
+    stages_of, tier_from_name, variants, Stage, VariantKey, DEFAULT_WORKGROUP_SIZE,
+};
 use sahbvh_kernels::Tier;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -18,6 +20,11 @@ pub struct Args {
     /// comma-separated; every stage of each tier by default.
     #[arg(long, value_delimiter = ',')]
     pub stages: Vec<String>,
+    /// Also render the refinement-round variants (`.r1` ..) of the medium and large tiers' bin
+    /// and split stages for this many rounds (0..=3; the default config uses 2). Bin counts
+    /// that cannot be refined (not a power of two >= 4) get none.
+    #[arg(long, default_value_t = 2)]
+    pub refine: u32,
     /// Invocations per work group (64, 128, 256, 512 or 1024).
     #[arg(long, default_value_t = DEFAULT_WORKGROUP_SIZE)]
     pub workgroup_size: u32,
@@ -69,7 +76,23 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         }
         Some(parsed)
     };
-    let keys = variants(&a.bins, &tiers, stages.as_deref(), a.workgroup_size);
+    if a.refine > sahbvh_kernels::rules::MAX_REFINE {
+        return Err(format!(
+            "--refine {} is above the most rounds a build may use ({})",
+            a.refine,
+            sahbvh_kernels::rules::MAX_REFINE
+        )
+        .into());
+    }
+    let mut keys = Vec::new();
+    for key in variants(&a.bins, &tiers, stages.as_deref(), a.workgroup_size) {
+        keys.push(key);
+        if VariantKey::has_rounds(key.stage, key.tier)
+            && sahbvh_kernels::rules::refinable_bins(key.bins)
+        {
+            keys.extend((1..=a.refine).map(|round| VariantKey { round, ..key }));
+        }
+    }
     let manifest = sahbvh_codegen::write_variants(&a.out, &keys)?;
     println!(
         "wrote {} kernel variants and manifest.json to {}",
