@@ -83,6 +83,9 @@ impl Builder for Ours {
         match *self {
             Ours::Binned(_) => {
                 let mut parts = vec![format!("bins={}", c.bins), format!("leaf={}", c.leaf_size)];
+                if c.refine != d.refine {
+                    parts.push(format!("refine={}", c.refine));
+                }
                 if c.small_below != d.small_below || c.large_above != d.large_above {
                     parts.push(format!("small={}", c.small_below));
                     parts.push(format!(

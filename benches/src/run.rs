@@ -214,6 +214,10 @@ pub fn our_builders(plan: &Plan) -> Vec<Box<dyn Builder>> {
     for leaf_size in [1, 2, 8] {
         v.push(Box::new(Ours::Binned(BuildConfig { leaf_size, ..p })));
     }
+    // Refinement rounds (the default config is the paper's plus two).
+    for refine in 1..=sahbvh::kernels::rules::MAX_REFINE {
+        v.push(Box::new(Ours::Binned(BuildConfig { refine, ..p })));
+    }
     let tiers: Vec<(u32, u32)> = if plan.all_tiers {
         [128, 256, 512]
             .iter()

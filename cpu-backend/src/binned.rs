@@ -5,7 +5,7 @@
 //! Reference: the paper restated in `shared/design/paper.md`; the step semantics are defined in
 //! [`sahbvh_kernels::plan::LevelExecutor`] and [`sahbvh_kernels::rules`].
 
-use crate::lanes::{max4, min4};
+use crate::lanes::{max4, min4, min4_count};
 use rayon::prelude::*;
 use sahbvh_kernels::plan::{LevelExecutor, LevelPlan};
 use sahbvh_kernels::rules::{self, centroid_quarter, NodeBinning};
@@ -52,11 +52,9 @@ fn key(x: f32) -> u32 {
 #[inline(always)]
 fn bin_add(bin: &mut Bin, min: [f32; 4], max: [f32; 4]) {
     let v: &mut [[f32; 4]; 2] = bytemuck::cast_mut(bin);
-    // `min4` keeps the bin's lane on equality (and lane 3's +inf never wins), so the count's
-    // bits pass through untouched.
-    v[0] = min4(min, v[0]);
+    // Lane 3's +inf never wins the min, so the count's bits pass through to be incremented.
+    v[0] = min4_count(min, v[0]);
     v[1] = max4(max, v[1]);
-    bin.count += 1;
 }
 
 /// Merges bin `o` into `bin` (same argument as [`bin_add`]).
@@ -86,6 +84,76 @@ fn bin_refs(binning: &NodeBinning, min_triangle: u32, refs: &[PrimRef], out: &mu
         bits |= r.triangle ^ min_triangle;
     }
     bits
+}
+
+/// One axis of a refinement round's binning: its window covers exactly the previous round's
+/// bins `split` and `split + 1`, i.e. the offsets `lo <= d < hi` (the previous round's
+/// thresholds `t[split]` and `t[split + 2]`, open-ended where those are outside `1..B`).
+#[derive(Clone, Copy, Debug)]
+struct WindowedAxis {
+    lo: f32,
+    hi: f32,
+    split: u32,
+}
+
+impl WindowedAxis {
+    fn new(prev: &rules::AxisBinning, split: u32, bins: u32) -> WindowedAxis {
+        WindowedAxis {
+            lo: if split == 0 {
+                f32::NEG_INFINITY
+            } else {
+                prev.threshold(split)
+            },
+            hi: if split + 2 >= bins {
+                f32::INFINITY
+            } else {
+                prev.threshold(split + 2)
+            },
+            split,
+        }
+    }
+}
+
+/// A refinement round's [`bin_refs`] with the previous round's bins of the same references
+/// (`prev`) known: on each axis in the search only the references inside its window are binned,
+/// then the previous round's bins below and above the window are merged into the first and the
+/// last bin. The same bins as binning every reference (the window's outer thresholds are, bit
+/// for bit, the previous round's: `rules::BinWindow`), for the work of the references near the
+/// plane. Axes out of the search (`None`) are left empty.
+fn bin_refs_windowed(
+    binning: &NodeBinning,
+    axes: &[Option<WindowedAxis>; 3],
+    prev: &[Bin],
+    refs: &[PrimRef],
+    out: &mut [Bin],
+) {
+    let b = out.len() / 3;
+    let origin = [0, 1, 2].map(|a| binning.axes[a].origin());
+    for r in refs {
+        let c = centroid_quarter(&r.aabb());
+        let min = [r.min[0], r.min[1], r.min[2], f32::INFINITY];
+        let max = [r.max[0], r.max[1], r.max[2], f32::NEG_INFINITY];
+        for a in 0..3 {
+            if let Some(w) = axes[a] {
+                let d = c[a] - origin[a];
+                if d >= w.lo && d < w.hi {
+                    let k = binning.axes[a].bin(c[a]) as usize;
+                    bin_add(&mut out[a * b + k], min, max);
+                }
+            }
+        }
+    }
+    for (a, w) in axes.iter().enumerate() {
+        let Some(w) = w else { continue };
+        let prev_axis = &prev[a * b..(a + 1) * b];
+        let s = w.split as usize;
+        for x in &prev_axis[..s] {
+            bin_merge(&mut out[a * b], x);
+        }
+        for x in &prev_axis[(s + 2).min(b)..] {
+            bin_merge(&mut out[a * b + b - 1], x);
+        }
+    }
 }
 
 /// Bounds of one side of a partition, accumulated as the partition writes it (the GPU merges
@@ -355,6 +423,7 @@ impl LevelExecutor for CpuExecutor<'_> {
         // Per binning round (round 0, then the refinement rounds), the per-group bins: the
         // partition counts each group's left side from the bins of the round that won.
         let mut round_group_bins: Vec<Vec<Bin>> = Vec::new();
+        let mut prev_binnings: Vec<NodeBinning> = Vec::new();
         let mut index_bits = vec![0u32; task_count];
         for round in 0..=self.config.refine {
             if round > 0 && shared_tasks.is_empty() {
@@ -374,24 +443,49 @@ impl LevelExecutor for CpuExecutor<'_> {
                     }
                 })
                 .collect();
+            // Refinement rounds: per task and axis in the search, the previous round's bins
+            // its window covers.
+            let windowed: Vec<[Option<WindowedAxis>; 3]> = if round == 0 {
+                Vec::new()
+            } else {
+                searches
+                    .iter()
+                    .zip(&prev_binnings)
+                    .map(|(search, prev)| {
+                        let (w, splits) = (search.windows(), search.last_splits());
+                        std::array::from_fn(|a| {
+                            w[a].map(|_| {
+                                WindowedAxis::new(&prev.axes[a], splits[a], self.config.bins)
+                            })
+                        })
+                    })
+                    .collect()
+            };
             let binning = |t: usize| &binnings[search_of[t] as usize];
 
             // 1. Binning: one job per work group of the medium and large tiers, into the
             //    level's per-group bin storage (slot = task's group_base + group index).
+            //    Refinement rounds bin only what lies in the windows (`bin_refs_windowed`).
             let mut group_bins = vec![Bin::EMPTY; plan.total_groups as usize * stride];
             let mut group_bits = vec![0u32; plan.total_groups as usize];
+            let prev_group_bins = round_group_bins.last();
             group_bins
                 .par_chunks_mut(stride)
                 .zip(group_bits.par_iter_mut())
-                .zip(owner.par_iter())
-                .for_each(|((out, bits), &(t, g))| {
+                .zip(owner.par_iter().enumerate())
+                .for_each(|((out, bits), (slot, &(t, g)))| {
                     let t = t as usize;
-                    *bits = bin_refs(
-                        binning(t),
-                        records[t].min_triangle,
-                        &refs_in[group_range(t, g)],
-                        out,
-                    );
+                    let refs = &refs_in[group_range(t, g)];
+                    match prev_group_bins {
+                        None => *bits = bin_refs(binning(t), records[t].min_triangle, refs, out),
+                        Some(prev) => bin_refs_windowed(
+                            binning(t),
+                            &windowed[search_of[t] as usize],
+                            &prev[slot * stride..(slot + 1) * stride],
+                            refs,
+                            out,
+                        ),
+                    }
                 });
 
             // 2. Large tier: partial reductions of `reduction_fan_in` groups each, in group
@@ -451,7 +545,8 @@ impl LevelExecutor for CpuExecutor<'_> {
                         }
                     };
                     let windows = search.windows();
-                    search.add_round(bins, &records[t].tri_bounds(), |axis, k| {
+                    let total = records[t].count;
+                    search.add_round(bins, &records[t].tri_bounds(), total, |axis, k| {
                         if round == 0 {
                             self.fractions[k as usize]
                         } else {
@@ -469,6 +564,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                 }
             }
             round_group_bins.push(group_bins);
+            prev_binnings = binnings;
         }
         let decisions: Vec<Option<SplitDecision>> = (0..task_count)
             .map(|t| {
@@ -699,6 +795,57 @@ pub(crate) mod tests {
         let b = four.install(|| build(&mesh, &cfg).unwrap().0);
         assert_eq!(a.digest(), b.digest());
         assert_eq!(a, b);
+    }
+
+    /// Binning only the references in the windows and merging the previous round's bins
+    /// outside them gives exactly the bins of binning every reference, over two rounds, with
+    /// windows at both ends of the range and inside it.
+    #[test]
+    fn windowed_binning_equals_binning_everything() {
+        let (p, t) = soup(3000, 9);
+        let mesh = TriangleMesh::new(&p, &t);
+        let refs = mesh.prim_refs();
+        let mut s = SideBounds::EMPTY;
+        refs.iter().for_each(|r| s.add(r));
+        let cb = s.record(0, 0, refs.len() as u32).centroid_bounds();
+        for bins in [4u32, 16, 64] {
+            let nb = bins as usize;
+            for first in [0, 1, bins / 2, bins - 2] {
+                let splits = [[first, bins - 2, 0], [bins - 2 - first, 0, first]];
+                let mut prev_binning = NodeBinning::new(&cb, &rules::bin_fractions(bins));
+                let mut prev_bins = vec![Bin::EMPTY; 3 * nb];
+                bin_refs(&prev_binning, 0, &refs, &mut prev_bins);
+                let mut windows = [Some(rules::BinWindow::whole(bins)); 3];
+                for round_splits in splits {
+                    let axes: [Option<WindowedAxis>; 3] = std::array::from_fn(|a| {
+                        Some(WindowedAxis::new(
+                            &prev_binning.axes[a],
+                            round_splits[a],
+                            bins,
+                        ))
+                    });
+                    windows = std::array::from_fn(|a| {
+                        windows[a].map(|w| w.refine(round_splits[a], bins))
+                    });
+                    let binning = NodeBinning::windowed(&cb, &windows, bins);
+                    let mut all = vec![Bin::EMPTY; 3 * nb];
+                    bin_refs(&binning, 0, &refs, &mut all);
+                    let mut windowed = vec![Bin::EMPTY; 3 * nb];
+                    bin_refs_windowed(&binning, &axes, &prev_bins, &refs, &mut windowed);
+                    let bits = |v: &[Bin]| -> Vec<[u32; 8]> {
+                        v.iter().map(|b| bytemuck::cast(*b)).collect()
+                    };
+                    assert_eq!(
+                        bits(&windowed),
+                        bits(&all),
+                        "{bins} bins, splits {round_splits:?}"
+                    );
+                    assert!(all[..nb].iter().map(|b| b.count).sum::<u32>() == 3000);
+                    prev_binning = binning;
+                    prev_bins = all;
+                }
+            }
+        }
     }
 
     #[test]

@@ -6,12 +6,23 @@
 //! never hold either; see `Aabb::of_triangle`). On x86 this is `minps`/`maxps` exactly, for
 //! every input; NEON's `vminq`/`vmaxq` differ only on NaN and signed zeros.
 
-use wide::f32x4;
+use wide::{f32x4, u32x4};
 
 /// Lane-wise `if a < b { a } else { b }` (see the module documentation).
 #[inline(always)]
 pub fn min4(a: [f32; 4], b: [f32; 4]) -> [f32; 4] {
     f32x4::from(a).fast_min(f32x4::from(b)).to_array()
+}
+
+/// [`min4`] of lanes 0..3, and lane 3 of `b` read as a `u32` count plus one, in one SIMD
+/// register: a bin's lower corner with its count in lane 3 is updated by one 16-byte store
+/// (a separate 4-byte store of the count made the next update of the same bin, whose 16-byte
+/// load then spans two stores, miss store-to-load forwarding). Lane 3 of `a` must be `+inf`.
+#[inline(always)]
+pub fn min4_count(a: [f32; 4], b: [f32; 4]) -> [f32; 4] {
+    let m = f32x4::from(a).fast_min(f32x4::from(b));
+    let counted: u32x4 = bytemuck::cast::<f32x4, u32x4>(m) + u32x4::from([0, 0, 0, 1]);
+    bytemuck::cast(counted)
 }
 
 /// Lane-wise `if a > b { a } else { b }` (see the module documentation).
@@ -50,6 +61,12 @@ mod tests {
                     std::array::from_fn(|i| if a[i] > b[i] { a[i] } else { b[i] }.to_bits());
                 assert_eq!(min4(a, b).map(f32::to_bits), min, "{x} {y}");
                 assert_eq!(max4(a, b).map(f32::to_bits), max, "{x} {y}");
+                let counted = min4_count([x, y, x, f32::INFINITY], [y, x, x, f32::from_bits(41)]);
+                assert_eq!(
+                    counted[..3].iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    min[..3]
+                );
+                assert_eq!(counted[3].to_bits(), 42);
             }
         }
     }

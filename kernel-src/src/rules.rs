@@ -119,6 +119,19 @@ impl AxisBinning {
         lanes[0] + lanes[1] + lanes[2] + lanes[3]
     }
 
+    /// The threshold `t[k] = extent * F[k]` for `k` in `1..bins`.
+    #[inline]
+    pub fn threshold(&self, k: u32) -> f32 {
+        let i = k as usize - 1;
+        self.thresholds[i / CHUNK][i % CHUNK]
+    }
+
+    /// The binning origin (the lower end of the centroid range).
+    #[inline]
+    pub fn origin(&self) -> f32 {
+        self.origin
+    }
+
     /// True when a centroid goes left of the plane after bin `split` (its bin is `<= split`).
     #[inline]
     pub fn goes_left(&self, c: f32, split: u32) -> bool {
@@ -483,6 +496,8 @@ pub struct SplitSearch {
     best: Option<(u64, u32, u32, u32, f32, u32)>,
     /// Per axis, the window of the next round (`None`: out of the search).
     next: [Option<BinWindow>; 3],
+    /// Per axis, the best split of the last round (the one the next window is centred on).
+    last_split: [u32; 3],
 }
 
 impl SplitSearch {
@@ -493,6 +508,7 @@ impl SplitSearch {
             rounds: 0,
             best: None,
             next: [Some(BinWindow::whole(bins)); 3],
+            last_split: [0; 3],
         }
     }
 
@@ -501,18 +517,26 @@ impl SplitSearch {
         self.next
     }
 
-    /// Evaluates one round's reduced bins (`3 * B`, axis-major). `fractions` are the round's
-    /// bin fractions per axis (for round 0, [`bin_fractions`]; else the windows' fractions):
-    /// only `fractions[axis][split + 1]` is read, as the plane of a winning candidate.
+    /// Per axis, the last round's best split, around which the next window lies: the window
+    /// covers exactly that round's bins `split` and `split + 1` (meaningful for axes whose
+    /// [`SplitSearch::windows`] entry is `Some`).
+    pub fn last_splits(&self) -> [u32; 3] {
+        self.last_split
+    }
+
+    /// Evaluates one round's reduced bins (`3 * B`, axis-major) of a node of `total`
+    /// references. `fraction(axis, k)` is the round's bin fraction `F[k]` on that axis (for
+    /// round 0, [`bin_fractions`]; else the window's): only read for a winning candidate's
+    /// plane, `k = split + 1`. Bins of axes out of the search are not read.
     pub fn add_round(
         &mut self,
         bins: &[Bin],
         tri_bounds: &Aabb,
+        total: u32,
         fraction: impl Fn(usize, u32) -> f32,
     ) {
         let b = self.bins as usize;
         let q = Quantizer::new(tri_bounds);
-        let total: u32 = bins[..b].iter().map(|x| x.count).sum();
         let round = self.rounds;
         for axis in 0..3 {
             let Some(window) = self.next[axis] else {
@@ -520,6 +544,7 @@ impl SplitSearch {
             };
             match best_on_axis(&bins[axis * b..(axis + 1) * b], &q, total) {
                 Some((cost, split, n_left)) => {
+                    self.last_split[axis] = split;
                     if better(self.best.map(|c| (c.0, c.3)), cost, n_left, total) {
                         let f = fraction(axis, split + 1);
                         self.best = Some((cost, axis as u32, split, n_left, f, round));
@@ -601,7 +626,7 @@ pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDe
     let total: u32 = bins[..b].iter().map(|x| x.count).sum();
     let mut search = SplitSearch::new(b as u32);
     // `k / B` correctly rounded: the same float as `bin_fractions(B)[k]`.
-    search.add_round(bins, tri_bounds, |_, k| k as f32 / b as f32);
+    search.add_round(bins, tri_bounds, total, |_, k| k as f32 / b as f32);
     search.decision(total, index_bits)
 }
 
