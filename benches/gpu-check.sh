@@ -12,6 +12,7 @@
 #   benches/gpu-check.sh                 # every scene, 3 timed repeats
 #   REPEAT=5 benches/gpu-check.sh        # more repeats
 #   PLANNING="gpu" benches/gpu-check.sh  # one planning mode only
+#   CONFIGS="paper" benches/gpu-check.sh  # build configs (default: "default paper")
 #   SCENES_DIR=/data/scenes benches/gpu-check.sh
 #   WGPU_ADAPTER_NAME=... benches/gpu-check.sh   # pick an adapter (wgpu's variable)
 set -euo pipefail
@@ -42,21 +43,23 @@ fi
 
 status=0
 start=$SECONDS
+for config in ${CONFIGS:-default paper}; do
 for planning in $PLANNING; do
   left=$((LIMIT_S - (SECONDS - start)))
   if [ "$left" -le 0 ]; then
-    echo "gpu-check: no time left for $planning planning (LIMIT_S=${LIMIT_S})" >&2
+    echo "gpu-check: no time left for $config config, $planning planning (LIMIT_S=${LIMIT_S})" >&2
     status=124
-    break
+    break 2
   fi
   echo
-  echo "== $planning planning"
+  echo "== $config config, $planning planning"
   run=0
   timeout --signal=INT "$left" ./target/release/sahbvh diff --quiet --planning "$planning" \
-    --repeat "$REPEAT" "${scenes[@]}" || run=$?
+    --config "$config" --repeat "$REPEAT" "${scenes[@]}" || run=$?
   if [ "$run" -eq 124 ]; then
     echo "gpu-check: stopped after ${LIMIT_S}s in all (LIMIT_S); the table above is incomplete" >&2
   fi
   [ "$run" -ne 0 ] && status=$run
+done
 done
 exit "$status"

@@ -283,7 +283,46 @@ fn ratios(out: &mut String, res: &Results, scene: &str) {
     out.push('\n');
 }
 
+/// The row of the default config (the paper's plus two refinement rounds) on `scene`.
+fn default_row<'a>(rows: &'a [Row], scene: &str) -> Option<&'a Row> {
+    rows.iter().find(|r| {
+        r.scene == scene && r.family == Family::Ours && r.builder == "bins=16,leaf=4,refine=2"
+    })
+}
+
+/// The quality target: the default config's SAH within 3% of the full sweep's, per scene.
+fn quality_target(out: &mut String, res: &Results) {
+    for scene in ["bunny", "sponza", "sibenik", "conference"] {
+        let sweep = res
+            .rows
+            .iter()
+            .find(|r| r.scene == scene && r.builder.starts_with("full sweep SAH, leaf=4"));
+        let (Some(d), Some(p), Some(w)) = (
+            default_row(&res.rows, scene),
+            paper_row(&res.rows, scene),
+            sweep,
+        ) else {
+            continue;
+        };
+        let (Some(ds), Some(ps), Some(ws)) = (d.sah(), p.sah(), w.sah()) else {
+            continue;
+        };
+        let _ = writeln!(
+            out,
+            "- Quality target on {scene}, default config (refine=2) SAH / full sweep SAH <= 1.03: **{:.4}** — {} \
+             (paper config {:.4}; default build {:.1} ms vs paper {:.1} ms, {:.2}x).",
+            ds / ws,
+            if ds / ws <= 1.03 { "met" } else { "NOT met" },
+            ps / ws,
+            d.timing.median_ms,
+            p.timing.median_ms,
+            d.timing.median_ms / p.timing.median_ms
+        );
+    }
+}
+
 fn targets(out: &mut String, res: &Results) {
+    quality_target(out, res);
     let scene = "conference";
     let Some(ours) = paper_row(&res.rows, scene) else {
         let _ = writeln!(out, "Conference was not in this run: no target check.");
@@ -306,6 +345,19 @@ fn targets(out: &mut String, res: &Results) {
         best_ours.builder,
         best_ours.mtris_per_s()
     );
+    if let Some(d) = default_row(&res.rows, scene) {
+        let _ = writeln!(
+            out,
+            "- The same with the default config (refine=2): **{:.2} Mtris/s** ({:.1} ms) — {}.",
+            d.mtris_per_s(),
+            d.timing.median_ms,
+            if d.mtris_per_s() >= 6.0 {
+                "met"
+            } else {
+                "NOT met"
+            }
+        );
+    }
     let peer = |name: &str| {
         res.rows
             .iter()
