@@ -255,3 +255,35 @@ fn codegen_writes_the_refinement_round_variants() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("--refine 4"), "{}", stderr(&o));
 }
+
+#[test]
+fn tune_ranks_bins_and_refinement_and_names_what_it_skips() {
+    let o = run(&[
+        "tune",
+        "default",
+        "--bins",
+        "8,12",
+        "--refine",
+        "0,2",
+        "--repeats",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    // 8 bins with 0 and 2 rounds, 12 bins with 0; 12 bins cannot be refined: named, skipped.
+    let rows = out
+        .lines()
+        .filter(|l| l.starts_with("| ") && !l.starts_with("| rank"))
+        .count();
+    assert_eq!(rows, 3, "{out}");
+    assert!(
+        stderr(&o).contains("skipping bins=12,") && stderr(&o).contains("refine=2"),
+        "{}",
+        stderr(&o)
+    );
+    let winner = out
+        .lines()
+        .find_map(|l| l.strip_prefix("winner: --config "))
+        .unwrap();
+    assert!(winner.contains("refine="), "{winner}");
+}

@@ -2,7 +2,7 @@
 //! and prints the winner as a `--config` string.
 //!
 //! ```text
-//! sahbvh tune conference.obj.gz --bins 4,8,16,32 --medium 128,256,512 --large 8K,32K,128K
+//! sahbvh tune conference.obj.gz --bins 4,8,16,32 --refine 0,2 --medium 128,256,512 --large 8K,32K,128K
 //! ```
 //!
 //! `--medium` is where the medium tier starts (`small_below`), `--large` where the large tier
@@ -44,6 +44,10 @@ pub struct Args {
     /// Leaf sizes to try.
     #[arg(long, value_delimiter = ',', default_value = "4")]
     pub leaf: Vec<String>,
+    /// Refinement rounds to try (0 is the paper's split search; bin counts that cannot be
+    /// refined are skipped, and named, for rounds above 0).
+    #[arg(long, value_delimiter = ',', default_value = "0,2")]
+    pub refine: Vec<String>,
     /// Where the medium tier starts (`small_below`), values to try.
     #[arg(long, value_delimiter = ',', default_value = "256")]
     pub medium: Vec<String>,
@@ -132,6 +136,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let base = BuildConfig::parse(&a.config)?;
     let bins = counts("bins", &a.bins)?;
     let leaves = counts("leaf", &a.leaf)?;
+    let refines = counts("refine", &a.refine)?;
     let mediums = counts("medium", &a.medium)?;
     let larges = counts("large", &a.large)?;
     let scene = Scene::load(&a.scene)?;
@@ -144,19 +149,22 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     // Every combination that is a valid config; the invalid ones are named, not silently lost.
     let mut combos = Vec::new();
     for &b in &bins {
-        for &l in &leaves {
-            for &m in &mediums {
-                for &g in &larges {
-                    let c = BuildConfig {
-                        bins: b,
-                        leaf_size: l,
-                        small_below: m,
-                        large_above: g,
-                        ..base
-                    };
-                    match c.validate() {
-                        Ok(()) => combos.push(c),
-                        Err(e) => eprintln!("skipping {}: {e}", c.to_config_string()),
+        for &r in &refines {
+            for &l in &leaves {
+                for &m in &mediums {
+                    for &g in &larges {
+                        let c = BuildConfig {
+                            bins: b,
+                            refine: r,
+                            leaf_size: l,
+                            small_below: m,
+                            large_above: g,
+                            ..base
+                        };
+                        match c.validate() {
+                            Ok(()) => combos.push(c),
+                            Err(e) => eprintln!("skipping {}: {e}", c.to_config_string()),
+                        }
                     }
                 }
             }
@@ -183,8 +191,8 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let mut trials = Vec::with_capacity(combos.len());
     for config in combos {
         bar.set_message(format!(
-            "bins={} leaf={} medium={} large={}",
-            config.bins, config.leaf_size, config.small_below, config.large_above
+            "bins={} refine={} leaf={} medium={} large={}",
+            config.bins, config.refine, config.leaf_size, config.small_below, config.large_above
         ));
         // The GPU backend compiles each kernel variant lazily on its first build: the warm-up
         // pays for that, the timed builds do not.
@@ -226,15 +234,16 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         }
     );
     let frame = a.objective == Objective::Frame;
-    print!("| rank | bins | leaf | medium from | large from | build ms | Mtris/s | SAH | SAH vs best |");
+    print!("| rank | bins | refine | leaf | medium from | large from | build ms | Mtris/s | SAH | SAH vs best |");
     println!("{}", if frame { " trace ms | frame ms |" } else { "" });
-    print!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    print!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     println!("{}", if frame { "---:|---:|" } else { "" });
     for (i, t) in trials.iter().enumerate() {
         print!(
-            "| {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.3} | {:+.1}% |",
+            "| {} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.3} | {:+.1}% |",
             i + 1,
             t.config.bins,
+            t.config.refine,
             t.config.leaf_size,
             t.config.small_below,
             t.config.large_above,
