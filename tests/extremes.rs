@@ -77,11 +77,35 @@ fn paper() -> Variant {
     }
 }
 
-/// The non-default parameter extremes: fewest and most bins, smallest and largest leaves.
+/// The default config: the paper's plus two refinement rounds (windows over tiny, huge and
+/// subnormal extents).
+fn default() -> Variant {
+    Variant {
+        name: "default",
+        config: BuildConfig::default(),
+    }
+}
+
+/// The paper's config and the default.
+fn paper_and_default() -> Vec<Variant> {
+    vec![paper(), default()]
+}
+
+/// The non-default parameter extremes: fewest and most bins, smallest and largest leaves,
+/// most refinement rounds at the fewest refinable bins.
 fn param_extremes() -> Vec<Variant> {
     let p = BuildConfig::paper();
     vec![
         paper(),
+        default(),
+        Variant {
+            name: "bins=4,refine=3",
+            config: BuildConfig {
+                bins: 4,
+                refine: 3,
+                ..p
+            },
+        },
         Variant {
             name: "bins=2",
             config: BuildConfig { bins: 2, ..p },
@@ -159,39 +183,39 @@ fn cases() -> Vec<Case> {
         case("plane_z0", soup::plane(70), param_extremes()),
         case("line_x", soup::line(10_000), param_extremes()),
         case("points", soup::points(10_000, 5), param_extremes()),
-        case("collinear", soup::collinear(10_000, 6), vec![paper()]),
+        case("collinear", soup::collinear(10_000, 6), paper_and_default()),
         case(
             "zero_area_mixed",
             soup::zero_area_mixed(10_000, 7),
-            vec![paper()],
+            paper_and_default(),
         ),
         case("signed_zeros", soup::signed_zeros(), param_extremes()),
         case(
             "huge_1e30",
             soup::random(10_000, 8, 1e30, 1e28),
-            vec![paper()],
+            paper_and_default(),
         ),
         case(
             "huge_max_div_4",
             soup::random(10_000, 9, f32::MAX / 4.0, f32::MAX / 400.0),
-            vec![paper()],
+            paper_and_default(),
         ),
         case("huge_max", soup::full_range(10_000, 10), param_extremes()),
         case(
             "tiny_1e-30",
             soup::random(10_000, 11, 1e-30, 1e-32),
-            vec![paper()],
+            paper_and_default(),
         ),
         case("subnormal", soup::subnormal(10_000, 12), param_extremes()),
         case(
             "wide_range_km_mm",
             soup::wide_range(20_000, 13),
-            vec![paper()],
+            paper_and_default(),
         ),
         case(
             "far_from_origin",
             soup::far_from_origin(10_000, 14),
-            vec![paper()],
+            paper_and_default(),
         ),
         // Minimal cases on which another backend once diverged (see their docs).
         case(
@@ -221,7 +245,7 @@ fn sig6(x: f64) -> String {
 #[test]
 fn every_extreme_through_every_builder() {
     let mut rows = vec![format!(
-        "{:<22} {:<8} {:<7} {:>5} {:>7} {:>12}",
+        "{:<22} {:<15} {:<7} {:>5} {:>7} {:>12}",
         "case", "config", "builder", "depth", "nodes", "sah"
     )];
     let mut failures = Vec::new();
@@ -269,7 +293,7 @@ fn every_extreme_through_every_builder() {
                     }
                 } else {
                     rows.push(format!(
-                        "{:<22} {:<8} {:<7} {:>5} {:>7} {:>12}",
+                        "{:<22} {:<15} {:<7} {:>5} {:>7} {:>12}",
                         c.name,
                         var.name,
                         b.name,
