@@ -69,6 +69,14 @@ fn bin_merge(bin: &mut Bin, o: &Bin) {
     bin.count = count;
 }
 
+/// Merges bin set `slot` of `sets` (consecutive sets of `out.len()` bins) into `out`.
+fn merge_bin_set(out: &mut [Bin], sets: &[Bin], slot: usize) {
+    let n = out.len();
+    for (o, x) in out.iter_mut().zip(&sets[slot * n..(slot + 1) * n]) {
+        bin_merge(o, x);
+    }
+}
+
 /// Bins `refs` into `out` (`3 * B` bins, axis-major); returns the OR of `triangle ^ min_triangle`.
 fn bin_refs(binning: &NodeBinning, min_triangle: u32, refs: &[PrimRef], out: &mut [Bin]) -> u32 {
     let b = out.len() / 3;
@@ -494,12 +502,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                 let mut bits = 0;
                 for g in groups {
                     let slot = (plan.tasks[t].group_base + g) as usize;
-                    for (o, x) in out
-                        .iter_mut()
-                        .zip(&group_bins[slot * stride..(slot + 1) * stride])
-                    {
-                        bin_merge(o, x);
-                    }
+                    merge_bin_set(out, &group_bins, slot);
                     bits |= group_bits[slot];
                 }
                 bits
@@ -533,12 +536,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                             let mut bits = 0;
                             for c in 0..task.group_count.div_ceil(fan_in) {
                                 let slot = (task.partial_base + c) as usize;
-                                for (o, x) in bins
-                                    .iter_mut()
-                                    .zip(&partial_bins[slot * stride..(slot + 1) * stride])
-                                {
-                                    bin_merge(o, x);
-                                }
+                                merge_bin_set(bins, &partial_bins, slot);
                                 bits |= partial_bits[slot];
                             }
                             bits

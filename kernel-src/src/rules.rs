@@ -585,19 +585,29 @@ impl SplitSearch {
                 searching,
             },
             None => SplitDecision {
-                axis: SplitDecision::INDEX_BIT,
-                split: 31 - index_bits.max(1).leading_zeros(),
-                // Filled in by the partition, which counts the sides.
-                left_count: 0,
-                right_count: 0,
-                fraction: 0.0,
-                round: 0,
-                cost_lo: 0,
-                cost_hi: 0,
                 window,
                 searching,
+                ..index_bit_fallback(index_bits)
             },
         }
+    }
+}
+
+/// The decision of a node without any valid plane: split on the highest bit in which its
+/// triangle numbers differ (`index_bits`, the OR of `triangle ^ min_triangle`); the partition
+/// counts the sides. Out of any refinement search.
+pub fn index_bit_fallback(index_bits: u32) -> SplitDecision {
+    SplitDecision {
+        axis: SplitDecision::INDEX_BIT,
+        split: 31 - index_bits.max(1).leading_zeros(),
+        left_count: 0,
+        right_count: 0,
+        fraction: 0.0,
+        round: 0,
+        cost_lo: 0,
+        cost_hi: 0,
+        window: [0; 3],
+        searching: 0,
     }
 }
 
@@ -795,19 +805,7 @@ mod tests {
                 window: [0; 3],
                 searching: 0,
             },
-            None => SplitDecision {
-                axis: SplitDecision::INDEX_BIT,
-                split: 31 - index_bits.max(1).leading_zeros(),
-                // Filled in by the partition, which counts the sides.
-                left_count: 0,
-                right_count: 0,
-                fraction: 0.0,
-                round: 0,
-                cost_lo: 0,
-                cost_hi: 0,
-                window: [0; 3],
-                searching: 0,
-            },
+            None => index_bit_fallback(index_bits),
         }
     }
 
