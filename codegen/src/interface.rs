@@ -176,8 +176,10 @@ pub struct LevelParams {
     /// The device's `max_compute_workgroups_per_dimension` (GPU planning splits dispatches
     /// into x and y as the host does).
     pub max_workgroups_per_dimension: u32,
-    /// Padding.
-    pub _pad: u32,
+    /// Nodes of at least this many triangles get the refinement rounds: the configured
+    /// `BuildConfig::small_below`, which the GPU may have lowered for planning (a device with
+    /// little workgroup memory); refinement depends on it, never on the tier a task ran in.
+    pub refine_from: u32,
 }
 const _: () = assert!(std::mem::size_of::<LevelParams>() == 144);
 
@@ -295,7 +297,7 @@ pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
             ("small_below", "u32"),
             ("large_above", "u32"),
             ("max_workgroups_per_dimension", "u32"),
-            ("pad", "u32"),
+            ("refine_from", "u32"),
         ],
         rust_size: std::mem::size_of::<LevelParams>(),
     },

@@ -420,9 +420,13 @@ impl LevelExecutor for CpuExecutor<'_> {
             owner[(plan.tasks[ga.task as usize].group_base + ga.group_in_task) as usize] =
                 (ga.task, ga.group_in_task);
         }
+        // Refinement depends on the node's size against the configured `small_below`, never on
+        // the tier it runs in (the GPU may plan with a lowered threshold).
+        let refined =
+            |t: usize| self.config.refine > 0 && records[t].count >= self.config.small_below;
         let mut searches: Vec<rules::SplitSearch> = shared_tasks
             .iter()
-            .map(|_| rules::SplitSearch::new(self.config.bins))
+            .map(|&t| rules::SplitSearch::new(self.config.bins, refined(t)))
             .collect();
         let mut search_of = vec![u32::MAX; task_count];
         for (i, &t) in shared_tasks.iter().enumerate() {
@@ -442,14 +446,7 @@ impl LevelExecutor for CpuExecutor<'_> {
             let binnings: Vec<NodeBinning> = shared_tasks
                 .par_iter()
                 .zip(&searches)
-                .map(|(&t, search)| {
-                    let cb = records[t].centroid_bounds();
-                    if round == 0 {
-                        NodeBinning::new(&cb, &self.fractions)
-                    } else {
-                        NodeBinning::windowed(&cb, &search.windows(), self.config.bins)
-                    }
-                })
+                .map(|(&t, search)| search.binning(&records[t].centroid_bounds(), &self.fractions))
                 .collect();
             // Refinement rounds: per task and axis in the search, the previous round's bins
             // its window covers.
@@ -542,17 +539,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                             bits
                         }
                     };
-                    let windows = search.windows();
-                    let total = records[t].count;
-                    search.add_round(bins, &records[t].tri_bounds(), total, |axis, k| {
-                        if round == 0 {
-                            self.fractions[k as usize]
-                        } else {
-                            windows[axis]
-                                .expect("only axes in the search win")
-                                .fraction(k)
-                        }
-                    });
+                    search.add_round(bins, &records[t].tri_bounds(), records[t].count);
                     bits
                 })
                 .collect();

@@ -23,8 +23,9 @@ pub struct BuildConfig {
     pub triangles_per_group: u32,
     /// Work groups whose bins one partial reduction of the large tier merges.
     pub reduction_fan_in: u32,
-    /// Refinement rounds of the split search of medium and large nodes (the paper: 0; at most
-    /// [`MAX_REFINE`]). Each round bins the node's references again, on every axis, over just
+    /// Refinement rounds of the split search of nodes of at least `small_below` triangles
+    /// (the paper: 0; at most [`MAX_REFINE`]). With rounds, `small_below` therefore also
+    /// decides which nodes are refined, and so changes the tree (`large_above` never does). Each round bins the node's references again, on every axis, over just
     /// the two bins around that axis' best plane so far, `bins` finer bins at a time, and keeps
     /// the cheapest plane of all rounds (see [`crate::rules::BinWindow`]). Two rounds resolve
     /// planes to `1 / (B * (B/2)^2)` of the centroid extent (1/1024 with 16 bins) where it

@@ -498,23 +498,39 @@ pub struct SplitSearch {
     next: [Option<BinWindow>; 3],
     /// Per axis, the best split of the last round (the one the next window is centred on).
     last_split: [u32; 3],
+    /// Whether the node gets refinement rounds.
+    refined: bool,
 }
 
 impl SplitSearch {
-    /// A search with `bins` bins per axis, before round 0.
-    pub fn new(bins: u32) -> SplitSearch {
+    /// A search with `bins` bins per axis, before round 0. `refined`: the node gets
+    /// refinement rounds (it has at least `BuildConfig::small_below` triangles and `refine > 0`);
+    /// otherwise round 0 leaves every axis out of the search (no windows).
+    pub fn new(bins: u32, refined: bool) -> SplitSearch {
         SplitSearch {
             bins,
             rounds: 0,
             best: None,
             next: [Some(BinWindow::whole(bins)); 3],
             last_split: [0; 3],
+            refined,
         }
     }
 
     /// The windows of the next (refinement) round, per axis.
     pub fn windows(&self) -> [Option<BinWindow>; 3] {
         self.next
+    }
+
+    /// The binning of the next round of a node with centroid bounds `cb` (quarter space):
+    /// round 0 over the whole extent with `fractions` ([`bin_fractions`]), a refinement round
+    /// over the windows.
+    pub fn binning(&self, cb: &Aabb, fractions: &[f32]) -> NodeBinning {
+        if self.rounds == 0 {
+            NodeBinning::new(cb, fractions)
+        } else {
+            NodeBinning::windowed(cb, &self.next, self.bins)
+        }
     }
 
     /// Per axis, the last round's best split, around which the next window lies: the window
@@ -525,16 +541,9 @@ impl SplitSearch {
     }
 
     /// Evaluates one round's reduced bins (`3 * B`, axis-major) of a node of `total`
-    /// references. `fraction(axis, k)` is the round's bin fraction `F[k]` on that axis (for
-    /// round 0, [`bin_fractions`]; else the window's): only read for a winning candidate's
-    /// plane, `k = split + 1`. Bins of axes out of the search are not read.
-    pub fn add_round(
-        &mut self,
-        bins: &[Bin],
-        tri_bounds: &Aabb,
-        total: u32,
-        fraction: impl Fn(usize, u32) -> f32,
-    ) {
+    /// references (binned by [`SplitSearch::binning`]). Bins of axes out of the search are not
+    /// read.
+    pub fn add_round(&mut self, bins: &[Bin], tri_bounds: &Aabb, total: u32) {
         let b = self.bins as usize;
         let q = Quantizer::new(tri_bounds);
         let round = self.rounds;
@@ -546,10 +555,16 @@ impl SplitSearch {
                 Some((cost, split, n_left)) => {
                     self.last_split[axis] = split;
                     if better(self.best.map(|c| (c.0, c.3)), cost, n_left, total) {
-                        let f = fraction(axis, split + 1);
+                        // Round 0: `k / B` correctly rounded, i.e. `bin_fractions(B)[k]` (for
+                        // a power-of-two B also the whole window's `k * 2^-shift`).
+                        let f = if round == 0 {
+                            (split + 1) as f32 / self.bins as f32
+                        } else {
+                            window.fraction(split + 1)
+                        };
                         self.best = Some((cost, axis as u32, split, n_left, f, round));
                     }
-                    self.next[axis] = if refinable_bins(self.bins) {
+                    self.next[axis] = if self.refined && refinable_bins(self.bins) {
                         Some(window.refine(split, self.bins))
                     } else {
                         None
@@ -619,7 +634,8 @@ pub fn goes_left_of_plane(c: f32, origin: f32, extent: f32, fraction: f32) -> bo
     c - origin < extent * fraction
 }
 
-/// Chooses the split of a node from its reduced bins, in one round (no refinement).
+/// Chooses the split of a node from its reduced bins, in one round and without refinement (as
+/// for a small node: the decision leaves every axis out of the search).
 ///
 /// `bins` holds `3 * B` bins, axis-major (`bins[axis * B + bin]`); `tri_bounds` is the node's
 /// triangle box (the quantization grid); `index_bits` is the OR over the node's triangles of
@@ -634,9 +650,8 @@ pub fn goes_left_of_plane(c: f32, origin: f32, extent: f32, fraction: f32) -> bo
 pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDecision {
     let b = bins.len() / 3;
     let total: u32 = bins[..b].iter().map(|x| x.count).sum();
-    let mut search = SplitSearch::new(b as u32);
-    // `k / B` correctly rounded: the same float as `bin_fractions(B)[k]`.
-    search.add_round(bins, tri_bounds, total, |_, k| k as f32 / b as f32);
+    let mut search = SplitSearch::new(b as u32, false);
+    search.add_round(bins, tri_bounds, total);
     search.decision(total, index_bits)
 }
 

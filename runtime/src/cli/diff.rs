@@ -2,7 +2,7 @@
 
 use super::args::ConfigArgs;
 use sahbvh::gpu::{GpuBuilder, Planning, StageTimings, TimedStage, TimingSource};
-use sahbvh::kernels::rules::{self, NodeBinning};
+use sahbvh::kernels::rules;
 use sahbvh::kernels::{Aabb, Bin, NodeRecord, PrimRef, SplitDecision};
 use sahbvh::{BuildConfig, Bvh, GpuNode, Scene, TriangleMesh};
 use std::process::ExitCode;
@@ -387,9 +387,10 @@ fn show_decision(d: &SplitDecision) -> String {
         format!("index-bit fallback on bit {}", d.split)
     } else {
         format!(
-            "axis {}, after bin {} ({} left, {} right)",
+            "axis {}, after bin {} of round {} ({} left, {} right)",
             ["x", "y", "z"][d.axis as usize],
             d.split,
+            d.round,
             d.left_count,
             d.right_count
         )
@@ -404,7 +405,8 @@ fn parent_of(bvh: &Bvh, i: u32) -> Option<u32> {
 }
 
 /// The split the rules choose for inner node `node` of `bvh`, recomputed from the triangles
-/// below it exactly as the executors' steps do (record bounds, binning, `choose_split`).
+/// below it exactly as the executors' steps do (record bounds, binning and split search, round
+/// 0 and the refinement rounds).
 fn rules_decision(
     bvh: &Bvh,
     mesh: &TriangleMesh,
@@ -433,16 +435,27 @@ fn rules_decision(
     for r in &refs {
         rec.add_ref(r);
     }
-    let binning = NodeBinning::new(&rec.centroid_bounds(), &rules::bin_fractions(config.bins));
+    // Round 0, then the refinement rounds of a node of at least `small_below` triangles.
+    let count = refs.len() as u32;
+    let refined = config.refine > 0 && count >= config.small_below;
+    let fractions = rules::bin_fractions(config.bins);
+    let mut search = rules::SplitSearch::new(config.bins, refined);
     let b = config.bins as usize;
-    let mut bins = vec![Bin::EMPTY; 3 * b];
     let mut index_bits = 0;
     for r in &refs {
-        let bb: Aabb = r.aabb();
-        for (axis, k) in binning.bins_of(&bb).into_iter().enumerate() {
-            bins[axis * b + k as usize].add(&bb);
-        }
         index_bits |= r.triangle ^ rec.min_triangle;
     }
-    Some(rules::choose_split(&bins, &rec.tri_bounds(), index_bits))
+    let rounds = if refined { config.refine } else { 0 };
+    for _ in 0..=rounds {
+        let binning = search.binning(&rec.centroid_bounds(), &fractions);
+        let mut bins = vec![Bin::EMPTY; 3 * b];
+        for r in &refs {
+            let bb: Aabb = r.aabb();
+            for (axis, k) in binning.bins_of(&bb).into_iter().enumerate() {
+                bins[axis * b + k as usize].add(&bb);
+            }
+        }
+        search.add_round(&bins, &rec.tri_bounds(), count);
+    }
+    Some(search.decision(count, index_bits))
 }

@@ -39,6 +39,10 @@ pub(crate) struct GpuExecutor<'b> {
     workgroup_size: u32,
     /// References the small kernel stages in workgroup memory.
     small_capacity: u32,
+    /// Nodes of at least this many triangles get refinement rounds: the configured
+    /// `small_below` (`config` holds the one planned with, possibly lowered); `u32::MAX`
+    /// without rounds.
+    refine_from: u32,
     triangle_count: u32,
     /// The prepare pass is recorded by `begin` and submitted with level 0 (or by `finish`).
     prepare_pending: bool,
@@ -122,7 +126,8 @@ fn dispatch_offset(stage: Stage, tier: Tier) -> u64 {
 }
 
 impl<'b> GpuExecutor<'b> {
-    /// An executor over `buffers` (with room for the scene) for `triangle_count` triangles.
+    /// An executor over `buffers` (with room for the scene) for `triangle_count` triangles, with
+    /// the user's `config` (planned with `small_below` lowered to `small_capacity`).
     pub fn new(
         ctx: &'b GpuContext,
         kernels: &'b mut KernelCache,
@@ -141,9 +146,15 @@ impl<'b> GpuExecutor<'b> {
             ctx,
             kernels,
             buffers,
-            config: *config,
+            config: super::planned_config(config, small_capacity),
             workgroup_size,
             small_capacity,
+            // Refinement by node size against the configured threshold (none without rounds).
+            refine_from: if config.refine > 0 {
+                config.small_below
+            } else {
+                u32::MAX
+            },
             triangle_count,
             prepare_pending: false,
             host_since: Instant::now(),
@@ -205,7 +216,7 @@ impl<'b> GpuExecutor<'b> {
                 .device()
                 .limits()
                 .max_compute_workgroups_per_dimension,
-            _pad: 0,
+            refine_from: self.refine_from,
         }
     }
 

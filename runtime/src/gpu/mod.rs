@@ -191,6 +191,17 @@ pub struct GpuBuilder {
     small_capacities: std::collections::HashMap<(u32, u32), u32>,
 }
 
+/// The configuration the GPU plans with when its small kernel stages `small_capacity`
+/// references: `small_below` lowered to that capacity. Tier thresholds only choose which kernels
+/// run a task, never its split (refinement follows the configured `small_below`), so the tree
+/// stays the CPU's.
+pub(crate) fn planned_config(config: &BuildConfig, small_capacity: u32) -> BuildConfig {
+    BuildConfig {
+        small_below: config.small_below.min(small_capacity),
+        ..*config
+    }
+}
+
 impl GpuBuilder {
     /// A builder on a device of its own (see [`GpuContext::new`]).
     pub fn new() -> Result<GpuBuilder, GpuError> {
@@ -230,12 +241,10 @@ impl GpuBuilder {
     }
 
     /// The largest small-kernel capacity whose workgroup memory this device has
-    /// ([`SMALL_CAPACITY`] where it fits; halved down to [`MIN_SMALL_CAPACITY`]), and the
-    /// configuration the GPU plans with: `small_below` lowered to that capacity. Tier thresholds
-    /// only choose which kernels run a task, never its split, so the tree stays the CPU's. A
-    /// device that cannot hold even the smallest capacity gets the limit error when the kernel
-    /// is compiled.
-    fn fit_small_tier(&mut self, config: &BuildConfig) -> Result<(BuildConfig, u32), GpuError> {
+    /// ([`SMALL_CAPACITY`] where it fits; halved down to [`MIN_SMALL_CAPACITY`]); the GPU plans
+    /// with `small_below` lowered to it ([`planned_config`]). A device that cannot hold even
+    /// the smallest capacity gets the limit error when the kernel is compiled.
+    fn fit_small_tier(&mut self, config: &BuildConfig) -> Result<u32, GpuError> {
         let slot = (config.bins, self.workgroup_size);
         let capacity = match self.small_capacities.get(&slot) {
             Some(&c) => c,
@@ -267,9 +276,7 @@ impl GpuBuilder {
                 capacity
             }
         };
-        let mut planned = *config;
-        planned.small_below = planned.small_below.min(capacity);
-        Ok((planned, capacity))
+        Ok(capacity)
     }
 
     /// Uses work groups of `size` invocations (one of [`WORKGROUP_SIZES`]) from the next build.
@@ -326,7 +333,9 @@ impl GpuBuilder {
         config.validate()?;
         self.built = None;
         let n = mesh.triangle_count();
-        let (planned, small_capacity) = self.fit_small_tier(config)?;
+        let small_capacity = self.fit_small_tier(config)?;
+        let user_config = config;
+        let planned = planned_config(config, small_capacity);
         let config = &planned;
         let cap = Capacity::needed(n, mesh.positions.len(), config);
         let allocated = !self.buffers.as_ref().is_some_and(|b| b.fits(&cap));
@@ -357,7 +366,7 @@ impl GpuBuilder {
             &self.ctx,
             &mut self.kernels,
             buffers,
-            config,
+            user_config,
             self.workgroup_size,
             small_capacity,
             n,
