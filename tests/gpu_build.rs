@@ -273,23 +273,17 @@ fn the_tree_stays_on_the_gpu_with_the_documented_layout() {
 }
 
 #[test]
-fn auto_backend_uses_an_adapter_when_there_is_one() {
+fn auto_backend_takes_a_hardware_gpu_and_else_the_cpu() {
     let (p, t) = soup(300, 8);
     let mesh = TriangleMesh::new(&p, &t);
     let cpu = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap().0;
     let report = sahbvh::build(&mesh, &BuildConfig::paper(), sahbvh::Backend::Auto).unwrap();
     assert_eq!(report.bvh, cpu);
-    let adapter: Option<String> = {
-        let guard = shared().lock().unwrap_or_else(|e| e.into_inner());
-        guard
-            .as_ref()
-            .ok()
-            .map(|g| g.context().adapter_info().name.clone())
-    };
-    match adapter {
-        Some(name) => {
+    match adapter_info() {
+        // A software adapter (lavapipe in CI) is slower than the CPU backend: Auto skips it.
+        Some(info) if info.device_type != wgpu::DeviceType::Cpu => {
             assert!(
-                report.backend.starts_with("gpu: ") && report.backend.contains(&name),
+                report.backend.starts_with("gpu: ") && report.backend.contains(&info.name),
                 "{}",
                 report.backend
             );
@@ -298,11 +292,26 @@ fn auto_backend_uses_an_adapter_when_there_is_one() {
                 .expect("a GPU build reports its stage times");
             assert!(timings.levels > 0 && timings.dispatches > 0);
         }
-        None => {
+        _ => {
             assert_eq!(report.backend, "cpu (rayon)");
             assert!(report.gpu_timings.is_none());
         }
     }
+    // Gpu takes whatever adapter there is.
+    if let Some(info) = adapter_info() {
+        let gpu = sahbvh::build(&mesh, &BuildConfig::paper(), sahbvh::Backend::Gpu).unwrap();
+        assert!(gpu.backend.contains(&info.name), "{}", gpu.backend);
+        assert_eq!(gpu.bvh, cpu);
+    }
+}
+
+/// The shared test device's adapter, if there is one.
+fn adapter_info() -> Option<wgpu::AdapterInfo> {
+    let guard = shared().lock().unwrap_or_else(|e| e.into_inner());
+    guard
+        .as_ref()
+        .ok()
+        .map(|g| g.context().adapter_info().clone())
 }
 
 #[test]

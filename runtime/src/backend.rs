@@ -10,7 +10,9 @@ pub enum Backend {
     Cpu,
     /// The wgpu executor on a GPU adapter.
     Gpu,
-    /// A GPU adapter when there is one, the CPU otherwise.
+    /// A hardware GPU when there is one, the CPU otherwise: a software adapter (lavapipe,
+    /// WARP, SwiftShader) builds and traces far slower than the CPU backend, so `Auto` does not
+    /// take it (`Gpu` does). Also the CPU when the scene exceeds the GPU's limits.
     Auto,
 }
 
@@ -71,7 +73,7 @@ pub fn build(
     match backend {
         Backend::Cpu => build_cpu(mesh, config),
         Backend::Gpu => build_gpu(mesh, config),
-        Backend::Auto => match build_gpu(mesh, config) {
+        Backend::Auto => match build_on_hardware_gpu(mesh, config) {
             Err(Error::Gpu(e @ crate::gpu::GpuError::NoAdapter(_))) => {
                 log::info!("{e}; building on the CPU");
                 build_cpu(mesh, config)
@@ -85,18 +87,37 @@ pub fn build(
     }
 }
 
+/// Builds on a hardware GPU; a software adapter counts as none (`NoAdapter`).
+fn build_on_hardware_gpu(mesh: &TriangleMesh, config: &BuildConfig) -> Result<BuildReport, Error> {
+    let builder = crate::gpu::GpuBuilder::new()?;
+    let info = builder.context().adapter_info();
+    if info.device_type == wgpu::DeviceType::Cpu {
+        return Err(crate::gpu::GpuError::NoAdapter(format!(
+            "only a software adapter ({}), slower than the CPU backend",
+            builder.context().description()
+        ))
+        .into());
+    }
+    Ok(gpu_report(crate::gpu::build_once_on(
+        builder, mesh, config,
+    )?))
+}
+
 /// Builds on a GPU adapter (a fresh device; keep a [`crate::gpu::GpuBuilder`] to rebuild
 /// without re-creating anything) and reads the tree back.
 pub fn build_gpu(mesh: &TriangleMesh, config: &BuildConfig) -> Result<BuildReport, Error> {
-    let (bvh, outcome, adapter) = crate::gpu::build_once(mesh, config)?;
-    Ok(BuildReport {
+    Ok(gpu_report(crate::gpu::build_once(mesh, config)?))
+}
+
+fn gpu_report((bvh, outcome, adapter): (Bvh, crate::gpu::GpuBuild, String)) -> BuildReport {
+    BuildReport {
         bvh,
         schedule: outcome.schedule,
         build_ms: outcome.build_ms,
         threads: 0,
         backend: format!("gpu: {adapter}"),
         gpu_timings: Some(outcome.timings),
-    })
+    }
 }
 
 /// Builds on the CPU backend.

@@ -15,8 +15,9 @@ pub struct Args {
     /// terrain:65536) or `default`. Without it: the bundled Cornell box with a mirror and a glass
     /// sphere.
     pub scene: Option<String>,
-    /// Where to build: the CPU (rayon), a GPU (wgpu), or a GPU when one is found and the CPU
-    /// otherwise. Both give the same tree.
+    /// Where to build: the CPU (rayon), a GPU (wgpu, any adapter), or a hardware GPU when one
+    /// is found and the CPU otherwise (a software adapter such as lavapipe is slower than the
+    /// CPU). Both give the same tree.
     #[arg(long, value_enum, default_value_t = Backend::Auto)]
     pub backend: Backend,
     /// The build parameters.

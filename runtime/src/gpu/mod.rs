@@ -453,7 +453,15 @@ pub fn build_once(
     mesh: &TriangleMesh,
     config: &BuildConfig,
 ) -> Result<(Bvh, GpuBuild, String), Error> {
-    let mut builder = GpuBuilder::new()?;
+    build_once_on(GpuBuilder::new()?, mesh, config)
+}
+
+/// [`build_once`] on a given builder (its device).
+pub fn build_once_on(
+    mut builder: GpuBuilder,
+    mesh: &TriangleMesh,
+    config: &BuildConfig,
+) -> Result<(Bvh, GpuBuild, String), Error> {
     let outcome = builder.build(mesh, config)?;
     let bvh = builder.read_back()?;
     Ok((bvh, outcome, builder.context().description()))
