@@ -61,10 +61,10 @@ impl BuildConfig {
         }
     }
 
-    /// The default: the paper's parameters plus two refinement rounds for medium and large
-    /// nodes ([`BuildConfig::refine`]), which bring the SAH cost within 3% of the full sweep's
-    /// on the shared scenes (conference: 12% above it without them) for about 1.7x the CPU
-    /// build time (see the README's figures).
+    /// The default: the paper's parameters plus two refinement rounds for nodes of at least
+    /// `small_below` triangles ([`BuildConfig::refine`]), which bring the SAH cost within 3% of
+    /// the full sweep's on the shared scenes (conference: 12% above it without them) for 1.3-1.5x
+    /// the CPU build time of the smaller scenes (see the README's figures).
     pub const fn standard() -> BuildConfig {
         BuildConfig {
             refine: 2,
