@@ -423,6 +423,36 @@ fn limits_are_reported_by_name_with_the_scene_size() {
     });
 }
 
+/// Buffers allocated for one config are reused for another whose bytes fit: the new build's
+/// plan (here more partial reductions, from fan-in 2 over smaller bin sets) must be bounded by
+/// its own needs, not by the counts of the build that allocated them.
+#[test]
+fn reused_buffers_take_the_new_config_s_plan() {
+    with_gpu("reused_buffers_take_the_new_config_s_plan", |shared| {
+        let mut gpu = GpuBuilder::from_device(
+            shared.context().device().clone(),
+            shared.context().queue().clone(),
+        );
+        // 64 bins: bin sets 30 times the size of 2 bins', so one partial's bytes hold eight.
+        let (p, t) = soup(10_000, 3);
+        gpu.build(&TriangleMesh::new(&p, &t), &config(64, 4, 32768, 64))
+            .unwrap();
+        let generation = gpu.buffer_generation();
+        let copies = sahbvh_tests::soup::copies(1500);
+        assert_same_tree(
+            &mut gpu,
+            "1500 copies after a bigger build",
+            &copies.mesh(),
+            &config(2, 1, 300, 2),
+        );
+        assert_eq!(
+            gpu.buffer_generation(),
+            generation,
+            "the buffers were reused"
+        );
+    });
+}
+
 #[test]
 fn numerical_extremes_give_the_cpu_tree() {
     use sahbvh_tests::soup;

@@ -353,6 +353,11 @@ impl GpuBuilder {
             })??;
             log::info!("allocated GPU build buffers for {n} triangles");
             self.buffers = Some(buffers);
+        } else if let Some(b) = self.buffers.as_mut() {
+            // The buffers hold at least what this build needs (compared in bytes): its plans are
+            // bounded by this build's counts, not by those of the build that allocated them (a
+            // bigger bin set there fit fewer partials than this config makes).
+            b.capacity = cap;
         }
         let buffers = self.buffers.as_ref().expect("allocated");
         let start = Instant::now();
