@@ -400,13 +400,17 @@ fn limits_are_reported_by_name_with_the_scene_size() {
         small.set_planning(sahbvh::gpu::Planning::Gpu);
         small.build(&mesh, &BuildConfig::paper()).unwrap();
         assert_eq!(small.read_back().unwrap(), cpu);
-        // With refinement rounds too: nodes that the lowered threshold moves into the medium
-        // tier are refined only from the configured small_below on, as on the CPU.
-        let refined = sahbvh_cpu::build(&mesh, &BuildConfig::default()).unwrap().0;
+        // With refinement rounds from 256 triangles too: nodes that the lowered threshold moves
+        // into the medium tier are refined by their size only, as on the CPU.
+        let refining = BuildConfig {
+            refine_from: 256,
+            ..BuildConfig::default()
+        };
+        let refined = sahbvh_cpu::build(&mesh, &refining).unwrap().0;
         assert_ne!(refined, cpu, "the rounds change some plane of this soup");
         for planning in [sahbvh::gpu::Planning::Host, sahbvh::gpu::Planning::Gpu] {
             small.set_planning(planning);
-            small.build(&mesh, &BuildConfig::default()).unwrap();
+            small.build(&mesh, &refining).unwrap();
             assert_eq!(small.read_back().unwrap(), refined, "{planning:?} planning");
         }
         let compiled: Vec<String> = small

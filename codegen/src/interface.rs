@@ -176,9 +176,9 @@ pub struct LevelParams {
     /// The device's `max_compute_workgroups_per_dimension` (GPU planning splits dispatches
     /// into x and y as the host does).
     pub max_workgroups_per_dimension: u32,
-    /// Nodes of at least this many triangles get the refinement rounds: the configured
-    /// `BuildConfig::small_below`, which the GPU may have lowered for planning (a device with
-    /// little workgroup memory); refinement depends on it, never on the tier a task ran in.
+    /// Nodes of at least this many triangles get the refinement rounds
+    /// (`BuildConfig::refine_from`; `u32::MAX` without rounds): by size, never by the tier a
+    /// task runs in (the GPU may plan with `small_below` lowered).
     pub refine_from: u32,
 }
 const _: () = assert!(std::mem::size_of::<LevelParams>() == 144);

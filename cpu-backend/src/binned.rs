@@ -420,10 +420,9 @@ impl LevelExecutor for CpuExecutor<'_> {
             owner[(plan.tasks[ga.task as usize].group_base + ga.group_in_task) as usize] =
                 (ga.task, ga.group_in_task);
         }
-        // Refinement depends on the node's size against the configured `small_below`, never on
-        // the tier it runs in (the GPU may plan with a lowered threshold).
+        // Refinement depends on the node's size, never on the tier it runs in.
         let refined =
-            |t: usize| self.config.refine > 0 && records[t].count >= self.config.small_below;
+            |t: usize| self.config.refine > 0 && records[t].count >= self.config.refine_from;
         let mut searches: Vec<rules::SplitSearch> = shared_tasks
             .iter()
             .map(|&t| rules::SplitSearch::new(self.config.bins, refined(t)))

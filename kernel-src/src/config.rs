@@ -23,14 +23,19 @@ pub struct BuildConfig {
     pub triangles_per_group: u32,
     /// Work groups whose bins one partial reduction of the large tier merges.
     pub reduction_fan_in: u32,
-    /// Refinement rounds of the split search of nodes of at least `small_below` triangles
-    /// (the paper: 0; at most [`MAX_REFINE`]). With rounds, `small_below` therefore also
-    /// decides which nodes are refined, and so changes the tree (`large_above` never does). Each round bins the node's references again, on every axis, over just
+    /// Refinement rounds of the split search of nodes of at least `refine_from` triangles
+    /// (the paper: 0; at most [`MAX_REFINE`]). Each round bins the node's references again, on every axis, over just
     /// the two bins around that axis' best plane so far, `bins` finer bins at a time, and keeps
     /// the cheapest plane of all rounds (see [`crate::rules::BinWindow`]). Two rounds resolve
     /// planes to `1 / (B * (B/2)^2)` of the centroid extent (1/1024 with 16 bins) where it
     /// matters, at the price of binning those nodes three times. Needs a power-of-two `bins`.
     pub refine: u32,
+    /// Nodes with at least this many triangles get the refinement rounds (default 1024; at
+    /// least `small_below`: the small kernel has none). Unlike the tier thresholds it changes
+    /// the tree; the tier a node runs in never does. Measured on the shared scenes with two
+    /// rounds: from 1024 instead of 256 costs at most 0.4% SAH (sibenik) and saves 4-10% of the
+    /// CPU build time.
+    pub refine_from: u32,
     /// SAH cost of a traversal step, used in reported costs (the paper's K_T; default 1).
     pub k_t: f32,
     /// SAH cost of a triangle intersection, used in reported costs (the paper's K_I; default 1).
@@ -56,13 +61,14 @@ impl BuildConfig {
             triangles_per_group: 512,
             reduction_fan_in: 64,
             refine: 0,
+            refine_from: 1024,
             k_t: 1.0,
             k_i: 1.0,
         }
     }
 
     /// The default: the paper's parameters plus two refinement rounds for nodes of at least
-    /// `small_below` triangles ([`BuildConfig::refine`]), which bring the SAH cost within 3% of
+    /// 1024 triangles ([`BuildConfig::refine`]), which bring the SAH cost within 3% of
     /// the full sweep's on the shared scenes (conference: 12% above it without them) for 1.3-1.5x
     /// the CPU build time of the smaller scenes (see the README's figures).
     pub const fn standard() -> BuildConfig {
@@ -159,6 +165,16 @@ impl BuildConfig {
                 format!("0..={MAX_REFINE}"),
             );
         }
+        if self.refine_from < self.small_below {
+            return bad(
+                "refine_from",
+                self.refine_from.to_string(),
+                format!(
+                    ">= small_below ({}): small nodes have no refinement",
+                    self.small_below
+                ),
+            );
+        }
         if self.refine > 0 && !refinable_bins(self.bins) {
             return bad(
                 "bins",
@@ -206,6 +222,7 @@ impl BuildConfig {
                 "group" | "triangles_per_group" => c.triangles_per_group = int()?,
                 "fan_in" | "reduction_fan_in" => c.reduction_fan_in = int()?,
                 "refine" => c.refine = int()?,
+                "refine_from" => c.refine_from = int()?,
                 "kt" | "k_t" => c.k_t = float()?,
                 "ki" | "k_i" => c.k_i = float()?,
                 _ => return Err(ConfigError::Syntax(format!("unknown key `{k}`"))),
@@ -218,7 +235,7 @@ impl BuildConfig {
     /// The config as a string [`BuildConfig::parse`] reads back to the same value.
     pub fn to_config_string(&self) -> String {
         format!(
-            "bins={},leaf={},small={},large={},group={},fan_in={},refine={},kt={},ki={}",
+            "bins={},leaf={},small={},large={},group={},fan_in={},refine={},refine_from={},kt={},ki={}",
             self.bins,
             self.leaf_size,
             self.small_below,
@@ -226,6 +243,7 @@ impl BuildConfig {
             self.triangles_per_group,
             self.reduction_fan_in,
             self.refine,
+            self.refine_from,
             self.k_t,
             self.k_i
         )

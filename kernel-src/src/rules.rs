@@ -504,7 +504,7 @@ pub struct SplitSearch {
 
 impl SplitSearch {
     /// A search with `bins` bins per axis, before round 0. `refined`: the node gets
-    /// refinement rounds (it has at least `BuildConfig::small_below` triangles and `refine > 0`);
+    /// refinement rounds (it has at least `BuildConfig::refine_from` triangles and `refine > 0`);
     /// otherwise round 0 leaves every axis out of the search (no windows).
     pub fn new(bins: u32, refined: bool) -> SplitSearch {
         SplitSearch {

@@ -435,9 +435,9 @@ fn rules_decision(
     for r in &refs {
         rec.add_ref(r);
     }
-    // Round 0, then the refinement rounds of a node of at least `small_below` triangles.
+    // Round 0, then the refinement rounds of a node of at least `refine_from` triangles.
     let count = refs.len() as u32;
-    let refined = config.refine > 0 && count >= config.small_below;
+    let refined = config.refine > 0 && count >= config.refine_from;
     let fractions = rules::bin_fractions(config.bins);
     let mut search = rules::SplitSearch::new(config.bins, refined);
     let b = config.bins as usize;

@@ -39,9 +39,8 @@ pub(crate) struct GpuExecutor<'b> {
     workgroup_size: u32,
     /// References the small kernel stages in workgroup memory.
     small_capacity: u32,
-    /// Nodes of at least this many triangles get refinement rounds: the configured
-    /// `small_below` (`config` holds the one planned with, possibly lowered); `u32::MAX`
-    /// without rounds.
+    /// Nodes of at least this many triangles get refinement rounds (`BuildConfig::refine_from`);
+    /// `u32::MAX` without rounds.
     refine_from: u32,
     triangle_count: u32,
     /// The prepare pass is recorded by `begin` and submitted with level 0 (or by `finish`).
@@ -149,9 +148,9 @@ impl<'b> GpuExecutor<'b> {
             config: super::planned_config(config, small_capacity),
             workgroup_size,
             small_capacity,
-            // Refinement by node size against the configured threshold (none without rounds).
+            // Refinement by node size (none without rounds).
             refine_from: if config.refine > 0 {
-                config.small_below
+                config.refine_from
             } else {
                 u32::MAX
             },
