@@ -144,7 +144,8 @@ fn make_soup(shape: Shape, n: usize, seed: u64) -> Soup {
 }
 
 /// Valid configs that reach every tier and reduction path with a few hundred triangles:
-/// small work groups, low tier thresholds, small fan-in.
+/// small work groups, low tier thresholds, small fan-in, and refinement rounds (where the bin
+/// count allows them) from low node sizes.
 fn config() -> impl Strategy<Value = BuildConfig> {
     (
         2u32..=64,
@@ -153,19 +154,29 @@ fn config() -> impl Strategy<Value = BuildConfig> {
         0u32..=1000,
         0u32..=700,
         2u32..=8,
+        0u32..=3,
+        0u32..=400,
     )
-        .prop_map(|(bins, leaf_size, tpg, small, large, fan_in)| {
-            let small_below = leaf_size + 1 + small % (tpg.min(512) - leaf_size);
-            BuildConfig {
-                bins,
-                leaf_size,
-                triangles_per_group: tpg,
-                small_below,
-                large_above: small_below + large,
-                reduction_fan_in: fan_in,
-                ..BuildConfig::paper()
-            }
-        })
+        .prop_map(
+            |(bins, leaf_size, tpg, small, large, fan_in, refine, refine_from)| {
+                let small_below = leaf_size + 1 + small % (tpg.min(512) - leaf_size);
+                BuildConfig {
+                    bins,
+                    leaf_size,
+                    triangles_per_group: tpg,
+                    small_below,
+                    large_above: small_below + large,
+                    reduction_fan_in: fan_in,
+                    refine: if sahbvh::kernels::rules::refinable_bins(bins) {
+                        refine
+                    } else {
+                        0
+                    },
+                    refine_from: small_below + refine_from,
+                    ..BuildConfig::paper()
+                }
+            },
+        )
 }
 
 /// `PROPTEST_CASES` when set (a longer local run), else the CI default.
