@@ -759,6 +759,14 @@ pub(crate) mod tests {
         }
     }
 
+    /// A rayon pool of `threads` threads.
+    fn pool(threads: usize) -> rayon::ThreadPool {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+    }
+
     #[test]
     fn tree_does_not_depend_on_thread_count() {
         let (p, t) = soup(20_000, 3);
@@ -767,14 +775,7 @@ pub(crate) mod tests {
             large_above: 4096,
             ..BuildConfig::paper()
         };
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap();
-        let four = rayon::ThreadPoolBuilder::new()
-            .num_threads(4)
-            .build()
-            .unwrap();
+        let (one, four) = (pool(1), pool(4));
         let a = one.install(|| build(&mesh, &cfg).unwrap().0);
         let b = four.install(|| build(&mesh, &cfg).unwrap().0);
         assert_eq!(a.digest(), b.digest());
@@ -837,6 +838,7 @@ pub(crate) mod tests {
         let (p, t) = soup(20_000, 5);
         let mesh = TriangleMesh::new(&p, &t);
         let paper = build(&mesh, &BuildConfig::paper()).unwrap().0;
+        let one = pool(1);
         for refine in 1..=rules::MAX_REFINE {
             for bins in [4, 16, 64] {
                 let cfg = BuildConfig {
@@ -845,10 +847,6 @@ pub(crate) mod tests {
                     large_above: 4096,
                     ..BuildConfig::paper()
                 };
-                let one = rayon::ThreadPoolBuilder::new()
-                    .num_threads(1)
-                    .build()
-                    .unwrap();
                 let a = one.install(|| build(&mesh, &cfg).unwrap().0);
                 let b = build(&mesh, &cfg).unwrap().0;
                 a.validate(&mesh, cfg.leaf_size).unwrap();
