@@ -135,6 +135,10 @@ fn bin_refs_windowed(
     refs: &[PrimRef],
     out: &mut [Bin],
 ) {
+    if axes.iter().all(Option::is_none) {
+        // Out of the refinement: the split search reads none of these bins.
+        return;
+    }
     let b = out.len() / 3;
     let origin = [0, 1, 2].map(|a| binning.axes[a].origin());
     for r in refs {
