@@ -366,8 +366,15 @@ pub type AxisBest = (u64, u32, u32);
 /// The cheapest valid plane on one axis of a node's reduced bins (`axis_bins`, `B` bins), under
 /// the grid `q`, with `total` references in the node: [`choose_split`]'s order (cheaper, then
 /// more balanced, then the lower bin). `None` when no plane has references on both sides.
-pub fn best_on_axis(axis_bins: &[Bin], q: &Quantizer, total: u32) -> Option<AxisBest> {
-    let mut grid = [GridBox4::EMPTY; MAX_BINS as usize];
+/// `grid` and `right_area` are scratch (only entries written here are read), shared by the
+/// axes of a node so that they are initialised once per node.
+fn best_on_axis(
+    axis_bins: &[Bin],
+    q: &Quantizer,
+    total: u32,
+    grid: &mut [GridBox4; MAX_BINS as usize],
+    right_area: &mut [u32; MAX_BINS as usize],
+) -> Option<AxisBest> {
     // Planes between two consecutive non-empty bins `i < j` all split the same way and
     // cost the same; the lowest, `s = i`, wins the tie. So only the non-empty bins matter.
     // Branch-free compaction: which bins are empty is data, and mispredicted.
@@ -391,7 +398,6 @@ pub fn best_on_axis(axis_bins: &[Bin], q: &Quantizer, total: u32) -> Option<Axis
         };
     }
     // Only the right side's area is needed later, so that is all that is kept.
-    let mut right_area = [0u32; MAX_BINS as usize];
     let mut acc = GridBox4::EMPTY;
     for u in (1..n_used).rev() {
         acc.merge(&grid[u]);
@@ -547,11 +553,19 @@ impl SplitSearch {
         let b = self.bins as usize;
         let q = Quantizer::new(tri_bounds);
         let round = self.rounds;
+        let mut grid = [GridBox4::EMPTY; MAX_BINS as usize];
+        let mut right_area = [0u32; MAX_BINS as usize];
         for axis in 0..3 {
             let Some(window) = self.next[axis] else {
                 continue;
             };
-            match best_on_axis(&bins[axis * b..(axis + 1) * b], &q, total) {
+            match best_on_axis(
+                &bins[axis * b..(axis + 1) * b],
+                &q,
+                total,
+                &mut grid,
+                &mut right_area,
+            ) {
                 Some((cost, split, n_left)) => {
                     self.last_split[axis] = split;
                     if better(self.best.map(|c| (c.0, c.3)), cost, n_left, total) {
