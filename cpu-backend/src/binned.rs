@@ -525,6 +525,11 @@ impl LevelExecutor for CpuExecutor<'_> {
                 .par_iter()
                 .zip(searches.par_iter_mut())
                 .map_init(Vec::new, |scratch: &mut Vec<Bin>, (&t, search)| {
+                    if round > 0 && search.windows().iter().all(Option::is_none) {
+                        // Out of the refinement: nothing to reduce or search (the index bits
+                        // are round 0's).
+                        return 0;
+                    }
                     let task = &plan.tasks[t];
                     scratch.clear();
                     scratch.resize(stride, Bin::EMPTY);

@@ -361,7 +361,7 @@ pub fn split_cost_of_areas(left_area: u32, n_left: u32, right_area: u32, n_right
 }
 
 /// The best candidate plane of one axis in one binning round: `(cost, split, n_left)`.
-pub type AxisBest = (u64, u32, u32);
+type AxisBest = (u64, u32, u32);
 
 /// The cheapest valid plane on one axis of a node's reduced bins (`axis_bins`, `B` bins), under
 /// the grid `q`, with `total` references in the node: [`choose_split`]'s order (cheaper, then
