@@ -5,10 +5,11 @@
 //! Reference: the paper restated in `shared/design/paper.md`; the step semantics are defined in
 //! [`sahbvh_kernels::plan::LevelExecutor`] and [`sahbvh_kernels::rules`].
 
+use crate::binner::Binner;
 use crate::lanes::{max4, min4, min4_count};
 use rayon::prelude::*;
 use sahbvh_kernels::plan::{LevelExecutor, LevelPlan};
-use sahbvh_kernels::rules::{self, centroid_quarter, NodeBinning};
+use sahbvh_kernels::rules::{self, centroid_quarter};
 use sahbvh_kernels::{
     run_schedule, Bin, BuildConfig, Bvh, GpuNode, NoProgress, NodeRecord, PrimRef, ScheduleStats,
     SplitDecision, Tier, TriangleMesh,
@@ -30,7 +31,6 @@ pub fn build(
 pub struct CpuExecutor<'m> {
     mesh: TriangleMesh<'m>,
     config: BuildConfig,
-    fractions: Vec<f32>,
     /// Reference ping-pong: level `L` reads `refs[L % 2]` and writes `refs[(L + 1) % 2]`.
     refs: [Vec<PrimRef>; 2],
     /// Records of the nodes the current level splits (the previous level's children).
@@ -78,14 +78,13 @@ fn merge_bin_set(out: &mut [Bin], sets: &[Bin], slot: usize) {
 }
 
 /// Bins `refs` into `out` (`3 * B` bins, axis-major); returns the OR of `triangle ^ min_triangle`.
-fn bin_refs(binning: &NodeBinning, min_triangle: u32, refs: &[PrimRef], out: &mut [Bin]) -> u32 {
+fn bin_refs(binner: &Binner, min_triangle: u32, refs: &[PrimRef], out: &mut [Bin]) -> u32 {
     let b = out.len() / 3;
     let mut bits = 0;
     for r in refs {
-        let k = binning.bins_of(&r.aabb());
-        // Lane 3: +inf / -inf leave the bin's count and padding lanes alone.
-        let min = [r.min[0], r.min[1], r.min[2], f32::INFINITY];
-        let max = [r.max[0], r.max[1], r.max[2], f32::NEG_INFINITY];
+        let k = binner.bins_of(Binner::centroid(r));
+        let (min, max) = Binner::corners(r);
+        let (min, max) = (min.to_array(), max.to_array());
         bin_add(&mut out[k[0] as usize], min, max);
         bin_add(&mut out[b + k[1] as usize], min, max);
         bin_add(&mut out[2 * b + k[2] as usize], min, max);
@@ -105,17 +104,17 @@ struct WindowedAxis {
 }
 
 impl WindowedAxis {
-    fn new(prev: &rules::AxisBinning, split: u32, bins: u32) -> WindowedAxis {
+    fn new(prev: &Binner, axis: usize, split: u32, bins: u32) -> WindowedAxis {
         WindowedAxis {
             lo: if split == 0 {
                 f32::NEG_INFINITY
             } else {
-                prev.threshold(split)
+                prev.threshold(axis, split)
             },
             hi: if split + 2 >= bins {
                 f32::INFINITY
             } else {
-                prev.threshold(split + 2)
+                prev.threshold(axis, split + 2)
             },
             split,
         }
@@ -129,7 +128,7 @@ impl WindowedAxis {
 /// for bit, the previous round's: `rules::BinWindow`), for the work of the references near the
 /// plane. Axes out of the search (`None`) are left empty.
 fn bin_refs_windowed(
-    binning: &NodeBinning,
+    binner: &Binner,
     axes: &[Option<WindowedAxis>; 3],
     prev: &[Bin],
     refs: &[PrimRef],
@@ -140,17 +139,23 @@ fn bin_refs_windowed(
         return;
     }
     let b = out.len() / 3;
-    let origin = [0, 1, 2].map(|a| binning.axes[a].origin());
+    let origin = [0, 1, 2].map(|a| binner.origin(a));
     for r in refs {
-        let c = centroid_quarter(&r.aabb());
+        let cv = Binner::centroid(r);
+        let c = cv.to_array();
         let min = [r.min[0], r.min[1], r.min[2], f32::INFINITY];
         let max = [r.max[0], r.max[1], r.max[2], f32::NEG_INFINITY];
-        for a in 0..3 {
-            if let Some(w) = axes[a] {
+        let inside: [bool; 3] = std::array::from_fn(|a| {
+            axes[a].is_some_and(|w| {
                 let d = c[a] - origin[a];
-                if d >= w.lo && d < w.hi {
-                    let k = binning.axes[a].bin(c[a]) as usize;
-                    bin_add(&mut out[a * b + k], min, max);
+                d >= w.lo && d < w.hi
+            })
+        });
+        if inside.iter().any(|&x| x) {
+            let k = binner.bins_of(cv);
+            for a in 0..3 {
+                if inside[a] {
+                    bin_add(&mut out[a * b + k[a] as usize], min, max);
                 }
             }
         }
@@ -243,7 +248,6 @@ impl<'m> CpuExecutor<'m> {
         CpuExecutor {
             mesh: *mesh,
             config: *config,
-            fractions: rules::bin_fractions(config.bins),
             refs: [Vec::new(), Vec::new()],
             records: Vec::new(),
             nodes: Vec::new(),
@@ -438,7 +442,7 @@ impl LevelExecutor for CpuExecutor<'_> {
         // Per binning round (round 0, then the refinement rounds), the per-group bins: the
         // partition counts each group's left side from the bins of the round that won.
         let mut round_group_bins: Vec<Vec<Bin>> = Vec::new();
-        let mut prev_binnings: Vec<NodeBinning> = Vec::new();
+        let mut prev_binnings: Vec<Binner> = Vec::new();
         let mut index_bits = vec![0u32; task_count];
         for round in 0..=self.config.refine {
             if round > 0 && shared_tasks.is_empty() {
@@ -446,10 +450,18 @@ impl LevelExecutor for CpuExecutor<'_> {
             }
             // Binnings of this round: the whole centroid extent, then each axis' window (an
             // axis out of the search keeps an arbitrary binning; its candidates are ignored).
-            let binnings: Vec<NodeBinning> = shared_tasks
-                .par_iter()
+            let bins = self.config.bins;
+            let binnings: Vec<Binner> = shared_tasks
+                .iter()
                 .zip(&searches)
-                .map(|(&t, search)| search.binning(&records[t].centroid_bounds(), &self.fractions))
+                .map(|(&t, search)| {
+                    let cb = records[t].centroid_bounds();
+                    if round == 0 {
+                        Binner::whole(&cb, bins)
+                    } else {
+                        Binner::windowed(&cb, &search.windows(), bins)
+                    }
+                })
                 .collect();
             // Refinement rounds: per task and axis in the search, the previous round's bins
             // its window covers.
@@ -462,9 +474,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                     .map(|(search, prev)| {
                         let (w, splits) = (search.windows(), search.last_splits());
                         std::array::from_fn(|a| {
-                            w[a].map(|_| {
-                                WindowedAxis::new(&prev.axes[a], splits[a], self.config.bins)
-                            })
+                            w[a].map(|_| WindowedAxis::new(prev, a, splits[a], self.config.bins))
                         })
                     })
                     .collect()
@@ -594,7 +604,7 @@ impl LevelExecutor for CpuExecutor<'_> {
             .map_init(Vec::new, |scratch: &mut Vec<Bin>, (t, out)| {
                 let Some(d) = decisions[t] else {
                     let src = &refs_in[group_range(t, 0)];
-                    let b = NodeBinning::new(&records[t].centroid_bounds(), &self.fractions);
+                    let b = Binner::whole(&records[t].centroid_bounds(), self.config.bins);
                     scratch.clear();
                     scratch.resize(stride, Bin::EMPTY);
                     let bits = bin_refs(&b, records[t].min_triangle, src, scratch);
@@ -806,24 +816,27 @@ pub(crate) mod tests {
             let nb = bins as usize;
             for first in [0, 1, bins / 2, bins - 2] {
                 let splits = [[first, bins - 2, 0], [bins - 2 - first, 0, first]];
-                let mut prev_binning = NodeBinning::new(&cb, &rules::bin_fractions(bins));
+                let mut prev_binning = Binner::whole(&cb, bins);
                 let mut prev_bins = vec![Bin::EMPTY; 3 * nb];
                 bin_refs(&prev_binning, 0, &refs, &mut prev_bins);
                 let mut windows = [Some(rules::BinWindow::whole(bins)); 3];
                 for round_splits in splits {
                     let axes: [Option<WindowedAxis>; 3] = std::array::from_fn(|a| {
-                        Some(WindowedAxis::new(
-                            &prev_binning.axes[a],
-                            round_splits[a],
-                            bins,
-                        ))
+                        Some(WindowedAxis::new(&prev_binning, a, round_splits[a], bins))
                     });
                     windows = std::array::from_fn(|a| {
                         windows[a].map(|w| w.refine(round_splits[a], bins))
                     });
-                    let binning = NodeBinning::windowed(&cb, &windows, bins);
+                    let binning = Binner::windowed(&cb, &windows, bins);
+                    // Every reference binned by the rules' definition.
+                    let definition = rules::NodeBinning::windowed(&cb, &windows, bins);
                     let mut all = vec![Bin::EMPTY; 3 * nb];
-                    bin_refs(&binning, 0, &refs, &mut all);
+                    for r in &refs {
+                        let k = definition.bins_of(&r.aabb());
+                        for a in 0..3 {
+                            all[a * nb + k[a] as usize].add(&r.aabb());
+                        }
+                    }
                     let mut windowed = vec![Bin::EMPTY; 3 * nb];
                     bin_refs_windowed(&binning, &axes, &prev_bins, &refs, &mut windowed);
                     let bits = |v: &[Bin]| -> Vec<[u32; 8]> {

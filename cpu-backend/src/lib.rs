@@ -10,6 +10,7 @@
 //! The binned builder produces the same canonical tree as the GPU backend, bit for bit.
 
 pub mod binned;
+mod binner;
 pub mod hybrid;
 mod lanes;
 pub mod lbvh;

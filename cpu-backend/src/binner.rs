@@ -1,0 +1,313 @@
+//! The bin index of a reference on all three axes at once, exactly as
+//! [`sahbvh_kernels::rules::AxisBinning::bin`] defines it, for the hot loops.
+//!
+//! The definition counts the thresholds `t[k] = extent * F[k]` (`k` in `1..B`) at or below the
+//! centroid's offset `d = c - origin`. Counting them all costs `B - 1` compares per axis (four
+//! SIMD compares and their sums per axis for 16 bins: the binning was a third of a conference
+//! build). Here one multiply guesses the bin `k` of each axis, and two thresholds, computed with
+//! the very same single-rounded product, check it: `k` is the bin exactly when
+//! `(k == 0 || d >= t[k]) && (k == B - 1 || d < t[k + 1])` (the thresholds never decrease). A
+//! reference whose guess fails the check on some axis (near a threshold, within rounding of
+//! the guess, or on an axis whose extent is too small to guess with) is counted the slow way,
+//! so the guess decides only the speed, never the bin.
+
+use sahbvh_kernels::rules::{self, BinWindow};
+use sahbvh_kernels::{Aabb, PrimRef};
+use wide::{f32x4, CmpEq, CmpGe, CmpLt};
+
+/// The fraction numerators `(base + k)` are divided by `denominator`: a power of two (exact as
+/// a product by its reciprocal) for the windows and for round 0 of a power-of-two bin count, the
+/// bin count itself otherwise (`fl(k / B)`, the correctly rounded quotient `bin_fractions` has).
+#[derive(Clone, Copy, Debug)]
+enum Fractions {
+    /// `F = numerator * reciprocal`, the reciprocal being an exact power of two.
+    Scaled(f32x4),
+    /// `F = numerator / denominator`, correctly rounded.
+    Divided(f32x4),
+}
+
+/// Binning of one node in one round, on the three axes (lane 3 is inert).
+#[derive(Clone, Copy, Debug)]
+pub struct Binner {
+    origin: f32x4,
+    extent: f32x4,
+    /// Guess `k = d * guess_scale + guess_offset` (before clamping to `0..B`).
+    guess_scale: f32x4,
+    guess_offset: f32x4,
+    /// Numerator offset of each axis' window (`base`; 0 in round 0).
+    base: f32x4,
+    /// `B - 1` per axis; 0 in lane 3 so that lane always passes the check.
+    last: f32x4,
+    fractions: Fractions,
+    bins: u32,
+}
+
+/// Lanes 0..3 of the centroid, lane 3 zero (the reference's lane 3 holds the triangle number).
+const XYZ: [u32; 4] = [u32::MAX, u32::MAX, u32::MAX, 0];
+
+impl Binner {
+    /// The binning of round 0 over the centroid bounds `cb` (quarter space): the fractions
+    /// `fl(k / bins)` of [`sahbvh_kernels::rules::bin_fractions`].
+    pub fn whole(cb: &Aabb, bins: u32) -> Binner {
+        let fractions = if bins.is_power_of_two() {
+            Fractions::Scaled(f32x4::splat(1.0 / bins as f32))
+        } else {
+            Fractions::Divided(f32x4::splat(bins as f32))
+        };
+        Binner::new(cb, bins, [0; 3], [bins as f32; 3], fractions)
+    }
+
+    /// The binning of a refinement round: each axis over its window (an axis out of the
+    /// search, `None`, over its whole extent; its bins are not read), as
+    /// [`sahbvh_kernels::rules::NodeBinning::windowed`].
+    pub fn windowed(cb: &Aabb, windows: &[Option<BinWindow>; 3], bins: u32) -> Binner {
+        let w = windows.map(|w| w.unwrap_or(BinWindow::whole(bins)));
+        let shift = w.map(|w| w.shift as i32);
+        let r = shift.map(|s| rules::pow2(-s));
+        Binner::new(
+            cb,
+            bins,
+            w.map(|w| w.base),
+            shift.map(rules::pow2),
+            Fractions::Scaled(f32x4::from([r[0], r[1], r[2], 1.0])),
+        )
+    }
+
+    fn new(
+        cb: &Aabb,
+        bins: u32,
+        base: [u32; 3],
+        denominators: [f32; 3],
+        fractions: Fractions,
+    ) -> Binner {
+        let origin = [cb.min[0], cb.min[1], cb.min[2], 0.0];
+        let extent = [
+            cb.max[0] - cb.min[0],
+            cb.max[1] - cb.min[1],
+            cb.max[2] - cb.min[2],
+            1.0,
+        ];
+        let scale: [f32; 4] = std::array::from_fn(|a| {
+            if a < 3 {
+                guess_scale(denominators[a], extent[a])
+            } else {
+                0.0
+            }
+        });
+        let last = (bins - 1) as f32;
+        Binner {
+            origin: f32x4::from(origin),
+            extent: f32x4::from(extent),
+            guess_scale: f32x4::from(scale),
+            guess_offset: Binner::offsets(&scale, &base, bins),
+            base: f32x4::from([base[0] as f32, base[1] as f32, base[2] as f32, 0.0]),
+            last: f32x4::from([last, last, last, 0.0]),
+            fractions,
+            bins,
+        }
+    }
+
+    /// The guess's offset per axis: `-base` where the guess scales, and the last bin where it
+    /// cannot (a zero extent puts every threshold at 0 and so every centroid in the last bin;
+    /// a tiny one is left to the check).
+    fn offsets(scale: &[f32; 4], base: &[u32; 3], bins: u32) -> f32x4 {
+        f32x4::from(std::array::from_fn::<f32, 4, _>(|a| {
+            if a == 3 {
+                0.0
+            } else if scale[a] == 0.0 {
+                (bins - 1) as f32
+            } else {
+                -(base[a] as f32)
+            }
+        }))
+    }
+
+    /// `F` of the numerators `n` (see [`Fractions`]).
+    #[inline(always)]
+    fn fraction(&self, n: f32x4) -> f32x4 {
+        match self.fractions {
+            Fractions::Scaled(r) => n * r,
+            Fractions::Divided(d) => n / d,
+        }
+    }
+
+    /// The threshold `t[k]` of axis `a` for `k` in `1..B`.
+    pub fn threshold(&self, a: usize, k: u32) -> f32 {
+        let n = self.base.to_array()[a] + k as f32;
+        let f = match self.fractions {
+            Fractions::Scaled(r) => n * r.to_array()[a],
+            Fractions::Divided(d) => n / d.to_array()[a],
+        };
+        self.extent.to_array()[a] * f
+    }
+
+    /// The binning origin of axis `a`.
+    pub fn origin(&self, a: usize) -> f32 {
+        self.origin.to_array()[a]
+    }
+
+    /// The quarter-space centroid of a reference, lane 3 zero (the products by 0.25 are exact,
+    /// the sum one rounding: [`sahbvh_kernels::rules::centroid_quarter`]).
+    #[inline(always)]
+    pub fn centroid(r: &PrimRef) -> f32x4 {
+        let v: &[[f32; 4]; 2] = bytemuck::cast_ref(r);
+        let quarter = f32x4::splat(0.25);
+        // Masked before any arithmetic: the triangle number's bits are a subnormal float, and
+        // a product of one takes a microcode assist (it made the binning three times slower).
+        let xyz = bytemuck::cast::<[u32; 4], f32x4>(XYZ);
+        (f32x4::from(v[0]) & xyz) * quarter + (f32x4::from(v[1]) & xyz) * quarter
+    }
+
+    /// The reference's box as two bin corners: lanes 0..3 the box, lane 3 `+inf` in the lower
+    /// corner and `-inf` in the upper one, so that min/max into a bin leave its lane 3 alone.
+    #[inline(always)]
+    pub fn corners(r: &PrimRef) -> (f32x4, f32x4) {
+        let v: &[[f32; 4]; 2] = bytemuck::cast_ref(r);
+        let xyz = bytemuck::cast::<[u32; 4], f32x4>(XYZ);
+        let inf = f32x4::from([0.0, 0.0, 0.0, f32::INFINITY]);
+        let neg_inf = f32x4::from([0.0, 0.0, 0.0, f32::NEG_INFINITY]);
+        (
+            (f32x4::from(v[0]) & xyz) | inf,
+            (f32x4::from(v[1]) & xyz) | neg_inf,
+        )
+    }
+
+    /// The bin of a quarter-space centroid `c` (lane 3 zero) on each axis (lane 3: 0).
+    #[inline(always)]
+    pub fn bins_of(&self, c: f32x4) -> [u32; 4] {
+        let d = c - self.origin;
+        let guess = (d * self.guess_scale + self.guess_offset)
+            .fast_max(f32x4::ZERO)
+            .fast_min(self.last);
+        let k = guess.trunc_int();
+        let kf = k.round_float();
+        let n = kf + self.base;
+        let t_lo = self.extent * self.fraction(n);
+        let t_hi = self.extent * self.fraction(n + f32x4::ONE);
+        let lo_ok = kf.cmp_eq(f32x4::ZERO) | d.cmp_ge(t_lo);
+        let hi_ok = kf.cmp_eq(self.last) | d.cmp_lt(t_hi);
+        let k: [u32; 4] = bytemuck::cast(k);
+        if (lo_ok & hi_ok).move_mask() == 0b1111 {
+            k
+        } else {
+            self.count_thresholds(c)
+        }
+    }
+
+    /// The definition itself: per axis, the number of thresholds at or below the offset.
+    #[cold]
+    fn count_thresholds(&self, c: f32x4) -> [u32; 4] {
+        let c = c.to_array();
+        std::array::from_fn(|a| {
+            if a == 3 {
+                return 0;
+            }
+            let d = c[a] - self.origin(a);
+            (1..self.bins)
+                .filter(|&k| d >= self.threshold(a, k))
+                .count() as u32
+        })
+    }
+}
+
+/// The guess scale `denominator / extent`, or 0 where that is not a usable finite number.
+fn guess_scale(denominator: f32, extent: f32) -> f32 {
+    let s = denominator / extent;
+    if extent > 0.0 && s.is_finite() {
+        s
+    } else {
+        0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sahbvh_kernels::rules::NodeBinning;
+
+    /// Centroid coordinates that probe every threshold (each one, its neighbours in ulps) and
+    /// the ends of the range, for the given binning.
+    fn probes(cb: &Aabb, nb: &NodeBinning, bins: u32) -> Vec<[f32; 3]> {
+        let mut out = Vec::new();
+        for a in 0..3 {
+            let mut xs = vec![cb.min[a], cb.max[a]];
+            for k in 1..bins {
+                let t = nb.axes[a].threshold(k) + nb.axes[a].origin();
+                let bits = t.to_bits() as i64;
+                for delta in -3i64..=3 {
+                    let x = f32::from_bits((bits + delta) as u32);
+                    if x >= cb.min[a] && x <= cb.max[a] {
+                        xs.push(x);
+                    }
+                }
+            }
+            for x in xs {
+                let mut c = [cb.min[0], cb.min[1], cb.min[2]];
+                c[a] = x;
+                out.push(c);
+            }
+        }
+        out
+    }
+
+    fn check(cb: &Aabb, bins: u32, windows: Option<[Option<BinWindow>; 3]>) {
+        let (fast, slow) = match windows {
+            None => (
+                Binner::whole(cb, bins),
+                NodeBinning::new(cb, &rules::bin_fractions(bins)),
+            ),
+            Some(w) => (
+                Binner::windowed(cb, &w, bins),
+                NodeBinning::windowed(cb, &w, bins),
+            ),
+        };
+        let nb = slow.clone();
+        for c in probes(cb, &nb, bins) {
+            let got = fast.bins_of(f32x4::from([c[0], c[1], c[2], 0.0]));
+            let want: [u32; 3] = std::array::from_fn(|a| slow.axes[a].bin(c[a]));
+            assert_eq!(&got[..3], &want, "{bins} bins over {cb:?}, centroid {c:?}");
+            assert_eq!(got[3], 0);
+            for a in 0..3 {
+                assert_eq!(fast.origin(a), slow.axes[a].origin());
+                for k in 1..bins {
+                    assert_eq!(
+                        fast.threshold(a, k).to_bits(),
+                        slow.axes[a].threshold(k).to_bits()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn equals_the_definition_at_every_threshold() {
+        let boxes = [
+            Aabb {
+                min: [0.0, -1.0, 3.5],
+                max: [1.0, 7.25, 3.5000005],
+            },
+            // A zero extent (every centroid in the last bin), a huge and a subnormal one.
+            Aabb {
+                min: [2.0, -f32::MAX / 2.0, 0.0],
+                max: [2.0, f32::MAX / 2.0, f32::from_bits(37)],
+            },
+            Aabb {
+                min: [-1e-30, 1e20, -5.0],
+                max: [1e-30, 1.000001e20, -4.999],
+            },
+        ];
+        for cb in &boxes {
+            for bins in [2, 3, 4, 7, 16, 33, 64] {
+                check(cb, bins, None);
+            }
+            for bins in [4u32, 16, 64] {
+                let mut w = [Some(BinWindow::whole(bins)); 3];
+                for split in [0, bins / 2, bins - 2] {
+                    w = w.map(|x| x.map(|x| x.refine(split, bins)));
+                    check(cb, bins, Some(w));
+                    check(cb, bins, Some([w[0], None, w[2]]));
+                }
+            }
+        }
+    }
+}
