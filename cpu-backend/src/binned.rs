@@ -9,11 +9,12 @@ use crate::binner::Binner;
 use crate::lanes::{max4, min4, min4_count};
 use rayon::prelude::*;
 use sahbvh_kernels::plan::{LevelExecutor, LevelPlan};
-use sahbvh_kernels::rules::{self, centroid_quarter};
+use sahbvh_kernels::rules;
 use sahbvh_kernels::{
     run_schedule, Bin, BuildConfig, Bvh, GpuNode, NoProgress, NodeRecord, PrimRef, ScheduleStats,
     SplitDecision, Tier, TriangleMesh,
 };
+use wide::{f32x4, i32x4};
 
 /// Builds the canonical binned-SAH tree of `mesh` on the CPU (rayon's global pool).
 pub fn build(
@@ -173,70 +174,78 @@ fn bin_refs_windowed(
     }
 }
 
-/// Bounds of one side of a partition, accumulated as the partition writes it (the GPU merges
-/// the same values with atomics; min/max makes the order irrelevant). Four lanes per corner
-/// (lane 3 stays at its empty value) so the updates compile to SIMD min/max.
+/// Bounds of a run of references (one side of a partition; the GPU merges the same values with
+/// atomics, and min/max makes the order irrelevant), in SIMD lanes: the triangle box as floats
+/// (lane 3 at its empty value), the centroid box as signed keys ([`signed_keys`]).
 #[derive(Clone, Copy)]
 struct SideBounds {
-    tri_min: [f32; 4],
-    tri_max: [f32; 4],
-    cen_min: [u32; 4],
-    cen_max: [u32; 4],
+    tri_min: f32x4,
+    tri_max: f32x4,
+    cen_min: i32x4,
+    cen_max: i32x4,
     min_triangle: u32,
+}
+
+/// [`sahbvh_kernels::layout::ordered_key`] of each lane with its top bit flipped, so that the
+/// order is the signed integer order (SIMD has signed min/max on every level): `-0.0` stays
+/// below `+0.0`.
+#[inline(always)]
+fn signed_keys(x: f32x4) -> i32x4 {
+    let bits: i32x4 = bytemuck::cast(x);
+    bits ^ ((bits >> 31) & i32x4::splat(i32::MAX))
 }
 
 impl SideBounds {
     const EMPTY: SideBounds = SideBounds {
-        tri_min: [f32::INFINITY; 4],
-        tri_max: [f32::NEG_INFINITY; 4],
-        cen_min: [u32::MAX; 4],
-        cen_max: [0; 4],
+        tri_min: f32x4::new([f32::INFINITY; 4]),
+        tri_max: f32x4::new([f32::NEG_INFINITY; 4]),
+        cen_min: i32x4::new([i32::MAX; 4]),
+        cen_max: i32x4::new([i32::MIN; 4]),
         min_triangle: u32::MAX,
     };
 
-    #[inline(always)]
-    fn add(&mut self, r: &PrimRef) {
-        self.add_with_centroid(r, &centroid_quarter(&r.aabb()));
-    }
-
-    /// Plain float min/max equals key order for the triangle box: reference boxes hold no
-    /// `-0.0` and no NaN. Centroids may be `-0.0` (a product by 0.25 that underflows), so they
-    /// are compared as keys.
-    #[inline(always)]
-    fn add_with_centroid(&mut self, r: &PrimRef, c: &[f32; 3]) {
-        let rmin = [r.min[0], r.min[1], r.min[2], f32::INFINITY];
-        let rmax = [r.max[0], r.max[1], r.max[2], f32::NEG_INFINITY];
-        let ck = [key(c[0]), key(c[1]), key(c[2]), 0];
-        let ck_min = [ck[0], ck[1], ck[2], u32::MAX];
-        self.tri_min = min4(rmin, self.tri_min);
-        self.tri_max = max4(rmax, self.tri_max);
-        for a in 0..4 {
-            self.cen_min[a] = self.cen_min[a].min(ck_min[a]);
-            self.cen_max[a] = self.cen_max[a].max(ck[a]);
+    /// The bounds of `refs`. Plain float min/max equals key order for the triangle boxes:
+    /// reference boxes hold no `-0.0` and no NaN. Centroids may be `-0.0` (a product by 0.25
+    /// that underflows), so they are compared as keys.
+    fn of(refs: &[PrimRef]) -> SideBounds {
+        let mut s = SideBounds::EMPTY;
+        for r in refs {
+            let (lo, hi) = Binner::corners(r);
+            let c = signed_keys(Binner::centroid(r));
+            s.tri_min = s.tri_min.fast_min(lo);
+            s.tri_max = s.tri_max.fast_max(hi);
+            s.cen_min = s.cen_min.min(c);
+            s.cen_max = s.cen_max.max(c);
+            s.min_triangle = s.min_triangle.min(r.triangle);
         }
-        self.min_triangle = self.min_triangle.min(r.triangle);
+        s
     }
 
     fn merge(&mut self, o: &SideBounds) {
-        self.tri_min = min4(o.tri_min, self.tri_min);
-        self.tri_max = max4(o.tri_max, self.tri_max);
-        for a in 0..4 {
-            self.cen_min[a] = self.cen_min[a].min(o.cen_min[a]);
-            self.cen_max[a] = self.cen_max[a].max(o.cen_max[a]);
-        }
+        self.tri_min = self.tri_min.fast_min(o.tri_min);
+        self.tri_max = self.tri_max.fast_max(o.tri_max);
+        self.cen_min = self.cen_min.min(o.cen_min);
+        self.cen_max = self.cen_max.max(o.cen_max);
         self.min_triangle = self.min_triangle.min(o.min_triangle);
     }
 
     fn record(&self, node: u32, start: u32, count: u32) -> NodeRecord {
-        let three = |v: [u32; 4]| [v[0], v[1], v[2]];
+        let tri = |v: f32x4| {
+            let v = v.to_array();
+            [key(v[0]), key(v[1]), key(v[2])]
+        };
+        let cen = |v: i32x4| {
+            let v = v.to_array();
+            [v[0], v[1], v[2]].map(|k| k as u32 ^ 0x8000_0000)
+        };
         NodeRecord {
-            tri_min: three(self.tri_min.map(key)),
+            tri_min: tri(self.tri_min),
             node,
-            tri_max: three(self.tri_max.map(key)),
+            tri_max: tri(self.tri_max),
             start,
-            cen_min: three(self.cen_min),
+            cen_min: cen(self.cen_min),
             count,
-            cen_max: three(self.cen_max),
+            cen_max: cen(self.cen_max),
             min_triangle: self.min_triangle,
         }
     }
@@ -264,31 +273,46 @@ impl<'m> CpuExecutor<'m> {
     }
 }
 
-/// Sends each reference of `src` to the front of `left` or the back of `right` (the GPU's
-/// per-group offsets: left from the node's start, right from its end), stably in this backend,
-/// and accumulates each side's bounds on the way.
-fn partition_into(
+/// Sends each reference of `src` to the front of `out` or, from its end backwards, to its back
+/// (the GPU's per-group offsets: left from the node's start, right from its end), stably in this
+/// backend; returns the left count. Branch-free: the side of a reference is data, and the
+/// branch mispredicted.
+fn partition_into(src: &[PrimRef], out: &mut [PrimRef], side: SideTest) -> usize {
+    debug_assert_eq!(src.len(), out.len());
+    let (mut l, mut r) = (0, out.len());
+    for p in src {
+        let left = side.goes_left(p);
+        let at = if left { l } else { r - 1 };
+        out[at] = *p;
+        l += left as usize;
+        r -= !left as usize;
+    }
+    l
+}
+
+/// [`partition_into`] into a left and a right window that are not adjacent (a work group of a
+/// shared node writes at its offsets in both children), through a contiguous scratch buffer,
+/// from which (still in L1) the bounds of both sides are taken.
+fn partition_apart(
     src: &[PrimRef],
     left: &mut [PrimRef],
     right: &mut [PrimRef],
-    goes_left: impl Fn(&PrimRef, &[f32; 3]) -> bool,
+    side: SideTest,
+    scratch: &mut Vec<PrimRef>,
 ) -> [SideBounds; 2] {
-    let (mut l, mut r) = (0, right.len());
-    let mut sides = [SideBounds::EMPTY; 2];
-    for p in src {
-        let c = centroid_quarter(&p.aabb());
-        if goes_left(p, &c) {
-            left[l] = *p;
-            l += 1;
-            sides[0].add_with_centroid(p, &c);
-        } else {
-            r -= 1;
-            right[r] = *p;
-            sides[1].add_with_centroid(p, &c);
-        }
+    if scratch.len() < src.len() {
+        scratch.resize(src.len(), bytemuck::Zeroable::zeroed());
     }
-    assert!(l == left.len() && r == 0, "partition window mismatch");
-    sides
+    let buf = &mut scratch[..src.len()];
+    let n_left = partition_into(src, buf, side);
+    assert!(
+        n_left == left.len() && src.len() - n_left == right.len(),
+        "partition window mismatch"
+    );
+    let (l, r) = buf.split_at(n_left);
+    left.copy_from_slice(l);
+    right.copy_from_slice(r);
+    [SideBounds::of(l), SideBounds::of(r)]
 }
 
 /// A split decision as the partition applies it: one compare per reference.
@@ -320,14 +344,16 @@ impl SideTest {
         }
     }
 
+    /// The side of a reference: its centroid on the axis computed as
+    /// [`rules::centroid_quarter`] does.
     #[inline(always)]
-    fn goes_left(self, p: &PrimRef, c: &[f32; 3]) -> bool {
+    fn goes_left(self, p: &PrimRef) -> bool {
         match self {
             SideTest::Plane {
                 axis,
                 origin,
                 threshold,
-            } => c[axis] - origin < threshold,
+            } => p.min[axis] * 0.25 + p.max[axis] * 0.25 - origin < threshold,
             SideTest::IndexBit(bit) => rules::index_bit_goes_left(p.triangle, bit),
         }
     }
@@ -349,6 +375,24 @@ fn task_windows<'a, T>(buf: &'a mut [T], records: &[NodeRecord]) -> Vec<&'a mut 
     windows
 }
 
+/// One `&mut` per task to its own node `records[t].node` in `nodes` (the nodes ascend with the
+/// tasks, as the task ranges do), so that the tasks write their parents in parallel.
+fn node_slots<'a>(nodes: &'a mut [GpuNode], records: &[NodeRecord]) -> Vec<&'a mut GpuNode> {
+    let mut slots = Vec::with_capacity(records.len());
+    let mut rest = nodes;
+    let mut at = 0u32;
+    for r in records {
+        let (_, tail) = std::mem::take(&mut rest).split_at_mut((r.node - at) as usize);
+        let (mine, tail) = tail
+            .split_first_mut()
+            .expect("a task's node precedes the children");
+        slots.push(mine);
+        rest = tail;
+        at = r.node + 1;
+    }
+    slots
+}
+
 impl LevelExecutor for CpuExecutor<'_> {
     /// The CPU steps cannot fail; only the schedule's progress check can stop a build.
     type Error = NoProgress;
@@ -361,13 +405,11 @@ impl LevelExecutor for CpuExecutor<'_> {
             .par_chunks_mut(CHUNK)
             .enumerate()
             .map(|(c, chunk)| {
-                let mut s = SideBounds::EMPTY;
                 for (i, r) in chunk.iter_mut().enumerate() {
                     let t = (c * CHUNK + i) as u32;
                     *r = PrimRef::new(t, &self.mesh.triangle_aabb(t));
-                    s.add(r);
                 }
-                s
+                SideBounds::of(chunk)
             })
             .reduce(
                 || SideBounds::EMPTY,
@@ -583,9 +625,7 @@ impl LevelExecutor for CpuExecutor<'_> {
         //    A small node is one work group doing bin, split and partition back to back, as the
         //    small kernel does on-chip (its references stay in cache here).
         let count_left = |side: SideTest, refs: &[PrimRef]| {
-            refs.iter()
-                .filter(|p| side.goes_left(p, &centroid_quarter(&p.aabb())))
-                .count() as u32
+            refs.iter().filter(|p| side.goes_left(p)).count() as u32
         };
         let group_left = |t: usize, d: &SplitDecision, g: u32| -> u32 {
             if d.axis == SplitDecision::INDEX_BIT {
@@ -597,115 +637,117 @@ impl LevelExecutor for CpuExecutor<'_> {
                 axis_bins[..=d.split as usize].iter().map(|b| b.count).sum()
             }
         };
-        let task_slices = task_windows(refs_out, &records);
-        let child_bounds: Vec<([SideBounds; 2], u32)> = task_slices
-            .into_par_iter()
-            .enumerate()
-            .map_init(Vec::new, |scratch: &mut Vec<Bin>, (t, out)| {
-                let Some(d) = decisions[t] else {
-                    let src = &refs_in[group_range(t, 0)];
-                    let b = Binner::whole(&records[t].centroid_bounds(), self.config.bins);
-                    scratch.clear();
-                    scratch.resize(stride, Bin::EMPTY);
-                    let bits = bin_refs(&b, records[t].min_triangle, src, scratch);
-                    let d = rules::choose_split(scratch, &records[t].tri_bounds(), bits);
-                    let side = SideTest::of(&records[t], &d);
-                    let n_left = if d.axis == SplitDecision::INDEX_BIT {
-                        count_left(side, src)
-                    } else {
-                        d.left_count
-                    };
-                    let (lw, rw) = out.split_at_mut(n_left as usize);
-                    let sides = partition_into(src, lw, rw, |p, c| side.goes_left(p, c));
-                    return (sides, n_left);
-                };
-                let groups = plan.tasks[t].group_count;
-                let side = SideTest::of(&records[t], &d);
-                let lefts: Vec<u32> = (0..groups).map(|g| group_left(t, &d, g)).collect();
-                let n_left: u32 = lefts.iter().sum();
-                let (mut lrest, mut rrest) = out.split_at_mut(n_left as usize);
-                let mut jobs = Vec::with_capacity(groups as usize);
-                for (g, &nl) in lefts.iter().enumerate() {
-                    let src = &refs_in[group_range(t, g as u32)];
-                    let nr = src.len() - nl as usize;
-                    let (lw, lt) = std::mem::take(&mut lrest).split_at_mut(nl as usize);
-                    let keep = rrest.len() - nr;
-                    let (rt, rw) = std::mem::take(&mut rrest).split_at_mut(keep);
-                    lrest = lt;
-                    rrest = rt;
-                    jobs.push((src, lw, rw));
-                }
-                let sides = jobs
-                    .into_par_iter()
-                    .map(|(src, lw, rw)| partition_into(src, lw, rw, |p, c| side.goes_left(p, c)))
-                    .reduce(
-                        || [SideBounds::EMPTY; 2],
-                        |mut a, b| {
-                            a[0].merge(&b[0]);
-                            a[1].merge(&b[1]);
-                            a
-                        },
-                    );
-                (sides, n_left)
-            })
-            .collect();
-
-        // 5. Child records and node emission, per task in parallel: a task writes its two
-        //    child slots, and the triangle numbers of a leaf child into its own range.
+        // 5. (in the same job as the task's partition) Child records and node emission: a task
+        //    writes its parent node, its two child slots and records, and the triangle numbers
+        //    of a leaf child into its own range.
         let child_base = plan.child_node_base;
         let leaf_size = self.config.leaf_size;
-        for (t, r) in records.iter().enumerate() {
-            let b = r.tri_bounds();
-            self.nodes[r.node as usize] = GpuNode {
-                min: b.min,
-                child_or_first: child_base + 2 * t as u32,
-                max: b.max,
-                count: 0,
-            };
-        }
         self.nodes.resize(
             child_base as usize + 2 * task_count,
             bytemuck::Zeroable::zeroed(),
         );
-        let refs_out: &[PrimRef] = refs_out;
-        let child_slots = self.nodes[child_base as usize..].par_chunks_mut(2);
+        let (parent_nodes, child_nodes) = self.nodes.split_at_mut(child_base as usize);
+        let parent_slots = node_slots(parent_nodes, &records);
+        let task_slices = task_windows(refs_out, &records);
         let prim_windows = task_windows(&mut self.prim_indices, &records);
-        let new_records: Vec<[NodeRecord; 2]> = child_bounds
-            .par_iter()
-            .zip(child_slots)
+        let mut new_records: Vec<NodeRecord> = vec![bytemuck::Zeroable::zeroed(); 2 * task_count];
+        let mut summary = vec![[0u32; 2]; task_count];
+        task_slices
+            .into_par_iter()
             .zip(prim_windows)
+            .zip(parent_slots)
+            .zip(child_nodes.par_chunks_mut(2))
+            .zip(new_records.par_chunks_mut(2))
+            .zip(summary.par_iter_mut())
             .enumerate()
-            .map(|(t, (((sides, n_left), slots), prims))| {
-                let r = &records[t];
-                let kids = [(r.start, *n_left), (r.start + n_left, r.count - n_left)];
-                std::array::from_fn(|side| {
-                    let (start, count) = kids[side];
-                    let c = sides[side].record(child_base + (2 * t + side) as u32, start, count);
-                    if count <= leaf_size {
-                        let cb = c.tri_bounds();
-                        slots[side] = GpuNode {
-                            min: cb.min,
-                            child_or_first: start,
-                            max: cb.max,
-                            count,
-                        };
-                        let local = (start - r.start) as usize..(start - r.start + count) as usize;
-                        let dst = &mut prims[local];
-                        for (d, p) in dst.iter_mut().zip(&refs_out[start as usize..]) {
-                            *d = p.triangle;
+            .for_each_init(
+                Vec::new,
+                |scratch: &mut Vec<Bin>, (t, (((((out, prims), parent), slots), recs), sum))| {
+                    let r = &records[t];
+                    let (sides, n_left) = match decisions[t] {
+                        None => {
+                            let src = &refs_in[group_range(t, 0)];
+                            let b = Binner::whole(&r.centroid_bounds(), self.config.bins);
+                            scratch.clear();
+                            scratch.resize(stride, Bin::EMPTY);
+                            let bits = bin_refs(&b, r.min_triangle, src, scratch);
+                            let d = rules::choose_split(scratch, &r.tri_bounds(), bits);
+                            let n_left = partition_into(src, out, SideTest::of(r, &d));
+                            debug_assert!(
+                                d.axis == SplitDecision::INDEX_BIT
+                                    || n_left == d.left_count as usize
+                            );
+                            // The children's bounds from the written windows, still in L1.
+                            let (lw, rw) = out.split_at(n_left);
+                            ([SideBounds::of(lw), SideBounds::of(rw)], n_left as u32)
                         }
-                        dst.sort_unstable();
+                        Some(d) => {
+                            let groups = plan.tasks[t].group_count;
+                            let side = SideTest::of(r, &d);
+                            let lefts: Vec<u32> =
+                                (0..groups).map(|g| group_left(t, &d, g)).collect();
+                            let n_left: u32 = lefts.iter().sum();
+                            let (mut lrest, mut rrest) = out.split_at_mut(n_left as usize);
+                            let mut jobs = Vec::with_capacity(groups as usize);
+                            for (g, &nl) in lefts.iter().enumerate() {
+                                let src = &refs_in[group_range(t, g as u32)];
+                                let nr = src.len() - nl as usize;
+                                let (lw, lt) = std::mem::take(&mut lrest).split_at_mut(nl as usize);
+                                let keep = rrest.len() - nr;
+                                let (rt, rw) = std::mem::take(&mut rrest).split_at_mut(keep);
+                                lrest = lt;
+                                rrest = rt;
+                                jobs.push((src, lw, rw));
+                            }
+                            let sides = jobs
+                                .into_par_iter()
+                                .map_init(Vec::new, |scratch, (src, lw, rw)| {
+                                    partition_apart(src, lw, rw, side, scratch)
+                                })
+                                .reduce(
+                                    || [SideBounds::EMPTY; 2],
+                                    |mut a, b| {
+                                        a[0].merge(&b[0]);
+                                        a[1].merge(&b[1]);
+                                        a
+                                    },
+                                );
+                            (sides, n_left)
+                        }
+                    };
+                    let b = r.tri_bounds();
+                    *parent = GpuNode {
+                        min: b.min,
+                        child_or_first: child_base + 2 * t as u32,
+                        max: b.max,
+                        count: 0,
+                    };
+                    *sum = [n_left, r.count - n_left];
+                    let kids = [(0, n_left), (n_left, r.count - n_left)];
+                    for side in 0..2 {
+                        let (local, count) = kids[side];
+                        let start = r.start + local;
+                        let c =
+                            sides[side].record(child_base + (2 * t + side) as u32, start, count);
+                        if count <= leaf_size {
+                            let cb = c.tri_bounds();
+                            slots[side] = GpuNode {
+                                min: cb.min,
+                                child_or_first: start,
+                                max: cb.max,
+                                count,
+                            };
+                            let range = local as usize..(local + count) as usize;
+                            let dst = &mut prims[range.clone()];
+                            for (d, p) in dst.iter_mut().zip(&out[range]) {
+                                *d = p.triangle;
+                            }
+                            dst.sort_unstable();
+                        }
+                        recs[side] = c;
                     }
-                    c
-                })
-            })
-            .collect();
-        let summary = child_bounds
-            .iter()
-            .zip(&records)
-            .map(|((_, n_left), r)| [*n_left, r.count - n_left])
-            .collect();
-        let new_records: Vec<NodeRecord> = new_records.into_iter().flatten().collect();
+                },
+            );
         self.records = new_records;
         Ok(summary)
     }
@@ -809,9 +851,9 @@ pub(crate) mod tests {
         let (p, t) = soup(3000, 9);
         let mesh = TriangleMesh::new(&p, &t);
         let refs = mesh.prim_refs();
-        let mut s = SideBounds::EMPTY;
-        refs.iter().for_each(|r| s.add(r));
-        let cb = s.record(0, 0, refs.len() as u32).centroid_bounds();
+        let cb = SideBounds::of(&refs)
+            .record(0, 0, refs.len() as u32)
+            .centroid_bounds();
         for bins in [4u32, 16, 64] {
             let nb = bins as usize;
             for first in [0, 1, bins / 2, bins - 2] {
@@ -876,6 +918,34 @@ pub(crate) mod tests {
                 if bins == 16 {
                     assert_ne!(a.digest(), paper.digest(), "refinement changes some plane");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn signed_keys_are_the_ordered_keys() {
+        let xs = [
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            f32::from_bits(1),
+            -f32::from_bits(1),
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+        ];
+        for x in xs {
+            let k = signed_keys(f32x4::splat(x)).to_array()[0];
+            assert_eq!(k as u32 ^ 0x8000_0000, sahbvh_kernels::layout::ordered_key(x));
+            for y in xs {
+                let ky = signed_keys(f32x4::splat(y)).to_array()[0];
+                let (ox, oy) = (
+                    sahbvh_kernels::layout::ordered_key(x),
+                    sahbvh_kernels::layout::ordered_key(y),
+                );
+                assert_eq!(k.cmp(&ky), ox.cmp(&oy), "{x} {y}");
             }
         }
     }
