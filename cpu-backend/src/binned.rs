@@ -938,7 +938,10 @@ pub(crate) mod tests {
         ];
         for x in xs {
             let k = signed_keys(f32x4::splat(x)).to_array()[0];
-            assert_eq!(k as u32 ^ 0x8000_0000, sahbvh_kernels::layout::ordered_key(x));
+            assert_eq!(
+                k as u32 ^ 0x8000_0000,
+                sahbvh_kernels::layout::ordered_key(x)
+            );
             for y in xs {
                 let ky = signed_keys(f32x4::splat(y)).to_array()[0];
                 let (ox, oy) = (
