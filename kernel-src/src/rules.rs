@@ -73,10 +73,9 @@ const CHUNK: usize = 16;
 ///
 /// Definition: with `d = c - origin` (one rounded subtraction) and thresholds
 /// `t[k] = extent * F[k]`, the bin of `c` is the number of `k` in `1..bins` with `d >= t[k]`.
-/// The CPU counts exactly that, sixteen thresholds at a time (padded with `+inf`, which `d`
-/// never reaches): straight-line SIMD compares, where a binary search over the thresholds
-/// mispredicted about half of its steps (perf: binning was 43% of a conference build) and a
-/// guess-and-verify needed three dependent loads per axis.
+/// [`AxisBinning::bin`] counts exactly that, sixteen thresholds at a time (straight-line SIMD
+/// compares). The CPU executor's hot loops use `sahbvh_cpu`'s binner instead, which guesses the
+/// bin with one multiply and checks it against its two thresholds (tested equal to this).
 #[derive(Clone, Debug)]
 pub struct AxisBinning {
     origin: f32,
