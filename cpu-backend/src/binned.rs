@@ -359,38 +359,34 @@ impl SideTest {
     }
 }
 
-/// Splits `buf` into the disjoint windows `start..start + count` of `records` (which ascend:
-/// task ranges follow the ordinal, in BFS order), one per task.
-fn task_windows<'a, T>(buf: &'a mut [T], records: &[NodeRecord]) -> Vec<&'a mut [T]> {
-    let mut windows = Vec::with_capacity(records.len());
+/// Splits `buf` into the disjoint windows `(start, len)`, which must ascend and not overlap.
+fn disjoint_windows<T>(
+    buf: &mut [T],
+    windows: impl ExactSizeIterator<Item = (u32, u32)>,
+) -> Vec<&mut [T]> {
+    let mut out = Vec::with_capacity(windows.len());
     let mut rest = buf;
     let mut at = 0u32;
-    for r in records {
-        let (_, tail) = std::mem::take(&mut rest).split_at_mut((r.start - at) as usize);
-        let (mine, tail) = tail.split_at_mut(r.count as usize);
-        windows.push(mine);
+    for (start, len) in windows {
+        let (_, tail) = std::mem::take(&mut rest).split_at_mut((start - at) as usize);
+        let (mine, tail) = tail.split_at_mut(len as usize);
+        out.push(mine);
         rest = tail;
-        at = r.start + r.count;
+        at = start + len;
     }
-    windows
+    out
 }
 
-/// One `&mut` per task to its own node `records[t].node` in `nodes` (the nodes ascend with the
-/// tasks, as the task ranges do), so that the tasks write their parents in parallel.
-fn node_slots<'a>(nodes: &'a mut [GpuNode], records: &[NodeRecord]) -> Vec<&'a mut GpuNode> {
-    let mut slots = Vec::with_capacity(records.len());
-    let mut rest = nodes;
-    let mut at = 0u32;
-    for r in records {
-        let (_, tail) = std::mem::take(&mut rest).split_at_mut((r.node - at) as usize);
-        let (mine, tail) = tail
-            .split_first_mut()
-            .expect("a task's node precedes the children");
-        slots.push(mine);
-        rest = tail;
-        at = r.node + 1;
-    }
-    slots
+/// The windows `start..start + count` of `records` in `buf`, one per task (they ascend: task
+/// ranges follow the ordinal, in BFS order).
+fn task_windows<'a, T>(buf: &'a mut [T], records: &[NodeRecord]) -> Vec<&'a mut [T]> {
+    disjoint_windows(buf, records.iter().map(|r| (r.start, r.count)))
+}
+
+/// Each task's own node `records[t].node` in `nodes`, as a one-node window (the nodes ascend
+/// with the tasks too), so that the tasks write their parents in parallel.
+fn node_slots<'a>(nodes: &'a mut [GpuNode], records: &[NodeRecord]) -> Vec<&'a mut [GpuNode]> {
+    disjoint_windows(nodes, records.iter().map(|r| (r.node, 1)))
 }
 
 impl LevelExecutor for CpuExecutor<'_> {
@@ -716,7 +712,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                         }
                     };
                     let b = r.tri_bounds();
-                    *parent = GpuNode {
+                    parent[0] = GpuNode {
                         min: b.min,
                         child_or_first: child_base + 2 * t as u32,
                         max: b.max,
