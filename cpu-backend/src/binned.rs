@@ -11,19 +11,19 @@ use rayon::prelude::*;
 use sahbvh_kernels::plan::{LevelExecutor, LevelPlan};
 use sahbvh_kernels::rules;
 use sahbvh_kernels::{
-    run_schedule, Bin, BuildConfig, Bvh, GpuNode, NoProgress, NodeRecord, PrimRef, ScheduleStats,
-    SplitDecision, Tier, TriangleMesh,
+    run_schedule, Bin, BuildConfig, Bvh, GpuNode, MeshError, NoProgress, NodeRecord, PrimRef,
+    ScheduleStats, SplitDecision, Tier, TriangleMesh,
 };
-use wide::{f32x4, i32x4};
+use wide::{f32x4, i32x4, CmpEq};
 
 /// Builds the canonical binned-SAH tree of `mesh` on the CPU (rayon's global pool).
 pub fn build(
     mesh: &TriangleMesh,
     config: &BuildConfig,
 ) -> Result<(Bvh, ScheduleStats), crate::BuildError> {
-    mesh.check()?;
+    mesh.check_size()?;
     config.validate()?;
-    let mut exec = CpuExecutor::new(mesh, config);
+    let mut exec = CpuExecutor::new(mesh, config)?;
     let stats = run_schedule(&mut exec, mesh.triangle_count(), config)?;
     Ok((exec.into_bvh(), stats))
 }
@@ -34,6 +34,8 @@ pub struct CpuExecutor<'m> {
     config: BuildConfig,
     /// Reference ping-pong: level `L` reads `refs[L % 2]` and writes `refs[(L + 1) % 2]`.
     refs: [Vec<PrimRef>; 2],
+    /// The root's record, from the pass that made the references.
+    root: NodeRecord,
     /// Records of the nodes the current level splits (the previous level's children).
     records: Vec<NodeRecord>,
     nodes: Vec<GpuNode>,
@@ -252,16 +254,22 @@ impl SideBounds {
 }
 
 impl<'m> CpuExecutor<'m> {
-    /// An executor for `mesh` (already checked) and `config` (already validated).
-    pub fn new(mesh: &TriangleMesh<'m>, config: &BuildConfig) -> Self {
-        CpuExecutor {
+    /// An executor for `mesh` and `config` (already validated), with the references of all
+    /// triangles made. The same parallel pass checks the mesh (every index in range, every
+    /// coordinate a triangle uses finite; the size is [`TriangleMesh::check_size`]'s, not
+    /// checked here): a separate check was two more serial passes over the input in every
+    /// build. On failure [`TriangleMesh::check`] names the first offending triangle.
+    pub fn new(mesh: &TriangleMesh<'m>, config: &BuildConfig) -> Result<Self, MeshError> {
+        let (refs, root) = reference_pass(mesh)?;
+        Ok(CpuExecutor {
             mesh: *mesh,
             config: *config,
-            refs: [Vec::new(), Vec::new()],
+            refs: [refs, Vec::new()],
+            root,
             records: Vec::new(),
             nodes: Vec::new(),
             prim_indices: Vec::new(),
-        }
+        })
     }
 
     /// The finished tree.
@@ -271,6 +279,80 @@ impl<'m> CpuExecutor<'m> {
             prim_indices: self.prim_indices,
         }
     }
+}
+
+/// `n` zeroed elements, written in parallel.
+fn zeroed_in_parallel<T: bytemuck::Zeroable + Send + Sync + Copy>(n: usize) -> Vec<T> {
+    let mut v = Vec::with_capacity(n);
+    v.par_extend(rayon::iter::repeat_n(T::zeroed(), n));
+    v
+}
+
+/// The reference of triangle `t` with vertex indices `tri`: [`PrimRef::new`] of
+/// [`Aabb::of_triangle`], bit for bit, or a reference whose lower corner is NaN (which no
+/// valid reference has) when an index is out of range or a coordinate it uses is not finite.
+#[inline(always)]
+fn reference_of(positions: &[[f32; 3]], tri: [u32; 3], t: u32) -> PrimRef {
+    let vertex = |i: u32| {
+        let p = positions.get(i as usize).copied().unwrap_or([f32::NAN; 3]);
+        f32x4::from([p[0], p[1], p[2], 0.0])
+    };
+    let (a, b, c) = (vertex(tri[0]), vertex(tri[1]), vertex(tri[2]));
+    let zero = f32x4::ZERO;
+    // `x * 0` is exactly 0 for a finite `x`, NaN for an infinity or NaN.
+    let finite = (a * zero + b * zero + c * zero).cmp_eq(zero).move_mask() == 0b1111;
+    // `x + 0` is `x`, except that `-0.0` becomes `+0.0`: a map that keeps the order, so it
+    // commutes with min and max, and the float min/max of the results (no `-0.0`, no NaN)
+    // equals `Aabb::of_triangle`'s key-order min/max followed by its `positive_zero`.
+    let (a, b, c) = (a + zero, b + zero, c + zero);
+    let lo = a.fast_min(b).fast_min(c).to_array();
+    let hi = a.fast_max(b).fast_max(c).to_array();
+    let nan = f32::NAN;
+    PrimRef {
+        min: if finite {
+            [lo[0], lo[1], lo[2]]
+        } else {
+            [nan; 3]
+        },
+        triangle: t,
+        max: [hi[0], hi[1], hi[2]],
+        _pad: 0,
+    }
+}
+
+/// The references of all triangles of `mesh` and the root's record, made and checked in
+/// parallel (see [`CpuExecutor::new`]).
+fn reference_pass(mesh: &TriangleMesh) -> Result<(Vec<PrimRef>, NodeRecord), MeshError> {
+    const CHUNK: usize = 4096;
+    let positions = mesh.positions;
+    let mut refs = Vec::with_capacity(mesh.triangles.len());
+    refs.par_extend(
+        mesh.triangles
+            .par_iter()
+            .enumerate()
+            .with_min_len(CHUNK)
+            .map(|(t, &tri)| reference_of(positions, tri, t as u32)),
+    );
+    // The bounds in a second pass: an indexed collect cannot also reduce.
+    let (bounds, valid) = refs
+        .par_chunks(CHUNK)
+        .map(|chunk| {
+            let valid = chunk.iter().fold(true, |ok, r| ok & !r.min[0].is_nan());
+            (SideBounds::of(chunk), valid)
+        })
+        .reduce(
+            || (SideBounds::EMPTY, true),
+            |(mut a, ok_a), (b, ok_b)| {
+                a.merge(&b);
+                (a, ok_a & ok_b)
+            },
+        );
+    if !valid {
+        // The serial check finds and names the first offending triangle.
+        mesh.check()?;
+        unreachable!("the reference pass rejects only what TriangleMesh::check rejects");
+    }
+    Ok((refs, bounds.record(0, 0, mesh.triangle_count())))
 }
 
 /// Sends each reference of `src` to the front of `out` or, from its end backwards, to its back
@@ -394,30 +476,11 @@ impl LevelExecutor for CpuExecutor<'_> {
     type Error = NoProgress;
 
     fn begin(&mut self, triangle_count: u32) -> Result<(), Self::Error> {
-        // References and the root's bounds in one parallel pass.
-        const CHUNK: usize = 4096;
-        let mut refs: Vec<PrimRef> = vec![bytemuck::Zeroable::zeroed(); triangle_count as usize];
-        let root = refs
-            .par_chunks_mut(CHUNK)
-            .enumerate()
-            .map(|(c, chunk)| {
-                for (i, r) in chunk.iter_mut().enumerate() {
-                    let t = (c * CHUNK + i) as u32;
-                    *r = PrimRef::new(t, &self.mesh.triangle_aabb(t));
-                }
-                SideBounds::of(chunk)
-            })
-            .reduce(
-                || SideBounds::EMPTY,
-                |mut a, b| {
-                    a.merge(&b);
-                    a
-                },
-            )
-            .record(0, 0, triangle_count);
+        debug_assert_eq!(triangle_count, self.mesh.triangle_count());
+        let root = self.root;
         let n = triangle_count as usize;
         self.nodes = Vec::with_capacity(2 * n);
-        self.prim_indices = vec![0; n];
+        self.prim_indices = zeroed_in_parallel(n);
         let leaf = triangle_count <= self.config.leaf_size;
         self.nodes.push(GpuNode {
             min: root.tri_bounds().min,
@@ -428,7 +491,10 @@ impl LevelExecutor for CpuExecutor<'_> {
         if leaf {
             self.prim_indices = (0..triangle_count).collect();
         }
-        self.refs = [refs, vec![bytemuck::Zeroable::zeroed(); n]];
+        // What the second buffer holds before a level writes it never matters; zeroed in
+        // parallel because safe Rust has no uninitialised buffers (a serial memset of 10 MB
+        // was a millisecond of every conference build).
+        self.refs[1] = zeroed_in_parallel(n);
         self.records = vec![root];
         Ok(())
     }
@@ -780,6 +846,66 @@ pub(crate) mod tests {
         }
         let t = (0..n).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
         (p, t)
+    }
+
+    #[test]
+    fn references_equal_the_shared_definition_bit_for_bit() {
+        let values = [
+            0.0,
+            -0.0,
+            1.0,
+            -1.5,
+            f32::from_bits(1),
+            -f32::from_bits(3),
+            f32::MIN_POSITIVE,
+            f32::MAX,
+            f32::MIN,
+            1e-30,
+            -7e20,
+        ];
+        let mut positions = Vec::new();
+        for (i, &x) in values.iter().enumerate() {
+            for &y in &values {
+                positions.push([x, y, values[(i + 3) % values.len()]]);
+            }
+        }
+        let n = positions.len() as u32;
+        for t in 0..n {
+            let tri = [t, (t * 7 + 1) % n, (t * 13 + 5) % n];
+            let want = PrimRef::new(t, &TriangleMesh::new(&positions, &[tri]).triangle_aabb(0));
+            let got = reference_of(&positions, tri, t);
+            assert_eq!(
+                bytemuck::bytes_of(&got),
+                bytemuck::bytes_of(&want),
+                "{tri:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_reference_pass_rejects_what_the_mesh_check_rejects() {
+        let (mut p, mut t) = soup(10_000, 11);
+        // Unused bad vertices are fine, as for `TriangleMesh::check`.
+        p.push([f32::NAN, 0.0, 0.0]);
+        p.push([0.0, f32::INFINITY, 0.0]);
+        let mesh = TriangleMesh::new(&p, &t);
+        assert!(mesh.check().is_ok());
+        assert!(build(&mesh, &BuildConfig::paper()).is_ok());
+        let bad = [
+            (7_000, [0, 1, p.len() as u32]),
+            (9_999, [p.len() as u32 - 2, 1, 2]),
+            (4_321, [3, p.len() as u32 - 1, 2]),
+        ];
+        for (at, tri) in bad {
+            let good = t[at];
+            t[at] = tri;
+            let mesh = TriangleMesh::new(&p, &t);
+            // Compared as text: the errors hold a NaN, which equals nothing.
+            let want = format!("{:?}", crate::BuildError::from(mesh.check().unwrap_err()));
+            let got = format!("{:?}", build(&mesh, &BuildConfig::paper()).unwrap_err());
+            assert_eq!(got, want);
+            t[at] = good;
+        }
     }
 
     #[test]

@@ -83,14 +83,22 @@ impl<'a> TriangleMesh<'a> {
         Aabb::of_triangle(&self.triangle(t))
     }
 
+    /// The part of [`TriangleMesh::check`] that reads no geometry: at least one triangle, and
+    /// no more than [`MAX_TRIANGLES`]. For a backend that checks indices and coordinates in
+    /// its own pass over the triangles (and calls [`TriangleMesh::check`] to name the problem
+    /// when that pass finds one).
+    pub fn check_size(&self) -> Result<(), MeshError> {
+        if self.triangles.is_empty() {
+            return Err(MeshError::Empty);
+        }
+        check_triangle_count(self.triangles.len())
+    }
+
     /// Checks that the mesh can be built: non-empty, indices in range, every used coordinate
     /// finite. The error names the first offending triangle. Degenerate triangles (zero area,
     /// repeated vertices) are fine and are kept.
     pub fn check(&self) -> Result<(), MeshError> {
-        if self.triangles.is_empty() {
-            return Err(MeshError::Empty);
-        }
-        check_triangle_count(self.triangles.len())?;
+        self.check_size()?;
         let nv = self.positions.len();
         // Fast path, run every build: every index in range and every vertex finite (two
         // vectorized passes). Only when it fails is the slow search below needed, to name the
