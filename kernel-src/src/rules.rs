@@ -37,6 +37,7 @@
 //! keys and are never affected.
 
 use crate::layout::{Aabb, Bin, SplitDecision};
+use wide::{f32x4, CmpLt};
 
 /// Fewest bins per axis a build may use.
 pub const MIN_BINS: u32 = 2;
@@ -391,10 +392,10 @@ fn best_on_axis(
     // min/max. Quantizing is monotonic, so this equals quantizing the merged float boxes.
     for (u, &i) in used.iter().enumerate() {
         let bin = &axis_bins[i as usize];
-        grid[u] = GridBox4 {
-            lo: q.lo4([bin.min[0], bin.min[1], bin.min[2], 0.0]),
-            hi: q.hi4([bin.max[0], bin.max[1], bin.max[2], 0.0]),
-        };
+        grid[u] = q.grid4(
+            f32x4::from([bin.min[0], bin.min[1], bin.min[2], 0.0]),
+            f32x4::from([bin.max[0], bin.max[1], bin.max[2], 0.0]),
+        );
     }
     // Only the right side's area is needed later, so that is all that is kept.
     let mut acc = GridBox4::EMPTY;
@@ -402,18 +403,24 @@ fn best_on_axis(
         acc.merge(&grid[u]);
         right_area[u - 1] = acc.half_area();
     }
-    let mut best: Option<AxisBest> = None;
+    // Branch-free over the candidates (which one wins is data, and mispredicted): the first
+    // candidate always wins, as no cost reaches `u64::MAX` (at most 3 * 2^30 * 2^32).
+    let (mut best_cost, mut best_imbalance, mut best_split, mut best_left) =
+        (u64::MAX, u32::MAX, 0u32, 0u32);
     let mut left = GridBox4::EMPTY;
     let mut n_left = 0u32;
     for u in 0..n_used - 1 {
         left.merge(&grid[u]);
         n_left += axis_bins[used[u] as usize].count;
         let cost = split_cost_of_areas(left.half_area(), n_left, right_area[u], total - n_left);
-        if better(best.map(|(c, _, l)| (c, l)), cost, n_left, total) {
-            best = Some((cost, used[u] as u32, n_left));
-        }
+        let imbalance = n_left.abs_diff(total - n_left);
+        let wins = cost < best_cost || (cost == best_cost && imbalance < best_imbalance);
+        best_cost = if wins { cost } else { best_cost };
+        best_imbalance = if wins { imbalance } else { best_imbalance };
+        best_split = if wins { used[u] as u32 } else { best_split };
+        best_left = if wins { n_left } else { best_left };
     }
-    best
+    Some((best_cost, best_split, best_left))
 }
 
 /// True when a candidate of cost `cost` with `n_left` of `total` on its left replaces `best`
@@ -668,103 +675,89 @@ pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDe
     search.decision(total, index_bits)
 }
 
-/// A box on the quantization grid in four lanes (x, y, z and an unused zero), so that merging
-/// and the area compile to SIMD integer min/max (grid indices are at most 2^15, so signed
-/// compares work on every SIMD level).
+/// A box on the quantization grid in four lanes (x, y, z and lane 3 at 0), as floats holding
+/// the grid's integers (at most 2^15, so exact), so that merging is one SIMD min and one max
+/// on every SIMD level (SSE2 has no 32-bit integer min/max).
 #[derive(Clone, Copy)]
 struct GridBox4 {
-    lo: [u32; 4],
-    hi: [u32; 4],
+    lo: f32x4,
+    hi: f32x4,
 }
 
 impl GridBox4 {
     const EMPTY: GridBox4 = GridBox4 {
-        lo: [QUANT_LEVELS; 4],
-        hi: [0; 4],
+        lo: f32x4::new([QUANT_LEVELS as f32; 4]),
+        hi: f32x4::new([0.0; 4]),
     };
 
+    /// Lane-wise min and max: exact on these values (integers, no NaN, no `-0.0`).
     #[inline(always)]
     fn merge(&mut self, o: &GridBox4) {
-        for a in 0..4 {
-            let (lo, hi) = (self.lo[a] as i32, self.hi[a] as i32);
-            self.lo[a] = lo.min(o.lo[a] as i32) as u32;
-            self.hi[a] = hi.max(o.hi[a] as i32) as u32;
-        }
+        self.lo = self.lo.fast_min(o.lo);
+        self.hi = self.hi.fast_max(o.hi);
     }
 
-    /// [`QuantBox::half_area`] of the box.
+    /// [`QuantBox::half_area`] of the box (a box that was merged into at least once).
     #[inline(always)]
     fn half_area(&self) -> u32 {
-        let d: [u32; 4] = std::array::from_fn(|a| self.hi[a].saturating_sub(self.lo[a]));
+        // `hi >= lo` on every lane of a merged box, and lane 3 is 0 - 0.
+        let d = (self.hi - self.lo).trunc_int().to_array().map(|x| x as u32);
         d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
     }
 }
 
 impl Quantizer {
     /// [`Quantizer::cell`] of four lanes (lane 3 is 0), clamped to the grid's top (which
-    /// [`Quantizer::lo`] and [`Quantizer::hi`] clamp to anyway).
+    /// [`Quantizer::lo`] and [`Quantizer::hi`] clamp to anyway); the same products in the
+    /// same order, in SIMD lanes.
     #[inline(always)]
-    fn cells4(&self, x: [f32; 4]) -> [f32; 4] {
-        let origin = [
+    fn cells4(&self, x: f32x4) -> f32x4 {
+        let origin = f32x4::from([
             self.origin_half[0],
             self.origin_half[1],
             self.origin_half[2],
             0.0,
-        ];
+        ]);
         let (s0, s1) = if self.active {
             (self.scale0, self.scale1)
         } else {
             (0.0, 0.0)
         };
-        std::array::from_fn(|a| {
-            let d = x[a] * 0.5 - origin[a];
-            let xq = d * s0 * s1;
-            let xq = if xq < QUANT_FLUSH_BELOW { 0.0 } else { xq };
-            if xq < QUANT_LEVELS as f32 {
-                xq
-            } else {
-                QUANT_LEVELS as f32
-            }
-        })
+        let d = x * f32x4::splat(0.5) - origin;
+        let xq = d * f32x4::splat(s0) * f32x4::splat(s1);
+        let xq = xq
+            .cmp_lt(f32x4::splat(QUANT_FLUSH_BELOW))
+            .blend(f32x4::ZERO, xq);
+        let top = f32x4::splat(QUANT_LEVELS as f32);
+        xq.cmp_lt(top).blend(xq, top)
+    }
+
+    /// The grid box of the float box `min..max` (lanes 0..3; lane 3 of each is 0):
+    /// [`Quantizer::lo`] of the lower corner and [`Quantizer::hi`] of the upper one, as
+    /// [`Quantizer::quantize`].
+    #[inline(always)]
+    fn grid4(&self, min: f32x4, max: f32x4) -> GridBox4 {
+        // The cells are in `0..=2^15`: truncation is floor, exact in both directions.
+        let lo = self.cells4(min).trunc_int().round_float();
+        let c = self.cells4(max);
+        let t = c.trunc_int().round_float();
+        let hi = t + t.cmp_lt(c).blend(f32x4::ONE, f32x4::ZERO);
+        GridBox4 { lo, hi }
     }
 
     /// [`Quantizer::lo`] of lanes 0..3 (lane 3: 0).
-    #[inline(always)]
+    #[cfg(test)]
     fn lo4(&self, x: [f32; 4]) -> [u32; 4] {
-        let c = self.cells4(x);
-        std::array::from_fn(|a| {
-            let r = round_small(c[a]);
-            small_to_u32(if r > c[a] { r - 1.0 } else { r })
-        })
+        let g = self.grid4(f32x4::from(x), f32x4::from(x));
+        g.lo.trunc_int().to_array().map(|v| v as u32)
     }
 
     /// [`Quantizer::hi`] of lanes 0..3 (lane 3: 0).
-    #[inline(always)]
+    #[cfg(test)]
     fn hi4(&self, x: [f32; 4]) -> [u32; 4] {
-        let c = self.cells4(x);
-        std::array::from_fn(|a| {
-            let r = round_small(c[a]);
-            small_to_u32(if r < c[a] { r + 1.0 } else { r })
-        })
+        let g = self.grid4(f32x4::from(x), f32x4::from(x));
+        g.hi.trunc_int().to_array().map(|v| v as u32)
     }
-}
-
-/// `2^23`: adding it to a float in `0..2^23` rounds to an integer (the unit in the last place
-/// becomes 1), and the integer is then the low mantissa bits.
-const MAGIC_2_23: f32 = 8_388_608.0;
-
-/// `x` rounded to the nearest integer (ties to even), exactly, for `0 <= x < 2^22`. Plain float
-/// operations, unlike a float-to-int cast (which Rust saturates with a branchy sequence), so
-/// lanes of it vectorize.
-#[inline(always)]
-fn round_small(x: f32) -> f32 {
-    (x + MAGIC_2_23) - MAGIC_2_23
-}
-
-/// An integral float in `0..2^22` as an integer, exactly (see [`round_small`]).
-#[inline(always)]
-fn small_to_u32(x: f32) -> u32 {
-    (x + MAGIC_2_23).to_bits() - MAGIC_2_23.to_bits()
 }
 
 /// True when triangle number `triangle` goes left under an index-bit fallback split on `bit`.
