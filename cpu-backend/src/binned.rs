@@ -36,8 +36,9 @@ pub struct CpuExecutor<'m> {
     refs: [Vec<PrimRef>; 2],
     /// The root's record, from the pass that made the references.
     root: NodeRecord,
-    /// Records of the nodes the current level splits (the previous level's children).
-    records: Vec<NodeRecord>,
+    /// Records of the previous level's children, a pair per task: the slot `s` of a
+    /// [`sahbvh_kernels::plan::PendingTask`] is `records[s / 2][s % 2]` (the root's is slot 0).
+    records: Vec<[NodeRecord; 2]>,
     nodes: Vec<GpuNode>,
     prim_indices: Vec<u32>,
 }
@@ -441,34 +442,53 @@ impl SideTest {
     }
 }
 
-/// Splits `buf` into the disjoint windows `(start, len)`, which must ascend and not overlap.
-fn disjoint_windows<T>(
-    buf: &mut [T],
-    windows: impl ExactSizeIterator<Item = (u32, u32)>,
-) -> Vec<&mut [T]> {
-    let mut out = Vec::with_capacity(windows.len());
-    let mut rest = buf;
-    let mut at = 0u32;
-    for (start, len) in windows {
-        let (_, tail) = std::mem::take(&mut rest).split_at_mut((start - at) as usize);
-        let (mine, tail) = tail.split_at_mut(len as usize);
-        out.push(mine);
-        rest = tail;
-        at = start + len;
+/// Hands out ascending, non-overlapping windows of a buffer as separate mutable slices.
+struct Windows<'a, T> {
+    rest: &'a mut [T],
+    /// Index in the buffer of `rest[0]`.
+    at: u32,
+}
+
+impl<'a, T> Windows<'a, T> {
+    fn new(buf: &'a mut [T]) -> Self {
+        Windows { rest: buf, at: 0 }
     }
-    out
+
+    /// The window `start..start + len`, which must start at or after the previous one's end.
+    #[inline]
+    fn take(&mut self, start: u32, len: u32) -> &'a mut [T] {
+        let (_, tail) = std::mem::take(&mut self.rest).split_at_mut((start - self.at) as usize);
+        let (mine, tail) = tail.split_at_mut(len as usize);
+        self.rest = tail;
+        self.at = start + len;
+        mine
+    }
 }
 
-/// The windows `start..start + count` of `records` in `buf`, one per task (they ascend: task
-/// ranges follow the ordinal, in BFS order).
-fn task_windows<'a, T>(buf: &'a mut [T], records: &[NodeRecord]) -> Vec<&'a mut [T]> {
-    disjoint_windows(buf, records.iter().map(|r| (r.start, r.count)))
-}
+/// What the partition job of one task writes: its references' window in the output buffer,
+/// the same window of the triangle numbers, and its own node.
+type TaskOutputs<'a> = (&'a mut [PrimRef], &'a mut [u32], &'a mut GpuNode);
 
-/// Each task's own node `records[t].node` in `nodes`, as a one-node window (the nodes ascend
-/// with the tasks too), so that the tasks write their parents in parallel.
-fn node_slots<'a>(nodes: &'a mut [GpuNode], records: &[NodeRecord]) -> Vec<&'a mut [GpuNode]> {
-    disjoint_windows(nodes, records.iter().map(|r| (r.node, 1)))
+/// [`TaskOutputs`] of every task, in one pass over the records (task ranges and nodes ascend
+/// with the ordinal, in BFS order), so that the tasks write them in parallel.
+fn task_outputs<'a>(
+    refs: &'a mut [PrimRef],
+    prims: &'a mut [u32],
+    nodes: &'a mut [GpuNode],
+    records: &[NodeRecord],
+) -> Vec<TaskOutputs<'a>> {
+    let (mut refs, mut prims, mut nodes) =
+        (Windows::new(refs), Windows::new(prims), Windows::new(nodes));
+    records
+        .iter()
+        .map(|r| {
+            (
+                refs.take(r.start, r.count),
+                prims.take(r.start, r.count),
+                &mut nodes.take(r.node, 1)[0],
+            )
+        })
+        .collect()
 }
 
 impl LevelExecutor for CpuExecutor<'_> {
@@ -495,7 +515,7 @@ impl LevelExecutor for CpuExecutor<'_> {
         // parallel because safe Rust has no uninitialised buffers (a serial memset of 10 MB
         // was a millisecond of every conference build).
         self.refs[1] = zeroed_in_parallel(n);
-        self.records = vec![root];
+        self.records = vec![[root; 2]];
         Ok(())
     }
 
@@ -506,10 +526,12 @@ impl LevelExecutor for CpuExecutor<'_> {
         let stride = 3 * nb;
         let tpg = self.config.triangles_per_group;
         let fan_in = self.config.reduction_fan_in;
+        let prev = &self.records;
         let records: Vec<NodeRecord> = plan
             .tasks
-            .iter()
-            .map(|t| self.records[t.record as usize])
+            .par_iter()
+            .with_min_len(1024)
+            .map(|t| prev[t.record as usize / 2][t.record as usize % 2])
             .collect();
         let (refs_a, refs_b) = self.refs.split_at_mut(1);
         let (refs_in, refs_out): (&[PrimRef], &mut [PrimRef]) = if parity == 0 {
@@ -673,12 +695,11 @@ impl LevelExecutor for CpuExecutor<'_> {
             round_group_bins.push(group_bins);
             prev_binnings = binnings;
         }
-        let decisions: Vec<Option<SplitDecision>> = (0..task_count)
-            .map(|t| {
-                let i = search_of[t];
-                (i != u32::MAX)
-                    .then(|| searches[i as usize].decision(records[t].count, index_bits[t]))
-            })
+        // The decisions of the shared tasks, by search (a small task decides in its own job).
+        let decisions: Vec<SplitDecision> = shared_tasks
+            .iter()
+            .zip(&searches)
+            .map(|(&t, search)| search.decision(records[t].count, index_bits[t]))
             .collect();
 
         // 4. Partition: each group's left count (from its own bins for a binned split; counted
@@ -704,29 +725,25 @@ impl LevelExecutor for CpuExecutor<'_> {
         //    of a leaf child into its own range.
         let child_base = plan.child_node_base;
         let leaf_size = self.config.leaf_size;
-        self.nodes.resize(
-            child_base as usize + 2 * task_count,
-            bytemuck::Zeroable::zeroed(),
-        );
+        // Zeroed in parallel, then written in parallel (a serial resize was most of a small
+        // level's serial time).
+        self.nodes.par_extend(rayon::iter::repeat_n(
+            <GpuNode as bytemuck::Zeroable>::zeroed(),
+            2 * task_count,
+        ));
         let (parent_nodes, child_nodes) = self.nodes.split_at_mut(child_base as usize);
-        let parent_slots = node_slots(parent_nodes, &records);
-        let task_slices = task_windows(refs_out, &records);
-        let prim_windows = task_windows(&mut self.prim_indices, &records);
-        let mut new_records: Vec<NodeRecord> = vec![bytemuck::Zeroable::zeroed(); 2 * task_count];
-        let mut summary = vec![[0u32; 2]; task_count];
-        task_slices
+        let outputs = task_outputs(refs_out, &mut self.prim_indices, parent_nodes, &records);
+        let mut new_records: Vec<[NodeRecord; 2]> = Vec::with_capacity(task_count);
+        outputs
             .into_par_iter()
-            .zip(prim_windows)
-            .zip(parent_slots)
             .zip(child_nodes.par_chunks_mut(2))
-            .zip(new_records.par_chunks_mut(2))
-            .zip(summary.par_iter_mut())
             .enumerate()
-            .for_each_init(
+            .map_init(
                 Vec::new,
-                |scratch: &mut Vec<Bin>, (t, (((((out, prims), parent), slots), recs), sum))| {
+                |scratch: &mut Vec<Bin>, (t, ((out, prims, parent), slots))| {
                     let r = &records[t];
-                    let (sides, n_left) = match decisions[t] {
+                    let decision = search_of[t] as usize;
+                    let (sides, n_left) = match decisions.get(decision).copied() {
                         None => {
                             let src = &refs_in[group_range(t, 0)];
                             let b = Binner::whole(&r.centroid_bounds(), self.config.bins);
@@ -778,14 +795,14 @@ impl LevelExecutor for CpuExecutor<'_> {
                         }
                     };
                     let b = r.tri_bounds();
-                    parent[0] = GpuNode {
+                    *parent = GpuNode {
                         min: b.min,
                         child_or_first: child_base + 2 * t as u32,
                         max: b.max,
                         count: 0,
                     };
-                    *sum = [n_left, r.count - n_left];
                     let kids = [(0, n_left), (n_left, r.count - n_left)];
+                    let mut recs: [NodeRecord; 2] = bytemuck::Zeroable::zeroed();
                     for side in 0..2 {
                         let (local, count) = kids[side];
                         let start = r.start + local;
@@ -808,8 +825,15 @@ impl LevelExecutor for CpuExecutor<'_> {
                         }
                         recs[side] = c;
                     }
+                    recs
                 },
-            );
+            )
+            .collect_into_vec(&mut new_records);
+        let summary = new_records
+            .par_iter()
+            .with_min_len(1024)
+            .map(|[l, r]| [l.count, r.count])
+            .collect();
         self.records = new_records;
         Ok(summary)
     }
