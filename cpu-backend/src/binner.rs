@@ -22,6 +22,14 @@ use wide::{f32x4, CmpEq, CmpGe, CmpLt};
 enum Fractions {
     /// `F = numerator * reciprocal`, the reciprocal being an exact power of two.
     Scaled(f32x4),
+    /// [`Fractions::Scaled`] where `extent * reciprocal` is exact on every axis (it is unless
+    /// it underflows): the threshold `extent * (numerator * reciprocal)` is then the one
+    /// rounding of the same real number as `numerator * (extent * reciprocal)`, one product
+    /// per threshold instead of two in the hot loop.
+    Premultiplied {
+        reciprocal: f32x4,
+        scaled_extent: f32x4,
+    },
     /// `F = numerator / denominator`, correctly rounded.
     Divided(f32x4),
 }
@@ -95,9 +103,25 @@ impl Binner {
             }
         });
         let last = (bins - 1) as f32;
+        let extent = f32x4::from(extent);
+        let fractions = match fractions {
+            Fractions::Scaled(r) => {
+                let scaled = extent * r;
+                // Dividing by a power of two is exact: equality means no bit was lost.
+                if (scaled / r).cmp_eq(extent).move_mask() == 0b1111 {
+                    Fractions::Premultiplied {
+                        reciprocal: r,
+                        scaled_extent: scaled,
+                    }
+                } else {
+                    fractions
+                }
+            }
+            other => other,
+        };
         Binner {
             origin: f32x4::from(origin),
-            extent: f32x4::from(extent),
+            extent,
             guess_scale: f32x4::from(scale),
             guess_offset: Binner::offsets(&scale, &base, bins),
             base: f32x4::from([base[0] as f32, base[1] as f32, base[2] as f32, 0.0]),
@@ -122,12 +146,16 @@ impl Binner {
         }))
     }
 
-    /// `F` of the numerators `n` (see [`Fractions`]).
+    /// The thresholds `extent * F` of the numerators `n` and `n + 1` (see [`Fractions`]).
     #[inline(always)]
-    fn fraction(&self, n: f32x4) -> f32x4 {
+    fn thresholds(&self, n: f32x4) -> (f32x4, f32x4) {
+        let m = n + f32x4::ONE;
         match self.fractions {
-            Fractions::Scaled(r) => n * r,
-            Fractions::Divided(d) => n / d,
+            Fractions::Premultiplied { scaled_extent, .. } => {
+                (n * scaled_extent, m * scaled_extent)
+            }
+            Fractions::Scaled(r) => (self.extent * (n * r), self.extent * (m * r)),
+            Fractions::Divided(d) => (self.extent * (n / d), self.extent * (m / d)),
         }
     }
 
@@ -135,7 +163,9 @@ impl Binner {
     pub fn threshold(&self, a: usize, k: u32) -> f32 {
         let n = self.base.to_array()[a] + k as f32;
         let f = match self.fractions {
-            Fractions::Scaled(r) => n * r.to_array()[a],
+            Fractions::Scaled(r) | Fractions::Premultiplied { reciprocal: r, .. } => {
+                n * r.to_array()[a]
+            }
             Fractions::Divided(d) => n / d.to_array()[a],
         };
         self.extent.to_array()[a] * f
@@ -179,11 +209,12 @@ impl Binner {
         let guess = (d * self.guess_scale + self.guess_offset)
             .fast_max(f32x4::ZERO)
             .fast_min(self.last);
-        let k = guess.trunc_int();
+        // The guess is clamped to `0..=B-1` (a NaN product is clamped to 0): no lane needs the
+        // saturating conversion.
+        let k = guess.fast_trunc_int();
         let kf = k.round_float();
         let n = kf + self.base;
-        let t_lo = self.extent * self.fraction(n);
-        let t_hi = self.extent * self.fraction(n + f32x4::ONE);
+        let (t_lo, t_hi) = self.thresholds(n);
         let lo_ok = kf.cmp_eq(f32x4::ZERO) | d.cmp_ge(t_lo);
         let hi_ok = kf.cmp_eq(self.last) | d.cmp_lt(t_hi);
         let k: [u32; 4] = bytemuck::cast(k);

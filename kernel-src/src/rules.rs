@@ -701,7 +701,10 @@ impl GridBox4 {
     #[inline(always)]
     fn half_area(&self) -> u32 {
         // `hi >= lo` on every lane of a merged box, and lane 3 is 0 - 0.
-        let d = (self.hi - self.lo).trunc_int().to_array().map(|x| x as u32);
+        let d = (self.hi - self.lo)
+            .fast_trunc_int()
+            .to_array()
+            .map(|x| x as u32);
         d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
     }
 }
@@ -738,9 +741,9 @@ impl Quantizer {
     #[inline(always)]
     fn grid4(&self, min: f32x4, max: f32x4) -> GridBox4 {
         // The cells are in `0..=2^15`: truncation is floor, exact in both directions.
-        let lo = self.cells4(min).trunc_int().round_float();
+        let lo = self.cells4(min).fast_trunc_int().round_float();
         let c = self.cells4(max);
-        let t = c.trunc_int().round_float();
+        let t = c.fast_trunc_int().round_float();
         let hi = t + t.cmp_lt(c).blend(f32x4::ONE, f32x4::ZERO);
         GridBox4 { lo, hi }
     }
@@ -749,14 +752,14 @@ impl Quantizer {
     #[cfg(test)]
     fn lo4(&self, x: [f32; 4]) -> [u32; 4] {
         let g = self.grid4(f32x4::from(x), f32x4::from(x));
-        g.lo.trunc_int().to_array().map(|v| v as u32)
+        g.lo.fast_trunc_int().to_array().map(|v| v as u32)
     }
 
     /// [`Quantizer::hi`] of lanes 0..3 (lane 3: 0).
     #[cfg(test)]
     fn hi4(&self, x: [f32; 4]) -> [u32; 4] {
         let g = self.grid4(f32x4::from(x), f32x4::from(x));
-        g.hi.trunc_int().to_array().map(|v| v as u32)
+        g.hi.fast_trunc_int().to_array().map(|v| v as u32)
     }
 }
 
