@@ -368,17 +368,18 @@ type AxisBest = (u64, u32, u32);
 /// more balanced, then the lower bin). `None` when no plane has references on both sides.
 /// `grid` and `right_area` are scratch (only entries written here are read), shared by the
 /// axes of a node so that they are initialised once per node.
-fn best_on_axis(
+fn best_on_axis<const N: usize>(
     axis_bins: &[Bin],
     q: &Quantizer,
     total: u32,
-    grid: &mut [GridBox4; MAX_BINS as usize],
-    right_area: &mut [u32; MAX_BINS as usize],
+    grid: &mut [GridBox4; N],
+    right_area: &mut [u32; N],
 ) -> Option<AxisBest> {
     // Planes between two consecutive non-empty bins `i < j` all split the same way and
     // cost the same; the lowest, `s = i`, wins the tie. So only the non-empty bins matter.
     // Branch-free compaction: which bins are empty is data, and mispredicted.
-    let mut used = [0u8; MAX_BINS as usize + 1];
+    // Bin `i` is written at `n_used <= i < N`.
+    let mut used = [0u8; N];
     let mut n_used = 0;
     for (i, x) in axis_bins.iter().enumerate() {
         used[n_used] = i as u8;
@@ -556,11 +557,22 @@ impl SplitSearch {
     /// references (binned by [`SplitSearch::binning`]). Bins of axes out of the search are not
     /// read.
     pub fn add_round(&mut self, bins: &[Bin], tri_bounds: &Aabb, total: u32) {
+        // Scratch sized to the bin count: initialising 64 bins' worth was a fifth of the search
+        // of a small node.
+        if self.bins <= 16 {
+            self.add_round_with::<16>(bins, tri_bounds, total)
+        } else {
+            self.add_round_with::<{ MAX_BINS as usize }>(bins, tri_bounds, total)
+        }
+    }
+
+    /// [`SplitSearch::add_round`] with scratch for `N >= B` bins.
+    fn add_round_with<const N: usize>(&mut self, bins: &[Bin], tri_bounds: &Aabb, total: u32) {
         let b = self.bins as usize;
         let q = Quantizer::new(tri_bounds);
         let round = self.rounds;
-        let mut grid = [GridBox4::EMPTY; MAX_BINS as usize];
-        let mut right_area = [0u32; MAX_BINS as usize];
+        let mut grid = [GridBox4::EMPTY; N];
+        let mut right_area = [0u32; N];
         for axis in 0..3 {
             let Some(window) = self.next[axis] else {
                 continue;
