@@ -81,10 +81,9 @@ fn merge_bin_set(out: &mut [Bin], sets: &[Bin], slot: usize) {
     }
 }
 
-/// Bins `refs` into `out` (`3 * B` bins, axis-major); returns the OR of `triangle ^ min_triangle`.
-fn bin_refs(binner: &Binner, min_triangle: u32, refs: &[PrimRef], out: &mut [Bin]) -> u32 {
+/// Bins `refs` into `out` (`3 * B` bins, axis-major).
+fn bin_refs(binner: &Binner, refs: &[PrimRef], out: &mut [Bin]) {
     let b = out.len() / 3;
-    let mut bits = 0;
     for r in refs {
         let k = binner.bins_of(Binner::centroid(r));
         let (min, max) = Binner::corners(r);
@@ -92,9 +91,16 @@ fn bin_refs(binner: &Binner, min_triangle: u32, refs: &[PrimRef], out: &mut [Bin
         bin_add(&mut out[k[0] as usize], min, max);
         bin_add(&mut out[b + k[1] as usize], min, max);
         bin_add(&mut out[2 * b + k[2] as usize], min, max);
-        bits |= r.triangle ^ min_triangle;
     }
-    bits
+}
+
+/// The OR over `refs` of `triangle ^ min_triangle`: what the index-bit fallback splits on
+/// ([`rules::index_bit_fallback`]). Only a node without any valid plane needs it, so it is
+/// computed for those alone rather than in every binning pass (the GPU's binning kernel
+/// computes it on the way; the value is the same).
+fn index_bits(refs: &[PrimRef], min_triangle: u32) -> u32 {
+    refs.iter()
+        .fold(0, |bits, r| bits | (r.triangle ^ min_triangle))
 }
 
 /// One axis of a refinement round's binning: its window covers exactly the previous round's
@@ -569,7 +575,6 @@ impl LevelExecutor for CpuExecutor<'_> {
         // partition counts each group's left side from the bins of the round that won.
         let mut round_group_bins: Vec<Vec<Bin>> = Vec::new();
         let mut prev_binnings: Vec<Binner> = Vec::new();
-        let mut index_bits = vec![0u32; task_count];
         for round in 0..=self.config.refine {
             if round > 0 && shared_tasks.is_empty() {
                 break;
@@ -611,17 +616,15 @@ impl LevelExecutor for CpuExecutor<'_> {
             //    level's per-group bin storage (slot = task's group_base + group index).
             //    Refinement rounds bin only what lies in the windows (`bin_refs_windowed`).
             let mut group_bins = vec![Bin::EMPTY; plan.total_groups as usize * stride];
-            let mut group_bits = vec![0u32; plan.total_groups as usize];
             let prev_group_bins = round_group_bins.last();
             group_bins
                 .par_chunks_mut(stride)
-                .zip(group_bits.par_iter_mut())
                 .zip(owner.par_iter().enumerate())
-                .for_each(|((out, bits), (slot, &(t, g)))| {
+                .for_each(|(out, (slot, &(t, g)))| {
                     let t = t as usize;
                     let refs = &refs_in[group_range(t, g)];
                     match prev_group_bins {
-                        None => *bits = bin_refs(binning(t), records[t].min_triangle, refs, out),
+                        None => bin_refs(binning(t), refs, out),
                         Some(prev) => bin_refs_windowed(
                             binning(t),
                             &windowed[search_of[t] as usize],
@@ -635,71 +638,64 @@ impl LevelExecutor for CpuExecutor<'_> {
             // 2. Large tier: partial reductions of `reduction_fan_in` groups each, in group
             //    order (exact anyway: integer counts and min/max boxes).
             let reduce_groups = |t: usize, groups: std::ops::Range<u32>, out: &mut [Bin]| {
-                let mut bits = 0;
                 for g in groups {
                     let slot = (plan.tasks[t].group_base + g) as usize;
                     merge_bin_set(out, &group_bins, slot);
-                    bits |= group_bits[slot];
                 }
-                bits
             };
             let mut partial_bins = vec![Bin::EMPTY; plan.large_partials.len() * stride];
-            let partial_bits: Vec<u32> = partial_bins
+            partial_bins
                 .par_chunks_mut(stride)
                 .zip(plan.large_partials.par_iter())
-                .map(|(out, p)| {
+                .for_each(|(out, p)| {
                     let gc = plan.tasks[p.task as usize].group_count;
                     let first = p.group_in_task * fan_in;
                     reduce_groups(p.task as usize, first..(first + fan_in).min(gc), out)
-                })
-                .collect();
+                });
 
             // 3. Per-node bins and this round of the split search for the medium tier (one
             //    pass over its groups) and the large tier (final pass over its partials).
             //    Small nodes do theirs in step 4.
-            let bits: Vec<u32> = shared_tasks
+            shared_tasks
                 .par_iter()
                 .zip(searches.par_iter_mut())
-                .map_init(Vec::new, |scratch: &mut Vec<Bin>, (&t, search)| {
+                .for_each_init(Vec::new, |scratch: &mut Vec<Bin>, (&t, search)| {
                     if round > 0 && search.windows().iter().all(Option::is_none) {
-                        // Out of the refinement: nothing to reduce or search (the index bits
-                        // are round 0's).
-                        return 0;
+                        // Out of the refinement: nothing to reduce or search.
+                        return;
                     }
                     let task = &plan.tasks[t];
                     scratch.clear();
                     scratch.resize(stride, Bin::EMPTY);
                     let bins = &mut scratch[..];
-                    let bits = match plan.tiers[t] {
+                    match plan.tiers[t] {
                         Tier::Small => unreachable!("shared tasks are medium or large"),
                         Tier::Medium => reduce_groups(t, 0..task.group_count, bins),
                         Tier::Large => {
-                            let mut bits = 0;
                             for c in 0..task.group_count.div_ceil(fan_in) {
                                 let slot = (task.partial_base + c) as usize;
                                 merge_bin_set(bins, &partial_bins, slot);
-                                bits |= partial_bits[slot];
                             }
-                            bits
                         }
-                    };
+                    }
                     search.add_round(bins, &records[t].tri_bounds(), records[t].count);
-                    bits
-                })
-                .collect();
-            if round == 0 {
-                for (&t, b) in shared_tasks.iter().zip(bits) {
-                    index_bits[t] = b;
-                }
-            }
+                });
             round_group_bins.push(group_bins);
             prev_binnings = binnings;
         }
         // The decisions of the shared tasks, by search (a small task decides in its own job).
         let decisions: Vec<SplitDecision> = shared_tasks
-            .iter()
+            .par_iter()
             .zip(&searches)
-            .map(|(&t, search)| search.decision(records[t].count, index_bits[t]))
+            .map(|(&t, search)| {
+                let r = &records[t];
+                let d = search.decision(r.count, 0);
+                if d.axis != SplitDecision::INDEX_BIT {
+                    return d;
+                }
+                let refs = &refs_in[r.start as usize..(r.start + r.count) as usize];
+                search.decision(r.count, index_bits(refs, r.min_triangle))
+            })
             .collect();
 
         // 4. Partition: each group's left count (from its own bins for a binned split; counted
@@ -749,8 +745,12 @@ impl LevelExecutor for CpuExecutor<'_> {
                             let b = Binner::whole(&r.centroid_bounds(), self.config.bins);
                             scratch.clear();
                             scratch.resize(stride, Bin::EMPTY);
-                            let bits = bin_refs(&b, r.min_triangle, src, scratch);
-                            let d = rules::choose_split(scratch, &r.tri_bounds(), bits);
+                            bin_refs(&b, src, scratch);
+                            let mut d = rules::choose_split(scratch, &r.tri_bounds(), 0);
+                            if d.axis == SplitDecision::INDEX_BIT {
+                                let bits = index_bits(src, r.min_triangle);
+                                d = rules::choose_split(scratch, &r.tri_bounds(), bits);
+                            }
                             let n_left = partition_into(src, out, SideTest::of(r, &d));
                             debug_assert!(
                                 d.axis == SplitDecision::INDEX_BIT
@@ -1006,7 +1006,7 @@ pub(crate) mod tests {
                 let splits = [[first, bins - 2, 0], [bins - 2 - first, 0, first]];
                 let mut prev_binning = Binner::whole(&cb, bins);
                 let mut prev_bins = vec![Bin::EMPTY; 3 * nb];
-                bin_refs(&prev_binning, 0, &refs, &mut prev_bins);
+                bin_refs(&prev_binning, &refs, &mut prev_bins);
                 let mut windows = [Some(rules::BinWindow::whole(bins)); 3];
                 for round_splits in splits {
                     let axes: [Option<WindowedAxis>; 3] = std::array::from_fn(|a| {
