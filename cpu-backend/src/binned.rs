@@ -288,6 +288,14 @@ impl<'m> CpuExecutor<'m> {
     }
 }
 
+/// `n` empty bins, written in parallel (a level's per-group bins are a megabyte on conference,
+/// which a serial fill wrote before every binning pass).
+fn empty_bins_in_parallel(n: usize) -> Vec<Bin> {
+    let mut v = Vec::with_capacity(n);
+    v.par_extend(rayon::iter::repeat_n(Bin::EMPTY, n));
+    v
+}
+
 /// `n` zeroed elements, written in parallel.
 fn zeroed_in_parallel<T: bytemuck::Zeroable + Send + Sync + Copy>(n: usize) -> Vec<T> {
     let mut v = Vec::with_capacity(n);
@@ -615,7 +623,7 @@ impl LevelExecutor for CpuExecutor<'_> {
             // 1. Binning: one job per work group of the medium and large tiers, into the
             //    level's per-group bin storage (slot = task's group_base + group index).
             //    Refinement rounds bin only what lies in the windows (`bin_refs_windowed`).
-            let mut group_bins = vec![Bin::EMPTY; plan.total_groups as usize * stride];
+            let mut group_bins = empty_bins_in_parallel(plan.total_groups as usize * stride);
             let prev_group_bins = round_group_bins.last();
             group_bins
                 .par_chunks_mut(stride)
@@ -643,7 +651,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                     merge_bin_set(out, &group_bins, slot);
                 }
             };
-            let mut partial_bins = vec![Bin::EMPTY; plan.large_partials.len() * stride];
+            let mut partial_bins = empty_bins_in_parallel(plan.large_partials.len() * stride);
             partial_bins
                 .par_chunks_mut(stride)
                 .zip(plan.large_partials.par_iter())
