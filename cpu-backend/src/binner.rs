@@ -4,16 +4,19 @@
 //! The definition counts the thresholds `t[k] = extent * F[k]` (`k` in `1..B`) at or below the
 //! centroid's offset `d = c - origin`. Counting them all costs `B - 1` compares per axis (four
 //! SIMD compares and their sums per axis for 16 bins: the binning was a third of a conference
-//! build). Here one multiply guesses the bin `k` of each axis, and two thresholds, computed with
-//! the very same single-rounded product, check it: `k` is the bin exactly when
+//! build). Here one multiply guesses the bin `k` of each axis, and a check confirms it: in
+//! round 0 the guess's distance to the bin boundaries, far larger than every rounding error
+//! involved (see [`Binner::bins_of`]); in a refinement round, whose guesses are too large
+//! numbers for that, the two thresholds around the guess, computed with the very same
+//! single-rounded product as the definition: `k` is the bin exactly when
 //! `(k == 0 || d >= t[k]) && (k == B - 1 || d < t[k + 1])` (the thresholds never decrease). A
-//! reference whose guess fails the check on some axis (near a threshold, within rounding of
-//! the guess, or on an axis whose extent is too small to guess with) is counted the slow way,
-//! so the guess decides only the speed, never the bin.
+//! reference whose guess fails the check on some axis (near a threshold, or on an axis whose
+//! extent is too small to guess with) is counted the slow way, so the guess decides only the
+//! speed, never the bin.
 
 use sahbvh_kernels::rules::{self, BinWindow};
 use sahbvh_kernels::{Aabb, PrimRef};
-use wide::{f32x4, CmpEq, CmpGe, CmpLt};
+use wide::{f32x4, CmpEq, CmpGe, CmpLe, CmpLt};
 
 /// The fraction numerators `(base + k)` are divided by `denominator`: a power of two (exact as
 /// a product by its reciprocal) for the windows and for round 0 of a power-of-two bin count, the
@@ -48,7 +51,14 @@ pub struct Binner {
     last: f32x4,
     fractions: Fractions,
     bins: u32,
+    /// Round 0 only: the guess's offset for the check by distance ([`Binner::bins_of`]).
+    whole_offset: Option<f32x4>,
 }
+
+/// How far (in bins) a round-0 guess must be from both bin boundaries to be taken without
+/// computing the thresholds: far more than the guess's and the thresholds' rounding errors
+/// (together below `2^-16` bins for up to 64 bins; see [`Binner::bins_of`]).
+const GUESS_MARGIN: f32 = 1.0 / 4096.0;
 
 /// Lanes 0..3 of the centroid, lane 3 zero (the reference's lane 3 holds the triangle number).
 const XYZ: [u32; 4] = [u32::MAX, u32::MAX, u32::MAX, 0];
@@ -62,7 +72,25 @@ impl Binner {
         } else {
             Fractions::Divided(f32x4::splat(bins as f32))
         };
-        Binner::new(cb, bins, [0; 3], [bins as f32; 3], fractions)
+        let mut binner = Binner::new(cb, bins, [0; 3], [bins as f32; 3], fractions);
+        let (scale, extent) = (binner.guess_scale.to_array(), binner.extent.to_array());
+        let last = (bins - 1) as f32;
+        binner.whole_offset = Some(f32x4::from(std::array::from_fn::<f32, 4, _>(|a| {
+            if a == 3 {
+                // Lane 3 guesses bin 0 half a bin from its boundaries: it always passes.
+                0.5
+            } else if scale[a] != 0.0 {
+                0.0
+            } else if extent[a] == 0.0 {
+                // Every threshold is 0 and every centroid in the last bin: half a bin inside it.
+                last + 0.5
+            } else {
+                // No usable scale (a tiny or infinite extent): a guess on a boundary, so the
+                // thresholds are counted.
+                last
+            }
+        })));
+        binner
     }
 
     /// The binning of a refinement round: each axis over its window (an axis out of the
@@ -128,6 +156,7 @@ impl Binner {
             last: f32x4::from([last, last, last, 0.0]),
             fractions,
             bins,
+            whole_offset: None,
         }
     }
 
@@ -203,8 +232,35 @@ impl Binner {
     }
 
     /// The bin of a quarter-space centroid `c` (lane 3 zero) on each axis (lane 3: 0).
+    ///
+    /// Round 0 checks the guess by its distance to the bin boundaries. With `x = d * B /
+    /// extent` (exact), the guess `g = fl(d * fl(B / extent))` is within `2.0001 * 2^-24 * x`
+    /// of `x`, and `d >= t[k]` holds exactly when `x >= k * (1 + e)` with `|e| <= 2.0001 *
+    /// 2^-24` (the rounding of `t[k] = fl(extent * fl(k / B))`; underflow adds at most
+    /// `2^-22` bins, as a usable scale needs `extent >= B * 2^-128`). For `B <= 64` both are
+    /// below `2^-17` bins, so a guess at least [`GUESS_MARGIN`] inside bin `k` is bin `k` by
+    /// the definition. Refinement rounds (`x` up to `2^19`, where that margin is not enough)
+    /// compute the two thresholds around the guess instead.
     #[inline(always)]
     pub fn bins_of(&self, c: f32x4) -> [u32; 4] {
+        if let Some(offset) = self.whole_offset {
+            // Clamped to half a bin above the last bin's start: a guess beyond it lies in the
+            // last bin, far from its lower boundary. The clamp keeps a NaN (`minps` returns
+            // its second operand when either is NaN), which fails the check.
+            let top = self.last + f32x4::splat(0.5);
+            let g = top.fast_min((c - self.origin) * self.guess_scale + offset);
+            // `g >= 0`: the truncation is the floor.
+            let k = g.fast_trunc_int();
+            let kf = k.round_float();
+            let frac = g - kf;
+            let lo_ok = kf.cmp_eq(f32x4::ZERO) | frac.cmp_ge(f32x4::splat(GUESS_MARGIN));
+            let hi_ok = kf.cmp_eq(self.last) | frac.cmp_le(f32x4::splat(1.0 - GUESS_MARGIN));
+            return if (lo_ok & hi_ok).move_mask() == 0b1111 {
+                bytemuck::cast(k)
+            } else {
+                self.count_thresholds(c)
+            };
+        }
         let d = c - self.origin;
         let guess = (d * self.guess_scale + self.guess_offset)
             .fast_max(f32x4::ZERO)
@@ -272,6 +328,23 @@ mod tests {
                     }
                 }
             }
+            // Inside the bins (the fast path), at eighths of a bin and at random.
+            let extent = cb.max[a] - cb.min[a];
+            let mut seed = 0x9e37_79b9_u32.wrapping_mul(a as u32 + bins);
+            for j in 0..8 * bins + 200 {
+                let f = if j < 8 * bins {
+                    j as f32 / (8 * bins) as f32
+                } else {
+                    seed ^= seed << 13;
+                    seed ^= seed >> 17;
+                    seed ^= seed << 5;
+                    (seed >> 8) as f32 / (1 << 24) as f32
+                };
+                let x = cb.min[a] + extent * f;
+                if x >= cb.min[a] && x <= cb.max[a] {
+                    xs.push(x);
+                }
+            }
             for x in xs {
                 let mut c = [cb.min[0], cb.min[1], cb.min[2]];
                 c[a] = x;
@@ -325,6 +398,12 @@ mod tests {
             Aabb {
                 min: [-1e-30, 1e20, -5.0],
                 max: [1e-30, 1.000001e20, -4.999],
+            },
+            // Extents too small for a usable guess (the thresholds are counted), tiny but
+            // usable, and wide.
+            Aabb {
+                min: [0.0, 1e-37, -3.0],
+                max: [f32::MIN_POSITIVE, 1.5e-37, 1e30],
             },
         ];
         for cb in &boxes {
