@@ -258,9 +258,25 @@ impl Binner {
             return if (lo_ok & hi_ok).move_mask() == 0b1111 {
                 bytemuck::cast(k)
             } else {
-                self.count_thresholds(c)
+                // Near a boundary, or exactly on one: coordinates on a coarse float grid put
+                // one reference in a hundred there on conference.
+                self.bins_near_boundary(c)
             };
         }
+        self.bins_by_thresholds(c)
+    }
+
+    /// [`Binner::bins_by_thresholds`] out of line, for the round-0 guesses that fail the check
+    /// by distance.
+    #[cold]
+    #[inline(never)]
+    fn bins_near_boundary(&self, c: f32x4) -> [u32; 4] {
+        self.bins_by_thresholds(c)
+    }
+
+    /// The bins of `c` from a guess checked against the two thresholds around it.
+    #[inline(always)]
+    fn bins_by_thresholds(&self, c: f32x4) -> [u32; 4] {
         let d = c - self.origin;
         let guess = (d * self.guess_scale + self.guess_offset)
             .fast_max(f32x4::ZERO)
