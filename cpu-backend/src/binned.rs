@@ -81,17 +81,60 @@ fn merge_bin_set(out: &mut [Bin], sets: &[Bin], slot: usize) {
     }
 }
 
+/// How many references ahead a [`Stream`] loads (2 KB).
+const TOUCH_AHEAD: usize = 64;
+
+/// A run of references read once, in order. Where they come from memory, not cache (a level's
+/// binning and partition passes stream 10 MB on conference), each step also loads the
+/// reference [`TOUCH_AHEAD`] places ahead in the buffer, so that the loads the loop waits for
+/// are already under way: the hardware prefetcher restarts at every 4 KB page, and with it the
+/// binning of out-of-cache references took 9.1 ns each instead of 5.2 (microbenchmark).
+#[derive(Clone, Copy)]
+struct Stream<'a> {
+    refs: &'a [PrimRef],
+    /// `refs` and what follows it in its buffer (only read ahead).
+    ahead: &'a [PrimRef],
+}
+
+impl<'a> Stream<'a> {
+    /// `buf[range]`, read ahead into the rest of `buf`.
+    fn of(buf: &'a [PrimRef], range: std::ops::Range<usize>) -> Self {
+        Stream {
+            refs: &buf[range.clone()],
+            ahead: &buf[range.start..],
+        }
+    }
+
+    /// References already in cache: nothing to read ahead.
+    fn cached(refs: &'a [PrimRef]) -> Self {
+        Stream { refs, ahead: &[] }
+    }
+
+    #[inline(always)]
+    fn for_each(self, mut f: impl FnMut(&PrimRef)) {
+        let mut touched = 0u32;
+        for (i, r) in self.refs.iter().enumerate() {
+            if let Some(x) = self.ahead.get(i + TOUCH_AHEAD) {
+                touched |= x.triangle;
+            }
+            f(r);
+        }
+        // The loads ahead must happen; their value does not matter.
+        std::hint::black_box(touched);
+    }
+}
+
 /// Bins `refs` into `out` (`3 * B` bins, axis-major).
-fn bin_refs(binner: &Binner, refs: &[PrimRef], out: &mut [Bin]) {
+fn bin_refs(binner: &Binner, refs: Stream, out: &mut [Bin]) {
     let b = out.len() / 3;
-    for r in refs {
+    refs.for_each(|r| {
         let k = binner.bins_of(Binner::centroid(r));
         let (min, max) = Binner::corners(r);
         let (min, max) = (min.to_array(), max.to_array());
         bin_add(&mut out[k[0] as usize], min, max);
         bin_add(&mut out[b + k[1] as usize], min, max);
         bin_add(&mut out[2 * b + k[2] as usize], min, max);
-    }
+    });
 }
 
 /// The OR over `refs` of `triangle ^ min_triangle`: what the index-bit fallback splits on
@@ -141,7 +184,7 @@ fn bin_refs_windowed(
     binner: &Binner,
     axes: &[Option<WindowedAxis>; 3],
     prev: &[Bin],
-    refs: &[PrimRef],
+    refs: Stream,
     out: &mut [Bin],
 ) {
     if axes.iter().all(Option::is_none) {
@@ -150,7 +193,7 @@ fn bin_refs_windowed(
     }
     let b = out.len() / 3;
     let origin = [0, 1, 2].map(|a| binner.origin(a));
-    for r in refs {
+    refs.for_each(|r| {
         let cv = Binner::centroid(r);
         let c = cv.to_array();
         let min = [r.min[0], r.min[1], r.min[2], f32::INFINITY];
@@ -169,7 +212,7 @@ fn bin_refs_windowed(
                 }
             }
         }
-    }
+    });
     for (a, w) in axes.iter().enumerate() {
         let Some(w) = w else { continue };
         let prev_axis = &prev[a * b..(a + 1) * b];
@@ -374,16 +417,16 @@ fn reference_pass(mesh: &TriangleMesh) -> Result<(Vec<PrimRef>, NodeRecord), Mes
 /// (the GPU's per-group offsets: left from the node's start, right from its end), stably in this
 /// backend; returns the left count. Branch-free: the side of a reference is data, and the
 /// branch mispredicted.
-fn partition_into(src: &[PrimRef], out: &mut [PrimRef], side: SideTest) -> usize {
-    debug_assert_eq!(src.len(), out.len());
+fn partition_into(src: Stream, out: &mut [PrimRef], side: SideTest) -> usize {
+    debug_assert_eq!(src.refs.len(), out.len());
     let (mut l, mut r) = (0, out.len());
-    for p in src {
+    src.for_each(|p| {
         let left = side.goes_left(p);
         let at = if left { l } else { r - 1 };
         out[at] = *p;
         l += left as usize;
         r -= !left as usize;
-    }
+    });
     l
 }
 
@@ -391,19 +434,20 @@ fn partition_into(src: &[PrimRef], out: &mut [PrimRef], side: SideTest) -> usize
 /// shared node writes at its offsets in both children), through a contiguous scratch buffer,
 /// from which (still in L1) the bounds of both sides are taken.
 fn partition_apart(
-    src: &[PrimRef],
+    src: Stream,
     left: &mut [PrimRef],
     right: &mut [PrimRef],
     side: SideTest,
     scratch: &mut Vec<PrimRef>,
 ) -> [SideBounds; 2] {
-    if scratch.len() < src.len() {
-        scratch.resize(src.len(), bytemuck::Zeroable::zeroed());
+    let n = src.refs.len();
+    if scratch.len() < n {
+        scratch.resize(n, bytemuck::Zeroable::zeroed());
     }
-    let buf = &mut scratch[..src.len()];
+    let buf = &mut scratch[..n];
     let n_left = partition_into(src, buf, side);
     assert!(
-        n_left == left.len() && src.len() - n_left == right.len(),
+        n_left == left.len() && n - n_left == right.len(),
         "partition window mismatch"
     );
     let (l, r) = buf.split_at(n_left);
@@ -630,7 +674,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                 .zip(owner.par_iter().enumerate())
                 .for_each(|(out, (slot, &(t, g)))| {
                     let t = t as usize;
-                    let refs = &refs_in[group_range(t, g)];
+                    let refs = Stream::of(refs_in, group_range(t, g));
                     match prev_group_bins {
                         None => bin_refs(binning(t), refs, out),
                         Some(prev) => bin_refs_windowed(
@@ -753,13 +797,14 @@ impl LevelExecutor for CpuExecutor<'_> {
                             let b = Binner::whole(&r.centroid_bounds(), self.config.bins);
                             scratch.clear();
                             scratch.resize(stride, Bin::EMPTY);
-                            bin_refs(&b, src, scratch);
+                            bin_refs(&b, Stream::of(refs_in, group_range(t, 0)), scratch);
                             let mut d = rules::choose_split(scratch, &r.tri_bounds(), 0);
                             if d.axis == SplitDecision::INDEX_BIT {
                                 let bits = index_bits(src, r.min_triangle);
                                 d = rules::choose_split(scratch, &r.tri_bounds(), bits);
                             }
-                            let n_left = partition_into(src, out, SideTest::of(r, &d));
+                            let side = SideTest::of(r, &d);
+                            let n_left = partition_into(Stream::cached(src), out, side);
                             debug_assert!(
                                 d.axis == SplitDecision::INDEX_BIT
                                     || n_left == d.left_count as usize
@@ -777,8 +822,8 @@ impl LevelExecutor for CpuExecutor<'_> {
                             let (mut lrest, mut rrest) = out.split_at_mut(n_left as usize);
                             let mut jobs = Vec::with_capacity(groups as usize);
                             for (g, &nl) in lefts.iter().enumerate() {
-                                let src = &refs_in[group_range(t, g as u32)];
-                                let nr = src.len() - nl as usize;
+                                let src = Stream::of(refs_in, group_range(t, g as u32));
+                                let nr = src.refs.len() - nl as usize;
                                 let (lw, lt) = std::mem::take(&mut lrest).split_at_mut(nl as usize);
                                 let keep = rrest.len() - nr;
                                 let (rt, rw) = std::mem::take(&mut rrest).split_at_mut(keep);
@@ -1014,7 +1059,7 @@ pub(crate) mod tests {
                 let splits = [[first, bins - 2, 0], [bins - 2 - first, 0, first]];
                 let mut prev_binning = Binner::whole(&cb, bins);
                 let mut prev_bins = vec![Bin::EMPTY; 3 * nb];
-                bin_refs(&prev_binning, &refs, &mut prev_bins);
+                bin_refs(&prev_binning, Stream::cached(&refs), &mut prev_bins);
                 let mut windows = [Some(rules::BinWindow::whole(bins)); 3];
                 for round_splits in splits {
                     let axes: [Option<WindowedAxis>; 3] = std::array::from_fn(|a| {
@@ -1034,7 +1079,13 @@ pub(crate) mod tests {
                         }
                     }
                     let mut windowed = vec![Bin::EMPTY; 3 * nb];
-                    bin_refs_windowed(&binning, &axes, &prev_bins, &refs, &mut windowed);
+                    bin_refs_windowed(
+                        &binning,
+                        &axes,
+                        &prev_bins,
+                        Stream::cached(&refs),
+                        &mut windowed,
+                    );
                     let bits = |v: &[Bin]| -> Vec<[u32; 8]> {
                         v.iter().map(|b| bytemuck::cast(*b)).collect()
                     };
