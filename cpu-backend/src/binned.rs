@@ -790,6 +790,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                 Vec::new,
                 |scratch: &mut Vec<Bin>, (t, ((out, prims, parent), slots))| {
                     let r = &records[t];
+                    let tri_bounds = r.tri_bounds();
                     let decision = search_of[t] as usize;
                     let (sides, n_left) = match decisions.get(decision).copied() {
                         None => {
@@ -798,10 +799,10 @@ impl LevelExecutor for CpuExecutor<'_> {
                             scratch.clear();
                             scratch.resize(stride, Bin::EMPTY);
                             bin_refs(&b, Stream::of(refs_in, group_range(t, 0)), scratch);
-                            let mut d = rules::choose_split(scratch, &r.tri_bounds(), 0);
+                            let mut d = rules::choose_split(scratch, &tri_bounds, 0);
                             if d.axis == SplitDecision::INDEX_BIT {
                                 let bits = index_bits(src, r.min_triangle);
-                                d = rules::choose_split(scratch, &r.tri_bounds(), bits);
+                                d = rules::choose_split(scratch, &tri_bounds, bits);
                             }
                             let side = SideTest::of(r, &d);
                             let n_left = partition_into(Stream::cached(src), out, side);
@@ -847,11 +848,10 @@ impl LevelExecutor for CpuExecutor<'_> {
                             (sides, n_left)
                         }
                     };
-                    let b = r.tri_bounds();
                     *parent = GpuNode {
-                        min: b.min,
+                        min: tri_bounds.min,
                         child_or_first: child_base + 2 * t as u32,
-                        max: b.max,
+                        max: tri_bounds.max,
                         count: 0,
                     };
                     let kids = [(0, n_left), (n_left, r.count - n_left)];
@@ -862,11 +862,13 @@ impl LevelExecutor for CpuExecutor<'_> {
                         let c =
                             sides[side].record(child_base + (2 * t + side) as u32, start, count);
                         if count <= leaf_size {
-                            let cb = c.tri_bounds();
+                            // The record's box, without the round trip through keys.
+                            let (lo, hi) = (sides[side].tri_min, sides[side].tri_max);
+                            let (lo, hi) = (lo.to_array(), hi.to_array());
                             slots[side] = GpuNode {
-                                min: cb.min,
+                                min: [lo[0], lo[1], lo[2]],
                                 child_or_first: start,
-                                max: cb.max,
+                                max: [hi[0], hi[1], hi[2]],
                                 count,
                             };
                             let range = local as usize..(local + count) as usize;
