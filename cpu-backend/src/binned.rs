@@ -23,9 +23,14 @@ pub fn build(
 ) -> Result<(Bvh, ScheduleStats), crate::BuildError> {
     mesh.check_size()?;
     config.validate()?;
-    let mut exec = CpuExecutor::new(mesh, config)?;
-    let stats = run_schedule(&mut exec, mesh.triangle_count(), config)?;
-    Ok((exec.into_bvh(), stats))
+    // On a worker thread of the pool: a parallel step started from outside the pool is sent
+    // to it and waited for (a wake-up and a hand-over per step, and a build has some two
+    // hundred steps); started on a worker, it begins at once and the other workers steal.
+    rayon::scope(|_| {
+        let mut exec = CpuExecutor::new(mesh, config)?;
+        let stats = run_schedule(&mut exec, mesh.triangle_count(), config)?;
+        Ok((exec.into_bvh(), stats))
+    })
 }
 
 /// CPU state of one build: the same buffers the GPU executor keeps.
