@@ -22,12 +22,15 @@ pub fn build(
     config: &BuildConfig,
 ) -> Result<(Bvh, ScheduleStats), crate::BuildError> {
     mesh.check_size()?;
-    config.validate()?;
     // On a worker thread of the pool: a parallel step started from outside the pool is sent
     // to it and waited for (a wake-up and a hand-over per step, and a build has some two
     // hundred steps); started on a worker, it begins at once and the other workers steal.
     rayon::scope(|_| {
-        let mut exec = CpuExecutor::new(mesh, config)?;
+        // The mesh is checked before the parameters (as on every entry point), so that input
+        // is fixed before tuning; the executor's reference pass checks it.
+        let references = reference_pass(mesh)?;
+        config.validate()?;
+        let mut exec = CpuExecutor::with_references(mesh, config, references);
         let stats = run_schedule(&mut exec, mesh.triangle_count(), config)?;
         Ok((exec.into_bvh(), stats))
     })
@@ -315,8 +318,20 @@ impl<'m> CpuExecutor<'m> {
     /// checked here): a separate check was two more serial passes over the input in every
     /// build. On failure [`TriangleMesh::check`] names the first offending triangle.
     pub fn new(mesh: &TriangleMesh<'m>, config: &BuildConfig) -> Result<Self, MeshError> {
-        let (refs, root) = reference_pass(mesh)?;
-        Ok(CpuExecutor {
+        Ok(CpuExecutor::with_references(
+            mesh,
+            config,
+            reference_pass(mesh)?,
+        ))
+    }
+
+    /// [`CpuExecutor::new`] with the reference pass already made.
+    fn with_references(
+        mesh: &TriangleMesh<'m>,
+        config: &BuildConfig,
+        (refs, root): (Vec<PrimRef>, NodeRecord),
+    ) -> Self {
+        CpuExecutor {
             mesh: *mesh,
             config: *config,
             refs: [refs, Vec::new()],
@@ -324,7 +339,7 @@ impl<'m> CpuExecutor<'m> {
             records: Vec::new(),
             nodes: Vec::new(),
             prim_indices: Vec::new(),
-        })
+        }
     }
 
     /// The finished tree.
