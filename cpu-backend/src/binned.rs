@@ -351,18 +351,12 @@ impl<'m> CpuExecutor<'m> {
     }
 }
 
-/// `n` empty bins, written in parallel (a level's per-group bins are a megabyte on conference,
-/// which a serial fill wrote before every binning pass).
-fn empty_bins_in_parallel(n: usize) -> Vec<Bin> {
+/// `n` copies of `value`, written in parallel: the buffers a build fills are megabytes on
+/// conference (a level's per-group bins, the second reference buffer), which a serial fill
+/// wrote on one core.
+fn filled_in_parallel<T: Copy + Send + Sync>(value: T, n: usize) -> Vec<T> {
     let mut v = Vec::with_capacity(n);
-    v.par_extend(rayon::iter::repeat_n(Bin::EMPTY, n));
-    v
-}
-
-/// `n` zeroed elements, written in parallel.
-fn zeroed_in_parallel<T: bytemuck::Zeroable + Send + Sync + Copy>(n: usize) -> Vec<T> {
-    let mut v = Vec::with_capacity(n);
-    v.par_extend(rayon::iter::repeat_n(T::zeroed(), n));
+    v.par_extend(rayon::iter::repeat_n(value, n));
     v
 }
 
@@ -578,7 +572,7 @@ impl LevelExecutor for CpuExecutor<'_> {
         let root = self.root;
         let n = triangle_count as usize;
         self.nodes = Vec::with_capacity(2 * n);
-        self.prim_indices = zeroed_in_parallel(n);
+        self.prim_indices = filled_in_parallel(0, n);
         let leaf = triangle_count <= self.config.leaf_size;
         self.nodes.push(GpuNode {
             min: root.tri_bounds().min,
@@ -592,7 +586,7 @@ impl LevelExecutor for CpuExecutor<'_> {
         // What the second buffer holds before a level writes it never matters; zeroed in
         // parallel because safe Rust has no uninitialised buffers (a serial memset of 10 MB
         // was a millisecond of every conference build).
-        self.refs[1] = zeroed_in_parallel(n);
+        self.refs[1] = filled_in_parallel(bytemuck::Zeroable::zeroed(), n);
         self.records = vec![[root; 2]];
         Ok(())
     }
@@ -687,7 +681,8 @@ impl LevelExecutor for CpuExecutor<'_> {
             // 1. Binning: one job per work group of the medium and large tiers, into the
             //    level's per-group bin storage (slot = task's group_base + group index).
             //    Refinement rounds bin only what lies in the windows (`bin_refs_windowed`).
-            let mut group_bins = empty_bins_in_parallel(plan.total_groups as usize * stride);
+            let mut group_bins =
+                filled_in_parallel(Bin::EMPTY, plan.total_groups as usize * stride);
             let prev_group_bins = round_group_bins.last();
             group_bins
                 .par_chunks_mut(stride)
@@ -715,7 +710,8 @@ impl LevelExecutor for CpuExecutor<'_> {
                     merge_bin_set(out, &group_bins, slot);
                 }
             };
-            let mut partial_bins = empty_bins_in_parallel(plan.large_partials.len() * stride);
+            let mut partial_bins =
+                filled_in_parallel(Bin::EMPTY, plan.large_partials.len() * stride);
             partial_bins
                 .par_chunks_mut(stride)
                 .zip(plan.large_partials.par_iter())
