@@ -76,7 +76,8 @@ const CHUNK: usize = 16;
 /// `t[k] = extent * F[k]`, the bin of `c` is the number of `k` in `1..bins` with `d >= t[k]`.
 /// [`AxisBinning::bin`] counts exactly that, sixteen thresholds at a time (straight-line SIMD
 /// compares). The CPU executor's hot loops use `sahbvh_cpu`'s binner instead, which guesses the
-/// bin with one multiply and checks it against its two thresholds (tested equal to this).
+/// bin with one multiply and confirms the guess by its distance to the bin boundaries or by its
+/// two thresholds (tested equal to this).
 #[derive(Clone, Debug)]
 pub struct AxisBinning {
     origin: f32,
@@ -406,18 +407,15 @@ fn best_on_axis<const N: usize>(
     }
     // Branch-free over the candidates (which one wins is data, and mispredicted): the first
     // candidate always wins, as no cost reaches `u64::MAX` (at most 3 * 2^30 * 2^32).
-    let (mut best_cost, mut best_imbalance, mut best_split, mut best_left) =
-        (u64::MAX, u32::MAX, 0u32, 0u32);
+    let (mut best_cost, mut best_split, mut best_left) = (u64::MAX, 0u32, 0u32);
     let mut left = GridBox4::EMPTY;
     let mut n_left = 0u32;
     for u in 0..n_used - 1 {
         left.merge(&grid[u]);
         n_left += axis_bins[used[u] as usize].count;
         let cost = split_cost_of_areas(left.half_area(), n_left, right_area[u], total - n_left);
-        let imbalance = n_left.abs_diff(total - n_left);
-        let wins = cost < best_cost || (cost == best_cost && imbalance < best_imbalance);
+        let wins = better(Some((best_cost, best_left)), cost, n_left, total);
         best_cost = if wins { cost } else { best_cost };
-        best_imbalance = if wins { imbalance } else { best_imbalance };
         best_split = if wins { used[u] as u32 } else { best_split };
         best_left = if wins { n_left } else { best_left };
     }
