@@ -33,6 +33,7 @@ impl GpuContext {
     /// `WGPU_POWER_PREF`; high performance by default) and a device with the adapter's real
     /// limits, plus timestamp queries when the adapter has them.
     pub fn new() -> Result<GpuContext, GpuError> {
+        quiet_display_probe();
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
         if std::env::var_os("WGPU_BACKEND").is_none() {
             // GL through EGL may exist without a GPU behind it; Vulkan, Metal and DX12 say what
@@ -180,4 +181,30 @@ fn describe(info: &wgpu::AdapterInfo) -> String {
         format!("driver {driver}")
     };
     format!("{} ({:?}, {driver})", info.name, info.backend)
+}
+
+/// Keeps Mesa's Vulkan device-selection layer from probing a Wayland display that cannot exist.
+///
+/// wgpu enables every window-system surface extension on its Vulkan instance, and Mesa's
+/// implicit `VK_LAYER_MESA_device_select` layer then calls `wl_display_connect` while listing the
+/// devices, to put the GPU that drives the display first. Without `XDG_RUNTIME_DIR` (a headless
+/// machine, a container, CI) libwayland prints `error: XDG_RUNTIME_DIR is invalid or not set in
+/// the environment.` for every instance, which reads as a failure and means nothing for a compute
+/// build. In exactly that case the layer has no display to rank by, so it is turned off through
+/// its own documented switch, `NODEVICE_SELECT=1`, before the first instance exists; a user who
+/// asks the layer for a device (`MESA_VK_DEVICE_SELECT`, `DRI_PRIME`) or set the switch keeps it.
+fn quiet_display_probe() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let unset = |name: &str| std::env::var_os(name).is_none();
+        if cfg!(target_os = "linux")
+            && unset("XDG_RUNTIME_DIR")
+            && unset("WAYLAND_DISPLAY")
+            && unset("NODEVICE_SELECT")
+            && unset("MESA_VK_DEVICE_SELECT")
+            && unset("DRI_PRIME")
+        {
+            std::env::set_var("NODEVICE_SELECT", "1");
+        }
+    });
 }
