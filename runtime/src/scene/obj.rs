@@ -13,6 +13,7 @@
 //! - MTL lines on which tobj 4.0 panics (`Kd` with fewer than 3 numbers) are caught first.
 
 use super::{scene_name, Material, Scene, SceneError};
+use std::borrow::Cow;
 use std::cell::RefCell;
 use std::io::Read;
 use std::path::Path;
@@ -62,6 +63,14 @@ pub fn load_obj_text(
     text: &str,
     read_mtl: impl Fn(&str) -> Result<(String, Vec<u8>), String>,
 ) -> Result<Scene, SceneError> {
+    let joined;
+    let text = match exporter_forms(text) {
+        Cow::Borrowed(t) => t,
+        Cow::Owned(t) => {
+            joined = t;
+            &joined
+        }
+    };
     let pre = prescan(file, text)?;
     let mut warnings = Vec::new();
     let without_polylines;
@@ -257,6 +266,7 @@ fn load_mtl(
             + 1;
         format!("{mtl_file}:{line}: not UTF-8 text")
     })?;
+    let text = &*exporter_forms(text);
     for (i, line) in text.lines().enumerate() {
         let mut words = line.split_whitespace();
         if let Some(key @ ("Ka" | "Kd" | "Ks" | "Ke")) = words.next() {
@@ -310,6 +320,35 @@ fn prescan(file: &str, text: &str) -> Result<Prescan, SceneError> {
         }
     }
     Ok(pre)
+}
+
+/// The text as tobj can read it, for two forms real exporters write that tobj does not take:
+/// a leading UTF-8 byte-order mark (Windows tools; tobj would read `\u{feff}v` as an unknown
+/// keyword and drop the first line) and lines continued with a trailing `\\`. A continued line
+/// is joined onto its first line and an empty line is left for each joined one, so that every
+/// later line keeps its number in messages.
+fn exporter_forms(text: &str) -> Cow<'_, str> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    if !text.contains("\\\n") && !text.contains("\\\r\n") {
+        return Cow::Borrowed(text);
+    }
+    let mut out = String::with_capacity(text.len());
+    let mut pending_breaks = 0;
+    for line in text.split_inclusive('\n') {
+        let body = line.trim_end_matches(['\n', '\r']);
+        if let Some(head) = body.strip_suffix('\\') {
+            out.push_str(head);
+            out.push(' ');
+            pending_breaks += 1;
+        } else {
+            out.push_str(line);
+            for _ in 0..pending_breaks {
+                out.push('\n');
+            }
+            pending_breaks = 0;
+        }
+    }
+    Cow::Owned(out)
 }
 
 /// The text with every `l` line emptied (line breaks kept, so line numbers stay).
@@ -721,6 +760,51 @@ mod tests {
         assert_eq!(
             err("v 0 0 0 1 0 0\nv 1 0 0\nv 0 1 0 1 0 0\nf 1 2 3\n"),
             "t.obj:2: this vertex has no colour, but others have (all or none must): `v 1 0 0`"
+        );
+    }
+
+    #[test]
+    fn forms_real_exporters_write() {
+        let expect = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]];
+        let tri = |text: &str| {
+            let s = load(text).unwrap_or_else(|e| panic!("{e}\n{text:?}"));
+            assert_eq!(s.mesh().triangle_count(), 1, "{text:?}");
+            s.mesh().triangle(0)
+        };
+        // A UTF-8 byte-order mark (Windows exporters), alone and with CRLF line ends.
+        assert_eq!(tri("\u{feff}v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 3\n"), expect);
+        assert_eq!(
+            tri("\u{feff}# header\r\nv 0 0 0\r\nv 1 0 0\r\nv 1 1 0\r\nf 1 2 3\r\n"),
+            expect
+        );
+        // Tabs and runs of blanks between fields, comments at the end of lines.
+        assert_eq!(
+            tri("v\t0 0\t0\nv  1   0 0 # right\nv 1\t1 0\n\tf\t1 2  3 # the face\n"),
+            expect
+        );
+        // Negative (relative) indices and every vt/vn form.
+        let with_attrs = "v 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvn 0 0 1\n";
+        for face in [
+            "f -3 -2 -1",
+            "f 1/1 2/2 3/3",
+            "f 1//1 2//1 3//1",
+            "f 1/1/1 2/2/1 3/3/1",
+            "f -3/-3/-1 -2/-2/-1 -1/-1/-1",
+        ] {
+            assert_eq!(tri(&format!("{with_attrs}{face}\n")), expect, "{face}");
+        }
+        // A line continued with a trailing backslash; later lines keep their numbers.
+        assert_eq!(
+            tri("v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 \\\n 2 \\\r\n3\n"),
+            expect
+        );
+        assert_eq!(
+            err("v 0 0 0\nv 1 0 \\\n0\nv 1 1 0\nf 1 2 4\n"),
+            "t.obj:5: vertex index 4 in `4` is out of range (the file has 3): `f 1 2 4`"
+        );
+        assert_eq!(
+            err("\u{feff}v 0 0 0\nv 1 0 0\nf 1 2 3\n"),
+            "t.obj:3: vertex index 3 in `3` is out of range (the file has 2): `f 1 2 3`"
         );
     }
 
