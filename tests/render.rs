@@ -139,7 +139,7 @@ fn sphere_field_reference_image() {
     insta::assert_yaml_snapshot!("sphere-field-64x48", summary(&r, &stats));
 }
 
-/// The conference room reflects (issue 4's done-when): its materials are all `illum 2`, whose
+/// The conference room reflects: its materials are all `illum 2`, whose
 /// `Ks` is the Whitted mirror coefficient, so a render differs visibly from the same render with
 /// every reflectivity set to zero.
 #[test]

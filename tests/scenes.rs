@@ -175,7 +175,7 @@ fn obj_file_errors_from_disk() {
     );
 }
 
-/// The foundation issue's quality bar: with the default config (two refinement rounds) the
+/// The quality bar: with the default config (two refinement rounds) the
 /// binned tree's SAH cost is within 3% of the full sweep's on these scenes; the paper's config
 /// alone is not on conference (12% above). Costs with K_T = K_I = 1.
 fn within_three_percent_of_the_sweep(name: &str, file: &str) {

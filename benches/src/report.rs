@@ -336,7 +336,7 @@ fn targets(out: &mut String, res: &Results) {
         .unwrap_or(ours);
     let _ = writeln!(
         out,
-        "- Foundation target, CPU binned build of conference (bins=16, leaf=4) with {} threads >= 6 Mtris/s: \
+        "- Build-speed target, CPU binned build of conference (bins=16, leaf=4) with {} threads >= 6 Mtris/s: \
          **{:.2} Mtris/s** ({:.1} ms) — {}. Fastest binned configuration: {} at {:.2} Mtris/s.",
         ours.threads,
         ours.mtris_per_s(),

@@ -27,3 +27,9 @@ pub mod trace;
 pub use backend::{build, Backend, BuildReport, Error};
 pub use sahbvh_kernels::{self as kernels, BuildConfig, Bvh, GpuNode, TreeStats, TriangleMesh};
 pub use scene::{Material, Scene, SceneError, SceneSource};
+
+// The README's Rust blocks compile and run as doc-tests of this crate, so its library example
+// cannot drift from the API.
+#[cfg(doctest)]
+#[doc = include_str!("../../README.md")]
+struct ReadmeDoctests;
