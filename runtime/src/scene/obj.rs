@@ -777,9 +777,9 @@ mod tests {
             tri("\u{feff}# header\r\nv 0 0 0\r\nv 1 0 0\r\nv 1 1 0\r\nf 1 2 3\r\n"),
             expect
         );
-        // Tabs and runs of blanks between fields, comments at the end of lines.
+        // Tabs and runs of blanks between fields, comment lines (indented too), a blank line.
         assert_eq!(
-            tri("v\t0 0\t0\nv  1   0 0 # right\nv 1\t1 0\n\tf\t1 2  3 # the face\n"),
+            tri("v\t0 0\t0\n# right\nv  1   0 0\n  # top\nv 1\t1 0\n\n\tf\t1 2  3\n"),
             expect
         );
         // Negative (relative) indices and every vt/vn form.
