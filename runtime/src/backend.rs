@@ -4,7 +4,8 @@ use sahbvh_kernels::{BuildConfig, Bvh, ScheduleStats, TriangleMesh};
 use std::time::Instant;
 
 /// Which executor runs the schedule.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum Backend {
     /// The rayon CPU executor.
     Cpu,

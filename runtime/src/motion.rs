@@ -18,7 +18,8 @@ use rayon::prelude::*;
 use std::f32::consts::TAU;
 
 /// Which motion.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum MotionKind {
     /// A travelling wave lifts and lowers every vertex.
     Wave,

@@ -123,7 +123,8 @@ impl GpuError {
 }
 
 /// Who plans the levels of a GPU build.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum Planning {
     /// The host, through the same `run_schedule` as the CPU backend: per level it uploads the

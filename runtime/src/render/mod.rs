@@ -260,7 +260,8 @@ impl Renderer {
         &self.radiance
     }
 
-    /// The last frame as an image (a copy).
+    /// The last frame as an image (a copy); feature `png`.
+    #[cfg(feature = "png")]
     pub fn image(&self) -> ::image::RgbImage {
         ::image::RgbImage::from_raw(self.settings.width, self.settings.height, self.rgb8.clone())
             .expect("buffer has width * height * 3 bytes")
