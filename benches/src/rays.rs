@@ -106,13 +106,8 @@ pub fn shadow(b: &Aabb, primary: &[Ray], reference: &dyn Tracer) -> Vec<Ray> {
 
 /// `n` random rays: origins uniform in the box, directions uniform on the sphere.
 pub fn random(b: &Aabb, n: usize, seed: u64) -> Vec<Ray> {
-    let mut s = seed | 1;
-    let mut next = move || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 40) as f32 / (1u64 << 24) as f32
-    };
+    let mut rng = sahbvh_kernels::rng::SeededRng::new(seed);
+    let mut next = move || rng.unit_f32();
     (0..n)
         .map(|_| {
             let origin = std::array::from_fn(|a| b.min[a] + next() * (b.max[a] - b.min[a]));

@@ -919,15 +919,10 @@ impl LevelExecutor for CpuExecutor<'_> {
 pub(crate) mod tests {
     use super::*;
 
-    /// A seeded soup of `n` small triangles in the unit cube (xorshift; no extra dependency).
+    /// A seeded soup of `n` small triangles in the unit cube.
     pub(crate) fn soup(n: u32, seed: u64) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
-        let mut s = seed | 1;
-        let mut next = move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rng = sahbvh_kernels::rng::SeededRng::new(seed);
+        let mut next = move || rng.unit_f32();
         let mut p = Vec::new();
         for _ in 0..n {
             let c = [next(), next(), next()];

@@ -346,15 +346,12 @@ mod tests {
             }
             // Inside the bins (the fast path), at eighths of a bin and at random.
             let extent = cb.max[a] - cb.min[a];
-            let mut seed = 0x9e37_79b9_u32.wrapping_mul(a as u32 + bins);
+            let mut rng = sahbvh_kernels::rng::SeededRng::new((a as u64) << 32 | bins as u64);
             for j in 0..8 * bins + 200 {
                 let f = if j < 8 * bins {
                     j as f32 / (8 * bins) as f32
                 } else {
-                    seed ^= seed << 13;
-                    seed ^= seed >> 17;
-                    seed ^= seed << 5;
-                    (seed >> 8) as f32 / (1 << 24) as f32
+                    rng.unit_f32()
                 };
                 let x = cb.min[a] + extent * f;
                 if x >= cb.min[a] && x <= cb.max[a] {

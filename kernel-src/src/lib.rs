@@ -11,6 +11,7 @@
 //! | [`plan`] | the breadth-first level planner and the schedule driver, [`LevelExecutor`] |
 //! | [`mesh`] | the input triangles and their checks |
 //! | [`bvh`] | the canonical output tree, its invariants, statistics, digest and JSON dump |
+//! | [`rng`] | [`SeededRng`](rng::SeededRng), the one seeded generator of scenes, tests and benchmarks |
 //! | [`templates`] | the WGSL tera templates (`kernel-src/templates/`), embedded at compile time |
 //!
 //! The algorithm is the GPU binned-SAH builder restated in `shared/design/paper.md`: 16 bins on
@@ -22,6 +23,7 @@ pub mod config;
 pub mod layout;
 pub mod mesh;
 pub mod plan;
+pub mod rng;
 pub mod rules;
 pub mod templates;
 

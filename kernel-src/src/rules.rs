@@ -966,8 +966,8 @@ mod tests {
             fill in 0.0f64..1.0,
             scale in prop_oneof![Just(1e-30f32), Just(1.0f32), Just(1e30f32)],
         ) {
-            let mut x = seed | 1;
-            let mut rnd = move || { x ^= x << 13; x ^= x >> 7; x ^= x << 17; (x >> 11) as f64 / (1u64 << 53) as f64 };
+            let mut rng = crate::rng::SeededRng::new(seed);
+            let mut rnd = move || rng.unit_f64();
             let mut all = vec![Bin::EMPTY; 3 * bins];
             let mut node = Aabb::EMPTY;
             for b in all.iter_mut() {

@@ -17,13 +17,13 @@
 //! TRIANGLES / 2 factors into two sides within 4x of each other, true of every even power of
 //! two and the round numbers above).
 //!
-//! Every generator is bit-reproducible on every machine: random numbers come from ChaCha8 keyed
-//! by the seed, converted to floats by shifts and one multiplication; trigonometry goes through
+//! Every generator is bit-reproducible on every machine: random numbers come from
+//! [`SeededRng`] (ChaCha8 keyed by the seed), converted to floats by shifts and one
+//! multiplication; trigonometry goes through
 //! `libm` (the platform's `sin`/`cos` may differ in the last bit between C libraries).
 
 use crate::scene::{Material, Scene, SceneError};
-use chacha20::ChaCha8Rng;
-use rand_core::{Rng, SeedableRng};
+use sahbvh_kernels::rng::SeededRng;
 use std::fmt;
 use std::str::FromStr;
 
@@ -213,24 +213,6 @@ pub fn scaling_series(generator: Generator) -> Vec<Spec> {
         .collect()
 }
 
-/// A stream of uniform floats in `[0, 1)`, keyed by `seed`.
-struct Uniform(ChaCha8Rng);
-
-impl Uniform {
-    fn new(seed: u64) -> Uniform {
-        // The key is the seed's bytes, not `seed_from_u64`, whose seed expansion rand_core may
-        // change in a future version: ChaCha8 under a given key is fixed forever.
-        let mut key = [0u8; 32];
-        key[..8].copy_from_slice(&seed.to_le_bytes());
-        Uniform(ChaCha8Rng::from_seed(key))
-    }
-
-    /// 24 random bits scaled by 2^-24: every value is exact in `f32`.
-    fn next(&mut self) -> f32 {
-        (self.0.next_u32() >> 8) as f32 * (1.0 / 16_777_216.0)
-    }
-}
-
 /// Sides `(a, b)` of the grid with the most cells at most `cells`, with `a <= b <= 4a` and
 /// `b >= min_b`; among equals, `b / a` closest to `aspect`. `cells >= min_b`.
 fn grid_for(cells: u32, aspect: f64, min_b: u32) -> (u32, u32) {
@@ -316,13 +298,13 @@ pub fn sphere(triangles: u32, center: [f32; 3], radius: f32, material: Material)
 /// vertices offset from it uniformly by up to half the mean centre spacing `triangles^(-1/3)`
 /// on each axis. Three unshared vertices per triangle.
 pub fn soup(triangles: u32, seed: u64) -> Scene {
-    let mut u = Uniform::new(seed);
+    let mut u = SeededRng::new(seed);
     let size = libm::cbrt(1.0 / triangles.max(1) as f64) as f32;
     let mut positions = Vec::with_capacity(3 * triangles as usize);
     for _ in 0..triangles {
-        let c = [u.next(), u.next(), u.next()];
+        let c = [u.unit_f32(), u.unit_f32(), u.unit_f32()];
         for _ in 0..3 {
-            positions.push([0, 1, 2].map(|k| c[k] + (u.next() - 0.5) * size));
+            positions.push([0, 1, 2].map(|k| c[k] + (u.unit_f32() - 0.5) * size));
         }
     }
     let tris = (0..triangles)
@@ -371,11 +353,13 @@ struct ValueNoise {
 
 impl ValueNoise {
     fn new(seed: u64, octaves: u32) -> ValueNoise {
-        let mut u = Uniform::new(seed);
+        let mut u = SeededRng::new(seed);
         let octaves: Vec<(u32, Vec<f32>)> = (0..octaves)
             .map(|o| {
                 let cells = 4 << o;
-                let values = (0..(cells + 1) * (cells + 1)).map(|_| u.next()).collect();
+                let values = (0..(cells + 1) * (cells + 1))
+                    .map(|_| u.unit_f32())
+                    .collect();
                 (cells, values)
             })
             .collect();

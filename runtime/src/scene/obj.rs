@@ -867,14 +867,11 @@ mod tests {
             "1//1", "3/1/2", "nan", "1e40", "x", "/", "//", "-9", "4", "\n", "\n", "\n", " ", "\t",
             "\r\n", "#",
         ];
-        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut rng = sahbvh_kernels::rng::SeededRng::new(1);
         for _ in 0..3000 {
             let mut text = String::new();
             for _ in 0..40 {
-                state ^= state << 13;
-                state ^= state >> 7;
-                state ^= state << 17;
-                text.push_str(tokens[(state % tokens.len() as u64) as usize]);
+                text.push_str(tokens[rng.below(tokens.len() as u32) as usize]);
                 text.push(' ');
             }
             match load(&text) {

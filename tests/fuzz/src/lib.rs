@@ -317,16 +317,10 @@ mod tests {
 
     /// A stable-toolchain stand-in for the fuzzer: seeded random inputs of all lengths.
     fn random_inputs(count: usize, seed: u64) -> impl Iterator<Item = Vec<u8>> {
-        let mut s = seed | 1;
-        let mut next = move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            s
-        };
+        let mut rng = sahbvh_kernels::rng::SeededRng::new(seed);
         (0..count).map(move |_| {
-            let len = (next() % 2048) as usize;
-            (0..len).map(|_| next() as u8).collect()
+            let len = rng.below(2048) as usize;
+            (0..len).map(|_| rng.next_u32() as u8).collect()
         })
     }
 
