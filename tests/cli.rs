@@ -1,31 +1,11 @@
 //! The `sahbvh` binary, run as a user runs it.
 //!
-//! `CARGO_BIN_EXE_sahbvh` exists only for the tests of the package that owns the binary, and this
-//! workspace keeps one test binary in `tests/`; so the binary is built here through `escargot`
-//! (`cargo build -p sahbvh --bin sahbvh` with this test's profile: a no-op when it is up to
-//! date), once per test run.
+//! The binary is built once per test run ([`sahbvh_tests::sahbvh_command`]).
 
-use std::path::PathBuf;
 use std::process::{Command, Output};
-use std::sync::OnceLock;
 
 fn sahbvh() -> Command {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    let bin = BIN.get_or_init(|| {
-        let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../runtime/Cargo.toml");
-        let built = escargot::CargoBuild::new()
-            .manifest_path(manifest)
-            .package("sahbvh")
-            .bin("sahbvh")
-            .current_release()
-            .run()
-            .expect("building the sahbvh binary");
-        built.path().to_path_buf()
-    });
-    let mut cmd = Command::new(bin);
-    // Scenes are found relative to the arguments, never the working directory: run elsewhere.
-    cmd.current_dir(std::env::temp_dir());
-    cmd
+    sahbvh_tests::sahbvh_command(sahbvh_tests::Target::Bin("sahbvh"))
 }
 
 pub(crate) fn run(args: &[&str]) -> Output {
@@ -286,4 +266,20 @@ fn tune_ranks_bins_and_refinement_and_names_what_it_skips() {
         .find_map(|l| l.strip_prefix("winner: --config "))
         .unwrap();
     assert!(winner.contains("refine="), "{winner}");
+}
+
+/// Looking for a GPU on a headless machine prints nothing that reads like a failure: Mesa's
+/// device-select layer used to probe Wayland and print "XDG_RUNTIME_DIR is invalid" twice.
+#[test]
+fn gpu_probe_without_a_display_is_quiet() {
+    let o = sahbvh()
+        .args(["build", "--backend", "auto"])
+        .env_remove("XDG_RUNTIME_DIR")
+        .env_remove("WAYLAND_DISPLAY")
+        .env_remove("NODEVICE_SELECT")
+        .output()
+        .expect("running sahbvh");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(!err.contains("XDG_RUNTIME_DIR"), "{err}");
 }

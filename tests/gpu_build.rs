@@ -22,12 +22,7 @@ pub fn with_gpu(test: &str, f: impl FnOnce(&mut GpuBuilder)) {
     let mut guard = shared().lock().unwrap_or_else(|e| e.into_inner());
     match &mut *guard {
         Ok(builder) => f(builder),
-        Err(e) => {
-            if std::env::var("SAHBVH_REQUIRE_GPU").as_deref() == Ok("1") {
-                panic!("{test}: SAHBVH_REQUIRE_GPU=1 but no GPU: {e}");
-            }
-            sahbvh_tests::skip(test, &e.to_string());
-        }
+        Err(e) => sahbvh_tests::skip_without_gpu(test, &e.to_string()),
     }
 }
 
@@ -509,11 +504,7 @@ fn bundled_and_generated_scenes_give_the_cpu_tree() {
 
 #[test]
 fn shared_scenes_give_the_cpu_tree() {
-    let Some(dir) = sahbvh_tests::shared_scenes() else {
-        sahbvh_tests::skip(
-            "shared_scenes_give_the_cpu_tree",
-            "../shared/scenes is absent",
-        );
+    let Some(dir) = sahbvh_tests::shared_scenes_or_skip("shared_scenes_give_the_cpu_tree") else {
         return;
     };
     with_gpu("shared_scenes_give_the_cpu_tree", |gpu| {
@@ -525,7 +516,7 @@ fn shared_scenes_give_the_cpu_tree() {
         ] {
             let path = dir.join(file);
             if !path.exists() {
-                sahbvh_tests::skip(file, "not in ../shared/scenes");
+                sahbvh_tests::skip_without_scene(file, "not in ../shared/scenes");
                 continue;
             }
             let scene = sahbvh::Scene::load(path.to_str().unwrap()).unwrap();

@@ -437,23 +437,14 @@ fn cli_animate_prints_the_frame_table() {
 #[test]
 fn gpu_ray_queries_example_runs() {
     if let Err(e) = sahbvh::gpu::GpuContext::new() {
-        if std::env::var("SAHBVH_REQUIRE_GPU").as_deref() == Ok("1") {
-            panic!("gpu_ray_queries_example_runs: SAHBVH_REQUIRE_GPU=1 but no GPU: {e}");
-        }
-        sahbvh_tests::skip("gpu_ray_queries_example_runs", &e.to_string());
+        sahbvh_tests::skip_without_gpu("gpu_ray_queries_example_runs", &e.to_string());
         return;
     }
-    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../runtime/Cargo.toml");
-    let example = escargot::CargoBuild::new()
-        .manifest_path(manifest)
-        .package("sahbvh")
-        .example("gpu_ray_queries")
-        .current_release()
-        .run()
-        .expect("building the example");
+    let mut example =
+        sahbvh_tests::sahbvh_command(sahbvh_tests::Target::Example("gpu_ray_queries"));
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("q.png");
-    let o = example.command().arg(&png).output().unwrap();
+    let o = example.arg(&png).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let img = image::open(&png).unwrap().into_rgb8();
     assert_eq!(img.dimensions(), (256, 256));
@@ -467,24 +458,9 @@ fn gpu_ray_queries_example_runs() {
     assert!(corner[2] > corner[0], "sky {corner:?}");
 }
 
-/// The `sahbvh` binary, built once per test run (see `tests/cli.rs`).
+/// The `sahbvh` binary, built once per test run.
 fn sahbvh_bin() -> std::process::Command {
-    static BIN: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
-    let bin = BIN.get_or_init(|| {
-        let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../runtime/Cargo.toml");
-        escargot::CargoBuild::new()
-            .manifest_path(manifest)
-            .package("sahbvh")
-            .bin("sahbvh")
-            .current_release()
-            .run()
-            .expect("building the sahbvh binary")
-            .path()
-            .to_path_buf()
-    });
-    let mut cmd = std::process::Command::new(bin);
-    cmd.current_dir(std::env::temp_dir());
-    cmd
+    sahbvh_tests::sahbvh_command(sahbvh_tests::Target::Bin("sahbvh"))
 }
 
 /// Rays leaving a huge triangle far from the origin (like the conference room's floor) must not

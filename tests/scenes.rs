@@ -4,7 +4,7 @@
 //! assert the same snapshots through [`assert_tree_snapshot`].
 
 use sahbvh::{Backend, BuildConfig, Bvh, Scene};
-use sahbvh_tests::{shared_scene_file, shared_scenes, skip, tree_digest};
+use sahbvh_tests::{shared_scene_file, shared_scenes_or_skip, tree_digest};
 
 /// Asserts the reviewed snapshot `tree@<name>` of a tree built with the paper's config. Any
 /// backend's tree must match the CPU backend's, so every backend's test calls this. `:` and `=`
@@ -75,8 +75,8 @@ shared_scene_tests! {
 
 #[test]
 fn shared_cornell_box_is_the_bundled_box() {
-    let Some(root) = shared_scenes() else {
-        return skip("shared Cornell box", "../shared/scenes is absent");
+    let Some(root) = shared_scenes_or_skip("shared Cornell box") else {
+        return;
     };
     let shared = Scene::load(
         root.join("cornell-box/CornellBox-Original.obj.gz")

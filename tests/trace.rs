@@ -216,12 +216,7 @@ pub(crate) fn with_gpu_tracer(test: &str, f: impl FnOnce(&mut GpuTracer, &GpuCon
     let mut guard = shared.lock().unwrap_or_else(|p| p.into_inner());
     match guard.as_mut() {
         Ok((tracer, ctx)) => f(tracer, ctx),
-        Err(e) => {
-            if std::env::var("SAHBVH_REQUIRE_GPU").as_deref() == Ok("1") {
-                panic!("{test}: SAHBVH_REQUIRE_GPU=1 but no GPU tracer: {e}");
-            }
-            sahbvh_tests::skip(test, e);
-        }
+        Err(e) => sahbvh_tests::skip_without_gpu(test, e),
     }
 }
 
