@@ -1,0 +1,198 @@
+//! The split search: the best plane of a node over its binning rounds, axes and bins, the
+//! candidate order, and the index-bit fallback (template stage `split` and partial
+//! `split_search.wgsl.tera`).
+
+#[allow(unused_imports)]
+use super::*;
+
+/// True when a candidate of cost `cost` with `n_left` of `total` on its left replaces `best`
+/// (cost, n_left) in candidate order: cheaper, or as cheap and more balanced.
+#[inline]
+pub(super) fn better(best: Option<(u64, u32)>, cost: u64, n_left: u32, total: u32) -> bool {
+    let imbalance = |l: u32| l.abs_diff(total - l);
+    best.is_none_or(|(c, l)| cost < c || (cost == c && imbalance(n_left) < imbalance(l)))
+}
+
+/// The split search of one node across its binning rounds (round 0, then `refine` refinement
+/// rounds): the best plane so far over every round, axis and bin, in that order (a later
+/// candidate replaces the best only when cheaper, or as cheap and more balanced), and per axis
+/// the window the next round bins. An axis without a valid plane in a round drops out of the
+/// later rounds. Both backends run exactly these steps.
+#[derive(Clone, Debug)]
+pub struct SplitSearch {
+    bins: u32,
+    /// Rounds evaluated so far.
+    rounds: u32,
+    /// Best plane: (cost, axis, split, n_left, fraction, round).
+    best: Option<(u64, u32, u32, u32, f32, u32)>,
+    /// Per axis, the window of the next round (`None`: out of the search).
+    next: [Option<BinWindow>; 3],
+    /// Per axis, the best split of the last round (the one the next window is centred on).
+    last_split: [u32; 3],
+    /// Whether the node gets refinement rounds.
+    refined: bool,
+}
+
+impl SplitSearch {
+    /// A search with `bins` bins per axis, before round 0. `refined`: the node gets
+    /// refinement rounds (it has at least `BuildConfig::refine_from` triangles and `refine > 0`);
+    /// otherwise round 0 leaves every axis out of the search (no windows).
+    pub fn new(bins: u32, refined: bool) -> SplitSearch {
+        SplitSearch {
+            bins,
+            rounds: 0,
+            best: None,
+            next: [Some(BinWindow::whole(bins)); 3],
+            last_split: [0; 3],
+            refined,
+        }
+    }
+
+    /// The windows of the next (refinement) round, per axis.
+    pub fn windows(&self) -> [Option<BinWindow>; 3] {
+        self.next
+    }
+
+    /// The binning of the next round of a node with centroid bounds `cb` (quarter space):
+    /// round 0 over the whole extent with `fractions` ([`bin_fractions`]), a refinement round
+    /// over the windows.
+    pub fn binning(&self, cb: &Aabb, fractions: &[f32]) -> NodeBinning {
+        if self.rounds == 0 {
+            NodeBinning::new(cb, fractions)
+        } else {
+            NodeBinning::windowed(cb, &self.next, self.bins)
+        }
+    }
+
+    /// Per axis, the last round's best split, around which the next window lies: the window
+    /// covers exactly that round's bins `split` and `split + 1` (meaningful for axes whose
+    /// [`SplitSearch::windows`] entry is `Some`).
+    pub fn last_splits(&self) -> [u32; 3] {
+        self.last_split
+    }
+
+    /// Evaluates one round's reduced bins (`3 * B`, axis-major) of a node of `total`
+    /// references (binned by [`SplitSearch::binning`]). Bins of axes out of the search are not
+    /// read.
+    pub fn add_round(&mut self, bins: &[Bin], tri_bounds: &Aabb, total: u32) {
+        // Scratch sized to the bin count: initialising 64 bins' worth was a fifth of the search
+        // of a small node.
+        if self.bins <= 16 {
+            self.add_round_with::<16>(bins, tri_bounds, total)
+        } else {
+            self.add_round_with::<{ MAX_BINS as usize }>(bins, tri_bounds, total)
+        }
+    }
+
+    /// [`SplitSearch::add_round`] with scratch for `N >= B` bins.
+    fn add_round_with<const N: usize>(&mut self, bins: &[Bin], tri_bounds: &Aabb, total: u32) {
+        let b = self.bins as usize;
+        let q = Quantizer::new(tri_bounds);
+        let round = self.rounds;
+        let mut grid = [GridBox4::EMPTY; N];
+        let mut right_area = [0u32; N];
+        for axis in 0..3 {
+            let Some(window) = self.next[axis] else {
+                continue;
+            };
+            match best_on_axis(
+                &bins[axis * b..(axis + 1) * b],
+                &q,
+                total,
+                &mut grid,
+                &mut right_area,
+            ) {
+                Some((cost, split, n_left)) => {
+                    self.last_split[axis] = split;
+                    if better(self.best.map(|c| (c.0, c.3)), cost, n_left, total) {
+                        // Round 0: `k / B` correctly rounded, i.e. `bin_fractions(B)[k]` (for
+                        // a power-of-two B also the whole window's `k * 2^-shift`).
+                        let f = if round == 0 {
+                            (split + 1) as f32 / self.bins as f32
+                        } else {
+                            window.fraction(split + 1)
+                        };
+                        self.best = Some((cost, axis as u32, split, n_left, f, round));
+                    }
+                    self.next[axis] = if self.refined && refinable_bins(self.bins) {
+                        Some(window.refine(split, self.bins))
+                    } else {
+                        None
+                    };
+                }
+                None => self.next[axis] = None,
+            }
+        }
+        self.rounds += 1;
+    }
+
+    /// The decision after the rounds so far; `total` and `index_bits` as in [`choose_split`].
+    pub fn decision(&self, total: u32, index_bits: u32) -> SplitDecision {
+        let mut window = [0u32; 3];
+        let mut searching = 0u32;
+        for (a, w) in self.next.iter().enumerate() {
+            if let Some(w) = w {
+                window[a] = w.base;
+                searching |= 1 << a;
+            }
+        }
+        match self.best {
+            Some((cost, axis, split, n_left, fraction, round)) => SplitDecision {
+                axis,
+                split,
+                left_count: n_left,
+                right_count: total - n_left,
+                fraction,
+                round,
+                cost_lo: cost as u32,
+                cost_hi: (cost >> 32) as u32,
+                window,
+                searching,
+            },
+            None => SplitDecision {
+                window,
+                searching,
+                ..index_bit_fallback(index_bits)
+            },
+        }
+    }
+}
+
+/// The decision of a node without any valid plane: split on the highest bit in which its
+/// triangle numbers differ (`index_bits`, the OR of `triangle ^ min_triangle`); the partition
+/// counts the sides. Out of any refinement search.
+pub fn index_bit_fallback(index_bits: u32) -> SplitDecision {
+    SplitDecision {
+        axis: SplitDecision::INDEX_BIT,
+        split: 31 - index_bits.max(1).leading_zeros(),
+        left_count: 0,
+        right_count: 0,
+        fraction: 0.0,
+        round: 0,
+        cost_lo: 0,
+        cost_hi: 0,
+        window: [0; 3],
+        searching: 0,
+    }
+}
+
+/// Chooses the split of a node from its reduced bins, in one round and without refinement (as
+/// for a small node: the decision leaves every axis out of the search).
+///
+/// `bins` holds `3 * B` bins, axis-major (`bins[axis * B + bin]`); `tri_bounds` is the node's
+/// triangle box (the quantization grid); `index_bits` is the OR over the node's triangles of
+/// `triangle ^ min_triangle` (for the fallback). The cheapest valid candidate wins (a candidate
+/// is valid when both sides are non-empty); among equal costs the more balanced one (smaller
+/// `|n_left - n_right|`), then the lower axis, then the lower bin. Balance matters where costs
+/// tie at zero (every triangle degenerate, e.g. all on one line): taking the first candidate
+/// there peeled a few triangles per level (a 10K-triangle line built 107 levels deep).
+/// With no valid candidate (all centroids in one bin on every axis) the node is split on the
+/// highest bit in which its triangle numbers differ: deterministic, independent of reference
+/// order, and it always separates a node of two or more triangles.
+pub fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDecision {
+    let b = bins.len() / 3;
+    let total: u32 = bins[..b].iter().map(|x| x.count).sum();
+    let mut search = SplitSearch::new(b as u32, false);
+    search.add_round(bins, tri_bounds, total);
+    search.decision(total, index_bits)
+}
