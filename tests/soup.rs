@@ -5,6 +5,7 @@
 //! `bad_input` share one set of generators.
 
 use sahbvh::TriangleMesh;
+use sahbvh_kernels::rng::SeededRng;
 
 /// Owned triangles: positions plus index triples.
 #[derive(Clone, Debug, Default)]
@@ -36,23 +37,20 @@ impl Soup {
     }
 }
 
-/// A small seeded generator (xorshift64*), so test scenes are identical on every machine
-/// without another dependency.
-#[derive(Clone, Debug)]
-pub struct Rng(u64);
+/// The tests' view of the workspace's seeded generator ([`SeededRng`]), so test scenes are
+/// identical on every machine.
+#[derive(Debug)]
+pub struct Rng(SeededRng);
 
 impl Rng {
     /// A generator from a seed (any value, 0 included).
     pub fn new(seed: u64) -> Rng {
-        Rng(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1)
+        Rng(SeededRng::new(seed))
     }
 
     /// Uniform in `[0, 1)`.
     pub fn unit(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64
+        self.0.unit_f64()
     }
 
     /// Uniform in `[-1, 1)`.
