@@ -583,3 +583,70 @@ fn gpu_planning_gives_the_same_tree_and_schedule_in_fewer_round_trips() {
         },
     );
 }
+
+#[test]
+fn counters_count_what_the_executor_records() {
+    use sahbvh::gpu::Planning;
+    with_gpu("counters_count_what_the_executor_records", |gpu| {
+        let (p, t) = soup(3000, 77);
+        let mesh = TriangleMesh::new(&p, &t);
+        let cfg = config(16, 4, 1024, 2);
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            gpu.set_record_decisions(false);
+            gpu.set_timestamps(false);
+            let host = gpu.build(&mesh, &cfg).unwrap();
+            let c = host.counters;
+            assert_eq!(c.levels, host.schedule.levels);
+            // Host planning: every level is one submission and one wait for its counts (the
+            // prepare pass rides with level 0).
+            assert_eq!((c.submits, c.host_waits), (c.levels, c.levels));
+            assert_eq!(c.dispatches, host.timings.dispatches);
+            assert!(host.timings.gpu_ms.is_empty(), "timestamps are opt-in");
+            let cpu_levels = sahbvh::backend::build_cpu(&mesh, &cfg).unwrap().counters;
+            assert_eq!(cpu_levels.levels, c.levels);
+
+            gpu.set_planning(Planning::Gpu);
+            let planned = gpu.build(&mesh, &cfg).unwrap();
+            let g = planned.counters;
+            assert_eq!(g.levels % 8, 0, "levels are recorded 8 per submission");
+            assert!(g.levels >= planned.schedule.levels && g.levels < planned.schedule.levels + 8);
+            assert_eq!((g.submits, g.host_waits), (g.levels / 8, g.levels / 8));
+            assert_eq!(
+                gpu.read_back().unwrap(),
+                sahbvh_cpu::build(&mesh, &cfg).unwrap().0
+            );
+
+            gpu.set_timestamps(true);
+            let timed = gpu.build(&mesh, &cfg).unwrap();
+            if gpu.context().has_timestamps() {
+                assert!(!timed.timings.gpu_ms.is_empty());
+                // Their read-back is one more submission and wait inside the build.
+                assert_eq!(timed.counters.host_waits, g.host_waits + 1);
+                assert_eq!(timed.counters.submits, g.submits + 1);
+            }
+        }));
+        // The builder is shared: leave it as the other tests expect it.
+        gpu.set_planning(Planning::Host);
+        gpu.set_timestamps(false);
+        if let Err(e) = result {
+            std::panic::resume_unwind(e);
+        }
+    });
+}
+
+#[test]
+fn indirect_validation_on_gives_the_same_tree() {
+    use sahbvh::gpu::{GpuOptions, Planning};
+    with_gpu("indirect_validation_on_gives_the_same_tree", |_| {
+        let mut validated = GpuBuilder::with_options(GpuOptions {
+            indirect_validation: true,
+            planning: Planning::Gpu,
+            ..Default::default()
+        })
+        .unwrap();
+        let (p, t) = soup(2000, 5);
+        let mesh = TriangleMesh::new(&p, &t);
+        let cfg = config(16, 4, 600, 3);
+        assert_same_tree(&mut validated, "indirect validation on", &mesh, &cfg);
+    });
+}

@@ -32,6 +32,6 @@ pub use layout::{
 };
 pub use mesh::{MeshError, TriangleMesh};
 pub use plan::{
-    plan_level, run_schedule, LevelExecutor, LevelPlan, NoProgress, PendingTask, ScheduleStats,
-    Tier,
+    plan_level, run_schedule, LevelExecutor, LevelPlan, NoProgress, PendingTask, ScheduleCounters,
+    ScheduleStats, Tier,
 };

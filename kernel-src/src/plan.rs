@@ -222,6 +222,25 @@ pub struct ScheduleStats {
     pub groups_per_tier: [u32; 3],
 }
 
+/// What a build's schedule cost its executor, counted where the executor records it (never
+/// estimated), so that two schedules can be compared on any device, a software one included.
+///
+/// The CPU backend fills `levels` only (it has no dispatches, submissions or waits).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ScheduleCounters {
+    /// Breadth-first iterations dispatched: with planning on the GPU, levels recorded into a
+    /// submission count even when they turn out to have no work.
+    pub levels: u32,
+    /// Compute dispatches of the build's own kernels, direct and indirect (wgpu's internal
+    /// indirect-argument validation passes are not ours and not counted).
+    pub dispatches: u32,
+    /// Queue submissions of the build.
+    pub submits: u32,
+    /// Times the host blocked on the GPU inside the build (mapping a read-back, polling the
+    /// device); the final read-back of the tree is not part of the build and not counted.
+    pub host_waits: u32,
+}
+
 /// A level whose split of a task left a side empty (or lost triangles): the schedule would
 /// split that task again and again without end. The split rules never do this (a chosen plane
 /// has triangles on both sides, the index-bit fallback separates two differing numbers); an

@@ -1,6 +1,6 @@
 //! Backend selection and the one-call build API.
 
-use sahbvh_kernels::{BuildConfig, Bvh, ScheduleStats, TriangleMesh};
+use sahbvh_kernels::{BuildConfig, Bvh, ScheduleCounters, ScheduleStats, TriangleMesh};
 use std::time::Instant;
 
 /// Which executor runs the schedule.
@@ -53,6 +53,11 @@ pub struct BuildReport {
     pub bvh: Bvh,
     /// What the schedule did.
     pub schedule: ScheduleStats,
+    /// What the schedule cost its executor; a CPU build fills `levels` only.
+    pub counters: ScheduleCounters,
+    /// Host time handing the scene to a GPU queue (excluded from `build_ms`); `None` for a
+    /// CPU build.
+    pub upload_ms: Option<f64>,
     /// Build time in milliseconds, scene loading excluded.
     pub build_ms: f64,
     /// CPU threads used (rayon's pool), or 0 for a GPU build.
@@ -70,10 +75,24 @@ pub fn build(
     config: &BuildConfig,
     backend: Backend,
 ) -> Result<BuildReport, Error> {
+    build_with(mesh, config, backend, crate::gpu::GpuOptions::default())
+}
+
+/// [`build`] with the given options for a GPU build (ignored by a CPU build).
+pub fn build_with(
+    mesh: &TriangleMesh,
+    config: &BuildConfig,
+    backend: Backend,
+    gpu: crate::gpu::GpuOptions,
+) -> Result<BuildReport, Error> {
     match backend {
         Backend::Cpu => build_cpu(mesh, config),
-        Backend::Gpu => build_gpu(mesh, config),
-        Backend::Auto => match build_on_hardware_gpu(mesh, config) {
+        Backend::Gpu => Ok(gpu_report(crate::gpu::build_once_on(
+            crate::gpu::GpuBuilder::with_options(gpu)?,
+            mesh,
+            config,
+        )?)),
+        Backend::Auto => match build_on_hardware_gpu(mesh, config, gpu) {
             Err(Error::Gpu(e @ crate::gpu::GpuError::NoAdapter(_))) => {
                 log::info!("{e}; building on the CPU");
                 build_cpu(mesh, config)
@@ -88,8 +107,12 @@ pub fn build(
 }
 
 /// Builds on a hardware GPU; a software adapter counts as none (`NoAdapter`).
-fn build_on_hardware_gpu(mesh: &TriangleMesh, config: &BuildConfig) -> Result<BuildReport, Error> {
-    let builder = crate::gpu::GpuBuilder::new()?;
+fn build_on_hardware_gpu(
+    mesh: &TriangleMesh,
+    config: &BuildConfig,
+    options: crate::gpu::GpuOptions,
+) -> Result<BuildReport, Error> {
+    let builder = crate::gpu::GpuBuilder::with_options(options)?;
     let info = builder.context().adapter_info();
     if info.device_type == wgpu::DeviceType::Cpu {
         return Err(crate::gpu::GpuError::NoAdapter(format!(
@@ -113,6 +136,8 @@ fn gpu_report((bvh, outcome, adapter): (Bvh, crate::gpu::GpuBuild, String)) -> B
     BuildReport {
         bvh,
         schedule: outcome.schedule,
+        counters: outcome.counters,
+        upload_ms: Some(outcome.upload_ms),
         build_ms: outcome.build_ms,
         threads: 0,
         backend: format!("gpu: {adapter}"),
@@ -129,6 +154,11 @@ pub fn build_cpu(mesh: &TriangleMesh, config: &BuildConfig) -> Result<BuildRepor
     let build_ms = start.elapsed().as_secs_f64() * 1e3;
     Ok(BuildReport {
         bvh,
+        counters: ScheduleCounters {
+            levels: schedule.levels,
+            ..Default::default()
+        },
+        upload_ms: None,
         schedule,
         build_ms,
         threads: rayon::current_num_threads(),

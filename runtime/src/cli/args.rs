@@ -86,3 +86,27 @@ pub fn parse_vec3(s: &str) -> Result<[f32; 3], String> {
     }
     Ok(v)
 }
+
+/// How a GPU build runs: `--timestamps`, `--indirect-validation`.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct GpuArgs {
+    /// Time every GPU pass with timestamps and report the time per stage (off by default:
+    /// the timestamps cost time of their own).
+    #[arg(long)]
+    pub timestamps: bool,
+    /// Let wgpu validate every indirect dispatch (a hidden validation pass and two barriers
+    /// before each; off by default, since the GPU planner clamps its own dispatch sizes).
+    #[arg(long)]
+    pub indirect_validation: bool,
+}
+
+impl GpuArgs {
+    /// The GPU builder options these flags describe, with `planning`.
+    pub fn options(&self, planning: sahbvh::gpu::Planning) -> sahbvh::gpu::GpuOptions {
+        sahbvh::gpu::GpuOptions {
+            timestamps: self.timestamps,
+            indirect_validation: self.indirect_validation,
+            planning,
+        }
+    }
+}

@@ -1,7 +1,7 @@
 //! `sahbvh build`: load a scene, build its BVH, print the figures (or JSON), optionally dump
 //! the tree.
 
-use super::args::ConfigArgs;
+use super::args::{ConfigArgs, GpuArgs};
 use sahbvh::{Backend, BuildConfig, Bvh, Scene, SceneSource};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -23,6 +23,13 @@ pub struct Args {
     /// The build parameters.
     #[command(flatten)]
     pub build: ConfigArgs,
+    /// How a GPU build runs.
+    #[command(flatten)]
+    pub gpu: GpuArgs,
+    /// Who plans a GPU build's levels: the host (one round trip per level) or the GPU
+    /// (indirect dispatch). Both give the same tree.
+    #[arg(long, value_enum, default_value_t = sahbvh::gpu::Planning::Host)]
+    pub planning: sahbvh::gpu::Planning,
     /// Which builder: the paper's binned SAH (CPU or GPU), or the full-sweep SAH reference (CPU
     /// only; its tree is not the binned one, but is built and reported the same way).
     #[arg(long, value_enum, default_value_t = Builder::Binned)]
@@ -71,11 +78,15 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let mut runs = Vec::with_capacity(a.repeat as usize);
     let mut tree: Option<Bvh> = None;
     let (mut backend, mut threads) = (String::new(), 0);
+    let (mut counters, mut upload_ms, mut timings) = (Default::default(), None, None);
+    let options = a.gpu.options(a.planning);
     for run in 0..a.repeat {
         let (bvh, build_ms) = match a.builder {
             Builder::Binned => {
-                let report = sahbvh::build(&mesh, &config, a.backend)?;
+                let report = sahbvh::backend::build_with(&mesh, &config, a.backend, options)?;
                 (backend, threads) = (report.backend, report.threads);
+                (counters, upload_ms, timings) =
+                    (report.counters, report.upload_ms, report.gpu_timings);
                 (report.bvh, report.build_ms)
             }
             Builder::Sweep => {
@@ -117,7 +128,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         Builder::Sweep => "sweep",
     };
     if a.json {
-        let report = serde_json::json!({
+        let mut report = serde_json::json!({
             "scene": scene.name,
             "source": source.to_string(),
             "builder": builder,
@@ -139,6 +150,24 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             "mtris_per_s": mtris,
             "digest": bvh.digest(),
         });
+        if a.builder == Builder::Binned {
+            report["levels"] = counters.levels.into();
+        }
+        // The counters of the last build (every build of a scene counts the same).
+        if let Some(upload_ms) = upload_ms {
+            report["dispatches"] = counters.dispatches.into();
+            report["submits"] = counters.submits.into();
+            report["host_waits"] = counters.host_waits.into();
+            report["upload_ms"] = upload_ms.into();
+        }
+        if let Some(t) = timings.as_ref().filter(|t| !t.gpu_ms.is_empty()) {
+            report["gpu_stage_ms"] = t
+                .gpu_ms
+                .iter()
+                .map(|(s, ms)| (s.name().to_owned(), serde_json::Value::from(*ms)))
+                .collect::<serde_json::Map<_, _>>()
+                .into();
+        }
         println!("{report}");
     } else {
         print_report(&scene, &source, load_ms, degenerate);
@@ -170,11 +199,31 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             String::new()
         };
         println!("build time  {median:.3} ms, {mtris:.2} Mtris/s{spread}");
+        if a.builder == Builder::Binned {
+            println!("{}", schedule_line(&counters, upload_ms));
+        }
+        if let Some(t) = timings.as_ref().filter(|t| !t.gpu_ms.is_empty()) {
+            println!("{t}");
+        }
         if let Some(path) = &a.dump_tree {
             println!("tree dump   {}", path.display());
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The counters of a build in one line (GPU figures only for a GPU build).
+pub(crate) fn schedule_line(
+    c: &sahbvh::kernels::ScheduleCounters,
+    upload_ms: Option<f64>,
+) -> String {
+    match upload_ms {
+        Some(ms) => format!(
+            "schedule    {} levels, {} dispatches, {} submits, {} host waits; upload {ms:.3} ms",
+            c.levels, c.dispatches, c.submits, c.host_waits
+        ),
+        None => format!("schedule    {} levels", c.levels),
+    }
 }
 
 fn print_report(scene: &Scene, source: &SceneSource, load_ms: f64, degenerate: usize) {

@@ -1,6 +1,6 @@
 //! `sahbvh diff`: builds a scene on both backends and compares the trees bit for bit.
 
-use super::args::ConfigArgs;
+use super::args::{ConfigArgs, GpuArgs};
 use sahbvh::gpu::{GpuBuilder, Planning, StageTimings, TimedStage, TimingSource};
 use sahbvh::kernels::rules;
 use sahbvh::kernels::{Aabb, Bin, NodeRecord, PrimRef, SplitDecision};
@@ -16,6 +16,9 @@ pub struct Args {
     /// The build parameters.
     #[command(flatten)]
     pub build: ConfigArgs,
+    /// How the GPU build runs.
+    #[command(flatten)]
+    pub gpu: GpuArgs,
     /// After the comparison, time this many more builds on each backend (kernels already
     /// compiled, buffers already allocated) and report the median.
     #[arg(long, default_value_t = 0)]
@@ -27,7 +30,9 @@ pub struct Args {
     /// differing node are shown) or the GPU (indirect dispatch, 8 levels per submission).
     #[arg(long, value_enum, default_value_t = Planning::Host)]
     pub planning: Planning,
-    /// Also list the kernel variants compiled, with their compile times.
+    /// Also print each backend's schedule counters (levels; for the GPU dispatches, submits,
+    /// host waits and the upload time) and list the kernel variants compiled, with their
+    /// compile times.
     #[arg(long)]
     pub verbose: bool,
 }
@@ -50,8 +55,7 @@ struct Row {
 pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let config = a.build.resolve()?;
     println!("config {}", config.to_config_string());
-    let mut gpu = GpuBuilder::new()?;
-    gpu.set_planning(a.planning);
+    let mut gpu = GpuBuilder::with_options(a.gpu.options(a.planning))?;
     println!(
         "gpu: {}, {:?} planning",
         gpu.context().description(),
@@ -68,7 +72,8 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     }
     for scene in &scenes {
         // One scene failing to load or build does not stop the others.
-        let row = diff_scene(scene, &config, &mut gpu, a.repeat, a.quiet).unwrap_or_else(|e| {
+        let row = diff_scene(scene, &config, &mut gpu, a.repeat, a.quiet, a.verbose);
+        let row = row.unwrap_or_else(|e| {
             if !a.quiet {
                 println!("error: {e}");
             }
@@ -166,7 +171,9 @@ fn print_footer(rows: &[Row]) {
         .find_map(|r| r.timings.as_ref())
         .map(|t| t.source)
     {
-        Some(TimingSource::HostWall) => "GPU stages not timed (no timestamp queries)",
+        Some(TimingSource::HostWall) => {
+            "GPU stages not timed (--timestamps off or no timestamp queries)"
+        }
         _ => "GPU stage ms from timestamps",
     };
     println!("({source}; GPU build ms is host wall time: uploads, every level, summary read-backs; medians)");
@@ -178,6 +185,7 @@ fn diff_scene(
     gpu: &mut GpuBuilder,
     repeat: u32,
     quiet: bool,
+    verbose: bool,
 ) -> Result<Row, Box<dyn std::error::Error>> {
     let say = |line: String| {
         if !quiet {
@@ -197,6 +205,12 @@ fn diff_scene(
         "cpu: {} threads, {:.2} ms",
         cpu.threads, cpu.build_ms
     ));
+    if verbose {
+        say(format!(
+            "cpu {}",
+            super::build::schedule_line(&cpu.counters, None)
+        ));
+    }
     gpu.set_record_decisions(true);
     let outcome = gpu.build(&mesh, config)?;
     let gpu_tree = gpu.read_back()?;
@@ -204,6 +218,12 @@ fn diff_scene(
         "gpu: {:.2} ms; {}",
         outcome.build_ms, outcome.timings
     ));
+    if verbose {
+        say(format!(
+            "gpu {}",
+            super::build::schedule_line(&outcome.counters, Some(outcome.upload_ms))
+        ));
+    }
     let identical = cpu.bvh == gpu_tree;
     if identical {
         say(format!(

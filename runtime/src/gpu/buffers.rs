@@ -277,6 +277,23 @@ impl BuildBuffers {
                 }
             }
         }
+        // Indirect dispatch sizes are capped to the device's limits on the GPU (no validation
+        // pass checks them): no count of a level may need more than a full 2D grid.
+        let grid = limits.max_compute_workgroups_per_dimension as u64;
+        let widest = cap
+            .groups
+            .max(cap.partials)
+            .max(cap.tasks)
+            .max(cap.triangles);
+        if widest > grid * grid {
+            return Err(GpuError::Limit {
+                limit: "max_compute_workgroups_per_dimension",
+                available: grid * grid,
+                needed: widest,
+                unit: " work groups",
+                what: format!("one level of a scene of {} triangles", cap.triangles),
+            });
+        }
         let make = |s: &Spec| {
             device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(s.name),

@@ -28,12 +28,33 @@ impl std::fmt::Debug for GpuContext {
     }
 }
 
+/// How [`GpuContext::with_options`] sets up the wgpu instance.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ContextOptions {
+    /// wgpu's validation of indirect dispatch arguments (`InstanceFlags::VALIDATION_INDIRECT_CALL`):
+    /// a hidden validation dispatch and two barriers before every indirect dispatch. Off by
+    /// default: the GPU planner clamps every dispatch size it writes to
+    /// `max_compute_workgroups_per_dimension` itself. On, it is there to compare against.
+    pub indirect_validation: bool,
+}
+
 impl GpuContext {
     /// Opens the adapter wgpu picks (honouring `WGPU_ADAPTER_NAME`, `WGPU_BACKEND` and
     /// `WGPU_POWER_PREF`; high performance by default) and a device with the adapter's real
-    /// limits, plus timestamp queries when the adapter has them.
+    /// limits, plus timestamp queries when the adapter has them; wgpu's indirect-call
+    /// validation off ([`ContextOptions::default`]).
     pub fn new() -> Result<GpuContext, GpuError> {
+        GpuContext::with_options(ContextOptions::default())
+    }
+
+    /// [`GpuContext::new`] with the given options.
+    pub fn with_options(options: ContextOptions) -> Result<GpuContext, GpuError> {
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+        // The option wins over WGPU_VALIDATION_INDIRECT_CALL: a comparison must know what ran.
+        desc.flags.set(
+            wgpu::InstanceFlags::VALIDATION_INDIRECT_CALL,
+            options.indirect_validation,
+        );
         if std::env::var_os("WGPU_BACKEND").is_none() {
             // GL through EGL may exist without a GPU behind it; Vulkan, Metal and DX12 say what
             // hardware they drive.

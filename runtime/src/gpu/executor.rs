@@ -21,7 +21,7 @@ use sahbvh_codegen::interface::{LevelDispatches, LevelParams, PlanStats, TierRan
 use sahbvh_codegen::{level_passes, Stage, VariantKey, SMALL_CAPACITY};
 use sahbvh_kernels::layout::{GroupAssignment, NodeRecord, SplitDecision};
 use sahbvh_kernels::plan::{plan_level, LevelExecutor, LevelPlan, PendingTask};
-use sahbvh_kernels::{BuildConfig, ScheduleStats, Tier};
+use sahbvh_kernels::{BuildConfig, ScheduleCounters, ScheduleStats, Tier};
 use std::mem::offset_of;
 use std::time::Instant;
 
@@ -49,6 +49,8 @@ pub(crate) struct GpuExecutor<'b> {
     host_since: Instant,
     /// What was measured.
     pub timings: StageTimings,
+    /// Levels, dispatches, submissions and host waits, counted as they are recorded.
+    pub counters: ScheduleCounters,
     /// When set (host planning only), every level's split decisions are read back:
     /// `(node, decision)`.
     pub decisions: Option<Vec<(u32, SplitDecision)>>,
@@ -158,6 +160,7 @@ impl<'b> GpuExecutor<'b> {
             prepare_pending: false,
             host_since: Instant::now(),
             timings: StageTimings::new(source),
+            counters: ScheduleCounters::default(),
             decisions: None,
             previous_child_base: 0,
             last_decisions: Vec::new(),
@@ -415,6 +418,7 @@ impl<'b> GpuExecutor<'b> {
                 }
             }
             self.timings.dispatches += 1;
+            self.counters.dispatches += 1;
         }
         if let Some(t) = timestamps {
             let offset = self.timed.len() as u64 * TIMESTAMP_BYTES_PER_LEVEL;
@@ -442,6 +446,7 @@ impl<'b> GpuExecutor<'b> {
         self.ctx.scoped("submitting levels", || {
             self.ctx.queue().submit([encoder.finish()]);
         })?;
+        self.counters.submits += 1;
         Ok(submitted)
     }
 
@@ -481,6 +486,9 @@ impl<'b> GpuExecutor<'b> {
             );
         }
         let submitted = self.submit(encoder)?;
+        // One wait covers both copies: the second mapping finds the queue idle already, but
+        // it is a blocking poll all the same, so it counts.
+        self.counters.host_waits += u32::from(cursor_bytes > 0) + u32::from(decision_bytes > 0);
         let cursors: Vec<u32> = read(
             self.ctx,
             &self.buffers.cursors_readback,
@@ -584,6 +592,7 @@ impl<'b> GpuExecutor<'b> {
                     });
                 }
                 self.encode(&mut encoder, &passes)?;
+                self.counters.levels += 1;
             }
             encoder.copy_buffer_to_buffer(
                 &self.buffers.stats,
@@ -593,6 +602,7 @@ impl<'b> GpuExecutor<'b> {
                 std::mem::size_of::<PlanStats>() as u64,
             );
             let submitted = self.submit(encoder)?;
+            self.counters.host_waits += 1;
             let read_stats: Vec<PlanStats> = read(
                 self.ctx,
                 &self.buffers.stats_readback,
@@ -644,7 +654,9 @@ impl<'b> GpuExecutor<'b> {
             encoder.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, bytes);
             self.ctx.queue().submit([encoder.finish()]);
         })?;
+        self.counters.submits += 1;
         let ticks: Vec<u64> = read(self.ctx, &t.readback, bytes, "reading timestamps")?;
+        self.counters.host_waits += 1;
         self.timings.round_trips += 1;
         let ns_per_tick = self.ctx.queue().get_timestamp_period() as f64;
         let per_level = (TIMESTAMP_BYTES_PER_LEVEL / 8) as usize;
@@ -727,6 +739,7 @@ impl LevelExecutor for GpuExecutor<'_> {
         }
         self.previous_child_base = plan.child_node_base;
         self.timings.levels += 1;
+        self.counters.levels += 1;
         Ok(summary)
     }
 

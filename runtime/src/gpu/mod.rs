@@ -40,7 +40,7 @@ mod executor;
 mod kernels;
 mod timing;
 
-pub use context::GpuContext;
+pub use context::{ContextOptions, GpuContext};
 pub use timing::{StageTimings, TimedStage, TimingSource};
 /// The wgpu this backend is built on, for callers that bring their own device or bind the tree.
 pub use wgpu;
@@ -53,7 +53,9 @@ use sahbvh_codegen::{
     CodegenError, Stage, VariantKey, DEFAULT_WORKGROUP_SIZE, MIN_SMALL_CAPACITY, SMALL_CAPACITY,
     WORKGROUP_SIZES,
 };
-use sahbvh_kernels::{run_schedule, BuildConfig, Bvh, GpuNode, ScheduleStats, Tier, TriangleMesh};
+use sahbvh_kernels::{
+    run_schedule, BuildConfig, Bvh, GpuNode, ScheduleCounters, ScheduleStats, Tier, TriangleMesh,
+};
 use std::time::Instant;
 
 /// A GPU problem. Every variant says what was being done and why it failed.
@@ -136,16 +138,35 @@ pub enum Planning {
     Gpu,
 }
 
+/// How a [`GpuBuilder`] made by [`GpuBuilder::with_options`] runs; the default is what a timed
+/// build wants.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GpuOptions {
+    /// Time every pass with GPU timestamps ([`GpuBuilder::set_timestamps`]).
+    pub timestamps: bool,
+    /// Let wgpu validate every indirect dispatch ([`ContextOptions::indirect_validation`]).
+    pub indirect_validation: bool,
+    /// Who plans the levels ([`GpuBuilder::set_planning`]).
+    pub planning: Planning,
+}
+
 /// The outcome of [`GpuBuilder::build`]; the tree itself stays on the GPU.
 #[derive(Clone, Debug)]
 pub struct GpuBuild {
     /// What the schedule did.
     pub schedule: ScheduleStats,
-    /// Where the time went, per stage.
+    /// What the schedule cost: levels dispatched, dispatches, submissions, host waits.
+    pub counters: ScheduleCounters,
+    /// Where the time went, per stage (per-stage GPU times only with
+    /// [`GpuBuilder::set_timestamps`]).
     pub timings: StageTimings,
-    /// Host wall time of the whole build (uploads, all levels, read-backs of the summaries),
-    /// in milliseconds; kernel compilation excluded.
+    /// Host wall time of the build (all levels, read-backs of the summaries), in milliseconds;
+    /// kernel compilation and the upload of the scene ([`GpuBuild::upload_ms`]) excluded.
     pub build_ms: f64,
+    /// Host time handing the scene to the queue (`queue.write_buffer` of the positions, and of
+    /// the indices when they changed since the last build), in milliseconds. The copies
+    /// themselves run on the GPU at the start of the build's first submission.
+    pub upload_ms: f64,
     /// True when this build had to (re)allocate the buffers.
     pub allocated: bool,
     /// The small-tier threshold the GPU planned with: the configuration's, or lower where the
@@ -189,6 +210,11 @@ pub struct GpuBuilder {
     decisions: std::collections::HashMap<u32, sahbvh_kernels::SplitDecision>,
     /// The small-kernel capacity chosen per `(bins, workgroup size)` on this device.
     small_capacities: std::collections::HashMap<(u32, u32), u32>,
+    /// Whether builds time every pass with GPU timestamps.
+    timestamps: bool,
+    /// The vertex indices in the index buffer, kept so that a rebuild of the same triangles
+    /// uploads only the positions.
+    resident_indices: Vec<[u32; 3]>,
 }
 
 /// The configuration the GPU plans with when its small kernel stages `small_capacity`
@@ -206,6 +232,16 @@ impl GpuBuilder {
     /// A builder on a device of its own (see [`GpuContext::new`]).
     pub fn new() -> Result<GpuBuilder, GpuError> {
         Ok(GpuBuilder::with_context(GpuContext::new()?))
+    }
+
+    /// A builder on a device of its own, made with `options`.
+    pub fn with_options(options: GpuOptions) -> Result<GpuBuilder, GpuError> {
+        let mut builder = GpuBuilder::with_context(GpuContext::with_options(ContextOptions {
+            indirect_validation: options.indirect_validation,
+        })?);
+        builder.set_timestamps(options.timestamps);
+        builder.set_planning(options.planning);
+        Ok(builder)
     }
 
     /// A builder on the caller's device and queue (a renderer's, say); the built tree is then
@@ -237,6 +273,8 @@ impl GpuBuilder {
             planning: Planning::default(),
             decisions: Default::default(),
             small_capacities: Default::default(),
+            timestamps: false,
+            resident_indices: Vec::new(),
         }
     }
 
@@ -290,6 +328,19 @@ impl GpuBuilder {
         Ok(())
     }
 
+    /// Makes later builds time every pass with GPU timestamps (off by default: writing and
+    /// resolving them costs time of its own). Without timestamp queries on the device the
+    /// builds run untimed either way ([`TimingSource::HostWall`]). Changing it re-allocates
+    /// the buffers at the next build.
+    pub fn set_timestamps(&mut self, on: bool) {
+        self.timestamps = on;
+    }
+
+    /// Whether builds are timed per pass (see [`GpuBuilder::set_timestamps`]).
+    pub fn timestamps(&self) -> bool {
+        self.timestamps
+    }
+
     /// Chooses who plans the levels of later builds ([`Planning::Host`] by default).
     pub fn set_planning(&mut self, planning: Planning) {
         self.planning = planning;
@@ -338,16 +389,17 @@ impl GpuBuilder {
         let planned = planned_config(config, small_capacity);
         let config = &planned;
         let cap = Capacity::needed(n, mesh.positions.len(), config);
-        let allocated = !self.buffers.as_ref().is_some_and(|b| b.fits(&cap));
+        let timestamps = self.timestamps && self.ctx.has_timestamps();
+        let allocated = !self
+            .buffers
+            .as_ref()
+            .is_some_and(|b| b.fits(&cap) && b.timestamps.is_some() == timestamps);
         if allocated {
             // Drop the old buffers first so that both sets never coexist.
             self.buffers = None;
+            self.resident_indices.clear();
             self.generation += 1;
-            let (device, timestamps, generation) = (
-                self.ctx.device(),
-                self.ctx.has_timestamps(),
-                self.generation,
-            );
+            let (device, generation) = (self.ctx.device(), self.generation);
             let buffers = self.ctx.scoped("allocating the build buffers", || {
                 BuildBuffers::allocate(device, cap, timestamps, generation)
             })??;
@@ -360,12 +412,24 @@ impl GpuBuilder {
             b.capacity = cap;
         }
         let buffers = self.buffers.as_ref().expect("allocated");
-        let start = Instant::now();
+        let upload_start = Instant::now();
+        let indices_changed = self.resident_indices.as_slice() != mesh.triangles;
+        if indices_changed {
+            // Forgotten before the write: a failed write leaves the buffer's content unknown.
+            self.resident_indices.clear();
+        }
         self.ctx.scoped("uploading the scene", || {
             let q = self.ctx.queue();
             q.write_buffer(&buffers.positions, 0, bytemuck::cast_slice(mesh.positions));
-            q.write_buffer(&buffers.indices, 0, bytemuck::cast_slice(mesh.triangles));
+            if indices_changed {
+                q.write_buffer(&buffers.indices, 0, bytemuck::cast_slice(mesh.triangles));
+            }
         })?;
+        if indices_changed {
+            self.resident_indices.extend_from_slice(mesh.triangles);
+        }
+        let upload_ms = upload_start.elapsed().as_secs_f64() * 1e3;
+        let start = Instant::now();
         let compile_ms_before: f64 = self.kernels.compiled.iter().map(|(_, ms)| ms).sum();
         let mut exec = GpuExecutor::new(
             &self.ctx,
@@ -384,7 +448,7 @@ impl GpuBuilder {
             Planning::Host => run_schedule(&mut exec, n, config)?,
             Planning::Gpu => exec.run_gpu_planned()?,
         };
-        let timings = exec.timings;
+        let (timings, counters) = (exec.timings, exec.counters);
         self.decisions.extend(exec.decisions.into_iter().flatten());
         let compile_ms: f64 =
             self.kernels.compiled.iter().map(|(_, ms)| ms).sum::<f64>() - compile_ms_before;
@@ -392,8 +456,10 @@ impl GpuBuilder {
         self.built = Some((schedule.nodes, n));
         Ok(GpuBuild {
             schedule,
+            counters,
             timings,
             build_ms,
+            upload_ms,
             allocated,
             small_below: config.small_below,
         })

@@ -1,5 +1,6 @@
-//! Per-stage build times of a GPU build: GPU timestamps around every pass when the adapter has
-//! them, the host's wall clock otherwise (and always for host planning).
+//! Per-stage build times of a GPU build: GPU timestamps around every pass when they are asked
+//! for ([`super::GpuBuilder::set_timestamps`]) and the adapter has them, the host's wall clock
+//! otherwise.
 
 use serde::Serialize;
 
@@ -59,8 +60,9 @@ impl TimedStage {
 pub enum TimingSource {
     /// GPU timestamps written at the start and end of every compute pass.
     GpuTimestamps,
-    /// The adapter has no timestamp queries: only the host's wall time from each level's
-    /// submission to its read-back is known, for all stages together.
+    /// Untimed passes (timestamps are off, the default, or the adapter has no timestamp
+    /// queries): only the host's wall time from each submission to its read-back is known, for
+    /// all stages together.
     HostWall,
 }
 
@@ -144,7 +146,7 @@ impl std::fmt::Display for StageTimings {
             TimingSource::HostWall => {
                 write!(
                     f,
-                    "GPU (host wall, all stages; no timestamp queries) {:.3} ms",
+                    "GPU (host wall, all stages; passes untimed) {:.3} ms",
                     self.gpu_wait_ms
                 )?;
             }
