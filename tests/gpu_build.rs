@@ -154,7 +154,7 @@ fn refinement_rounds_give_the_cpu_tree() {
                 }
             }
         }));
-        gpu.set_planning(Planning::Host);
+        gpu.set_planning(Planning::default());
         if let Err(e) = result {
             std::panic::resume_unwind(e);
         }
@@ -565,7 +565,8 @@ fn gpu_planning_gives_the_same_tree_and_schedule_in_fewer_round_trips() {
                     let mesh = TriangleMesh::new(p, t);
                     assert_same_tree(gpu, &format!("GPU planning, {what}"), &mesh, cfg);
                     let o = gpu.build(&mesh, cfg).unwrap();
-                    // One read-back per 8 levels plus the timestamps' (or the prepare pass's).
+                    // A read-back per batch of levels (batches end where a tier is expected to
+                    // be gone), at most one per 8 levels here, plus the timestamps'.
                     let bound = o.timings.levels.div_ceil(8) + 2;
                     assert!(
                         o.timings.round_trips <= bound,
@@ -576,7 +577,7 @@ fn gpu_planning_gives_the_same_tree_and_schedule_in_fewer_round_trips() {
                 }
             }));
             // The builder is shared: leave it as the other tests expect it.
-            gpu.set_planning(Planning::Host);
+            gpu.set_planning(Planning::default());
             if let Err(e) = result {
                 std::panic::resume_unwind(e);
             }
@@ -594,6 +595,7 @@ fn counters_count_what_the_executor_records() {
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             gpu.set_record_decisions(false);
             gpu.set_timestamps(false);
+            gpu.set_planning(Planning::Host);
             let host = gpu.build(&mesh, &cfg).unwrap();
             let c = host.counters;
             assert_eq!(c.levels, host.schedule.levels);
@@ -608,9 +610,12 @@ fn counters_count_what_the_executor_records() {
             gpu.set_planning(Planning::Gpu);
             let planned = gpu.build(&mesh, &cfg).unwrap();
             let g = planned.counters;
-            assert_eq!(g.levels % 8, 0, "levels are recorded 8 per submission");
-            assert!(g.levels >= planned.schedule.levels && g.levels < planned.schedule.levels + 8);
-            assert_eq!((g.submits, g.host_waits), (g.levels / 8, g.levels / 8));
+            assert_eq!(planned.schedule.levels, c.levels);
+            // Batches of levels, one wait each, and a few empty levels at most past the end.
+            assert!(c.levels >= 10, "{} levels", c.levels);
+            assert_eq!(g.submits, g.host_waits, "{g:?}");
+            assert!(g.submits <= 4, "{g:?} for {} levels", c.levels);
+            assert!(g.levels >= c.levels && g.levels <= c.levels + 8, "{g:?}");
             assert_eq!(
                 gpu.read_back().unwrap(),
                 sahbvh_cpu::build(&mesh, &cfg).unwrap().0
@@ -626,7 +631,7 @@ fn counters_count_what_the_executor_records() {
             }
         }));
         // The builder is shared: leave it as the other tests expect it.
-        gpu.set_planning(Planning::Host);
+        gpu.set_planning(Planning::default());
         gpu.set_timestamps(false);
         if let Err(e) = result {
             std::panic::resume_unwind(e);
@@ -649,4 +654,67 @@ fn indirect_validation_on_gives_the_same_tree() {
         let cfg = config(16, 4, 600, 3);
         assert_same_tree(&mut validated, "indirect validation on", &mesh, &cfg);
     });
+}
+
+/// A soup of 2000 triangles in the unit cube beside three lines of 25 triangles each, along
+/// x, y and z at 32, 32^2, ..., 32^25: every split of the top part peels the farthest
+/// triangle or two off a line (the rest share the lowest bin), so the tree's top part is some
+/// 40 (refined) to 85 (paper) levels deep above ordinary medium and small nodes.
+fn soup_beside_deep_lines() -> Soup {
+    let (mut p, mut t) = soup(2000, 99);
+    for axis in 0..3 {
+        for i in 1..=25 {
+            let far = 32f32.powi(i);
+            let v = p.len() as u32;
+            for corner in 0..3 {
+                // Two unit offsets on the other axes, the line's axis at `far`.
+                let mut q = [0.0f32; 3];
+                if corner > 0 {
+                    q[(axis + corner) % 3] = 1.0;
+                }
+                q[axis] = far;
+                p.push(q);
+            }
+            t.push([v, v + 1, v + 2]);
+        }
+    }
+    (p, t)
+}
+
+#[test]
+fn a_deep_top_takes_more_batches_and_gives_the_cpu_tree() {
+    use sahbvh::gpu::Planning;
+    with_gpu(
+        "a_deep_top_takes_more_batches_and_gives_the_cpu_tree",
+        |gpu| {
+            let (p, t) = soup_beside_deep_lines();
+            let mesh = TriangleMesh::new(&p, &t);
+            let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                for cfg in [BuildConfig::paper(), BuildConfig::default()] {
+                    for planning in [Planning::Gpu, Planning::Host] {
+                        gpu.set_planning(planning);
+                        let what = format!("deep lines, {planning:?} planning, {cfg:?}");
+                        let tree = assert_same_tree(gpu, &what, &mesh, &cfg);
+                        let o = gpu.build(&mesh, &cfg).unwrap();
+                        let depth = tree.stats(1.0, 1.0).depth;
+                        assert!(depth >= 35, "{what}: depth {depth}");
+                        assert_eq!(o.schedule.levels, depth, "{what}");
+                        if planning == Planning::Gpu {
+                            let c = o.counters;
+                            // Past the estimated depth the batches double: a few more of them,
+                            // never one per level.
+                            assert!(c.submits >= 4 && c.submits <= 16, "{what}: {c:?}");
+                            assert_eq!(c.host_waits, c.submits, "{what}: {c:?}");
+                            assert!(c.levels >= o.schedule.levels, "{what}: {c:?}");
+                            assert!(c.levels < 2 * o.schedule.levels, "{what}: {c:?}");
+                        }
+                    }
+                }
+            }));
+            gpu.set_planning(Planning::default());
+            if let Err(e) = result {
+                std::panic::resume_unwind(e);
+            }
+        },
+    );
 }

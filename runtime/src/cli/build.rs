@@ -26,9 +26,9 @@ pub struct Args {
     /// How a GPU build runs.
     #[command(flatten)]
     pub gpu: GpuArgs,
-    /// Who plans a GPU build's levels: the host (one round trip per level) or the GPU
-    /// (indirect dispatch). Both give the same tree.
-    #[arg(long, value_enum, default_value_t = sahbvh::gpu::Planning::Host)]
+    /// Who plans a GPU build's levels: the GPU (indirect dispatch, a round trip per batch of
+    /// levels) or the host (one round trip per level, for debugging). Both give the same tree.
+    #[arg(long, value_enum, default_value_t = sahbvh::gpu::Planning::Gpu)]
     pub planning: sahbvh::gpu::Planning,
     /// Which builder: the paper's binned SAH (CPU or GPU), or the full-sweep SAH reference (CPU
     /// only; its tree is not the binned one, but is built and reported the same way).

@@ -28,7 +28,7 @@ pub struct Args {
     pub quiet: bool,
     /// Who plans the GPU build's levels: the host (one round trip per level; decisions of a
     /// differing node are shown) or the GPU (indirect dispatch, 8 levels per submission).
-    #[arg(long, value_enum, default_value_t = Planning::Host)]
+    #[arg(long, value_enum, default_value_t = Planning::Gpu)]
     pub planning: Planning,
     /// Also print each backend's schedule counters (levels; for the GPU dispatches, submits,
     /// host waits and the upload time) and list the kernel variants compiled, with their
@@ -336,6 +336,10 @@ fn report_difference(
                 }
                 match gpu.recorded_decision(node) {
                     Some(d) => println!("  {what} {node} split on the gpu: {}", show_decision(&d)),
+                    None if gpu.planning() == Planning::Gpu => println!(
+                        "  {what} {node} split on the gpu: not recorded (--planning host records \
+                         every split decision)"
+                    ),
                     None => {
                         println!("  {what} {node} split on the gpu: not recorded (not split there)")
                     }

@@ -5,9 +5,9 @@
 //!   records every tier's dispatches into one command buffer, and reads back only the cursors
 //!   (two `u32` per task: the children's counts);
 //! - GPU planning ([`GpuExecutor::run_gpu_planned`]): after each level three more kernels write
-//!   the next level's plan, uniform and dispatch sizes on the GPU, so the host records
-//!   [`LEVELS_PER_SUBMISSION`] levels of indirect dispatches per submission and reads back only
-//!   the schedule statistics after each.
+//!   the next level's plan, uniform and dispatch sizes on the GPU, so the host records many
+//!   levels of indirect dispatches per submission ([`batch_levels`]) and reads back only the
+//!   schedule statistics after each.
 //!
 //! Both produce the same plans, hence the same tree; everything but those read-backs stays on
 //! the GPU.
@@ -25,9 +25,53 @@ use sahbvh_kernels::{BuildConfig, ScheduleCounters, ScheduleStats, Tier};
 use std::mem::offset_of;
 use std::time::Instant;
 
-/// Levels recorded per submission under GPU planning. Levels past the last one run empty
-/// (indirect dispatches of zero work groups) until the host sees that no task is left.
-pub(crate) const LEVELS_PER_SUBMISSION: u32 = 8;
+/// The levels a submission records under GPU planning the first time the estimate of
+/// [`batch_end`] is passed (doubling every further time, up to [`MAX_LEVELS_PER_SUBMISSION`]).
+/// Levels past the last one run empty (indirect dispatches of zero work groups) until the
+/// host sees that no task is left.
+pub(crate) const LEVELS_PER_SUBMISSION: u32 = 2;
+/// The most levels one submission records past the estimate.
+pub(crate) const MAX_LEVELS_PER_SUBMISSION: u32 = 64;
+
+/// Levels that certainly have work in a build of `triangles` triangles with leaves of at most
+/// `leaf_size`: a split leaves at least half of a node's triangles on one side, so after `l`
+/// levels some task still has `ceil(n / 2^l)` triangles, more than a leaf while
+/// `2^l * leaf_size < n`.
+pub(crate) fn certain_levels(triangles: u32, leaf_size: u32) -> u32 {
+    let mut levels = 0;
+    while (leaf_size as u64) << levels < triangles as u64 {
+        levels += 1;
+    }
+    levels
+}
+
+/// The level at which a GPU-planned submission that starts at `level` with `max_tier` the
+/// largest tier present stops recording: where that tier is expected to be gone.
+///
+/// A submission records every tier up to the largest present at its start (the host learns
+/// of a tier's end only from a read-back), so a large-tier pass recorded after the last large
+/// task is an empty dispatch; ending the batch where the tier ends trades such dispatches for
+/// one more wait. The estimate is 1.6 times the levels a balanced split needs to bring `n`
+/// triangles below the tier's lower bound (SAH trees of the shared scenes are 1.1 to 1.6
+/// times as deep as balanced ones); once it is passed, batches of at least `min_batch` levels
+/// follow (the caller doubles it every time), so a degenerate tree (a long line of triangles,
+/// one peeled off per level) takes a few more batches, never one per level and never a hang.
+pub(crate) fn batch_end(
+    level: u32,
+    max_tier: Tier,
+    n: u32,
+    config: &BuildConfig,
+    min_batch: u32,
+) -> u32 {
+    let below = match max_tier {
+        Tier::Large => config.large_above,
+        Tier::Medium => config.small_below - 1,
+        Tier::Small => config.leaf_size,
+    };
+    let balanced = certain_levels(n, below.max(1));
+    let expected = balanced + (3 * balanced).div_ceil(5);
+    expected.max(level + min_batch)
+}
 
 /// One build's run of the schedule on the GPU.
 pub(crate) struct GpuExecutor<'b> {
@@ -542,9 +586,14 @@ impl<'b> GpuExecutor<'b> {
         let mut max_tier = plan0.tiers[0];
         let plan_tier = self.root_tier();
         let mut level = 0u32;
+        let mut min_batch = LEVELS_PER_SUBMISSION;
         loop {
+            let end = batch_end(level, max_tier, n, &self.config, min_batch);
+            if end == level + min_batch {
+                min_batch = (2 * min_batch).min(MAX_LEVELS_PER_SUBMISSION);
+            }
             let mut encoder = self.new_encoder();
-            for l in level..level + LEVELS_PER_SUBMISSION {
+            for l in level..end {
                 let parity = (l % 2) as usize;
                 let mut passes = Vec::new();
                 if l == 0 {
@@ -611,7 +660,7 @@ impl<'b> GpuExecutor<'b> {
             )?;
             self.resume_host(submitted);
             stats = read_stats[0];
-            level += LEVELS_PER_SUBMISSION;
+            level = end;
             if stats.next_tasks == 0 {
                 break;
             }

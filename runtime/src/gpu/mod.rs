@@ -14,10 +14,11 @@
 //! `prim_indices[child_or_first .. child_or_first + count]`), and `prim_indices` an array of
 //! `u32` triangle numbers. Reading it back is an explicit call, [`GpuBuilder::read_back`].
 //!
-//! Levels are planned by the host through `run_schedule` (the CPU backend's driver; one round
-//! trip per level, reading back only the children's counts) or, with [`Planning::Gpu`], by
-//! planner kernels on the GPU (indirect dispatch, one round trip per 8 levels). Both give the
-//! same plans and the same tree.
+//! Levels are planned by planner kernels on the GPU ([`Planning::Gpu`], the default: indirect
+//! dispatch, many levels per submission, a round trip per batch of levels) or, for debugging,
+//! by the host through `run_schedule` ([`Planning::Host`], the CPU backend's driver; one round
+//! trip per level, reading back the children's counts and optionally every split decision).
+//! Both give the same plans and the same tree.
 //!
 //! ```no_run
 //! use sahbvh::gpu::GpuBuilder;
@@ -129,12 +130,14 @@ impl GpuError {
 #[serde(rename_all = "snake_case")]
 pub enum Planning {
     /// The host, through the same `run_schedule` as the CPU backend: per level it uploads the
-    /// plan and reads the children's counts back (one round trip per level).
-    #[default]
+    /// plan and reads the children's counts back (one round trip per level). For debugging: it
+    /// can record every split decision ([`GpuBuilder::set_record_decisions`]).
     Host,
-    /// The GPU: three planner kernels after each level write the next level's plan, uniform and
-    /// indirect dispatch sizes, so the host records 8 levels per submission and reads back only
-    /// the schedule statistics after each. Same plans, same tree.
+    /// The GPU, the default: three planner kernels after each level write the next level's
+    /// plan, uniform and indirect dispatch sizes, so the host records a batch of levels per
+    /// submission (first every level that certainly has work, then as many again per batch)
+    /// and reads back only the schedule statistics after each. Same plans, same tree.
+    #[default]
     Gpu,
 }
 
@@ -341,7 +344,7 @@ impl GpuBuilder {
         self.timestamps
     }
 
-    /// Chooses who plans the levels of later builds ([`Planning::Host`] by default).
+    /// Chooses who plans the levels of later builds ([`Planning::Gpu`] by default).
     pub fn set_planning(&mut self, planning: Planning) {
         self.planning = planning;
     }
