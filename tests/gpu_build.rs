@@ -718,3 +718,58 @@ fn a_deep_top_takes_more_batches_and_gives_the_cpu_tree() {
         },
     );
 }
+
+#[test]
+fn builds_from_positions_already_on_the_gpu() {
+    use sahbvh::gpu::wgpu::util::DeviceExt;
+    with_gpu("builds_from_positions_already_on_the_gpu", |gpu| {
+        let (p, t) = soup(3000, 8);
+        let cfg = config(16, 4, 1024, 2);
+        let upload = |gpu: &GpuBuilder, p: &[[f32; 3]], usage| {
+            gpu.context()
+                .device()
+                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some("caller's positions"),
+                    contents: &p
+                        .iter()
+                        .flatten()
+                        .flat_map(|v| v.to_le_bytes())
+                        .collect::<Vec<u8>>(),
+                    usage,
+                })
+        };
+        let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC;
+        let buffer = upload(gpu, &p, usage);
+        let o = gpu
+            .build_from_buffer(&buffer, p.len() as u32, &t, &cfg)
+            .unwrap();
+        let (cpu, _) = sahbvh_cpu::build(&TriangleMesh::new(&p, &t), &cfg).unwrap();
+        assert_eq!(gpu.read_back().unwrap(), cpu);
+        // The root's box came back with the batches' statistics: no wait of its own.
+        let host = gpu.build(&TriangleMesh::new(&p, &t), &cfg).unwrap();
+        assert_eq!(o.counters, host.counters);
+
+        let mut bad = p.clone();
+        bad[t[1234][2] as usize][1] = f32::NAN;
+        let nan = upload(gpu, &bad, usage);
+        let e = gpu
+            .build_from_buffer(&nan, p.len() as u32, &t, &cfg)
+            .unwrap_err();
+        assert!(e.to_string().contains("not finite"), "{e}");
+        assert!(gpu.tree().is_none(), "a refused build leaves no tree");
+
+        let e = gpu
+            .build_from_buffer(&buffer, p.len() as u32 - 1, &t, &cfg)
+            .unwrap_err();
+        assert!(e.to_string().contains("out of range"), "{e}");
+        let e = gpu
+            .build_from_buffer(&buffer, p.len() as u32 + 1, &t, &cfg)
+            .unwrap_err();
+        assert!(e.to_string().contains("fewer than"), "{e}");
+        let storage_only = upload(gpu, &p, wgpu::BufferUsages::STORAGE);
+        let e = gpu
+            .build_from_buffer(&storage_only, p.len() as u32, &t, &cfg)
+            .unwrap_err();
+        assert!(e.to_string().contains("COPY_SRC"), "{e}");
+    });
+}

@@ -31,6 +31,9 @@ pub(crate) const TIMESTAMP_BYTES_PER_LEVEL: u64 = 2 * MAX_PASSES_PER_LEVEL as u6
 const _: () =
     assert!(TIMESTAMP_BYTES_PER_LEVEL.is_multiple_of(wgpu::QUERY_RESOLVE_BUFFER_ALIGNMENT));
 
+/// Where the root node sits in `stats_readback`, after the [`PlanStats`].
+pub(crate) const ROOT_OFFSET: u64 = size_of::<PlanStats>() as u64;
+
 /// Element counts of every per-build buffer, from the scene size and the build parameters.
 ///
 /// The per-level bounds follow from the planner: a level's tasks are disjoint node ranges of more
@@ -115,7 +118,8 @@ pub(crate) struct BuildBuffers {
     pub dispatch_args: [wgpu::Buffer; 2],
     /// GPU planning: schedule statistics summed over levels, and its mappable copy.
     pub stats: wgpu::Buffer,
-    /// Mappable copy of `stats`.
+    /// Mappable copy of `stats`, followed by the root node (`ROOT_OFFSET`): the root's box
+    /// comes back with every batch's statistics at no extra wait.
     pub stats_readback: wgpu::Buffer,
     /// Mappable copy of the split decisions (only read when decisions are recorded).
     pub decisions_readback: wgpu::Buffer,
@@ -381,7 +385,10 @@ impl BuildBuffers {
                 )
             }),
             stats: small("plan stats", size_of::<PlanStats>() as u64, STORAGE_OUT),
-            stats_readback: readback("plan stats readback", size_of::<PlanStats>() as u64),
+            stats_readback: readback(
+                "plan stats readback",
+                ROOT_OFFSET + size_of::<GpuNode>() as u64,
+            ),
             decisions_readback: readback("decisions readback", bytes_of("decisions")),
             timestamps,
         })

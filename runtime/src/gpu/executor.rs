@@ -12,14 +12,16 @@
 //! Both produce the same plans, hence the same tree; everything but those read-backs stays on
 //! the GPU.
 
-use super::buffers::{BuildBuffers, MAX_PASSES_PER_LEVEL, TIMED_LEVELS, TIMESTAMP_BYTES_PER_LEVEL};
+use super::buffers::{
+    BuildBuffers, MAX_PASSES_PER_LEVEL, ROOT_OFFSET, TIMED_LEVELS, TIMESTAMP_BYTES_PER_LEVEL,
+};
 use super::context::GpuContext;
 use super::kernels::KernelCache;
 use super::timing::{StageTimings, TimedStage, TimingSource};
 use super::GpuError;
 use sahbvh_codegen::interface::{LevelDispatches, LevelParams, PlanStats, TierRange};
 use sahbvh_codegen::{level_passes, Stage, VariantKey, SMALL_CAPACITY};
-use sahbvh_kernels::layout::{GroupAssignment, NodeRecord, SplitDecision};
+use sahbvh_kernels::layout::{GpuNode, GroupAssignment, NodeRecord, SplitDecision};
 use sahbvh_kernels::plan::{plan_level, LevelExecutor, LevelPlan, PendingTask};
 use sahbvh_kernels::{BuildConfig, ScheduleCounters, ScheduleStats, Tier};
 use std::mem::offset_of;
@@ -95,6 +97,11 @@ pub(crate) struct GpuExecutor<'b> {
     pub timings: StageTimings,
     /// Levels, dispatches, submissions and host waits, counted as they are recorded.
     pub counters: ScheduleCounters,
+    /// Positions to copy from a caller's buffer into ours, GPU to GPU, at the start of the
+    /// first submission: the buffer and its bytes.
+    pub positions_from: Option<(&'b wgpu::Buffer, u64)>,
+    /// The root node as the last batch's read-back brought it (GPU planning).
+    pub root: Option<GpuNode>,
     /// When set (host planning only), every level's split decisions are read back:
     /// `(node, decision)`.
     pub decisions: Option<Vec<(u32, SplitDecision)>>,
@@ -205,6 +212,8 @@ impl<'b> GpuExecutor<'b> {
             host_since: Instant::now(),
             timings: StageTimings::new(source),
             counters: ScheduleCounters::default(),
+            positions_from: None,
+            root: None,
             decisions: None,
             previous_child_base: 0,
             last_decisions: Vec::new(),
@@ -474,12 +483,17 @@ impl<'b> GpuExecutor<'b> {
         Ok(())
     }
 
-    fn new_encoder(&self) -> wgpu::CommandEncoder {
-        self.ctx
-            .device()
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("sahbvh levels"),
-            })
+    fn new_encoder(&mut self) -> wgpu::CommandEncoder {
+        let mut encoder =
+            self.ctx
+                .device()
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("sahbvh levels"),
+                });
+        if let Some((source, bytes)) = self.positions_from.take() {
+            encoder.copy_buffer_to_buffer(source, 0, &self.buffers.positions, 0, bytes);
+        }
+        encoder
     }
 
     /// Submits `encoder` and counts the host time before it as planning, the time until the
@@ -650,16 +664,26 @@ impl<'b> GpuExecutor<'b> {
                 0,
                 std::mem::size_of::<PlanStats>() as u64,
             );
+            let root_bytes = std::mem::size_of::<GpuNode>() as u64;
+            encoder.copy_buffer_to_buffer(
+                &self.buffers.nodes,
+                0,
+                &self.buffers.stats_readback,
+                ROOT_OFFSET,
+                root_bytes,
+            );
             let submitted = self.submit(encoder)?;
             self.counters.host_waits += 1;
-            let read_stats: Vec<PlanStats> = read(
+            let read_back: Vec<u32> = read(
                 self.ctx,
                 &self.buffers.stats_readback,
-                std::mem::size_of::<PlanStats>() as u64,
+                ROOT_OFFSET + root_bytes,
                 "reading the planner's statistics",
             )?;
             self.resume_host(submitted);
-            stats = read_stats[0];
+            let bytes: &[u8] = bytemuck::cast_slice(&read_back);
+            stats = bytemuck::pod_read_unaligned(&bytes[..ROOT_OFFSET as usize]);
+            self.root = Some(bytemuck::pod_read_unaligned(&bytes[ROOT_OFFSET as usize..]));
             level = end;
             if stats.next_tasks == 0 {
                 break;
@@ -688,18 +712,46 @@ impl<'b> GpuExecutor<'b> {
         })
     }
 
+    /// Reads the root node back (one more submission and wait, counted), for a build whose
+    /// batches did not bring it back with their statistics.
+    pub fn read_root(&mut self) -> Result<GpuNode, GpuError> {
+        let bytes = std::mem::size_of::<GpuNode>() as u64;
+        let mut encoder = self.new_encoder();
+        encoder.copy_buffer_to_buffer(
+            &self.buffers.nodes,
+            0,
+            &self.buffers.stats_readback,
+            ROOT_OFFSET,
+            bytes,
+        );
+        self.ctx.scoped("copying the root out", || {
+            self.ctx.queue().submit([encoder.finish()]);
+        })?;
+        self.counters.submits += 1;
+        let words: Vec<u32> = read(
+            self.ctx,
+            &self.buffers.stats_readback,
+            ROOT_OFFSET + bytes,
+            "reading the root back",
+        )?;
+        self.counters.host_waits += 1;
+        let bytes: &[u8] = bytemuck::cast_slice(&words);
+        Ok(bytemuck::pod_read_unaligned(&bytes[ROOT_OFFSET as usize..]))
+    }
+
     /// Reads every level's resolved timestamps back (one read-back per build) and adds each
     /// pass's time to its stage.
     fn collect_timestamps(&mut self) -> Result<(), GpuError> {
-        let Some(t) = &self.buffers.timestamps else {
+        let buffers = self.buffers;
+        let Some(t) = &buffers.timestamps else {
             return Ok(());
         };
         let bytes = self.timed.len() as u64 * TIMESTAMP_BYTES_PER_LEVEL;
         if bytes == 0 {
             return Ok(());
         }
+        let mut encoder = self.new_encoder();
         self.ctx.scoped("copying timestamps out", || {
-            let mut encoder = self.new_encoder();
             encoder.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, bytes);
             self.ctx.queue().submit([encoder.finish()]);
         })?;

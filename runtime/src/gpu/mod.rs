@@ -3,7 +3,9 @@
 //!
 //! [`GpuBuilder`] keeps a device, the compiled kernels and the build buffers between builds:
 //! rebuilding a scene whose triangle count does not grow re-creates nothing (new vertex
-//! positions are uploaded with `queue.write_buffer`). Kernels are rendered from the tera
+//! positions are uploaded with `queue.write_buffer`; unchanged indices stay resident). Positions
+//! already on the GPU (a skinning or simulation pass's output) are built from directly with
+//! [`GpuBuilder::build_from_buffer`], copied GPU to GPU. Kernels are rendered from the tera
 //! templates, validated and compiled on first use per variant (stage, tier, bins, work-group
 //! size), so a scene without large nodes never compiles a large-tier kernel.
 //!
@@ -109,6 +111,15 @@ pub enum GpuError {
     /// Reading results back failed.
     #[error("GPU read-back failed: {0}")]
     Map(String),
+    /// A positions buffer given to [`GpuBuilder::build_from_buffer`] cannot be built from.
+    #[error("the positions buffer cannot be built from: {0}")]
+    PositionsBuffer(String),
+    /// A vertex position read from a GPU buffer is NaN or infinite (found in the root's box).
+    #[error(
+        "a vertex position in the positions buffer is not finite (the root box has {0}); \
+         the tree was discarded"
+    )]
+    NonFinitePositions(f32),
     /// A bug: an invariant of the builder does not hold.
     #[error("internal error in the GPU builder: {0}")]
     Internal(String),
@@ -139,6 +150,15 @@ pub enum Planning {
     /// and reads back only the schedule statistics after each. Same plans, same tree.
     #[default]
     Gpu,
+}
+
+/// Where a build's vertex positions come from.
+#[derive(Clone, Copy)]
+enum Positions<'a> {
+    /// The mesh's, uploaded through the queue.
+    Host,
+    /// A buffer on the device, copied GPU to GPU.
+    Device(&'a wgpu::Buffer),
 }
 
 /// How a [`GpuBuilder`] made by [`GpuBuilder::with_options`] runs; the default is what a timed
@@ -384,6 +404,52 @@ impl GpuBuilder {
     /// Builds the tree of `mesh`; it stays on the GPU ([`GpuBuilder::tree`]).
     pub fn build(&mut self, mesh: &TriangleMesh, config: &BuildConfig) -> Result<GpuBuild, Error> {
         mesh.check()?;
+        self.build_from(mesh, Positions::Host, config)
+    }
+
+    /// Builds the tree of `triangles` over `vertex_count` vertex positions already on the GPU
+    /// (`positions`: three `f32` per vertex, tightly packed, from this builder's device, with
+    /// `COPY_SRC` usage), copied GPU to GPU into the build's own buffer at the start of the
+    /// build: nothing passes through the host. Indices are checked on the host as in
+    /// [`GpuBuilder::build`]; the positions cannot be, so a NaN or infinite coordinate of a
+    /// used vertex is found from the root's box after the build and refused with
+    /// [`GpuError::NonFinitePositions`] (the tree is discarded).
+    pub fn build_from_buffer(
+        &mut self,
+        positions: &wgpu::Buffer,
+        vertex_count: u32,
+        triangles: &[[u32; 3]],
+        config: &BuildConfig,
+    ) -> Result<GpuBuild, Error> {
+        let bytes = vertex_count as u64 * 12;
+        if positions.size() < bytes {
+            return Err(GpuError::PositionsBuffer(format!(
+                "it holds {} bytes, fewer than the {bytes} of {vertex_count} vertices",
+                positions.size()
+            ))
+            .into());
+        }
+        if !positions.usage().contains(wgpu::BufferUsages::COPY_SRC) {
+            return Err(GpuError::PositionsBuffer(format!(
+                "its usage {:?} lacks COPY_SRC",
+                positions.usage()
+            ))
+            .into());
+        }
+        // The index check needs only the vertex count: finite stand-ins for the positions.
+        let stand_ins = vec![[0.0f32; 3]; vertex_count as usize];
+        let mesh = TriangleMesh::new(&stand_ins, triangles);
+        mesh.check()?;
+        self.build_from(&mesh, Positions::Device(positions), config)
+    }
+
+    /// The build proper, on a checked mesh whose positions come from `source`.
+    fn build_from(
+        &mut self,
+        mesh: &TriangleMesh,
+        source: Positions,
+        config: &BuildConfig,
+    ) -> Result<GpuBuild, Error> {
         config.validate()?;
         self.built = None;
         let n = mesh.triangle_count();
@@ -423,7 +489,9 @@ impl GpuBuilder {
         }
         self.ctx.scoped("uploading the scene", || {
             let q = self.ctx.queue();
-            q.write_buffer(&buffers.positions, 0, bytemuck::cast_slice(mesh.positions));
+            if matches!(source, Positions::Host) {
+                q.write_buffer(&buffers.positions, 0, bytemuck::cast_slice(mesh.positions));
+            }
             if indices_changed {
                 q.write_buffer(&buffers.indices, 0, bytemuck::cast_slice(mesh.triangles));
             }
@@ -446,11 +514,24 @@ impl GpuBuilder {
         if self.record_decisions && self.planning == Planning::Host {
             exec.decisions = Some(Vec::new());
         }
+        if let Positions::Device(buffer) = source {
+            exec.positions_from = Some((buffer, mesh.positions.len() as u64 * 12));
+        }
         self.decisions.clear();
         let schedule = match self.planning {
             Planning::Host => run_schedule(&mut exec, n, config)?,
             Planning::Gpu => exec.run_gpu_planned()?,
         };
+        if let Positions::Device(_) = source {
+            let root = match exec.root {
+                Some(root) => root,
+                None => exec.read_root()?,
+            };
+            let corners = root.min.iter().chain(&root.max);
+            if let Some(v) = corners.copied().find(|v| !v.is_finite()) {
+                return Err(GpuError::NonFinitePositions(v).into());
+            }
+        }
         let (timings, counters) = (exec.timings, exec.counters);
         self.decisions.extend(exec.decisions.into_iter().flatten());
         let compile_ms: f64 =
