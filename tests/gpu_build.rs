@@ -149,7 +149,7 @@ fn refinement_rounds_give_the_cpu_tree() {
                 }
             }
         }));
-        gpu.set_planning(Planning::Host);
+        gpu.set_planning(Planning::default());
         if let Err(e) = result {
             std::panic::resume_unwind(e);
         }
@@ -556,7 +556,8 @@ fn gpu_planning_gives_the_same_tree_and_schedule_in_fewer_round_trips() {
                     let mesh = TriangleMesh::new(p, t);
                     assert_same_tree(gpu, &format!("GPU planning, {what}"), &mesh, cfg);
                     let o = gpu.build(&mesh, cfg).unwrap();
-                    // One read-back per 8 levels plus the timestamps' (or the prepare pass's).
+                    // A read-back per batch of levels (batches end where a tier is expected to
+                    // be gone), at most one per 8 levels here, plus the timestamps'.
                     let bound = o.timings.levels.div_ceil(8) + 2;
                     assert!(
                         o.timings.round_trips <= bound,
@@ -567,10 +568,199 @@ fn gpu_planning_gives_the_same_tree_and_schedule_in_fewer_round_trips() {
                 }
             }));
             // The builder is shared: leave it as the other tests expect it.
-            gpu.set_planning(Planning::Host);
+            gpu.set_planning(Planning::default());
             if let Err(e) = result {
                 std::panic::resume_unwind(e);
             }
         },
     );
+}
+
+#[test]
+fn counters_count_what_the_executor_records() {
+    use sahbvh::gpu::Planning;
+    with_gpu("counters_count_what_the_executor_records", |gpu| {
+        let (p, t) = soup(3000, 77);
+        let mesh = TriangleMesh::new(&p, &t);
+        let cfg = config(16, 4, 1024, 2);
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            gpu.set_record_decisions(false);
+            gpu.set_timestamps(false);
+            gpu.set_planning(Planning::Host);
+            let host = gpu.build(&mesh, &cfg).unwrap();
+            let c = host.counters;
+            assert_eq!(c.levels, host.schedule.levels);
+            // Host planning: every level is one submission and one wait for its counts (the
+            // prepare pass rides with level 0).
+            assert_eq!((c.submits, c.host_waits), (c.levels, c.levels));
+            assert_eq!(c.dispatches, host.timings.dispatches);
+            assert!(host.timings.gpu_ms.is_empty(), "timestamps are opt-in");
+            let cpu_levels = sahbvh::backend::build_cpu(&mesh, &cfg).unwrap().counters;
+            assert_eq!(cpu_levels.levels, c.levels);
+
+            gpu.set_planning(Planning::Gpu);
+            let planned = gpu.build(&mesh, &cfg).unwrap();
+            let g = planned.counters;
+            assert_eq!(planned.schedule.levels, c.levels);
+            // Batches of levels, one wait each, and a few empty levels at most past the end.
+            assert!(c.levels >= 10, "{} levels", c.levels);
+            assert_eq!(g.submits, g.host_waits, "{g:?}");
+            assert!(g.submits <= 4, "{g:?} for {} levels", c.levels);
+            assert!(g.levels >= c.levels && g.levels <= c.levels + 8, "{g:?}");
+            assert_eq!(
+                gpu.read_back().unwrap(),
+                sahbvh_cpu::build(&mesh, &cfg).unwrap().0
+            );
+
+            gpu.set_timestamps(true);
+            let timed = gpu.build(&mesh, &cfg).unwrap();
+            if gpu.context().has_timestamps() {
+                assert!(!timed.timings.gpu_ms.is_empty());
+                // Their read-back is one more submission and wait inside the build.
+                assert_eq!(timed.counters.host_waits, g.host_waits + 1);
+                assert_eq!(timed.counters.submits, g.submits + 1);
+            }
+        }));
+        // The builder is shared: leave it as the other tests expect it.
+        gpu.set_planning(Planning::default());
+        gpu.set_timestamps(false);
+        if let Err(e) = result {
+            std::panic::resume_unwind(e);
+        }
+    });
+}
+
+#[test]
+fn indirect_validation_on_gives_the_same_tree() {
+    use sahbvh::gpu::{GpuOptions, Planning};
+    with_gpu("indirect_validation_on_gives_the_same_tree", |_| {
+        let mut validated = GpuBuilder::with_options(GpuOptions {
+            indirect_validation: true,
+            planning: Planning::Gpu,
+            ..Default::default()
+        })
+        .unwrap();
+        let (p, t) = soup(2000, 5);
+        let mesh = TriangleMesh::new(&p, &t);
+        let cfg = config(16, 4, 600, 3);
+        assert_same_tree(&mut validated, "indirect validation on", &mesh, &cfg);
+    });
+}
+
+/// A soup of 2000 triangles in the unit cube beside three lines of 25 triangles each, along
+/// x, y and z at 32, 32^2, ..., 32^25: every split of the top part peels the farthest
+/// triangle or two off a line (the rest share the lowest bin), so the tree's top part is some
+/// 40 (refined) to 85 (paper) levels deep above ordinary medium and small nodes.
+fn soup_beside_deep_lines() -> Soup {
+    let (mut p, mut t) = soup(2000, 99);
+    for axis in 0..3 {
+        for i in 1..=25 {
+            let far = 32f32.powi(i);
+            let v = p.len() as u32;
+            for corner in 0..3 {
+                // Two unit offsets on the other axes, the line's axis at `far`.
+                let mut q = [0.0f32; 3];
+                if corner > 0 {
+                    q[(axis + corner) % 3] = 1.0;
+                }
+                q[axis] = far;
+                p.push(q);
+            }
+            t.push([v, v + 1, v + 2]);
+        }
+    }
+    (p, t)
+}
+
+#[test]
+fn a_deep_top_takes_more_batches_and_gives_the_cpu_tree() {
+    use sahbvh::gpu::Planning;
+    with_gpu(
+        "a_deep_top_takes_more_batches_and_gives_the_cpu_tree",
+        |gpu| {
+            let (p, t) = soup_beside_deep_lines();
+            let mesh = TriangleMesh::new(&p, &t);
+            let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                for cfg in [BuildConfig::paper(), BuildConfig::default()] {
+                    for planning in [Planning::Gpu, Planning::Host] {
+                        gpu.set_planning(planning);
+                        let what = format!("deep lines, {planning:?} planning, {cfg:?}");
+                        let tree = assert_same_tree(gpu, &what, &mesh, &cfg);
+                        let o = gpu.build(&mesh, &cfg).unwrap();
+                        let depth = tree.stats(1.0, 1.0).depth;
+                        assert!(depth >= 35, "{what}: depth {depth}");
+                        assert_eq!(o.schedule.levels, depth, "{what}");
+                        if planning == Planning::Gpu {
+                            let c = o.counters;
+                            // Past the estimated depth the batches double: a few more of them,
+                            // never one per level.
+                            assert!(c.submits >= 4 && c.submits <= 16, "{what}: {c:?}");
+                            assert_eq!(c.host_waits, c.submits, "{what}: {c:?}");
+                            assert!(c.levels >= o.schedule.levels, "{what}: {c:?}");
+                            assert!(c.levels < 2 * o.schedule.levels, "{what}: {c:?}");
+                        }
+                    }
+                }
+            }));
+            gpu.set_planning(Planning::default());
+            if let Err(e) = result {
+                std::panic::resume_unwind(e);
+            }
+        },
+    );
+}
+
+#[test]
+fn builds_from_positions_already_on_the_gpu() {
+    use sahbvh::gpu::wgpu::util::DeviceExt;
+    with_gpu("builds_from_positions_already_on_the_gpu", |gpu| {
+        let (p, t) = soup(3000, 8);
+        let cfg = config(16, 4, 1024, 2);
+        let upload = |gpu: &GpuBuilder, p: &[[f32; 3]], usage| {
+            gpu.context()
+                .device()
+                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some("caller's positions"),
+                    contents: &p
+                        .iter()
+                        .flatten()
+                        .flat_map(|v| v.to_le_bytes())
+                        .collect::<Vec<u8>>(),
+                    usage,
+                })
+        };
+        let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC;
+        let buffer = upload(gpu, &p, usage);
+        let o = gpu
+            .build_from_buffer(&buffer, p.len() as u32, &t, &cfg)
+            .unwrap();
+        let (cpu, _) = sahbvh_cpu::build(&TriangleMesh::new(&p, &t), &cfg).unwrap();
+        assert_eq!(gpu.read_back().unwrap(), cpu);
+        // The root's box came back with the batches' statistics: no wait of its own.
+        let host = gpu.build(&TriangleMesh::new(&p, &t), &cfg).unwrap();
+        assert_eq!(o.counters, host.counters);
+
+        let mut bad = p.clone();
+        bad[t[1234][2] as usize][1] = f32::NAN;
+        let nan = upload(gpu, &bad, usage);
+        let e = gpu
+            .build_from_buffer(&nan, p.len() as u32, &t, &cfg)
+            .unwrap_err();
+        assert!(e.to_string().contains("not finite"), "{e}");
+        assert!(gpu.tree().is_none(), "a refused build leaves no tree");
+
+        let e = gpu
+            .build_from_buffer(&buffer, p.len() as u32 - 1, &t, &cfg)
+            .unwrap_err();
+        assert!(e.to_string().contains("out of range"), "{e}");
+        let e = gpu
+            .build_from_buffer(&buffer, p.len() as u32 + 1, &t, &cfg)
+            .unwrap_err();
+        assert!(e.to_string().contains("fewer than"), "{e}");
+        let storage_only = upload(gpu, &p, wgpu::BufferUsages::STORAGE);
+        let e = gpu
+            .build_from_buffer(&storage_only, p.len() as u32, &t, &cfg)
+            .unwrap_err();
+        assert!(e.to_string().contains("COPY_SRC"), "{e}");
+    });
 }

@@ -5,29 +5,75 @@
 //!   records every tier's dispatches into one command buffer, and reads back only the cursors
 //!   (two `u32` per task: the children's counts);
 //! - GPU planning ([`GpuExecutor::run_gpu_planned`]): after each level three more kernels write
-//!   the next level's plan, uniform and dispatch sizes on the GPU, so the host records
-//!   [`LEVELS_PER_SUBMISSION`] levels of indirect dispatches per submission and reads back only
-//!   the schedule statistics after each.
+//!   the next level's plan, uniform and dispatch sizes on the GPU, so the host records many
+//!   levels of indirect dispatches per submission ([`batch_levels`]) and reads back only the
+//!   schedule statistics after each.
 //!
 //! Both produce the same plans, hence the same tree; everything but those read-backs stays on
 //! the GPU.
 
-use super::buffers::{BuildBuffers, MAX_PASSES_PER_LEVEL, TIMED_LEVELS, TIMESTAMP_BYTES_PER_LEVEL};
+use super::buffers::{
+    BuildBuffers, MAX_PASSES_PER_LEVEL, ROOT_OFFSET, TIMED_LEVELS, TIMESTAMP_BYTES_PER_LEVEL,
+};
 use super::context::GpuContext;
 use super::kernels::KernelCache;
 use super::timing::{StageTimings, TimedStage, TimingSource};
 use super::GpuError;
 use sahbvh_codegen::interface::{LevelDispatches, LevelParams, PlanStats, TierRange};
 use sahbvh_codegen::{level_passes, Stage, VariantKey, SMALL_CAPACITY};
-use sahbvh_kernels::layout::{GroupAssignment, NodeRecord, SplitDecision};
+use sahbvh_kernels::layout::{GpuNode, GroupAssignment, NodeRecord, SplitDecision};
 use sahbvh_kernels::plan::{plan_level, LevelExecutor, LevelPlan, PendingTask};
-use sahbvh_kernels::{BuildConfig, ScheduleStats, Tier};
+use sahbvh_kernels::{BuildConfig, ScheduleCounters, ScheduleStats, Tier};
 use std::mem::offset_of;
 use std::time::Instant;
 
-/// Levels recorded per submission under GPU planning. Levels past the last one run empty
-/// (indirect dispatches of zero work groups) until the host sees that no task is left.
-pub(crate) const LEVELS_PER_SUBMISSION: u32 = 8;
+/// The levels a submission records under GPU planning the first time the estimate of
+/// [`batch_end`] is passed (doubling every further time, up to [`MAX_LEVELS_PER_SUBMISSION`]).
+/// Levels past the last one run empty (indirect dispatches of zero work groups) until the
+/// host sees that no task is left.
+pub(crate) const LEVELS_PER_SUBMISSION: u32 = 2;
+/// The most levels one submission records past the estimate.
+pub(crate) const MAX_LEVELS_PER_SUBMISSION: u32 = 64;
+
+/// Levels that certainly have work in a build of `triangles` triangles with leaves of at most
+/// `leaf_size`: a split leaves at least half of a node's triangles on one side, so after `l`
+/// levels some task still has `ceil(n / 2^l)` triangles, more than a leaf while
+/// `2^l * leaf_size < n`.
+pub(crate) fn certain_levels(triangles: u32, leaf_size: u32) -> u32 {
+    let mut levels = 0;
+    while (leaf_size as u64) << levels < triangles as u64 {
+        levels += 1;
+    }
+    levels
+}
+
+/// The level at which a GPU-planned submission that starts at `level` with `max_tier` the
+/// largest tier present stops recording: where that tier is expected to be gone.
+///
+/// A submission records every tier up to the largest present at its start (the host learns
+/// of a tier's end only from a read-back), so a large-tier pass recorded after the last large
+/// task is an empty dispatch; ending the batch where the tier ends trades such dispatches for
+/// one more wait. The estimate is 1.6 times the levels a balanced split needs to bring `n`
+/// triangles below the tier's lower bound (SAH trees of the shared scenes are 1.1 to 1.6
+/// times as deep as balanced ones); once it is passed, batches of at least `min_batch` levels
+/// follow (the caller doubles it every time), so a degenerate tree (a long line of triangles,
+/// one peeled off per level) takes a few more batches, never one per level and never a hang.
+pub(crate) fn batch_end(
+    level: u32,
+    max_tier: Tier,
+    n: u32,
+    config: &BuildConfig,
+    min_batch: u32,
+) -> u32 {
+    let below = match max_tier {
+        Tier::Large => config.large_above,
+        Tier::Medium => config.small_below - 1,
+        Tier::Small => config.leaf_size,
+    };
+    let balanced = certain_levels(n, below.max(1));
+    let expected = balanced + (3 * balanced).div_ceil(5);
+    expected.max(level + min_batch)
+}
 
 /// One build's run of the schedule on the GPU.
 pub(crate) struct GpuExecutor<'b> {
@@ -49,6 +95,13 @@ pub(crate) struct GpuExecutor<'b> {
     host_since: Instant,
     /// What was measured.
     pub timings: StageTimings,
+    /// Levels, dispatches, submissions and host waits, counted as they are recorded.
+    pub counters: ScheduleCounters,
+    /// Positions to copy from a caller's buffer into ours, GPU to GPU, at the start of the
+    /// first submission: the buffer and its bytes.
+    pub positions_from: Option<(&'b wgpu::Buffer, u64)>,
+    /// The root node as the last batch's read-back brought it (GPU planning).
+    pub root: Option<GpuNode>,
     /// When set (host planning only), every level's split decisions are read back:
     /// `(node, decision)`.
     pub decisions: Option<Vec<(u32, SplitDecision)>>,
@@ -158,6 +211,9 @@ impl<'b> GpuExecutor<'b> {
             prepare_pending: false,
             host_since: Instant::now(),
             timings: StageTimings::new(source),
+            counters: ScheduleCounters::default(),
+            positions_from: None,
+            root: None,
             decisions: None,
             previous_child_base: 0,
             last_decisions: Vec::new(),
@@ -415,6 +471,7 @@ impl<'b> GpuExecutor<'b> {
                 }
             }
             self.timings.dispatches += 1;
+            self.counters.dispatches += 1;
         }
         if let Some(t) = timestamps {
             let offset = self.timed.len() as u64 * TIMESTAMP_BYTES_PER_LEVEL;
@@ -426,12 +483,17 @@ impl<'b> GpuExecutor<'b> {
         Ok(())
     }
 
-    fn new_encoder(&self) -> wgpu::CommandEncoder {
-        self.ctx
-            .device()
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("sahbvh levels"),
-            })
+    fn new_encoder(&mut self) -> wgpu::CommandEncoder {
+        let mut encoder =
+            self.ctx
+                .device()
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("sahbvh levels"),
+                });
+        if let Some((source, bytes)) = self.positions_from.take() {
+            encoder.copy_buffer_to_buffer(source, 0, &self.buffers.positions, 0, bytes);
+        }
+        encoder
     }
 
     /// Submits `encoder` and counts the host time before it as planning, the time until the
@@ -442,6 +504,7 @@ impl<'b> GpuExecutor<'b> {
         self.ctx.scoped("submitting levels", || {
             self.ctx.queue().submit([encoder.finish()]);
         })?;
+        self.counters.submits += 1;
         Ok(submitted)
     }
 
@@ -481,6 +544,9 @@ impl<'b> GpuExecutor<'b> {
             );
         }
         let submitted = self.submit(encoder)?;
+        // One wait covers both copies: the second mapping finds the queue idle already, but
+        // it is a blocking poll all the same, so it counts.
+        self.counters.host_waits += u32::from(cursor_bytes > 0) + u32::from(decision_bytes > 0);
         let cursors: Vec<u32> = read(
             self.ctx,
             &self.buffers.cursors_readback,
@@ -534,9 +600,14 @@ impl<'b> GpuExecutor<'b> {
         let mut max_tier = plan0.tiers[0];
         let plan_tier = self.root_tier();
         let mut level = 0u32;
+        let mut min_batch = LEVELS_PER_SUBMISSION;
         loop {
+            let end = batch_end(level, max_tier, n, &self.config, min_batch);
+            if end == level + min_batch {
+                min_batch = (2 * min_batch).min(MAX_LEVELS_PER_SUBMISSION);
+            }
             let mut encoder = self.new_encoder();
-            for l in level..level + LEVELS_PER_SUBMISSION {
+            for l in level..end {
                 let parity = (l % 2) as usize;
                 let mut passes = Vec::new();
                 if l == 0 {
@@ -584,6 +655,7 @@ impl<'b> GpuExecutor<'b> {
                     });
                 }
                 self.encode(&mut encoder, &passes)?;
+                self.counters.levels += 1;
             }
             encoder.copy_buffer_to_buffer(
                 &self.buffers.stats,
@@ -592,16 +664,27 @@ impl<'b> GpuExecutor<'b> {
                 0,
                 std::mem::size_of::<PlanStats>() as u64,
             );
+            let root_bytes = std::mem::size_of::<GpuNode>() as u64;
+            encoder.copy_buffer_to_buffer(
+                &self.buffers.nodes,
+                0,
+                &self.buffers.stats_readback,
+                ROOT_OFFSET,
+                root_bytes,
+            );
             let submitted = self.submit(encoder)?;
-            let read_stats: Vec<PlanStats> = read(
+            self.counters.host_waits += 1;
+            let read_back: Vec<u32> = read(
                 self.ctx,
                 &self.buffers.stats_readback,
-                std::mem::size_of::<PlanStats>() as u64,
+                ROOT_OFFSET + root_bytes,
                 "reading the planner's statistics",
             )?;
             self.resume_host(submitted);
-            stats = read_stats[0];
-            level += LEVELS_PER_SUBMISSION;
+            let bytes: &[u8] = bytemuck::cast_slice(&read_back);
+            stats = bytemuck::pod_read_unaligned(&bytes[..ROOT_OFFSET as usize]);
+            self.root = Some(bytemuck::pod_read_unaligned(&bytes[ROOT_OFFSET as usize..]));
+            level = end;
             if stats.next_tasks == 0 {
                 break;
             }
@@ -629,22 +712,52 @@ impl<'b> GpuExecutor<'b> {
         })
     }
 
+    /// Reads the root node back (one more submission and wait, counted), for a build whose
+    /// batches did not bring it back with their statistics.
+    pub fn read_root(&mut self) -> Result<GpuNode, GpuError> {
+        let bytes = std::mem::size_of::<GpuNode>() as u64;
+        let mut encoder = self.new_encoder();
+        encoder.copy_buffer_to_buffer(
+            &self.buffers.nodes,
+            0,
+            &self.buffers.stats_readback,
+            ROOT_OFFSET,
+            bytes,
+        );
+        self.ctx.scoped("copying the root out", || {
+            self.ctx.queue().submit([encoder.finish()]);
+        })?;
+        self.counters.submits += 1;
+        let words: Vec<u32> = read(
+            self.ctx,
+            &self.buffers.stats_readback,
+            ROOT_OFFSET + bytes,
+            "reading the root back",
+        )?;
+        self.counters.host_waits += 1;
+        let bytes: &[u8] = bytemuck::cast_slice(&words);
+        Ok(bytemuck::pod_read_unaligned(&bytes[ROOT_OFFSET as usize..]))
+    }
+
     /// Reads every level's resolved timestamps back (one read-back per build) and adds each
     /// pass's time to its stage.
     fn collect_timestamps(&mut self) -> Result<(), GpuError> {
-        let Some(t) = &self.buffers.timestamps else {
+        let buffers = self.buffers;
+        let Some(t) = &buffers.timestamps else {
             return Ok(());
         };
         let bytes = self.timed.len() as u64 * TIMESTAMP_BYTES_PER_LEVEL;
         if bytes == 0 {
             return Ok(());
         }
+        let mut encoder = self.new_encoder();
         self.ctx.scoped("copying timestamps out", || {
-            let mut encoder = self.new_encoder();
             encoder.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, bytes);
             self.ctx.queue().submit([encoder.finish()]);
         })?;
+        self.counters.submits += 1;
         let ticks: Vec<u64> = read(self.ctx, &t.readback, bytes, "reading timestamps")?;
+        self.counters.host_waits += 1;
         self.timings.round_trips += 1;
         let ns_per_tick = self.ctx.queue().get_timestamp_period() as f64;
         let per_level = (TIMESTAMP_BYTES_PER_LEVEL / 8) as usize;
@@ -727,6 +840,7 @@ impl LevelExecutor for GpuExecutor<'_> {
         }
         self.previous_child_base = plan.child_node_base;
         self.timings.levels += 1;
+        self.counters.levels += 1;
         Ok(summary)
     }
 

@@ -3,7 +3,9 @@
 //!
 //! [`GpuBuilder`] keeps a device, the compiled kernels and the build buffers between builds:
 //! rebuilding a scene whose triangle count does not grow re-creates nothing (new vertex
-//! positions are uploaded with `queue.write_buffer`). Kernels are rendered from the tera
+//! positions are uploaded with `queue.write_buffer`; unchanged indices stay resident). Positions
+//! already on the GPU (a skinning or simulation pass's output) are built from directly with
+//! [`GpuBuilder::build_from_buffer`], copied GPU to GPU. Kernels are rendered from the tera
 //! templates, validated and compiled on first use per variant (stage, tier, bins, work-group
 //! size), so a scene without large nodes never compiles a large-tier kernel.
 //!
@@ -14,10 +16,11 @@
 //! `prim_indices[child_or_first .. child_or_first + count]`), and `prim_indices` an array of
 //! `u32` triangle numbers. Reading it back is an explicit call, [`GpuBuilder::read_back`].
 //!
-//! Levels are planned by the host through `run_schedule` (the CPU backend's driver; one round
-//! trip per level, reading back only the children's counts) or, with [`Planning::Gpu`], by
-//! planner kernels on the GPU (indirect dispatch, one round trip per 8 levels). Both give the
-//! same plans and the same tree.
+//! Levels are planned by planner kernels on the GPU ([`Planning::Gpu`], the default: indirect
+//! dispatch, many levels per submission, a round trip per batch of levels) or, for debugging,
+//! by the host through `run_schedule` ([`Planning::Host`], the CPU backend's driver; one round
+//! trip per level, reading back the children's counts and optionally every split decision).
+//! Both give the same plans and the same tree.
 //!
 //! ```no_run
 //! use sahbvh::gpu::GpuBuilder;
@@ -40,7 +43,7 @@ mod executor;
 mod kernels;
 mod timing;
 
-pub use context::GpuContext;
+pub use context::{ContextOptions, GpuContext};
 pub use timing::{StageTimings, TimedStage, TimingSource};
 /// The wgpu this backend is built on, for callers that bring their own device or bind the tree.
 pub use wgpu;
@@ -53,7 +56,9 @@ use sahbvh_codegen::{
     CodegenError, Stage, VariantKey, DEFAULT_WORKGROUP_SIZE, MIN_SMALL_CAPACITY, SMALL_CAPACITY,
     WORKGROUP_SIZES,
 };
-use sahbvh_kernels::{run_schedule, BuildConfig, Bvh, GpuNode, ScheduleStats, Tier, TriangleMesh};
+use sahbvh_kernels::{
+    run_schedule, BuildConfig, Bvh, GpuNode, ScheduleCounters, ScheduleStats, Tier, TriangleMesh,
+};
 use std::time::Instant;
 
 /// A GPU problem. Every variant says what was being done and why it failed.
@@ -106,6 +111,15 @@ pub enum GpuError {
     /// Reading results back failed.
     #[error("GPU read-back failed: {0}")]
     Map(String),
+    /// A positions buffer given to [`GpuBuilder::build_from_buffer`] cannot be built from.
+    #[error("the positions buffer cannot be built from: {0}")]
+    PositionsBuffer(String),
+    /// A vertex position read from a GPU buffer is NaN or infinite (found in the root's box).
+    #[error(
+        "a vertex position in the positions buffer is not finite (the root box has {0}); \
+         the tree was discarded"
+    )]
+    NonFinitePositions(f32),
     /// A bug: an invariant of the builder does not hold.
     #[error("internal error in the GPU builder: {0}")]
     Internal(String),
@@ -128,13 +142,36 @@ impl GpuError {
 #[serde(rename_all = "snake_case")]
 pub enum Planning {
     /// The host, through the same `run_schedule` as the CPU backend: per level it uploads the
-    /// plan and reads the children's counts back (one round trip per level).
-    #[default]
+    /// plan and reads the children's counts back (one round trip per level). For debugging: it
+    /// can record every split decision ([`GpuBuilder::set_record_decisions`]).
     Host,
-    /// The GPU: three planner kernels after each level write the next level's plan, uniform and
-    /// indirect dispatch sizes, so the host records 8 levels per submission and reads back only
-    /// the schedule statistics after each. Same plans, same tree.
+    /// The GPU, the default: three planner kernels after each level write the next level's
+    /// plan, uniform and indirect dispatch sizes, so the host records a batch of levels per
+    /// submission (first every level that certainly has work, then as many again per batch)
+    /// and reads back only the schedule statistics after each. Same plans, same tree.
+    #[default]
     Gpu,
+}
+
+/// Where a build's vertex positions come from.
+#[derive(Clone, Copy)]
+enum Positions<'a> {
+    /// The mesh's, uploaded through the queue.
+    Host,
+    /// A buffer on the device, copied GPU to GPU.
+    Device(&'a wgpu::Buffer),
+}
+
+/// How a [`GpuBuilder`] made by [`GpuBuilder::with_options`] runs; the default is what a timed
+/// build wants.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GpuOptions {
+    /// Time every pass with GPU timestamps ([`GpuBuilder::set_timestamps`]).
+    pub timestamps: bool,
+    /// Let wgpu validate every indirect dispatch ([`ContextOptions::indirect_validation`]).
+    pub indirect_validation: bool,
+    /// Who plans the levels ([`GpuBuilder::set_planning`]).
+    pub planning: Planning,
 }
 
 /// The outcome of [`GpuBuilder::build`]; the tree itself stays on the GPU.
@@ -142,11 +179,18 @@ pub enum Planning {
 pub struct GpuBuild {
     /// What the schedule did.
     pub schedule: ScheduleStats,
-    /// Where the time went, per stage.
+    /// What the schedule cost: levels dispatched, dispatches, submissions, host waits.
+    pub counters: ScheduleCounters,
+    /// Where the time went, per stage (per-stage GPU times only with
+    /// [`GpuBuilder::set_timestamps`]).
     pub timings: StageTimings,
-    /// Host wall time of the whole build (uploads, all levels, read-backs of the summaries),
-    /// in milliseconds; kernel compilation excluded.
+    /// Host wall time of the build (all levels, read-backs of the summaries), in milliseconds;
+    /// kernel compilation and the upload of the scene ([`GpuBuild::upload_ms`]) excluded.
     pub build_ms: f64,
+    /// Host time handing the scene to the queue (`queue.write_buffer` of the positions, and of
+    /// the indices when they changed since the last build), in milliseconds. The copies
+    /// themselves run on the GPU at the start of the build's first submission.
+    pub upload_ms: f64,
     /// True when this build had to (re)allocate the buffers.
     pub allocated: bool,
     /// The small-tier threshold the GPU planned with: the configuration's, or lower where the
@@ -190,6 +234,11 @@ pub struct GpuBuilder {
     decisions: std::collections::HashMap<u32, sahbvh_kernels::SplitDecision>,
     /// The small-kernel capacity chosen per `(bins, workgroup size)` on this device.
     small_capacities: std::collections::HashMap<(u32, u32), u32>,
+    /// Whether builds time every pass with GPU timestamps.
+    timestamps: bool,
+    /// The vertex indices in the index buffer, kept so that a rebuild of the same triangles
+    /// uploads only the positions.
+    resident_indices: Vec<[u32; 3]>,
 }
 
 /// The configuration the GPU plans with when its small kernel stages `small_capacity`
@@ -207,6 +256,16 @@ impl GpuBuilder {
     /// A builder on a device of its own (see [`GpuContext::new`]).
     pub fn new() -> Result<GpuBuilder, GpuError> {
         Ok(GpuBuilder::with_context(GpuContext::new()?))
+    }
+
+    /// A builder on a device of its own, made with `options`.
+    pub fn with_options(options: GpuOptions) -> Result<GpuBuilder, GpuError> {
+        let mut builder = GpuBuilder::with_context(GpuContext::with_options(ContextOptions {
+            indirect_validation: options.indirect_validation,
+        })?);
+        builder.set_timestamps(options.timestamps);
+        builder.set_planning(options.planning);
+        Ok(builder)
     }
 
     /// A builder on the caller's device and queue (a renderer's, say); the built tree is then
@@ -238,6 +297,8 @@ impl GpuBuilder {
             planning: Planning::default(),
             decisions: Default::default(),
             small_capacities: Default::default(),
+            timestamps: false,
+            resident_indices: Vec::new(),
         }
     }
 
@@ -291,7 +352,20 @@ impl GpuBuilder {
         Ok(())
     }
 
-    /// Chooses who plans the levels of later builds ([`Planning::Host`] by default).
+    /// Makes later builds time every pass with GPU timestamps (off by default: writing and
+    /// resolving them costs time of its own). Without timestamp queries on the device the
+    /// builds run untimed either way ([`TimingSource::HostWall`]). Changing it re-allocates
+    /// the buffers at the next build.
+    pub fn set_timestamps(&mut self, on: bool) {
+        self.timestamps = on;
+    }
+
+    /// Whether builds are timed per pass (see [`GpuBuilder::set_timestamps`]).
+    pub fn timestamps(&self) -> bool {
+        self.timestamps
+    }
+
+    /// Chooses who plans the levels of later builds ([`Planning::Gpu`] by default).
     pub fn set_planning(&mut self, planning: Planning) {
         self.planning = planning;
     }
@@ -331,6 +405,52 @@ impl GpuBuilder {
     /// Builds the tree of `mesh`; it stays on the GPU ([`GpuBuilder::tree`]).
     pub fn build(&mut self, mesh: &TriangleMesh, config: &BuildConfig) -> Result<GpuBuild, Error> {
         mesh.check()?;
+        self.build_from(mesh, Positions::Host, config)
+    }
+
+    /// Builds the tree of `triangles` over `vertex_count` vertex positions already on the GPU
+    /// (`positions`: three `f32` per vertex, tightly packed, from this builder's device, with
+    /// `COPY_SRC` usage), copied GPU to GPU into the build's own buffer at the start of the
+    /// build: nothing passes through the host. Indices are checked on the host as in
+    /// [`GpuBuilder::build`]; the positions cannot be, so a NaN or infinite coordinate of a
+    /// used vertex is found from the root's box after the build and refused with
+    /// [`GpuError::NonFinitePositions`] (the tree is discarded).
+    pub fn build_from_buffer(
+        &mut self,
+        positions: &wgpu::Buffer,
+        vertex_count: u32,
+        triangles: &[[u32; 3]],
+        config: &BuildConfig,
+    ) -> Result<GpuBuild, Error> {
+        let bytes = vertex_count as u64 * 12;
+        if positions.size() < bytes {
+            return Err(GpuError::PositionsBuffer(format!(
+                "it holds {} bytes, fewer than the {bytes} of {vertex_count} vertices",
+                positions.size()
+            ))
+            .into());
+        }
+        if !positions.usage().contains(wgpu::BufferUsages::COPY_SRC) {
+            return Err(GpuError::PositionsBuffer(format!(
+                "its usage {:?} lacks COPY_SRC",
+                positions.usage()
+            ))
+            .into());
+        }
+        // The index check needs only the vertex count: finite stand-ins for the positions.
+        let stand_ins = vec![[0.0f32; 3]; vertex_count as usize];
+        let mesh = TriangleMesh::new(&stand_ins, triangles);
+        mesh.check()?;
+        self.build_from(&mesh, Positions::Device(positions), config)
+    }
+
+    /// The build proper, on a checked mesh whose positions come from `source`.
+    fn build_from(
+        &mut self,
+        mesh: &TriangleMesh,
+        source: Positions,
+        config: &BuildConfig,
+    ) -> Result<GpuBuild, Error> {
         config.validate()?;
         self.built = None;
         let n = mesh.triangle_count();
@@ -339,16 +459,17 @@ impl GpuBuilder {
         let planned = planned_config(config, small_capacity);
         let config = &planned;
         let cap = Capacity::needed(n, mesh.positions.len(), config);
-        let allocated = !self.buffers.as_ref().is_some_and(|b| b.fits(&cap));
+        let timestamps = self.timestamps && self.ctx.has_timestamps();
+        let allocated = !self
+            .buffers
+            .as_ref()
+            .is_some_and(|b| b.fits(&cap) && b.timestamps.is_some() == timestamps);
         if allocated {
             // Drop the old buffers first so that both sets never coexist.
             self.buffers = None;
+            self.resident_indices.clear();
             self.generation += 1;
-            let (device, timestamps, generation) = (
-                self.ctx.device(),
-                self.ctx.has_timestamps(),
-                self.generation,
-            );
+            let (device, generation) = (self.ctx.device(), self.generation);
             let buffers = self.ctx.scoped("allocating the build buffers", || {
                 BuildBuffers::allocate(device, cap, timestamps, generation)
             })??;
@@ -361,12 +482,26 @@ impl GpuBuilder {
             b.capacity = cap;
         }
         let buffers = self.buffers.as_ref().expect("allocated");
-        let start = Instant::now();
+        let upload_start = Instant::now();
+        let indices_changed = self.resident_indices.as_slice() != mesh.triangles;
+        if indices_changed {
+            // Forgotten before the write: a failed write leaves the buffer's content unknown.
+            self.resident_indices.clear();
+        }
         self.ctx.scoped("uploading the scene", || {
             let q = self.ctx.queue();
-            q.write_buffer(&buffers.positions, 0, bytemuck::cast_slice(mesh.positions));
-            q.write_buffer(&buffers.indices, 0, bytemuck::cast_slice(mesh.triangles));
+            if matches!(source, Positions::Host) {
+                q.write_buffer(&buffers.positions, 0, bytemuck::cast_slice(mesh.positions));
+            }
+            if indices_changed {
+                q.write_buffer(&buffers.indices, 0, bytemuck::cast_slice(mesh.triangles));
+            }
         })?;
+        if indices_changed {
+            self.resident_indices.extend_from_slice(mesh.triangles);
+        }
+        let upload_ms = upload_start.elapsed().as_secs_f64() * 1e3;
+        let start = Instant::now();
         let compile_ms_before: f64 = self.kernels.compiled.iter().map(|(_, ms)| ms).sum();
         let mut exec = GpuExecutor::new(
             &self.ctx,
@@ -380,12 +515,25 @@ impl GpuBuilder {
         if self.record_decisions && self.planning == Planning::Host {
             exec.decisions = Some(Vec::new());
         }
+        if let Positions::Device(buffer) = source {
+            exec.positions_from = Some((buffer, mesh.positions.len() as u64 * 12));
+        }
         self.decisions.clear();
         let schedule = match self.planning {
             Planning::Host => run_schedule(&mut exec, n, config)?,
             Planning::Gpu => exec.run_gpu_planned()?,
         };
-        let timings = exec.timings;
+        if let Positions::Device(_) = source {
+            let root = match exec.root {
+                Some(root) => root,
+                None => exec.read_root()?,
+            };
+            let corners = root.min.iter().chain(&root.max);
+            if let Some(v) = corners.copied().find(|v| !v.is_finite()) {
+                return Err(GpuError::NonFinitePositions(v).into());
+            }
+        }
+        let (timings, counters) = (exec.timings, exec.counters);
         self.decisions.extend(exec.decisions.into_iter().flatten());
         let compile_ms: f64 =
             self.kernels.compiled.iter().map(|(_, ms)| ms).sum::<f64>() - compile_ms_before;
@@ -393,8 +541,10 @@ impl GpuBuilder {
         self.built = Some((schedule.nodes, n));
         Ok(GpuBuild {
             schedule,
+            counters,
             timings,
             build_ms,
+            upload_ms,
             allocated,
             small_below: config.small_below,
         })
