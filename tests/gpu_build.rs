@@ -518,7 +518,7 @@ fn shared_scenes_give_the_cpu_tree() {
     };
     with_gpu("shared_scenes_give_the_cpu_tree", |gpu| {
         // The small two of the shared scenes (the others take minutes on lavapipe: see
-        // benches/gpu-check.sh for all of them on a real GPU).
+        // the package of benches/gpu-pack.sh for all of them on a real GPU).
         for file in [
             "cornell-box/CornellBox-Original.obj.gz",
             "bunny/bunny.obj.gz",

@@ -3,7 +3,8 @@
 //! tree equals the CPU tree bit for bit.
 //!
 //! Software adapters (lavapipe, "llvmpipe") are skipped: they run slower than one CPU core, so
-//! their times say nothing about the GPU algorithm (`benches/gpu-check.sh` covers real GPUs).
+//! their times say nothing about the GPU algorithm (the packaged real-GPU check,
+//! `benches/gpu-pack.sh`, covers real GPUs).
 //! `SAHBVH_BENCH_SOFTWARE_GPU=1` runs them anyway (to exercise this code without a GPU).
 
 use crate::scenes::BenchScene;
@@ -42,7 +43,7 @@ pub fn open() -> Adapter {
         {
             Adapter::Missing(format!(
             "only a software adapter here ({}): skipped, its times mean nothing for a GPU; run \
-             benches/gpu-check.sh on a machine with a GPU",
+             the package of benches/gpu-pack.sh on a machine with a GPU",
             ctx.description()
             ))
         }

@@ -5,6 +5,7 @@ pub mod args;
 pub mod build;
 pub mod codegen;
 pub mod diff;
+pub mod gpu_check;
 pub mod render;
 pub mod tune;
 
@@ -29,6 +30,8 @@ pub enum Command {
     Codegen(codegen::Args),
     /// Build a scene on the CPU and the GPU and compare the trees bit for bit.
     Diff(diff::Args),
+    /// The real-GPU check: trees, build and frame timings, tracing; writes gpu-check.md/json.
+    GpuCheck(gpu_check::Args),
     /// Whitted-trace a scene into a PNG (prints build ms, trace ms, Mrays/s).
     Render(render::Args),
     /// Animate a scene (every vertex moves), rebuilding and rendering every frame.
@@ -43,6 +46,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, Box<dyn std::error::Error>> {
         Command::Build(a) => build::run(a),
         Command::Codegen(a) => codegen::run(a),
         Command::Diff(a) => diff::run(a),
+        Command::GpuCheck(a) => gpu_check::run(a),
         Command::Render(a) => render::run(a),
         Command::Animate(a) => animate::run(a),
         Command::Tune(a) => tune::run(a),
