@@ -6,6 +6,7 @@ mod cli;
 mod codegen;
 mod extremes;
 mod gpu_build;
+mod gpu_package;
 mod proptests;
 mod render;
 mod scenes;

@@ -628,9 +628,43 @@ fn paper(out: &mut String, res: &Results) {
     );
 }
 
+/// The line of `RESULTS.md` after which the figures are carried by hand (runs of the packaged
+/// real-GPU check on machines this benchmark does not run on): a rerun keeps all of it.
+pub const KEPT_MARKER: &str = "<!-- real-GPU figures: kept across benchmark reruns -->";
+
+/// The section a new `RESULTS.md` starts its hand-carried part with.
+const KEPT_INTRO: &str = "## Real-GPU figures\n\n\
+Pasted from `gpu-check.md` of the packaged real-GPU check (`benches/gpu-pack.sh DIR` on a \
+development machine, then `DIR/run.sh OUTDIR` on the GPU machine; see `docs/gpu-check.md`), \
+newest first, each under its heading naming the card, the driver and the date. Everything from \
+the marker line above on is kept when the benchmark rewrites this file.\n";
+
+/// `generated` followed by the hand-carried part of `previous` (the file being replaced): from
+/// [`KEPT_MARKER`] to its end, or a fresh marker and introduction when it has none.
+pub fn with_kept_section(generated: &str, previous: Option<&str>) -> String {
+    let kept = previous
+        .and_then(|p| p.find(KEPT_MARKER).map(|at| p[at..].to_string()))
+        .unwrap_or_else(|| format!("{KEPT_MARKER}\n{KEPT_INTRO}"));
+    format!("{}\n\n{kept}", generated.trim_end())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_rerun_keeps_the_hand_carried_section_word_for_word() {
+        let first = with_kept_section("# results\nold figures\n", None);
+        assert!(first.starts_with("# results\nold figures\n\n"));
+        assert!(first.contains(KEPT_MARKER) && first.contains("## Real-GPU figures"));
+        let pasted = format!("{first}\n### GPU check: NVIDIA H100, 2026-12-16\n| a | b |\n");
+        let second = with_kept_section("# results\nnew figures\n", Some(&pasted));
+        assert!(second.starts_with("# results\nnew figures\n\n"));
+        assert!(!second.contains("old figures"));
+        let tail = &pasted[pasted.find(KEPT_MARKER).unwrap()..];
+        assert!(second.ends_with(tail), "{second}");
+        assert_eq!(second.matches(KEPT_MARKER).count(), 1);
+    }
 
     #[test]
     fn labels() {

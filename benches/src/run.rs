@@ -488,6 +488,9 @@ pub fn run(args: &Args) -> Result<(), String> {
             std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
             crate::plots::write_all(&results, dir)
                 .map_err(|e| format!("plots in {}: {e}", dir.display()))?;
+            // Real-GPU figures pasted into the old file survive the rewrite.
+            let previous = std::fs::read_to_string(path).ok();
+            let md = crate::report::with_kept_section(&md, previous.as_deref());
             std::fs::write(path, &md).map_err(|e| format!("{}: {e}", path.display()))?;
             eprintln!(
                 "wrote {} and its plots ({:.0} s)",

@@ -275,11 +275,12 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         a.limit_s,
         a.out.display()
     );
-    drop(ctx);
+    // Read while the device is open: dropping the last one unloads the library.
     if let Some(lib) = loaded_vulkan_loader() {
         println!("vulkan loader in use: {lib}");
         environment.insert("loader_in_use".into(), lib);
     }
+    drop(ctx);
     let mut run = Run {
         start,
         limit_s: a.limit_s,
