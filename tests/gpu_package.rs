@@ -207,8 +207,23 @@ fn the_package_runs_with_nothing_installed_and_reports_every_part() {
         positive(b, "levels");
         positive(b, "dispatches");
         positive(b, "host_waits");
+        positive(b, "upload_median_ms");
     }
-    assert_eq!(rows(&j, "stages").len(), 2);
+    let stages = rows(&j, "stages");
+    assert_eq!(stages.len(), 2, "{stages:?}");
+    if j["adapter"]["timestamps"] == true {
+        assert!(
+            stages.iter().all(|r| r["source"] == "gpu_timestamps"),
+            "{stages:?}"
+        );
+        positive(&stages[1], "gpu_total_ms");
+    }
+    let validation = rows(&j, "indirect_validation");
+    assert_eq!(validation.len(), 2, "{validation:?}");
+    for r in validation {
+        positive(r, "off_median_ms");
+        positive(r, "on_median_ms");
+    }
     let frames = rows(&j, "frames");
     assert_eq!(frames.len(), 1);
     assert_eq!(frames[0]["frames"], 2);

@@ -14,7 +14,7 @@ use report::{
     max, median, min, AdapterReport, BuildRow, DiffRow, FrameRow, Report, StageRow, TraceRow,
     ValidationRow,
 };
-use sahbvh::gpu::{GpuBuilder, GpuContext, Planning, TimingSource};
+use sahbvh::gpu::{GpuBuilder, GpuContext, GpuOptions, Planning, TimingSource};
 use sahbvh::motion::{Animation, MotionKind};
 use sahbvh::render::{Camera, CameraOverrides, Lighting, SceneTracer, SceneView};
 use sahbvh::trace::{Hit, Ray, RayTracer};
@@ -358,11 +358,24 @@ fn loaded_vulkan_loader() -> Option<String> {
         .map(str::to_string)
 }
 
-/// A builder on a device of its own, with `planning`.
+/// A builder on a device of its own, with `planning`, timestamps and wgpu's indirect-call
+/// validation as given.
+fn builder_with(
+    planning: Planning,
+    timestamps: bool,
+    indirect_validation: bool,
+) -> Result<GpuBuilder, String> {
+    GpuBuilder::with_options(GpuOptions {
+        timestamps,
+        indirect_validation,
+        planning,
+    })
+    .map_err(|e| e.to_string())
+}
+
+/// A builder for timed builds: no timestamps, no indirect-call validation.
 fn builder(planning: Planning) -> Result<GpuBuilder, String> {
-    let mut b = GpuBuilder::new().map_err(|e| e.to_string())?;
-    b.set_planning(planning);
-    Ok(b)
+    builder_with(planning, false, false)
 }
 
 fn planning_name(p: Planning) -> &'static str {
@@ -652,11 +665,11 @@ fn time_builds(
         }
         let b = gpu.build(mesh, &config.1).map_err(|e| e.to_string())?;
         ms.push(b.build_ms);
-        upload.push(upload_ms(&b));
+        upload.push(b.upload_ms);
         last = b;
     }
     let warm_median_ms = median(&ms);
-    let counters = counters(&last);
+    let counters = last.counters;
     Ok(BuildRow {
         scene: name.to_string(),
         triangles: mesh.triangle_count(),
@@ -671,28 +684,17 @@ fn time_builds(
         warm_min_ms: min(&ms),
         upload_median_ms: median(&upload),
         mtris_per_s: mesh.triangle_count() as f64 / warm_median_ms / 1e3,
-        levels: counters[0],
-        dispatches: counters[1],
-        submits: counters[2],
-        host_waits: counters[3],
+        levels: counters.levels,
+        dispatches: counters.dispatches,
+        submits: counters.submits,
+        host_waits: counters.host_waits,
     })
-}
-
-/// The schedule's counters of a build: levels, dispatches, submits, host waits.
-fn counters(b: &sahbvh::gpu::GpuBuild) -> [u32; 4] {
-    let t = &b.timings;
-    [t.levels, t.dispatches, t.round_trips, t.round_trips]
-}
-
-/// The vertex upload of a build, ms.
-fn upload_ms(_b: &sahbvh::gpu::GpuBuild) -> f64 {
-    f64::NAN
 }
 
 /// Part 2b: per scene and config, host planning, up to 3 warm builds with timestamps on.
 fn stage_part(run: &mut Run, scenes: &[SceneFile], configs: &[(String, BuildConfig)], warm: u32) {
     let builds_wanted = warm.min(3);
-    let mut gpu = match builder(Planning::Host) {
+    let mut gpu = match builder_with(Planning::Host, true, false) {
         Ok(b) => b,
         Err(e) => return run.error(format!("2b. stage timestamps: {e}")),
     };
@@ -749,20 +751,71 @@ fn stage_part(run: &mut Run, scenes: &[SceneFile], configs: &[(String, BuildConf
     }
 }
 
-/// Part 3: warm GPU-planned builds (the indirect dispatches) with wgpu's indirect-call
-/// validation off and on, first config.
+/// Part 3: per scene, warm GPU-planned builds (the ones with indirect dispatches) with wgpu's
+/// indirect-call validation off and on, first config; one builder per setting, alternating
+/// build by build so that both see the same machine.
 fn validation_part(
     run: &mut Run,
     scenes: &[SceneFile],
     configs: &[(String, BuildConfig)],
     warm: u32,
 ) {
-    let _ = (scenes, configs, warm);
-    run.report
-        .skipped
-        .push("3. indirect-call validation: the builder has no switch for it".into());
-    let _: Option<ValidationRow> = None;
-    run.save();
+    let config = &configs[0];
+    let mut pair = Vec::new();
+    for on in [false, true] {
+        match builder_with(Planning::Gpu, false, on) {
+            Ok(b) => pair.push(b),
+            Err(e) => return run.error(format!("3. indirect validation {on}: {e}")),
+        }
+    }
+    for s in scenes {
+        if run.out_of_time(&format!("3. indirect validation {} and the rest", s.name)) {
+            return;
+        }
+        let limit = run.start + std::time::Duration::from_secs_f64(run.limit_s);
+        let row = run.scene(s).and_then(|scene| {
+            let mesh = scene.mesh();
+            let mut ms = [Vec::new(), Vec::new()];
+            for (k, gpu) in pair.iter_mut().enumerate() {
+                // Compiles and allocates; not measured.
+                gpu.build(&mesh, &config.1).map_err(|e| e.to_string())?;
+                ms[k].clear();
+            }
+            for _ in 0..warm {
+                if Instant::now() >= limit && !ms[1].is_empty() {
+                    break;
+                }
+                for (k, gpu) in pair.iter_mut().enumerate() {
+                    ms[k].push(
+                        gpu.build(&mesh, &config.1)
+                            .map_err(|e| e.to_string())?
+                            .build_ms,
+                    );
+                }
+            }
+            let (off, on) = (median(&ms[0]), median(&ms[1]));
+            Ok(ValidationRow {
+                scene: s.name.clone(),
+                config: config.0.clone(),
+                planning: "gpu".into(),
+                builds: ms[0].len(),
+                off_median_ms: off,
+                on_median_ms: on,
+                ratio: on / off,
+            })
+        });
+        match row {
+            Ok(row) => {
+                println!(
+                    "indirect validation {} [{}]: off {:.3} ms, on {:.3} ms ({:.3}x)",
+                    row.scene, row.config, row.off_median_ms, row.on_median_ms, row.ratio
+                );
+                run.report.indirect_validation.push(row);
+                run.save();
+            }
+            Err(e) => run.error(format!("3. indirect validation {}: {e}", s.name)),
+        }
+    }
 }
 
 /// Shadow rays from the hits of `rays` towards `light` (skip rays for misses); how many are real.

@@ -78,11 +78,12 @@ pub struct BuildRow {
     pub cold_ms: f64,
     /// Warm builds timed (kernels compiled, buffers allocated).
     pub warm_builds: usize,
-    /// Median warm build, host wall time, ms.
+    /// Median warm build, host wall time (the scene upload excluded), ms.
     pub warm_median_ms: f64,
     /// Fastest warm build, ms.
     pub warm_min_ms: f64,
-    /// Median warm vertex upload (positions and indices), ms.
+    /// Median warm scene upload, ms: host time handing the positions (and the indices, when
+    /// they changed) to the queue; not part of the build times.
     pub upload_median_ms: f64,
     /// Million triangles per second at the median warm build.
     pub mtris_per_s: f64,
@@ -349,7 +350,7 @@ impl Report {
         if !self.builds.is_empty() {
             let _ = writeln!(
                 m,
-                "#### 2. GPU build: cold and warm (host wall ms; warm = same kept builder)\n"
+                "#### 2. GPU build: cold and warm (host wall ms, scene upload apart; warm = same kept builder; no timestamps)\n"
             );
             let _ = writeln!(
                 m,
