@@ -104,9 +104,9 @@ fn run_copy(pack: &Path, vars: &[(&str, &str)]) -> (bool, String, PathBuf, tempf
     (ok, out, report, empty)
 }
 
-fn json(report: &Path) -> Value {
+fn json(report: &Path, out: &str) -> Value {
     let text = std::fs::read_to_string(report.join("gpu-check.json"))
-        .unwrap_or_else(|e| panic!("no gpu-check.json in {}: {e}", report.display()));
+        .unwrap_or_else(|e| panic!("no gpu-check.json in {}: {e}\n{out}", report.display()));
     serde_json::from_str(&text).expect("gpu-check.json is JSON")
 }
 
@@ -160,7 +160,7 @@ fn the_package_runs_with_nothing_installed_and_reports_every_part() {
     );
     assert!(ok, "run.sh failed:\n{out}");
     assert!(out.contains("adapter: "), "the adapter is printed:\n{out}");
-    let j = json(&report);
+    let j = json(&report, &out);
     assert_eq!(j["format"], "sahbvh-gpu-check-v1");
     assert_eq!(j["finished"], true, "{out}");
     assert_eq!(j["all_identical"], true, "{out}");
@@ -253,8 +253,16 @@ fn the_package_runs_with_nothing_installed_and_reports_every_part() {
 
     // A cap that leaves (almost) no time: the parts after it are skipped with a message, and the
     // report still comes out whole.
-    let (_, out, report, _keep) = run_copy(&dir, &[("LIMIT_S", "16"), ("SCENES", "cornell-box")]);
-    let j = json(&report);
+    let (_, out, report, _keep) = run_copy(
+        &dir,
+        &[
+            ("LIMIT_S", "16"),
+            ("SCENES", "cornell-box"),
+            ("FRAME_SCENES", "cornell-box"),
+            ("TRACE_SCENES", "cornell-box"),
+        ],
+    );
+    let j = json(&report, &out);
     let skipped = rows(&j, "skipped");
     assert!(
         skipped
