@@ -127,6 +127,8 @@ env_args+=(--env "cpu=$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed
 # `timeout` stops one that overruns it.
 elapsed=$(($(date +%s) - start))
 left=$((LIMIT_S - elapsed))
+# `timeout 0` would mean no limit at all.
+[ "$left" -lt 1 ] && left=1
 inner=$((left - 15))
 [ "$inner" -lt 1 ] && inner=1
 args=(gpu-check --out "$out" --scenes-dir "$here/scenes" --limit-s "$inner" "${env_args[@]}")

@@ -251,7 +251,21 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         return Err(format!("no .obj / .obj.gz scenes under {}", a.scenes_dir.display()).into());
     }
 
-    let ctx = GpuContext::new()?;
+    let ctx = match GpuContext::new() {
+        Ok(ctx) => ctx,
+        Err(e) => {
+            // The report still says what happened: a machine without a usable driver is a
+            // result too.
+            let none = AdapterReport {
+                name: "no GPU adapter".into(),
+                ..AdapterReport::default()
+            };
+            let mut report = Report::new(none, environment, a.limit_s);
+            report.errors.push(format!("no GPU: {e}"));
+            report.write(&a.out)?;
+            return Err(e.into());
+        }
+    };
     let info = ctx.adapter_info().clone();
     let adapter = AdapterReport {
         name: info.name.clone(),
