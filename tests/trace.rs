@@ -4,7 +4,7 @@
 
 use sahbvh::gpu::{GpuBuilder, GpuContext};
 use sahbvh::render::fixtures;
-use sahbvh::trace::{brute, CpuTracer, GpuTracer, Hit, Ray, RayTracer};
+use sahbvh::trace::{brute, CpuTracer, GpuTracer, Hit, Ray, RayTracer, TraceBvh};
 use sahbvh::{BuildConfig, Scene};
 use std::sync::{Mutex, OnceLock};
 
@@ -65,13 +65,29 @@ fn rays_for(scene: &Scene, n: usize, seed: u64) -> Vec<Ray> {
     rays
 }
 
-/// Checks the CPU tracer against brute force on `rays`; returns how many rays hit.
+/// Checks the CPU tracer over every layout (binary, 4- and 8-wide) against brute force on
+/// `rays`, with the paper's leaves of 4 and with leaves of 8 (two triangle packs per leaf);
+/// returns how many rays hit.
 fn check_against_brute_force(scene: &Scene, rays: &[Ray]) -> usize {
+    let mut hit_count = 0;
+    for leaf_size in [4, 8] {
+        let config = BuildConfig {
+            leaf_size,
+            ..BuildConfig::paper()
+        };
+        for layout in TraceBvh::ALL {
+            hit_count = check_layout(scene, rays, &config, layout);
+        }
+    }
+    hit_count
+}
+
+fn check_layout(scene: &Scene, rays: &[Ray], config: &BuildConfig, layout: TraceBvh) -> usize {
     let mesh = scene.mesh();
-    let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).expect("build");
-    bvh.validate(&mesh, BuildConfig::paper().leaf_size)
-        .expect("valid tree");
-    let mut tracer = CpuTracer::new(&bvh, &mesh);
+    let (bvh, _) = sahbvh_cpu::build(&mesh, config).expect("build");
+    bvh.validate(&mesh, config.leaf_size).expect("valid tree");
+    let mut tracer = CpuTracer::with_layout(&bvh, &mesh, layout);
+    assert_eq!(tracer.layout(), layout);
     let mut hits = vec![Hit::MISS; rays.len()];
     tracer.closest_hits(rays, &mut hits).unwrap();
     let mut occluded = vec![false; rays.len()];
@@ -82,14 +98,21 @@ fn check_against_brute_force(scene: &Scene, rays: &[Ray]) -> usize {
         assert_eq!(
             (hits[i].triangle, hits[i].t.to_bits()),
             (want.triangle, want.t.to_bits()),
-            "{}: ray {i} {r:?}: tracer {:?}, brute force {want:?}",
+            "{} ({layout}, leaf {}): ray {i} {r:?}: tracer {:?}, brute force {want:?}",
             scene.name,
+            config.leaf_size,
             hits[i]
+        );
+        assert_eq!(
+            (hits[i].u.to_bits(), hits[i].v.to_bits()),
+            (want.u.to_bits(), want.v.to_bits()),
+            "{} ({layout}): barycentrics of ray {i}",
+            scene.name
         );
         assert_eq!(
             occluded[i],
             brute::any_hit(&mesh, r),
-            "{}: any-hit of ray {i} {r:?}",
+            "{} ({layout}): any-hit of ray {i} {r:?}",
             scene.name
         );
         hit_count += want.is_hit() as usize;
@@ -166,13 +189,15 @@ fn ties_and_degenerate_scenes() {
     // Straight down onto the doubled quad: the lower-numbered copy wins.
     let mesh = scene.mesh();
     let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
-    let tracer = CpuTracer::new(&bvh, &mesh);
-    let h = tracer.closest_hit(&Ray::new([0.7, 1.0, 0.2], [0.0, -1.0, 0.0]));
-    assert_eq!((h.triangle, h.t), (0, 1.0));
-    // A ray lying in the plane of the scene hits nothing (and does not panic on a flat root).
-    assert!(!tracer
-        .closest_hit(&Ray::new([-1.0, 0.0, 0.5], [1.0, 0.0, 0.0]))
-        .is_hit());
+    for layout in TraceBvh::ALL {
+        let tracer = CpuTracer::with_layout(&bvh, &mesh, layout);
+        let h = tracer.closest_hit(&Ray::new([0.7, 1.0, 0.2], [0.0, -1.0, 0.0]));
+        assert_eq!((h.triangle, h.t), (0, 1.0), "{layout}");
+        // A ray lying in the plane of the scene hits nothing (and does not panic on a flat root).
+        assert!(!tracer
+            .closest_hit(&Ray::new([-1.0, 0.0, 0.5], [1.0, 0.0, 0.0]))
+            .is_hit());
+    }
 }
 
 #[test]
@@ -181,21 +206,23 @@ fn closed_mesh_does_not_leak() {
     let scene = fixtures::sphere_field(1);
     let mesh = scene.mesh();
     let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
-    let tracer = CpuTracer::new(&bvh, &mesh);
     let centre = [0.0f32, 0.6, 0.0];
     let mut aimed = 0;
-    for (t, tri) in scene.triangles.iter().enumerate().skip(2) {
-        let v = tri.map(|k| scene.positions[k as usize]);
-        for target in [v[0], std::array::from_fn(|a| 0.5 * (v[0][a] + v[1][a]))] {
-            let r = Ray::new(centre, std::array::from_fn(|a| target[a] - centre[a]));
-            assert!(
-                tracer.closest_hit(&r).is_hit(),
-                "leak through triangle {t} at {target:?}"
-            );
-            aimed += 1;
+    for layout in TraceBvh::ALL {
+        let tracer = CpuTracer::with_layout(&bvh, &mesh, layout);
+        for (t, tri) in scene.triangles.iter().enumerate().skip(2) {
+            let v = tri.map(|k| scene.positions[k as usize]);
+            for target in [v[0], std::array::from_fn(|a| 0.5 * (v[0][a] + v[1][a]))] {
+                let r = Ray::new(centre, std::array::from_fn(|a| target[a] - centre[a]));
+                assert!(
+                    tracer.closest_hit(&r).is_hit(),
+                    "{layout}: leak through triangle {t} at {target:?}"
+                );
+                aimed += 1;
+            }
         }
     }
-    assert!(aimed > 500);
+    assert!(aimed > 1500);
 }
 
 /// Runs `f` on a shared GPU tracer; skips (loudly) without an adapter, and fails instead under
@@ -416,28 +443,37 @@ fn chain(depth: u32) -> (Scene, sahbvh::Bvh) {
 
 #[test]
 fn deep_trees_use_a_heap_stack_on_the_cpu_and_are_refused_on_the_gpu() {
-    let (scene, bvh) = chain(80);
+    // 400 levels: deeper than the wide tracers' inline stacks too (a chain collapses to a
+    // wide tree of a third or a seventh of its depth).
+    let (scene, bvh) = chain(400);
     let mesh = scene.mesh();
-    let cpu = CpuTracer::new(&bvh, &mesh);
-    // Rays along the chain visit every level; others hit single triangles.
-    let mut rays = vec![
-        Ray::new([-1.0, 0.1, 0.0], [1.0, 0.0, 0.0]),
-        Ray::new([80.1, 0.1, -1.0], [0.0, 0.0, 1.0]),
-    ];
-    rays.extend(rays_for(&scene, 500, 14));
-    for r in &rays {
-        let want = brute::closest_hit(&mesh, r);
-        assert_eq!(cpu.closest_hit(r).triangle, want.triangle, "{r:?}");
+    for layout in TraceBvh::ALL {
+        let cpu = CpuTracer::with_layout(&bvh, &mesh, layout);
+        // Rays along the chain visit every level; others hit single triangles.
+        let mut rays = vec![
+            Ray::new([-1.0, 0.1, 0.0], [1.0, 0.0, 0.0]),
+            Ray::new([400.1, 0.1, -1.0], [0.0, 0.0, 1.0]),
+        ];
+        rays.extend(rays_for(&scene, 500, 14));
+        for r in &rays {
+            let want = brute::closest_hit(&mesh, r);
+            assert_eq!(
+                cpu.closest_hit(r).triangle,
+                want.triangle,
+                "{layout}: {r:?}"
+            );
+            assert_eq!(cpu.any_hit(r), want.is_hit(), "{layout}: {r:?}");
+        }
+        assert_eq!(
+            cpu.closest_hit(&Ray::new([40.1, 0.1, -1.0], [0.0, 0.0, 1.0]))
+                .triangle,
+            40
+        );
     }
-    assert_eq!(
-        cpu.closest_hit(&Ray::new([40.1, 0.1, -1.0], [0.0, 0.0, 1.0]))
-            .triangle,
-        40
-    );
     with_gpu_tracer("deep_trees_are_refused_on_the_gpu", |tracer, _| {
         let e = tracer.set_tree(&bvh, &mesh).unwrap_err().to_string();
         assert!(
-            e.contains("80 levels deep, above the GPU tracer's stack of 64"),
+            e.contains("400 levels deep, above the GPU tracer's stack of 64"),
             "{e}"
         );
         let (shallow_scene, shallow) = chain(60);

@@ -1,10 +1,57 @@
-//! The rayon CPU tracer: ordered closest-hit and any-hit traversal of the canonical tree.
+//! The rayon CPU tracer: ordered closest-hit and any-hit traversal of the canonical binary
+//! tree, or of the 4- or 8-wide tree collapsed from it ([`super::wide`]).
 
 use super::intersect::{RayPre, SLAB_SLACK};
 use super::ray::{Hit, Ray};
+use super::wide::{Wide4, Wide8};
 use super::{RayTracer, TraceError};
 use rayon::prelude::*;
 use sahbvh_kernels::{Bvh, GpuNode, TriangleMesh};
+use std::time::Instant;
+
+/// Which tree the CPU tracer traverses. The build's output is always the canonical binary tree;
+/// the wide layouts are collapsed from it after each build (a measured step, see
+/// [`CpuTracer::collapse_ms`]). Every layout finds the very same closest hits.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum TraceBvh {
+    /// The canonical binary tree as built: two scalar box tests per inner node.
+    Binary,
+    /// Four children per node, tested with one SIMD box test (the default: fastest here).
+    #[default]
+    Wide4,
+    /// Eight children per node, two SIMD box tests per node.
+    Wide8,
+}
+
+impl TraceBvh {
+    /// Every layout, in the order of the CLI's choices.
+    pub const ALL: [TraceBvh; 3] = [TraceBvh::Binary, TraceBvh::Wide4, TraceBvh::Wide8];
+
+    /// The layout's name on the command line and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            TraceBvh::Binary => "binary",
+            TraceBvh::Wide4 => "wide4",
+            TraceBvh::Wide8 => "wide8",
+        }
+    }
+}
+
+impl std::fmt::Display for TraceBvh {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for TraceBvh {
+    type Err = String;
+    fn from_str(s: &str) -> Result<TraceBvh, String> {
+        TraceBvh::ALL
+            .into_iter()
+            .find(|l| l.name() == s)
+            .ok_or_else(|| format!("trace BVH `{s}` is not one of binary, wide4, wide8"))
+    }
+}
 
 /// Stack entries kept on the thread's stack; deeper trees use a heap stack of their depth.
 const INLINE_STACK: usize = 64;
@@ -31,9 +78,17 @@ const _: () = assert!(std::mem::size_of::<SiblingPair>() == 64);
 /// triangles are stored in `prim_indices` order, so a leaf reads one contiguous run, and
 /// sibling nodes share a cache line.
 ///
+/// With a wide layout ([`TraceBvh`]) the binary arrays stay empty and the traversal runs over
+/// the collapsed tree instead.
+///
 /// Reuse one tracer across frames: [`CpuTracer::update`] refills its arrays in place.
 #[derive(Clone, Debug)]
 pub struct CpuTracer {
+    layout: TraceBvh,
+    /// The wide trees, boxed to keep the tracer small (only the active layout's is filled).
+    wide: Box<(Wide4, Wide8)>,
+    /// Time of the last collapse (0 for the binary layout).
+    collapse_ms: f64,
     root: GpuNode,
     /// `pairs[k]` holds nodes `2k + 1` and `2k + 2`.
     pairs: Vec<SiblingPair>,
@@ -47,9 +102,18 @@ pub struct CpuTracer {
 }
 
 impl CpuTracer {
-    /// A tracer over `bvh`, built from `mesh`.
+    /// A tracer over `bvh`, built from `mesh`, traversing the default layout
+    /// ([`TraceBvh::default`]).
     pub fn new(bvh: &Bvh, mesh: &TriangleMesh) -> CpuTracer {
+        CpuTracer::with_layout(bvh, mesh, TraceBvh::default())
+    }
+
+    /// A tracer over `bvh`, built from `mesh`, traversing `layout`.
+    pub fn with_layout(bvh: &Bvh, mesh: &TriangleMesh, layout: TraceBvh) -> CpuTracer {
         let mut t = CpuTracer {
+            layout,
+            wide: Box::new((Wide4::new(), Wide8::new())),
+            collapse_ms: 0.0,
             root: bytemuck::Zeroable::zeroed(),
             pairs: Vec::new(),
             node_count: 0,
@@ -65,26 +129,57 @@ impl CpuTracer {
     /// dynamic scene: no reallocation once the arrays have reached the scene's size).
     pub fn update(&mut self, bvh: &Bvh, mesh: &TriangleMesh) {
         self.node_count = bvh.nodes.len();
+        self.pairs.clear();
+        self.triangle_ids.clear();
+        self.leaf_triangles.clear();
+        let start = Instant::now();
+        match self.layout {
+            TraceBvh::Binary => {}
+            TraceBvh::Wide4 => {
+                self.wide.0.collapse(bvh, mesh);
+                self.collapse_ms = start.elapsed().as_secs_f64() * 1e3;
+                return;
+            }
+            TraceBvh::Wide8 => {
+                self.wide.1.collapse(bvh, mesh);
+                self.collapse_ms = start.elapsed().as_secs_f64() * 1e3;
+                return;
+            }
+        }
+        self.collapse_ms = 0.0;
         self.root = bvh
             .nodes
             .first()
             .copied()
             .unwrap_or_else(bytemuck::Zeroable::zeroed);
-        self.pairs.clear();
         let rest = bvh.nodes.get(1..).unwrap_or(&[]);
         self.pairs
             .extend(rest.chunks_exact(2).map(|p| SiblingPair([p[0], p[1]])));
-        self.triangle_ids.clear();
         self.triangle_ids.extend_from_slice(&bvh.prim_indices);
-        self.leaf_triangles.clear();
         self.leaf_triangles
             .par_extend(bvh.prim_indices.par_iter().map(|&t| mesh.triangle(t)));
         self.depth = tree_depth(&bvh.nodes);
     }
 
-    /// Number of nodes of the current tree.
+    /// Number of nodes of the current (binary) tree.
     pub fn node_count(&self) -> usize {
         self.node_count
+    }
+
+    /// The layout traversed.
+    pub fn layout(&self) -> TraceBvh {
+        self.layout
+    }
+
+    /// Switches to `layout`; takes effect at the next [`CpuTracer::update`].
+    pub fn set_layout(&mut self, layout: TraceBvh) {
+        self.layout = layout;
+    }
+
+    /// Milliseconds the last [`CpuTracer::update`] spent collapsing the binary tree into the
+    /// wide one (0 for [`TraceBvh::Binary`]).
+    pub fn collapse_ms(&self) -> f64 {
+        self.collapse_ms
     }
 
     /// Node `i` (`i >= 1`).
@@ -96,6 +191,11 @@ impl CpuTracer {
     /// The closest hit of `ray` in `[tmin, tmax]` (ties: lower triangle number, see
     /// [`Hit::beats`]); [`Hit::MISS`] when there is none or the ray is a skip ray.
     pub fn closest_hit(&self, ray: &Ray) -> Hit {
+        match self.layout {
+            TraceBvh::Binary => {}
+            TraceBvh::Wide4 => return self.wide.0.closest_hit(ray),
+            TraceBvh::Wide8 => return self.wide.1.closest_hit(ray),
+        }
         if self.depth < INLINE_STACK {
             let mut stack = [(0u32, 0f32); INLINE_STACK];
             self.traverse::<false>(ray, &mut stack)
@@ -107,6 +207,11 @@ impl CpuTracer {
 
     /// True when any triangle meets `ray` in `[tmin, tmax]` (shadow rays); false for skip rays.
     pub fn any_hit(&self, ray: &Ray) -> bool {
+        match self.layout {
+            TraceBvh::Binary => {}
+            TraceBvh::Wide4 => return self.wide.0.any_hit(ray),
+            TraceBvh::Wide8 => return self.wide.1.any_hit(ray),
+        }
         let hit = if self.depth < INLINE_STACK {
             let mut stack = [(0u32, 0f32); INLINE_STACK];
             self.traverse::<true>(ray, &mut stack)
@@ -245,7 +350,11 @@ impl RayTracer for CpuTracer {
     }
 
     fn describe(&self) -> String {
-        format!("cpu (rayon, {} threads)", rayon::current_num_threads())
+        format!(
+            "cpu (rayon, {} threads, {} BVH)",
+            rayon::current_num_threads(),
+            self.layout
+        )
     }
 }
 

@@ -4,7 +4,8 @@
 //! |---|---|
 //! | [`ray`] | [`Ray`], [`Hit`] and the `--hits` file record [`HitRecord`] |
 //! | [`intersect`] | the robust slab test and the watertight ray/triangle test (Woop et al. 2013) |
-//! | [`cpu`] | [`CpuTracer`]: rayon, ordered traversal with a full per-ray stack |
+//! | [`cpu`] | [`CpuTracer`]: rayon, ordered traversal with a full per-ray stack, over the binary or a wide tree ([`TraceBvh`]) |
+//! | [`wide`] | the 4- and 8-wide trees collapsed from the binary tree, with SIMD box and triangle tests |
 //! | [`gpu`] | [`GpuTracer`]: the same traversal in WGSL, and the public WGSL traversal module |
 //! | [`brute`] | every-triangle references for tests |
 //!
@@ -17,8 +18,9 @@ pub mod cpu;
 pub mod gpu;
 pub mod intersect;
 pub mod ray;
+pub mod wide;
 
-pub use cpu::CpuTracer;
+pub use cpu::{CpuTracer, TraceBvh};
 pub use gpu::GpuTracer;
 pub use ray::{read_hits, write_hits, Hit, HitRecord, Ray, HITS_MAGIC};
 

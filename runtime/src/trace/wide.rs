@@ -1,0 +1,589 @@
+//! The wide BVH the CPU tracer traverses: the canonical binary tree collapsed to 4 or 8
+//! children per node, child boxes stored lane by lane so one SIMD comparison tests four of
+//! them, and the triangles in leaf order, four to a pack, in the form the watertight test
+//! reads.
+//!
+//! The binary tree stays the build's output (the thing both backends agree on bit for bit);
+//! the wide tree is derived from it after every build by [`WideBvh::collapse`], a measured step
+//! of its own. Every wide leaf is a leaf of the binary tree with the same triangles, so the
+//! closest hit (distance, triangle, barycentrics) is the one the binary traversal and the
+//! brute-force reference find: the triangle test is the same sequence of `f32` operations,
+//! lane by lane, and the tie rule is [`Hit::beats`].
+//!
+//! # Collapse
+//! A wide node starts from the two children of a binary inner node and, while it has fewer
+//! than `N` children, replaces the inner child of largest surface area by that child's two
+//! children (ties: the earlier child in canonical order). Under the surface area heuristic a
+//! child is entered in proportion to its area, so opening the largest child removes the most
+//! expected box tests per ray; leaves are never opened. Wide nodes are numbered depth first,
+//! the children of a node next to each other, and leaf packs in the order their parents are
+//! numbered, so a traversal walks memory mostly forward.
+
+use super::intersect::{RayPre, SLAB_SLACK};
+use super::ray::{Hit, Ray};
+use sahbvh_kernels::{Bvh, GpuNode, TriangleMesh};
+use wide::{f32x4, CmpEq, CmpGe, CmpGt, CmpLe, CmpLt, CmpNe};
+
+/// Lanes of one SIMD block.
+const LANES: usize = 4;
+
+/// The widest node supported (two blocks of four lanes).
+const MAX_WIDTH: usize = 8;
+
+/// The child word of an empty lane.
+const EMPTY: u32 = u32::MAX;
+
+/// Stack entries kept on the thread's stack; deeper wide trees use a heap stack.
+const INLINE_STACK: usize = 96;
+
+/// A node of `4 * K` children: their boxes lane by lane, then what each child is.
+///
+/// `bounds[k]` holds lanes `4k..4k+4`: words 0..3 are the lower corners' x, y, z, words 3..6
+/// the upper corners'. An empty lane has the box `[+inf, -inf]`, which no ray enters.
+#[repr(C, align(64))]
+#[derive(Clone, Copy, Debug)]
+pub struct WideNode<const K: usize> {
+    /// Child boxes, a SIMD register per coordinate.
+    pub bounds: [[f32x4; 6]; K],
+    /// Inner child: its wide node index. Leaf child: its first [`TriPack`]. Empty: `u32::MAX`.
+    pub child: [[u32; LANES]; K],
+    /// Leaf child: how many packs it has (at least 1). Inner or empty child: 0.
+    pub packs: [[u32; LANES]; K],
+}
+
+impl<const K: usize> WideNode<K> {
+    /// A node whose lanes are all empty.
+    const EMPTY: WideNode<K> = {
+        let inf = f32x4::new([f32::INFINITY; LANES]);
+        let ninf = f32x4::new([f32::NEG_INFINITY; LANES]);
+        WideNode {
+            bounds: [[inf, inf, inf, ninf, ninf, ninf]; K],
+            child: [[EMPTY; LANES]; K],
+            packs: [[0; LANES]; K],
+        }
+    };
+
+    fn set_lane(&mut self, lane: usize, node: &GpuNode, child: u32, packs: u32) {
+        let (k, i) = (lane / LANES, lane % LANES);
+        for a in 0..3 {
+            let mut lo = self.bounds[k][a].to_array();
+            let mut hi = self.bounds[k][3 + a].to_array();
+            lo[i] = node.min[a];
+            hi[i] = node.max[a];
+            self.bounds[k][a] = f32x4::from(lo);
+            self.bounds[k][3 + a] = f32x4::from(hi);
+        }
+        self.child[k][i] = child;
+        self.packs[k][i] = packs;
+    }
+}
+
+/// Up to four triangles of one leaf, coordinate by coordinate: `v[corner][axis]` holds that
+/// coordinate of the four triangles. Lanes past the leaf's end are NaN, which every comparison
+/// of the triangle test rejects, and carry [`Hit::NO_TRIANGLE`].
+#[repr(C, align(16))]
+#[derive(Clone, Copy, Debug)]
+pub struct TriPack {
+    /// Corner coordinates: `v[corner][axis]`, lane `i` is the pack's `i`-th triangle.
+    pub v: [[f32x4; 3]; 3],
+    /// Triangle numbers of the lanes.
+    pub ids: [u32; LANES],
+}
+
+impl TriPack {
+    /// The vertices of lane `i`.
+    fn triangle(&self, i: usize) -> [[f32; 3]; 3] {
+        std::array::from_fn(|c| std::array::from_fn(|a| self.v[c][a].as_array_ref()[i]))
+    }
+}
+
+/// A stack entry: a child of a wide node and the distance at which the ray enters its box.
+#[derive(Clone, Copy, Debug)]
+struct Entry {
+    child: u32,
+    packs: u32,
+    dist: f32,
+}
+
+const NO_ENTRY: Entry = Entry {
+    child: EMPTY,
+    packs: 0,
+    dist: 0.0,
+};
+
+/// A wide BVH of `4 * K` children per node (`K = 1`: 4-wide, `K = 2`: 8-wide), collapsed from
+/// a canonical binary tree. Reuse one across frames: [`WideBvh::collapse`] refills its arrays.
+#[derive(Clone, Debug, Default)]
+pub struct WideBvh<const K: usize> {
+    nodes: Vec<WideNode<K>>,
+    packs: Vec<TriPack>,
+    /// Most stack entries a traversal can hold: `(width - 1)` per level plus one.
+    stack_bound: usize,
+    /// Work list of the collapse (binary node, wide node, wide depth), kept for its memory.
+    work: Vec<(u32, u32, u32)>,
+}
+
+/// The 4-wide BVH.
+pub type Wide4 = WideBvh<1>;
+/// The 8-wide BVH.
+pub type Wide8 = WideBvh<2>;
+
+/// Half the surface area of a node's box (the SAH's measure; the factor 2 cancels).
+fn half_area(n: &GpuNode) -> f32 {
+    let d: [f32; 3] = std::array::from_fn(|a| (n.max[a] - n.min[a]).max(0.0));
+    d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+}
+
+impl<const K: usize> WideBvh<K> {
+    const WIDTH: usize = {
+        assert!(K >= 1 && K * LANES <= MAX_WIDTH, "4- or 8-wide nodes only");
+        K * LANES
+    };
+
+    /// An empty wide tree (traces nothing until [`WideBvh::collapse`]).
+    pub fn new() -> WideBvh<K> {
+        WideBvh {
+            nodes: Vec::new(),
+            packs: Vec::new(),
+            stack_bound: 0,
+            work: Vec::new(),
+        }
+    }
+
+    /// Children per node.
+    pub fn width(&self) -> usize {
+        Self::WIDTH
+    }
+
+    /// The wide nodes (node 0 is the root).
+    pub fn nodes(&self) -> &[WideNode<K>] {
+        &self.nodes
+    }
+
+    /// The triangle packs, leaf by leaf.
+    pub fn packs(&self) -> &[TriPack] {
+        &self.packs
+    }
+
+    /// Replaces the tree with the collapse of `bvh` (a canonical tree built from `mesh`),
+    /// reusing the arrays' memory.
+    pub fn collapse(&mut self, bvh: &Bvh, mesh: &TriangleMesh) {
+        let width = Self::WIDTH;
+        self.nodes.clear();
+        self.packs.clear();
+        self.work.clear();
+        self.stack_bound = 1;
+        let bin = &bvh.nodes;
+        if bin.is_empty() {
+            return;
+        }
+        self.nodes.push(WideNode::EMPTY);
+        self.work.push((0, 0, 1));
+        let mut max_depth = 1;
+        while let Some((b, w, depth)) = self.work.pop() {
+            max_depth = max_depth.max(depth);
+            let mut lanes = [0u32; MAX_WIDTH];
+            let mut len = 1;
+            lanes[0] = b;
+            // The root may be a leaf; every other node handed here is inner.
+            if !bin[b as usize].is_leaf() {
+                let l = bin[b as usize].child_or_first;
+                lanes[0] = l;
+                lanes[1] = l + 1;
+                len = 2;
+                while len < width {
+                    let mut open = None;
+                    let mut open_area = f32::NEG_INFINITY;
+                    for (i, &c) in lanes[..len].iter().enumerate() {
+                        let n = &bin[c as usize];
+                        if !n.is_leaf() && half_area(n) > open_area {
+                            open = Some(i);
+                            open_area = half_area(n);
+                        }
+                    }
+                    let Some(i) = open else { break };
+                    let l = bin[lanes[i] as usize].child_or_first;
+                    lanes.copy_within(i + 1..len, i + 2);
+                    lanes[i] = l;
+                    lanes[i + 1] = l + 1;
+                    len += 1;
+                }
+            }
+            let mut node = WideNode::EMPTY;
+            let mut inner = [(0u32, 0u32); MAX_WIDTH];
+            let mut inner_len = 0;
+            for (lane, &c) in lanes[..len].iter().enumerate() {
+                let n = &bin[c as usize];
+                if n.is_leaf() {
+                    let first_pack = self.packs.len() as u32;
+                    let first = n.child_or_first as usize;
+                    let tris = &bvh.prim_indices[first..first + n.count as usize];
+                    for chunk in tris.chunks(LANES) {
+                        self.packs.push(pack(chunk, mesh));
+                    }
+                    let packs = self.packs.len() as u32 - first_pack;
+                    node.set_lane(lane, n, first_pack, packs);
+                } else {
+                    let idx = self.nodes.len() as u32;
+                    self.nodes.push(WideNode::EMPTY);
+                    node.set_lane(lane, n, idx, 0);
+                    inner[inner_len] = (c, idx);
+                    inner_len += 1;
+                }
+            }
+            self.nodes[w as usize] = node;
+            // Reversed, so that the first child's subtree is numbered next.
+            for &(c, idx) in inner[..inner_len].iter().rev() {
+                self.work.push((c, idx, depth + 1));
+            }
+        }
+        self.stack_bound = (width - 1) * max_depth as usize + 1;
+    }
+
+    /// The closest hit of `ray` in `[tmin, tmax]` (ties: lower triangle number, see
+    /// [`Hit::beats`]); [`Hit::MISS`] when there is none or the ray is a skip ray.
+    pub fn closest_hit(&self, ray: &Ray) -> Hit {
+        self.with_stack(|stack| self.traverse::<false>(ray, stack))
+    }
+
+    /// True when any triangle meets `ray` in `[tmin, tmax]`; false for skip rays.
+    pub fn any_hit(&self, ray: &Ray) -> bool {
+        self.with_stack(|stack| self.traverse::<true>(ray, stack))
+            .is_hit()
+    }
+
+    #[inline(always)]
+    fn with_stack(&self, f: impl FnOnce(&mut [Entry]) -> Hit) -> Hit {
+        if self.stack_bound <= INLINE_STACK {
+            let mut stack = [NO_ENTRY; INLINE_STACK];
+            f(&mut stack)
+        } else {
+            let mut stack = vec![NO_ENTRY; self.stack_bound];
+            f(&mut stack)
+        }
+    }
+
+    /// The traversal loop; `ANY` stops at the first hit in the interval.
+    #[inline(always)]
+    fn traverse<const ANY: bool>(&self, ray: &Ray, stack: &mut [Entry]) -> Hit {
+        if ray.is_skip() || self.nodes.is_empty() {
+            return Hit::MISS;
+        }
+        let pre = RayPre::new(ray);
+        let w = WidePre::new(&pre);
+        let tmin = ray.tmin;
+        let tmin_v = f32x4::splat(tmin);
+        let mut best = Hit {
+            t: ray.tmax,
+            ..Hit::MISS
+        };
+        let mut cur = Entry {
+            child: 0,
+            packs: 0,
+            dist: tmin,
+        };
+        let mut sp = 0usize;
+        loop {
+            if cur.packs == 0 {
+                let node = &self.nodes[cur.child as usize];
+                // `best.t * SLAB_SLACK`: a box entered exactly at the current best distance may
+                // hold an equally distant triangle with a lower number.
+                let limit = f32x4::splat(best.t * SLAB_SLACK);
+                let mut hits = [NO_ENTRY; MAX_WIDTH];
+                let mut n = 0;
+                for k in 0..K {
+                    let (near, mut mask) = w.slab(&node.bounds[k], tmin_v, limit);
+                    let near = near.to_array();
+                    while mask != 0 {
+                        let i = mask.trailing_zeros() as usize;
+                        mask &= mask - 1;
+                        // A non-finite ray can see an empty lane's box as entered.
+                        if node.child[k][i] != EMPTY {
+                            hits[n] = Entry {
+                                child: node.child[k][i],
+                                packs: node.packs[k][i],
+                                dist: near[i],
+                            };
+                            n += 1;
+                        }
+                    }
+                }
+                if n > 0 {
+                    let hits = &mut hits[..n];
+                    if !ANY {
+                        // Farthest first, so the nearest is visited now and the next nearest
+                        // pops first.
+                        for i in 1..n {
+                            let mut j = i;
+                            while j > 0 && hits[j - 1].dist < hits[j].dist {
+                                hits.swap(j - 1, j);
+                                j -= 1;
+                            }
+                        }
+                    }
+                    stack[sp..sp + n - 1].copy_from_slice(&hits[..n - 1]);
+                    sp += n - 1;
+                    cur = hits[n - 1];
+                    continue;
+                }
+            } else {
+                let first = cur.child as usize;
+                for pack in &self.packs[first..first + cur.packs as usize] {
+                    let (mut mask, t, u, v) = w.triangles(pack, tmin, best.t);
+                    while mask != 0 {
+                        let i = mask.trailing_zeros() as usize;
+                        mask &= mask - 1;
+                        let hit = Hit {
+                            t: t[i],
+                            triangle: pack.ids[i],
+                            u: u[i],
+                            v: v[i],
+                        };
+                        if ANY {
+                            return hit;
+                        }
+                        if Hit::beats(hit.t, hit.triangle, &best) {
+                            best = hit;
+                        }
+                    }
+                }
+            }
+            // Pop the next box that may still hold a hit no farther than the best one.
+            loop {
+                if sp == 0 {
+                    return if best.is_hit() { best } else { Hit::MISS };
+                }
+                sp -= 1;
+                let e = stack[sp];
+                if e.dist <= best.t * SLAB_SLACK {
+                    cur = e;
+                    break;
+                }
+            }
+        }
+    }
+}
+
+/// A pack of the triangles `ids` (at most four), NaN-padded.
+fn pack(ids: &[u32], mesh: &TriangleMesh) -> TriPack {
+    let mut v = [[[f32::NAN; LANES]; 3]; 3];
+    let mut out_ids = [Hit::NO_TRIANGLE; LANES];
+    for (i, &t) in ids.iter().enumerate() {
+        let tri = mesh.triangle(t);
+        for c in 0..3 {
+            for a in 0..3 {
+                v[c][a][i] = tri[c][a];
+            }
+        }
+        out_ids[i] = t;
+    }
+    TriPack {
+        v: v.map(|c| c.map(f32x4::from)),
+        ids: out_ids,
+    }
+}
+
+/// [`RayPre`] splatted across the lanes.
+struct WidePre {
+    pre: RayPre,
+    origin: [f32x4; 3],
+    inv_dir: [f32x4; 3],
+    /// Per axis: the word of [`WideNode::bounds`] where the ray enters the slab.
+    entry: [usize; 3],
+    /// Per axis: the word where it leaves.
+    exit: [usize; 3],
+    shear: [f32x4; 3],
+}
+
+/// `x > keep ? x : keep`, keeping `keep` when `x` is NaN (the scalar slab test's rule).
+#[inline(always)]
+fn max_keep(x: f32x4, keep: f32x4) -> f32x4 {
+    if cfg!(target_feature = "sse") {
+        // MAXPS returns its second operand when either is NaN.
+        x.fast_max(keep)
+    } else {
+        x.max(keep)
+    }
+}
+
+/// `x < keep ? x : keep`, keeping `keep` when `x` is NaN.
+#[inline(always)]
+fn min_keep(x: f32x4, keep: f32x4) -> f32x4 {
+    if cfg!(target_feature = "sse") {
+        x.fast_min(keep)
+    } else {
+        x.min(keep)
+    }
+}
+
+impl WidePre {
+    #[inline(always)]
+    fn new(pre: &RayPre) -> WidePre {
+        WidePre {
+            pre: *pre,
+            origin: pre.origin.map(f32x4::splat),
+            inv_dir: pre.inv_dir.map(f32x4::splat),
+            entry: std::array::from_fn(|a| if pre.entry_word[a] >= 4 { 3 + a } else { a }),
+            exit: std::array::from_fn(|a| if pre.exit_word[a] >= 4 { 3 + a } else { a }),
+            shear: pre.shear.map(f32x4::splat),
+        }
+    }
+
+    /// The slab test of [`RayPre::slab_words`] on four boxes at once: entry distances and the
+    /// bit mask of the boxes entered within `[tmin, limit]`.
+    #[inline(always)]
+    fn slab(&self, b: &[f32x4; 6], tmin: f32x4, limit: f32x4) -> (f32x4, u32) {
+        let mut near = tmin;
+        let mut far = limit;
+        for a in 0..3 {
+            let t_lo = (b[self.entry[a]] - self.origin[a]) * self.inv_dir[a];
+            let t_hi = (b[self.exit[a]] - self.origin[a]) * self.inv_dir[a];
+            near = max_keep(t_lo, near);
+            far = min_keep(t_hi, far);
+        }
+        let slack = f32x4::splat(SLAB_SLACK);
+        (near, near.cmp_le(far * slack).move_mask() as u32)
+    }
+
+    /// [`RayPre::triangle`] on the four lanes of `p`: the bit mask of hits in `[tmin, tmax]`
+    /// and their `t`, `u`, `v`. The same `f32` operations in the same order as the scalar
+    /// test; a lane with an edge function of exactly zero is redone by the scalar test (its
+    /// `f64` fallback).
+    #[inline(always)]
+    fn triangles(&self, p: &TriPack, tmin: f32, tmax: f32) -> (u32, [f32; 4], [f32; 4], [f32; 4]) {
+        let (kx, ky, kz) = (self.pre.kx, self.pre.ky, self.pre.kz);
+        let [sx, sy, sz] = self.shear;
+        let o = self.origin;
+        let rel = |c: usize| [p.v[c][kx] - o[kx], p.v[c][ky] - o[ky], p.v[c][kz] - o[kz]];
+        let (a, b, c) = (rel(0), rel(1), rel(2));
+        let ax = a[0] - sx * a[2];
+        let ay = a[1] - sy * a[2];
+        let bx = b[0] - sx * b[2];
+        let by = b[1] - sy * b[2];
+        let cx = c[0] - sx * c[2];
+        let cy = c[1] - sy * c[2];
+        let eu = cx * by - cy * bx;
+        let ev = ax * cy - ay * cx;
+        let ew = bx * ay - by * ax;
+        let zero = f32x4::ZERO;
+        let on_edge = (eu.cmp_eq(zero) | ev.cmp_eq(zero) | ew.cmp_eq(zero)).move_mask() as u32;
+        let neg = (eu.cmp_lt(zero) | ev.cmp_lt(zero) | ew.cmp_lt(zero)).move_mask() as u32;
+        let pos = (eu.cmp_gt(zero) | ev.cmp_gt(zero) | ew.cmp_gt(zero)).move_mask() as u32;
+        let det = eu + ev + ew;
+        let az = sz * a[2];
+        let bz = sz * b[2];
+        let cz = sz * c[2];
+        let t_scaled = eu * az + ev * bz + ew * cz;
+        let inv_det = f32x4::ONE / det;
+        let t = t_scaled * inv_det;
+        let ok = (det.cmp_ne(zero) & t.cmp_ge(f32x4::splat(tmin)) & t.cmp_le(f32x4::splat(tmax)))
+            .move_mask() as u32;
+        let mut mask = ok & !(neg & pos) & !on_edge;
+        let mut t = t.to_array();
+        let mut u = (ev * inv_det).to_array();
+        let mut v = (ew * inv_det).to_array();
+        let mut redo = on_edge;
+        while redo != 0 {
+            let i = redo.trailing_zeros() as usize;
+            redo &= redo - 1;
+            if let Some((ti, ui, vi)) = self.pre.triangle(&p.triangle(i), tmin, tmax) {
+                mask |= 1 << i;
+                (t[i], u[i], v[i]) = (ti, ui, vi);
+            }
+        }
+        (mask, t, u, v)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pack's lanes agree bit for bit with the scalar test, including rays through shared
+    /// edges and vertices (the f64 fallback) and NaN padding lanes.
+    #[test]
+    fn pack_test_matches_the_scalar_test() {
+        let positions: Vec<[f32; 3]> = vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [1.0, 1.0, 0.1],
+            [0.3, 0.7, -0.4],
+        ];
+        let triangles: Vec<[u32; 3]> = vec![[0, 1, 2], [1, 3, 2], [0, 4, 1]];
+        let mesh = TriangleMesh::new(&positions, &triangles);
+        let p = pack(&[0, 1, 2], &mesh);
+        let mut state = 99u32;
+        let mut rnd = || {
+            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+            (state >> 8) as f32 / (1u32 << 24) as f32
+        };
+        let mut hits = 0;
+        for i in 0..5000 {
+            let o = [rnd() * 3.0 - 1.0, rnd() * 3.0 - 1.0, 2.0 + rnd()];
+            let target = if i % 3 == 0 {
+                // On the shared edge 1-2, or at a vertex.
+                let s = if i % 2 == 0 { rnd() } else { 0.0 };
+                [1.0 - s, s, 0.0]
+            } else {
+                [rnd() * 1.5 - 0.25, rnd() * 1.5 - 0.25, rnd() * 0.2 - 0.1]
+            };
+            let d = std::array::from_fn(|a| target[a] - o[a]);
+            let pre = RayPre::new(&Ray::new(o, d));
+            let w = WidePre::new(&pre);
+            let (mask, t, u, v) = w.triangles(&p, 0.0, f32::INFINITY);
+            assert_eq!(mask & !0b111, 0, "a padding lane hit");
+            for lane in 0..3 {
+                let scalar = pre.triangle(&mesh.triangle(lane as u32), 0.0, f32::INFINITY);
+                let simd = (mask >> lane & 1 == 1).then(|| (t[lane], u[lane], v[lane]));
+                assert_eq!(
+                    scalar.map(|(a, b, c)| [a.to_bits(), b.to_bits(), c.to_bits()]),
+                    simd.map(|(a, b, c)| [a.to_bits(), b.to_bits(), c.to_bits()]),
+                    "ray {i}, lane {lane}"
+                );
+                hits += usize::from(scalar.is_some());
+            }
+        }
+        assert!(hits > 1000, "only {hits} hits: the rays miss the pack");
+    }
+
+    /// Four- and eight-wide collapses keep every leaf of the binary tree exactly once.
+    #[test]
+    fn collapse_keeps_every_triangle_once() {
+        let positions: Vec<[f32; 3]> = (0..300)
+            .map(|i| {
+                let f = i as f32;
+                [(f * 0.37).sin() * 5.0, (f * 0.11).cos() * 3.0, f * 0.01]
+            })
+            .collect();
+        let triangles: Vec<[u32; 3]> = (0..298).map(|i| [i, i + 1, i + 2]).collect();
+        let mesh = TriangleMesh::new(&positions, &triangles);
+        let (bvh, _) =
+            sahbvh_cpu::build(&mesh, &sahbvh_kernels::BuildConfig::paper()).expect("build");
+        fn ids<const K: usize>(w: &WideBvh<K>) -> Vec<u32> {
+            let mut v: Vec<u32> = w
+                .packs()
+                .iter()
+                .flat_map(|p| p.ids)
+                .filter(|&t| t != Hit::NO_TRIANGLE)
+                .collect();
+            v.sort_unstable();
+            v
+        }
+        let mut w4 = Wide4::new();
+        w4.collapse(&bvh, &mesh);
+        let mut w8 = Wide8::new();
+        w8.collapse(&bvh, &mesh);
+        let all: Vec<u32> = (0..298).collect();
+        assert_eq!(ids(&w4), all);
+        assert_eq!(ids(&w8), all);
+        // Full nodes: far fewer wide nodes than binary inner nodes.
+        let inner = bvh.nodes.iter().filter(|n| !n.is_leaf()).count();
+        assert!(
+            w4.nodes().len() * 2 < inner,
+            "{} vs {inner}",
+            w4.nodes().len()
+        );
+        assert!(w8.nodes().len() < w4.nodes().len());
+    }
+}
