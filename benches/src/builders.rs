@@ -36,6 +36,17 @@ impl Family {
         }
     }
 
+    /// The library, as the JSON rows name it.
+    pub fn library(self) -> &'static str {
+        match self {
+            Family::Ours | Family::OursOther => "sahbvh",
+            Family::Obvhs => "obvhs",
+            Family::BvhRs => "bvh",
+            Family::Parry => "parry3d",
+            Family::Embree => "embree",
+        }
+    }
+
     /// True for the peers (other libraries).
     pub fn is_peer(self) -> bool {
         !matches!(self, Family::Ours | Family::OursOther)
@@ -53,6 +64,14 @@ pub trait Builder: Sync {
     /// For our builders: the leaf size their canonical tree is validated against
     /// (`Bvh::validate`). Peers' trees are not canonical by construction, so `None`.
     fn leaf_size_to_validate(&self) -> Option<u32> {
+        None
+    }
+    /// True for the row of our default configuration (all threads, default trace layout).
+    fn is_default(&self) -> bool {
+        false
+    }
+    /// The layout our tracer traverses (`None` for the peers, which trace their own trees).
+    fn trace_bvh(&self) -> Option<sahbvh::trace::TraceBvh> {
         None
     }
     /// Whether to trace its tree (false where the tree equals another row's).

@@ -57,6 +57,16 @@ pub struct Args {
     /// Skip the peer libraries.
     #[arg(long)]
     pub no_peers: bool,
+    /// Also write every scene row as JSON to PATH: an array of objects with `scene`, `library`,
+    /// `builder`, `is_default`, `threads`, `build_ms`, `sah`, `trace_bvh`, `setup_ms`,
+    /// `primary_mrays`, `shadow_mrays`, `incoherent_mrays` (all threads) and `frame_ms`.
+    #[arg(long, value_name = "PATH")]
+    pub json: Option<PathBuf>,
+    /// Only these rows of the scene tables: each item is a library (`sahbvh`, `embree`, `obvhs`,
+    /// `bvh`, `parry3d`), `default` (our default configuration's row) or a part of a row's label
+    /// (`refine=2`, `wide8`, `fast_build`, `embree scene`); a row runs when any item matches.
+    #[arg(long, value_delimiter = ',', value_name = "LIST")]
+    pub builders: Vec<String>,
 }
 
 fn main() -> ExitCode {

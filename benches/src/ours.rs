@@ -4,7 +4,7 @@
 use crate::builders::{Builder, Built, Family, Tracer};
 use crate::rays::Ray;
 use crate::scenes::BenchScene;
-use sahbvh::trace::{CpuTracer, Ray as TraceRay};
+use sahbvh::trace::{CpuTracer, Ray as TraceRay, TraceBvh};
 use sahbvh_kernels::{BuildConfig, Bvh, TriangleMesh};
 use std::any::Any;
 
@@ -27,20 +27,25 @@ struct Input {
     triangles: Vec<[u32; 3]>,
 }
 
-/// Our finished tree: already canonical.
-struct OurTree(Bvh);
+/// Our finished tree (already canonical) and the layout its tracer traverses.
+struct OurTree(Bvh, TraceBvh);
 
 impl Built for OurTree {
     fn canonical(&self) -> Option<Bvh> {
         Some(self.0.clone())
     }
+    /// The tracer's setup includes the collapse to the wide layout: it is part of the frame.
     fn tracer<'a>(&'a self, scene: &BenchScene) -> Option<Box<dyn Tracer + 'a>> {
-        Some(Box::new(OurTracer(CpuTracer::new(&self.0, &scene.mesh()))))
+        Some(Box::new(OurTracer(CpuTracer::with_layout(
+            &self.0,
+            &scene.mesh(),
+            self.1,
+        ))))
     }
 }
 
-/// sahbvh's CPU tracer (`sahbvh::trace::CpuTracer`: ordered traversal, full per-ray stack,
-/// watertight triangle test) over one of our trees.
+/// sahbvh's CPU tracer (`sahbvh::trace::CpuTracer`: ordered traversal of the binary tree or of
+/// the wide tree collapsed from it, watertight triangle test) over one of our trees.
 pub struct OurTracer(pub CpuTracer);
 
 impl Tracer for OurTracer {
@@ -52,6 +57,41 @@ impl Tracer for OurTracer {
     }
     fn occluded(&self, r: &Ray) -> bool {
         self.0.any_hit(&TraceRay::segment(r.origin, r.dir, r.tmax))
+    }
+}
+
+/// One of our builders whose tree is traced through another layout than the default: the
+/// wide-BVH trade (`binary`, `wide4`, `wide8`) on the same tree.
+pub struct Layout {
+    /// The builder.
+    pub inner: Ours,
+    /// The layout traced.
+    pub layout: TraceBvh,
+}
+
+impl Builder for Layout {
+    fn name(&self) -> String {
+        format!("{}, {} trace", self.inner.name(), self.layout)
+    }
+    fn family(&self) -> Family {
+        Family::OursOther
+    }
+    fn threads(&self) -> usize {
+        self.inner.threads()
+    }
+    fn leaf_size_to_validate(&self) -> Option<u32> {
+        self.inner.leaf_size_to_validate()
+    }
+    fn trace_bvh(&self) -> Option<TraceBvh> {
+        Some(self.layout)
+    }
+    fn prepare(&self, scene: &BenchScene) -> Box<dyn Any + Send + Sync> {
+        self.inner.prepare(scene)
+    }
+    fn build(&self, input: &(dyn Any + Send + Sync)) -> Box<dyn Built> {
+        let input: &Input = input.downcast_ref().expect("prepared by Ours::prepare");
+        let mesh = TriangleMesh::new(&input.positions, &input.triangles);
+        Box::new(OurTree(self.inner.build_mesh(&mesh), self.layout))
     }
 }
 
@@ -128,6 +168,14 @@ impl Builder for Ours {
         Some(self.config().leaf_size)
     }
 
+    fn is_default(&self) -> bool {
+        matches!(self, Ours::Binned(c) if *c == BuildConfig::default())
+    }
+
+    fn trace_bvh(&self) -> Option<TraceBvh> {
+        Some(TraceBvh::default())
+    }
+
     fn prepare(&self, scene: &BenchScene) -> Box<dyn Any + Send + Sync> {
         Box::new(Input {
             positions: scene.positions.clone(),
@@ -138,6 +186,6 @@ impl Builder for Ours {
     fn build(&self, input: &(dyn Any + Send + Sync)) -> Box<dyn Built> {
         let input: &Input = input.downcast_ref().expect("prepared by Ours::prepare");
         let mesh = TriangleMesh::new(&input.positions, &input.triangles);
-        Box::new(OurTree(self.build_mesh(&mesh)))
+        Box::new(OurTree(self.build_mesh(&mesh), TraceBvh::default()))
     }
 }

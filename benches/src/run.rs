@@ -108,6 +108,11 @@ pub struct Row {
     /// Who wrote it.
     #[serde(skip)]
     pub family: Family,
+    /// Our default configuration's row.
+    pub is_default: bool,
+    /// The layout our tracer traversed (`None` for the peers).
+    #[serde(skip)]
+    pub trace_bvh: Option<sahbvh::trace::TraceBvh>,
     /// Threads its build used.
     pub threads: usize,
     /// Build time.
@@ -233,6 +238,15 @@ pub fn our_builders(plan: &Plan) -> Vec<Box<dyn Builder>> {
             large_above,
             ..p
         })));
+    }
+    // The wide-BVH trade on the default tree: the other layouts than the default one.
+    for layout in sahbvh::trace::TraceBvh::ALL {
+        if layout != sahbvh::trace::TraceBvh::default() {
+            v.push(Box::new(crate::ours::Layout {
+                inner: Ours::Binned(BuildConfig::default()),
+                layout,
+            }));
+        }
     }
     v.push(one_thread(Ours::Binned(p)));
     v.push(Box::new(Ours::Sweep(p)));
@@ -395,6 +409,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         if !args.no_peers {
             builders.extend(peer_builders());
         }
+        builders.retain(|b| selected(b.as_ref(), &args.builders));
         if let crate::gpu::Adapter::Hardware(_, builder) = &mut adapter {
             match crate::gpu::run(builder, &scene, plan.repeats) {
                 Ok(row) => {
@@ -455,6 +470,8 @@ pub fn run(args: &Args) -> Result<(), String> {
                 triangles: scene.triangle_count(),
                 builder: b.name(),
                 family: b.family(),
+                is_default: b.is_default(),
+                trace_bvh: b.trace_bvh(),
                 threads: b.threads(),
                 timing,
                 peak_bytes,
@@ -478,6 +495,12 @@ pub fn run(args: &Args) -> Result<(), String> {
         gpu: gpu_rows,
         gpu_adapter,
     };
+    if let Some(path) = &args.json {
+        let json = serde_json::to_string_pretty(&json_rows(&results.rows))
+            .map_err(|e| format!("JSON rows: {e}"))?;
+        std::fs::write(path, json + "\n").map_err(|e| format!("{}: {e}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
     let md = crate::report::markdown(&results, args);
     match &args.out {
         Some(path) => {
@@ -498,6 +521,61 @@ pub fn run(args: &Args) -> Result<(), String> {
         None => println!("{md}"),
     }
     Ok(())
+}
+
+/// Whether `b` is one of the rows `--builders` asks for (all when the list is empty): an item
+/// names its library, `default` for our default configuration, or a part of its label.
+fn selected(b: &dyn Builder, items: &[String]) -> bool {
+    items.is_empty()
+        || items.iter().any(|item| {
+            let item = item.trim();
+            let library = b.family().library();
+            if ["sahbvh", "embree", "obvhs", "bvh", "parry3d"].contains(&item) {
+                item == library
+            } else if item == "default" {
+                b.is_default()
+            } else {
+                b.name().contains(item)
+            }
+        })
+}
+
+/// One row of `--json`: the table's figures under names tools can read.
+#[derive(serde::Serialize)]
+struct JsonRow<'a> {
+    scene: &'a str,
+    library: &'static str,
+    builder: &'a str,
+    is_default: bool,
+    threads: usize,
+    build_ms: f64,
+    sah: Option<f64>,
+    trace_bvh: Option<String>,
+    setup_ms: Option<f64>,
+    primary_mrays: Option<f64>,
+    shadow_mrays: Option<f64>,
+    incoherent_mrays: Option<f64>,
+    frame_ms: Option<f64>,
+}
+
+fn json_rows(rows: &[Row]) -> Vec<JsonRow<'_>> {
+    rows.iter()
+        .map(|r| JsonRow {
+            scene: &r.scene,
+            library: r.family.library(),
+            builder: &r.builder,
+            is_default: r.is_default,
+            threads: r.threads,
+            build_ms: r.timing.median_ms,
+            sah: r.sah(),
+            trace_bvh: r.trace.and(r.trace_bvh).map(|l| l.to_string()),
+            setup_ms: r.trace.map(|t| t.setup_ms),
+            primary_mrays: r.trace.map(|t| t.primary[0]),
+            shadow_mrays: r.trace.map(|t| t.shadow[0]),
+            incoherent_mrays: r.trace.map(|t| t.random[0]),
+            frame_ms: r.trace.map(|t| t.frame_ms),
+        })
+        .collect()
 }
 
 /// The procedural series: build time against triangle count, per backend.
