@@ -485,3 +485,39 @@ fn deep_trees_use_a_heap_stack_on_the_cpu_and_are_refused_on_the_gpu() {
         assert_eq!(h[0].triangle, 59);
     });
 }
+
+#[test]
+fn scene_tracer_layouts_give_the_same_hits() {
+    use sahbvh::render::SceneTracer;
+    let scene = fixtures::cornell_box();
+    let mesh = scene.mesh();
+    let rays = rays_for(&scene, 3000, 21);
+    let mut reference: Option<Vec<Hit>> = None;
+    for layout in TraceBvh::ALL {
+        let mut tracer = SceneTracer::new(sahbvh::Backend::Cpu, &BuildConfig::default()).unwrap();
+        tracer.set_trace_bvh(layout).unwrap();
+        tracer.build(&mesh).unwrap();
+        match tracer.collapse() {
+            None => assert_eq!(layout, TraceBvh::Binary),
+            Some((l, ms)) => assert!(l == layout && ms >= 0.0, "{l} {ms}"),
+        }
+        assert!(
+            tracer.describe().contains(layout.name()),
+            "{}",
+            tracer.describe()
+        );
+        let mut hits = vec![Hit::MISS; rays.len()];
+        tracer.closest_hits(&rays, &mut hits).unwrap();
+        assert!(hits.iter().filter(|h| h.is_hit()).count() > 1000);
+        match &reference {
+            None => reference = Some(hits),
+            Some(r) => assert!(r == &hits, "{layout} differs from binary"),
+        }
+    }
+    // Layout names read back, and a wrong one is refused with the accepted names.
+    for layout in TraceBvh::ALL {
+        assert_eq!(layout.name().parse::<TraceBvh>(), Ok(layout));
+    }
+    let e = "wide16".parse::<TraceBvh>().unwrap_err();
+    assert!(e.contains("binary, wide4, wide8"), "{e}");
+}

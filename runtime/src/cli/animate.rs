@@ -54,6 +54,10 @@ pub struct Args {
     /// The camera (framed from the scene at rest when not given).
     #[command(flatten)]
     pub camera: CameraArgs,
+    /// Which tree the CPU tracer traverses: `binary` (the build's canonical tree), `wide4` (the
+    /// default) or `wide8` (collapsed from it after each build). The GPU tracer takes `binary`.
+    #[arg(long, value_enum)]
+    pub trace_bvh: Option<sahbvh::trace::TraceBvh>,
     /// The build parameters.
     #[command(flatten)]
     pub build: ConfigArgs,
@@ -86,6 +90,9 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     // Camera and lights from the scene at rest, fixed for the whole animation.
     let rest = anim.rest_scene();
     let mut tracer = SceneTracer::new(a.backend, &config)?;
+    if let Some(layout) = a.trace_bvh {
+        tracer.set_trace_bvh(layout)?;
+    }
     tracer.build(&rest.mesh())?;
     let view = SceneView::probe(&mut tracer, &rest.mesh())?;
     let overrides = a.camera.overrides();

@@ -42,6 +42,10 @@ pub struct Args {
     /// Exposure multiplier before tone mapping.
     #[arg(long, default_value_t = 1.0)]
     pub exposure: f32,
+    /// Which tree the CPU tracer traverses: `binary` (the build's canonical tree), `wide4` (the
+    /// default) or `wide8` (collapsed from it after each build). The GPU tracer takes `binary`.
+    #[arg(long, value_enum)]
+    pub trace_bvh: Option<sahbvh::trace::TraceBvh>,
     /// The build parameters.
     #[command(flatten)]
     pub build: ConfigArgs,
@@ -70,6 +74,9 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let scene = load_scene(a.scene.as_deref())?;
     let mesh = scene.mesh();
     let mut tracer = SceneTracer::new(a.backend, &config)?;
+    if let Some(layout) = a.trace_bvh {
+        tracer.set_trace_bvh(layout)?;
+    }
     let build_ms = tracer.build(&mesh)?;
     println!(
         "scene    {} ({} triangles)",
@@ -77,6 +84,9 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         mesh.triangle_count()
     );
     println!("build    {build_ms:.2} ms on {}", tracer.build_backend());
+    if let Some((layout, ms)) = tracer.collapse() {
+        println!("collapse {ms:.2} ms to the {layout} BVH");
+    }
     let view = SceneView::probe(&mut tracer, &mesh)?;
     let overrides = a.camera.overrides();
     let camera = Camera::frame(&view, a.width as f32 / a.height as f32, &overrides);

@@ -2,7 +2,7 @@
 //! of a dynamic scene.
 
 use crate::gpu::{GpuBuilder, GpuContext};
-use crate::trace::{hardware_gpu, CpuTracer, GpuTracer, Hit, Ray, RayTracer, TraceError};
+use crate::trace::{hardware_gpu, CpuTracer, GpuTracer, Hit, Ray, RayTracer, TraceBvh, TraceError};
 use crate::{Backend, BuildConfig, Bvh, TriangleMesh};
 use std::time::Instant;
 
@@ -116,6 +116,33 @@ impl SceneTracer {
                 .clone()
                 .ok_or_else(|| TraceError::Gpu("no tree built yet".into()).into()),
             Engine::Gpu { builder, .. } => Ok(builder.read_back().map_err(crate::Error::from)?),
+        }
+    }
+
+    /// Makes the CPU tracer traverse `layout` from the next [`SceneTracer::build`] on. The GPU
+    /// tracer traverses the binary tree only: any other layout is refused there.
+    pub fn set_trace_bvh(&mut self, layout: TraceBvh) -> Result<(), FrameError> {
+        match &mut self.engine {
+            Engine::Cpu { tracer, .. } => {
+                tracer.set_layout(layout);
+                Ok(())
+            }
+            Engine::Gpu { .. } if layout == TraceBvh::Binary => Ok(()),
+            Engine::Gpu { .. } => Err(TraceError::Gpu(format!(
+                "--trace-bvh {layout}: the GPU tracer traverses the binary tree only"
+            ))
+            .into()),
+        }
+    }
+
+    /// The wide layout of the last build and the milliseconds its collapse took (CPU tracer
+    /// over a wide layout only; the collapse is part of the frame, after the build).
+    pub fn collapse(&self) -> Option<(TraceBvh, f64)> {
+        match &self.engine {
+            Engine::Cpu { tracer, .. } if tracer.layout() != TraceBvh::Binary => {
+                Some((tracer.layout(), tracer.collapse_ms()))
+            }
+            _ => None,
         }
     }
 

@@ -21,7 +21,9 @@
 
 use super::intersect::{RayPre, SLAB_SLACK};
 use super::ray::{Hit, Ray};
+use rayon::prelude::*;
 use sahbvh_kernels::{Bvh, GpuNode, TriangleMesh};
+use std::cell::RefCell;
 use wide::{f32x4, CmpEq, CmpGe, CmpGt, CmpLe, CmpLt, CmpNe};
 
 /// Lanes of one SIMD block.
@@ -33,8 +35,10 @@ const MAX_WIDTH: usize = 8;
 /// The child word of an empty lane.
 const EMPTY: u32 = u32::MAX;
 
-/// Stack entries kept on the thread's stack; deeper wide trees use a heap stack.
-const INLINE_STACK: usize = 96;
+thread_local! {
+    /// The traversal stack of the thread (grown to the deepest tree traced on it).
+    static STACK: RefCell<Vec<Entry>> = const { RefCell::new(Vec::new()) };
+}
 
 /// A node of `4 * K` children: their boxes lane by lane, then what each child is.
 ///
@@ -62,19 +66,47 @@ impl<const K: usize> WideNode<K> {
             packs: [[0; LANES]; K],
         }
     };
+}
+
+/// A wide node being filled, in plain arrays (lanes are written one at a time).
+struct NodeBuilder<const K: usize> {
+    bounds: [[[f32; LANES]; 6]; K],
+    child: [[u32; LANES]; K],
+    packs: [[u32; LANES]; K],
+}
+
+impl<const K: usize> NodeBuilder<K> {
+    fn new() -> NodeBuilder<K> {
+        NodeBuilder {
+            bounds: [[
+                [f32::INFINITY; LANES],
+                [f32::INFINITY; LANES],
+                [f32::INFINITY; LANES],
+                [f32::NEG_INFINITY; LANES],
+                [f32::NEG_INFINITY; LANES],
+                [f32::NEG_INFINITY; LANES],
+            ]; K],
+            child: [[EMPTY; LANES]; K],
+            packs: [[0; LANES]; K],
+        }
+    }
 
     fn set_lane(&mut self, lane: usize, node: &GpuNode, child: u32, packs: u32) {
         let (k, i) = (lane / LANES, lane % LANES);
         for a in 0..3 {
-            let mut lo = self.bounds[k][a].to_array();
-            let mut hi = self.bounds[k][3 + a].to_array();
-            lo[i] = node.min[a];
-            hi[i] = node.max[a];
-            self.bounds[k][a] = f32x4::from(lo);
-            self.bounds[k][3 + a] = f32x4::from(hi);
+            self.bounds[k][a][i] = node.min[a];
+            self.bounds[k][3 + a][i] = node.max[a];
         }
         self.child[k][i] = child;
         self.packs[k][i] = packs;
+    }
+
+    fn finish(&self) -> WideNode<K> {
+        WideNode {
+            bounds: self.bounds.map(|b| b.map(f32x4::from)),
+            child: self.child,
+            packs: self.packs,
+        }
     }
 }
 
@@ -121,6 +153,8 @@ pub struct WideBvh<const K: usize> {
     stack_bound: usize,
     /// Work list of the collapse (binary node, wide node, wide depth), kept for its memory.
     work: Vec<(u32, u32, u32)>,
+    /// Per pack: its first slot in `prim_indices` and its triangle count.
+    pack_src: Vec<(u32, u32)>,
 }
 
 /// The 4-wide BVH.
@@ -147,6 +181,7 @@ impl<const K: usize> WideBvh<K> {
             packs: Vec::new(),
             stack_bound: 0,
             work: Vec::new(),
+            pack_src: Vec::new(),
         }
     }
 
@@ -172,6 +207,7 @@ impl<const K: usize> WideBvh<K> {
         self.nodes.clear();
         self.packs.clear();
         self.work.clear();
+        self.pack_src.clear();
         self.stack_bound = 1;
         let bin = &bvh.nodes;
         if bin.is_empty() {
@@ -209,19 +245,19 @@ impl<const K: usize> WideBvh<K> {
                     len += 1;
                 }
             }
-            let mut node = WideNode::EMPTY;
+            let mut node = NodeBuilder::<K>::new();
             let mut inner = [(0u32, 0u32); MAX_WIDTH];
             let mut inner_len = 0;
             for (lane, &c) in lanes[..len].iter().enumerate() {
                 let n = &bin[c as usize];
                 if n.is_leaf() {
-                    let first_pack = self.packs.len() as u32;
-                    let first = n.child_or_first as usize;
-                    let tris = &bvh.prim_indices[first..first + n.count as usize];
-                    for chunk in tris.chunks(LANES) {
-                        self.packs.push(pack(chunk, mesh));
+                    let first_pack = self.pack_src.len() as u32;
+                    let (first, count) = (n.child_or_first, n.count);
+                    for start in (first..first + count).step_by(LANES) {
+                        let len = (first + count - start).min(LANES as u32);
+                        self.pack_src.push((start, len));
                     }
-                    let packs = self.packs.len() as u32 - first_pack;
+                    let packs = self.pack_src.len() as u32 - first_pack;
                     node.set_lane(lane, n, first_pack, packs);
                 } else {
                     let idx = self.nodes.len() as u32;
@@ -231,13 +267,21 @@ impl<const K: usize> WideBvh<K> {
                     inner_len += 1;
                 }
             }
-            self.nodes[w as usize] = node;
+            self.nodes[w as usize] = node.finish();
             // Reversed, so that the first child's subtree is numbered next.
             for &(c, idx) in inner[..inner_len].iter().rev() {
                 self.work.push((c, idx, depth + 1));
             }
         }
         self.stack_bound = (width - 1) * max_depth as usize + 1;
+        // The triangles' gather is the bulk of the collapse: in parallel, pack by pack.
+        let prim = &bvh.prim_indices;
+        self.packs.par_extend(
+            self.pack_src
+                .par_iter()
+                .with_min_len(1024)
+                .map(|&(s, n)| pack(&prim[s as usize..(s + n) as usize], mesh)),
+        );
     }
 
     /// The closest hit of `ray` in `[tmin, tmax]` (ties: lower triangle number, see
@@ -254,13 +298,14 @@ impl<const K: usize> WideBvh<K> {
 
     #[inline(always)]
     fn with_stack(&self, f: impl FnOnce(&mut [Entry]) -> Hit) -> Hit {
-        if self.stack_bound <= INLINE_STACK {
-            let mut stack = [NO_ENTRY; INLINE_STACK];
-            f(&mut stack)
-        } else {
-            let mut stack = vec![NO_ENTRY; self.stack_bound];
-            f(&mut stack)
-        }
+        // One stack per thread, reused: a fresh zeroed array per ray costs more than a short
+        // ray's traversal.
+        STACK.with_borrow_mut(|stack| {
+            if stack.len() < self.stack_bound {
+                stack.resize(self.stack_bound, NO_ENTRY);
+            }
+            f(stack)
+        })
     }
 
     /// The traversal loop; `ANY` stops at the first hit in the interval.
@@ -289,8 +334,8 @@ impl<const K: usize> WideBvh<K> {
                 // `best.t * SLAB_SLACK`: a box entered exactly at the current best distance may
                 // hold an equally distant triangle with a lower number.
                 let limit = f32x4::splat(best.t * SLAB_SLACK);
-                let mut hits = [NO_ENTRY; MAX_WIDTH];
-                let mut n = 0;
+                // Entered children go straight onto the stack; the nearest is then taken off.
+                let base = sp;
                 for k in 0..K {
                     let (near, mut mask) = w.slab(&node.bounds[k], tmin_v, limit);
                     let near = near.to_array();
@@ -299,20 +344,21 @@ impl<const K: usize> WideBvh<K> {
                         mask &= mask - 1;
                         // A non-finite ray can see an empty lane's box as entered.
                         if node.child[k][i] != EMPTY {
-                            hits[n] = Entry {
+                            stack[sp] = Entry {
                                 child: node.child[k][i],
                                 packs: node.packs[k][i],
                                 dist: near[i],
                             };
-                            n += 1;
+                            sp += 1;
                         }
                     }
                 }
+                let n = sp - base;
                 if n > 0 {
-                    let hits = &mut hits[..n];
-                    if !ANY {
+                    if !ANY && n > 1 {
                         // Farthest first, so the nearest is visited now and the next nearest
                         // pops first.
+                        let hits = &mut stack[base..sp];
                         for i in 1..n {
                             let mut j = i;
                             while j > 0 && hits[j - 1].dist < hits[j].dist {
@@ -321,9 +367,8 @@ impl<const K: usize> WideBvh<K> {
                             }
                         }
                     }
-                    stack[sp..sp + n - 1].copy_from_slice(&hits[..n - 1]);
-                    sp += n - 1;
-                    cur = hits[n - 1];
+                    sp -= 1;
+                    cur = stack[sp];
                     continue;
                 }
             } else {
