@@ -6,6 +6,7 @@ pub mod build;
 pub mod codegen;
 pub mod diff;
 pub mod render;
+pub mod soak;
 pub mod tune;
 
 use clap::{Parser, Subcommand};
@@ -35,6 +36,9 @@ pub enum Command {
     Animate(animate::Args),
     /// Build every combination of parameters on a scene, rank them, print the winning --config.
     Tune(tune::Args),
+    /// Rebuild a moving scene on one kept builder for N seconds, resizing it now and then;
+    /// check the trees and that memory stays flat.
+    Soak(soak::Args),
 }
 
 /// Runs a parsed command line.
@@ -46,5 +50,6 @@ pub fn run(cli: Cli) -> Result<ExitCode, Box<dyn std::error::Error>> {
         Command::Render(a) => render::run(a),
         Command::Animate(a) => animate::run(a),
         Command::Tune(a) => tune::run(a),
+        Command::Soak(a) => soak::run(a),
     }
 }

@@ -370,6 +370,64 @@ impl BuildBuffers {
         })
     }
 
+    /// Bytes of every buffer held (query sets excluded: wgpu does not report their size).
+    pub fn bytes(&self) -> u64 {
+        // Destructured without `..`: a buffer added to the struct must be counted here too.
+        let BuildBuffers {
+            capacity: _,
+            generation: _,
+            params,
+            positions,
+            indices,
+            refs,
+            records,
+            nodes,
+            prim_indices,
+            level_tasks,
+            groups,
+            task_list,
+            group_bins,
+            partial_bins,
+            node_bins,
+            decisions,
+            cursors,
+            cursors_readback,
+            block_totals,
+            next_params,
+            dispatch_args,
+            stats,
+            stats_readback,
+            decisions_readback,
+            timestamps,
+        } = self;
+        let mut all = vec![
+            params,
+            positions,
+            indices,
+            nodes,
+            prim_indices,
+            level_tasks,
+            groups,
+            task_list,
+            group_bins,
+            partial_bins,
+            node_bins,
+            decisions,
+            cursors,
+            cursors_readback,
+            block_totals,
+            next_params,
+            stats,
+            stats_readback,
+            decisions_readback,
+        ];
+        all.extend(refs.iter().chain(records).chain(dispatch_args));
+        if let Some(t) = timestamps {
+            all.extend([&t.resolve, &t.readback]);
+        }
+        all.iter().map(|b| b.size()).sum()
+    }
+
     /// True when these buffers have room for `cap`.
     pub fn fits(&self, cap: &Capacity) -> bool {
         specs(cap)

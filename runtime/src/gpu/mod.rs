@@ -327,6 +327,13 @@ impl GpuBuilder {
         self.generation
     }
 
+    /// Bytes of the build buffers the builder holds now (0 before the first build). They grow
+    /// with the largest scene built so far and are reused, never shrunk, for smaller ones;
+    /// `sahbvh soak` watches this figure for growth.
+    pub fn buffer_bytes(&self) -> u64 {
+        self.buffers.as_ref().map_or(0, |b| b.bytes())
+    }
+
     /// Builds the tree of `mesh`; it stays on the GPU ([`GpuBuilder::tree`]).
     pub fn build(&mut self, mesh: &TriangleMesh, config: &BuildConfig) -> Result<GpuBuild, Error> {
         mesh.check()?;

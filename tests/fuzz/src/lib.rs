@@ -11,6 +11,7 @@
 //!   the MTL library `m.mtl` beside it, loaded from disk like any scene: the load fails with
 //!   a message naming the file, or gives a scene every builder accepts.
 
+use sahbvh_kernels::rules::MAX_REFINE;
 use sahbvh_kernels::{BuildConfig, Bvh, TriangleMesh};
 
 /// Reads little-endian values from the fuzzer's bytes; past the end, zeros.
@@ -93,6 +94,8 @@ pub fn decode_raw(data: &[u8]) -> RawInput {
     let mut b = Bytes { data, at: 0 };
     let flags = b.u8();
     let nv = b.u8() as usize;
+    // Every field spelled out (no `..` base): a new field must be a compile error here, so
+    // the fuzzer always drives all of them.
     let config = BuildConfig {
         bins: b.u8() as u32,
         leaf_size: b.u8() as u32,
@@ -100,6 +103,8 @@ pub fn decode_raw(data: &[u8]) -> RawInput {
         large_above: b.u16() as u32,
         triangles_per_group: b.u16() as u32,
         reduction_fan_in: b.u16() as u32,
+        refine: b.u8() as u32,
+        refine_from: b.u16() as u32,
         k_t: f32::from_bits(b.u32()),
         k_i: f32::from_bits(b.u32()),
     };
@@ -199,18 +204,34 @@ fn build_both(mesh: &TriangleMesh, config: &BuildConfig) -> (Bvh, Bvh) {
 
 /// A valid config from bytes, reaching every tier with few triangles.
 fn decode_config(b: &mut Bytes) -> BuildConfig {
-    let bins = 2 + b.u8() as u32 % 63;
+    let bin_pick = b.u8() as u32;
     let leaf_size = 1 + b.u8() as u32 % 32;
     let tpg = [64, 128, 512, 4096][b.u8() as usize % 4];
     let small_below = leaf_size + 1 + b.u16() as u32 % (tpg.min(512) - leaf_size);
+    let large_above = small_below + b.u16() as u32 % 2048;
+    let reduction_fan_in = 2 + b.u8() as u32 % 15;
+    let refine = b.u8() as u32 % (MAX_REFINE + 1);
+    // Refinement needs a power-of-two bin count of at least 4; without it any 2..=64 is valid.
+    let bins = if refine > 0 {
+        4 << (bin_pick % 5)
+    } else {
+        2 + bin_pick % 63
+    };
+    let refine_from = small_below + b.u16() as u32 % 1024;
+    let k_t = [0.0, 1.0, 0.5, 3.0][b.u8() as usize % 4];
+    let k_i = [1.0, 0.25, 2.0, 1e-3][b.u8() as usize % 4];
+    // Every field spelled out (no `..` base): a new field must be a compile error here.
     BuildConfig {
         bins,
         leaf_size,
         small_below,
-        large_above: small_below + b.u16() as u32 % 2048,
+        large_above,
         triangles_per_group: tpg,
-        reduction_fan_in: 2 + b.u8() as u32 % 15,
-        ..BuildConfig::paper()
+        reduction_fan_in,
+        refine,
+        refine_from,
+        k_t,
+        k_i,
     }
 }
 
