@@ -9,4 +9,5 @@ mod gpu_build;
 mod proptests;
 mod render;
 mod scenes;
+mod threads;
 mod trace;
