@@ -5,9 +5,13 @@ mod bad_input;
 mod cli;
 mod codegen;
 mod extremes;
+// The fuzz targets' checks and their kept inputs (regression tests), replayed on stable.
+#[path = "fuzz/src/lib.rs"]
+mod fuzz_inputs;
 mod gpu_build;
 mod proptests;
 mod render;
 mod scenes;
+mod soak;
 mod threads;
 mod trace;

@@ -8,6 +8,8 @@
 #     -max_total_time=28800 -jobs=$(nproc) -workers=$(nproc) -max_len=8192
 # A crash leaves its input in tests/fuzz/artifacts/<target>/; replay it with
 #   RUSTC_BOOTSTRAP=1 cargo fuzz run --fuzz-dir tests/fuzz <target> tests/fuzz/artifacts/<target>/<file>
+# and, once fixed, keep it as tests/fuzz/regressions/<target>/<name>: `cargo test` replays every
+# file there (the root test binary compiles tests/fuzz/src/lib.rs as its module fuzz_inputs).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export RUSTC_BOOTSTRAP=1
@@ -24,7 +26,10 @@ box=scenes/cornell-box/CornellBox-Original
 for target in $(cargo fuzz list --fuzz-dir tests/fuzz); do
   echo "== $target: ${seconds} s"
   log="$(mktemp)"
-  if ! cargo fuzz run --fuzz-dir tests/fuzz "$target" -- \
+  # The kept inputs seed every run (read only: new finds go to corpus/<target>).
+  mkdir -p "tests/fuzz/corpus/$target"
+  if ! cargo fuzz run --fuzz-dir tests/fuzz "$target" "tests/fuzz/corpus/$target" \
+      "tests/fuzz/regressions/$target" -- \
       -max_total_time="$seconds" -max_len=8192 -print_final_stats=1 >"$log" 2>&1; then
     tail -n 60 "$log"
     echo "== $target: CRASH (input saved under tests/fuzz/artifacts/$target/)"

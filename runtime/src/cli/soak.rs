@@ -45,6 +45,9 @@ pub struct Args {
     /// How long to keep rebuilding, in seconds (the run then ends with one full-size build).
     #[arg(long, default_value_t = 60.0)]
     pub seconds: f64,
+    /// Stop after this many builds even if time is left (the last one full-size).
+    #[arg(long)]
+    pub max_builds: Option<u64>,
     /// How the vertices move between builds.
     #[arg(long, value_enum, default_value = "wave")]
     pub motion: MotionKind,
@@ -181,8 +184,8 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     if !(a.seconds.is_finite() && a.seconds >= 0.0) {
         return Err(format!("--seconds must be a finite number >= 0 (got {})", a.seconds).into());
     }
-    if a.resize_every == 0 || a.validate_every == 0 {
-        return Err("--resize-every and --validate-every must be positive".into());
+    if a.resize_every == 0 || a.validate_every == 0 || a.max_builds == Some(0) {
+        return Err("--resize-every, --validate-every and --max-builds must be positive".into());
     }
     if !(a.max_growth.is_finite()
         && a.max_growth >= 0.0
@@ -262,7 +265,8 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let mut gpu_warm: Option<u64> = None;
     let mut last_progress = start;
     let rss_end = loop {
-        let finishing = start.elapsed().as_secs_f64() >= a.seconds;
+        let finishing = start.elapsed().as_secs_f64() >= a.seconds
+            || a.max_builds.is_some_and(|m| builds + 1 >= m);
         let phase = (builds / a.resize_every) as usize;
         let phase_start = builds.is_multiple_of(a.resize_every);
         let size = if finishing {

@@ -332,9 +332,59 @@ pub fn scene_parse(data: &[u8]) {
     }
 }
 
+/// Every kept fuzz input, per target: `regressions/<target>/<file>` beside `fuzz_targets/`.
+/// Each file is an input that once crashed a target (or a seed worth keeping), replayed by the
+/// tests of this crate and of the root test binary, which compiles this file as a module.
+pub fn regression_inputs() -> Vec<(String, std::path::PathBuf)> {
+    let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    // This crate's manifest is in tests/fuzz; the root test crate's in tests.
+    let root = if manifest.join("fuzz_targets").is_dir() {
+        manifest.join("regressions")
+    } else {
+        manifest.join("fuzz/regressions")
+    };
+    let mut inputs = Vec::new();
+    for target in std::fs::read_dir(&root)
+        .unwrap_or_else(|e| panic!("{}: {e}", root.display()))
+        .map(|e| e.expect("regression folder entry").path())
+    {
+        let name = target
+            .file_name()
+            .and_then(|n| n.to_str())
+            .expect("target folder name")
+            .to_string();
+        for file in std::fs::read_dir(&target).expect("target folder") {
+            inputs.push((name.clone(), file.expect("regression input").path()));
+        }
+    }
+    inputs.sort();
+    inputs
+}
+
+/// Runs `data` through the target called `target`; panics on an unknown name.
+pub fn run_target(target: &str, data: &[u8]) {
+    match target {
+        "check_and_build" => check_and_build(data),
+        "build_soup" => build_soup(data),
+        "scene_parse" => scene_parse(data),
+        other => panic!("no fuzz target `{other}`"),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn regression_inputs_pass() {
+        let inputs = regression_inputs();
+        assert!(!inputs.is_empty(), "no regression inputs found");
+        for (target, path) in inputs {
+            let data = std::fs::read(&path).unwrap();
+            eprintln!("replaying {target} {}", path.display());
+            run_target(&target, &data);
+        }
+    }
 
     /// A stable-toolchain stand-in for the fuzzer: seeded random inputs of all lengths.
     fn random_inputs(count: usize, seed: u64) -> impl Iterator<Item = Vec<u8>> {
