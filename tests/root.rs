@@ -5,10 +5,15 @@ mod bad_input;
 mod cli;
 mod codegen;
 mod extremes;
+// The fuzz targets' checks and their kept inputs (regression tests), replayed on stable.
+#[path = "fuzz/src/lib.rs"]
+mod fuzz_inputs;
 mod gpu_build;
 mod gpu_package;
 mod proptests;
 mod render;
 mod scenes;
+mod soak;
 mod templates;
+mod threads;
 mod trace;
