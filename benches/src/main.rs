@@ -64,7 +64,7 @@ pub struct Args {
     pub json: Option<PathBuf>,
     /// Only these rows of the scene tables: each item is a library (`sahbvh`, `embree`, `obvhs`,
     /// `bvh`, `parry3d`), `default` (our default configuration's row) or a part of a row's label
-    /// (`refine=2`, `wide8`, `fast_build`, `embree scene`); a row runs when any item matches.
+    /// (`refine=2`, `binary trace`, `fast_build`, `embree scene`); a row runs when any item matches.
     #[arg(long, value_delimiter = ',', value_name = "LIST")]
     pub builders: Vec<String>,
 }

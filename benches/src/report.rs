@@ -200,9 +200,9 @@ pub fn markdown(res: &Results, args: &Args) -> String {
     let _ = writeln!(
         out,
         "- our tracer: `sahbvh::trace::CpuTracer` (rayon, ordered traversal, watertight triangle test) over \
-         the 4-wide BVH collapsed from each tree (SIMD box tests, triangles four to a pack in leaf order); \
+         the 8-wide BVH collapsed from each tree (SIMD box tests, triangles four to a pack in leaf order); \
          its setup (the collapse) is added to our frame time. The rows `..., binary trace` and \
-         `..., wide8 trace` trace the default config's tree through the binary and the 8-wide layout. Rows \
+         `..., wide4 trace` trace the default config's tree through the binary and the 4-wide layout. Rows \
          whose tree equals another's (tier thresholds, one thread) are not traced again."
     );
     let _ = writeln!(

@@ -54,8 +54,8 @@ pub struct Args {
     /// The camera (framed from the scene at rest when not given).
     #[command(flatten)]
     pub camera: CameraArgs,
-    /// Which tree the CPU tracer traverses: `binary` (the build's canonical tree), `wide4` (the
-    /// default) or `wide8` (collapsed from it after each build). The GPU tracer takes `binary`.
+    /// Which tree the CPU tracer traverses: `binary` (the build's canonical tree), `wide4` or
+    /// `wide8` (the default; both collapsed from it after each build). The GPU tracer takes `binary`.
     #[arg(long, value_enum)]
     pub trace_bvh: Option<sahbvh::trace::TraceBvh>,
     /// The build parameters.

@@ -16,10 +16,11 @@ use std::time::Instant;
 pub enum TraceBvh {
     /// The canonical binary tree as built: two scalar box tests per inner node.
     Binary,
-    /// Four children per node, tested with one SIMD box test (the default: fastest here).
-    #[default]
+    /// Four children per node, tested with one SIMD box test.
     Wide4,
-    /// Eight children per node, two SIMD box tests per node.
+    /// Eight children per node, two SIMD box tests per node (the default: the fastest of the
+    /// three on every ray kind measured, see `docs/tracing.md`).
+    #[default]
     Wide8,
 }
 

@@ -44,7 +44,7 @@ thread_local! {
 ///
 /// `bounds[k]` holds lanes `4k..4k+4`: words 0..3 are the lower corners' x, y, z, words 3..6
 /// the upper corners'. An empty lane has the box `[+inf, -inf]`, which no ray enters.
-#[repr(C, align(64))]
+#[repr(C, align(128))]
 #[derive(Clone, Copy, Debug)]
 pub struct WideNode<const K: usize> {
     /// Child boxes, a SIMD register per coordinate.
