@@ -12,7 +12,8 @@ use std::time::Instant;
 /// Which tree the CPU tracer traverses. The build's output is always the canonical binary tree;
 /// the wide layouts are collapsed from it after each build (a measured step, see
 /// [`CpuTracer::collapse_ms`]). Every layout finds the very same closest hits.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum TraceBvh {
     /// The canonical binary tree as built: two scalar box tests per inner node.
     Binary,
