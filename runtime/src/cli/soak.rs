@@ -142,13 +142,13 @@ impl Kept {
     }
 
     /// The tree of a builder that has never built before: on the GPU a new builder on the
-    /// same device (its own kernels and buffers); on the CPU a new one-thread rayon pool, so
-    /// the kept pool's threads and their scratch memory play no part.
+    /// same device (its own kernels and buffers); on the CPU a new rayon pool of as many
+    /// threads, so the kept pool's threads and their scratch memory play no part.
     fn fresh_tree(&self, mesh: &TriangleMesh, config: &BuildConfig) -> Result<Bvh, String> {
         match self {
             Kept::Cpu(_) => {
                 let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(1)
+                    .num_threads(rayon::current_num_threads())
                     .build()
                     .map_err(|e| format!("cannot start a rayon pool: {e}"))?;
                 pool.install(|| sahbvh_cpu::build(mesh, config))
