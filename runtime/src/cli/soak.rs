@@ -28,7 +28,7 @@ use std::time::Instant;
 pub enum SoakBackend {
     /// The rayon CPU executor (its state between builds: the rayon pool).
     Cpu,
-    /// One [`GpuBuilder`] on any adapter, software ones included (device, kernels and buffers
+    /// One `GpuBuilder` on any adapter, software ones included (device, kernels and buffers
     /// kept between builds).
     Gpu,
 }
