@@ -267,7 +267,7 @@ fn the_package_runs_with_nothing_installed_and_reports_every_part() {
     assert!(
         skipped
             .iter()
-            .any(|s| s.as_str().unwrap().contains("cap (LIMIT_S) was reached")),
+            .any(|s| s.as_str().unwrap().contains("(--limit-s) was reached")),
         "{skipped:?}\n{out}"
     );
     assert_eq!(j["finished"], true, "{out}");

@@ -123,8 +123,8 @@ if command -v nvidia-smi >/dev/null 2>&1; then
 fi
 env_args+=(--env "cpu=$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//') x$(nproc)")
 
-# 3. The check, under the cap: the binary skips parts that would start after its own limit;
-# `timeout` stops one that overruns it.
+# 3. The check, under the cap: the binary gets LIMIT_S less 15 s as its --limit-s and skips the
+# parts that would start after it; `timeout` stops one that overruns LIMIT_S.
 elapsed=$(($(date +%s) - start))
 left=$((LIMIT_S - elapsed))
 # `timeout 0` would mean no limit at all.

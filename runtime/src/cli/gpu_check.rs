@@ -109,7 +109,7 @@ impl Run {
             return false;
         }
         let msg = format!(
-            "{what}: not run, the {:.0} s cap (LIMIT_S) was reached",
+            "{what}: not run, the run's limit of {:.0} s (--limit-s) was reached",
             self.limit_s
         );
         println!("skipped: {msg}");
