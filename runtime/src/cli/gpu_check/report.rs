@@ -270,10 +270,10 @@ impl Report {
             "### GPU check: {} ({}, driver {} {}), {} UTC\n",
             a.name, a.backend, a.driver, a.driver_info, self.started_utc
         );
-        let _ =
-            writeln!(
+        let _ = writeln!(
             m,
-            "`sahbvh gpu-check` from the packaged binary (`benches/gpu-pack.sh`). Device type {}, \
+            "Measured by `sahbvh gpu-check` (packaged by `benches/gpu-pack.sh`, see \
+             `docs/gpu-check.md`). Device type {}, \
              PCI {:04x}:{:04x}, timestamp queries {}. Run cap {:.0} s, {:.1} s used{}.",
             a.device_type,
             a.vendor,
@@ -281,7 +281,11 @@ impl Report {
             if a.timestamps { "yes" } else { "no" },
             self.limit_s,
             self.elapsed_s,
-            if self.finished { "" } else { ", STOPPED BEFORE THE END" }
+            if self.finished {
+                ""
+            } else {
+                ", STOPPED BEFORE THE END"
+            }
         );
         if !self.environment.is_empty() {
             let env: Vec<String> = self
