@@ -6,6 +6,8 @@ mod cli;
 mod codegen;
 mod extremes;
 mod gpu_build;
+// The package targets Linux machines (Vulkan loader .debs, /proc, bash).
+#[cfg(target_os = "linux")]
 mod gpu_package;
 mod proptests;
 mod render;
