@@ -9,6 +9,8 @@ mod extremes;
 #[path = "fuzz/src/lib.rs"]
 mod fuzz_inputs;
 mod gpu_build;
+// The package targets Linux machines (Vulkan loader .debs, /proc, bash).
+#[cfg(target_os = "linux")]
 mod gpu_package;
 mod proptests;
 mod render;
