@@ -26,8 +26,9 @@ pub struct Args {
     /// Print only the summary table, a row as each scene finishes (and any difference found).
     #[arg(long)]
     pub quiet: bool,
-    /// Who plans the GPU build's levels: the host (one round trip per level; decisions of a
-    /// differing node are shown) or the GPU (indirect dispatch, 8 levels per submission).
+    /// Who plans the GPU build's levels: the GPU (indirect dispatch, a submission per batch of
+    /// levels) or the host (one round trip per level; the split decisions of a differing node
+    /// are shown).
     #[arg(long, value_enum, default_value_t = Planning::Gpu)]
     pub planning: Planning,
     /// Also print each backend's schedule counters (levels; for the GPU dispatches, submits,

@@ -82,7 +82,7 @@ pub struct StageTimings {
     /// Levels run (the prepare pass not counted).
     pub levels: u32,
     /// Times the host waited for the GPU (read-backs), timestamps included: one per level with
-    /// host planning, one per 8 levels with GPU planning.
+    /// host planning, one per batch of levels with GPU planning (see `GpuBuild::counters`).
     pub round_trips: u32,
     /// Levels beyond the timestamp capacity, whose GPU time is in no stage (0 unless the tree
     /// is deeper than 256 levels).
