@@ -390,7 +390,8 @@ fn display_path(p: &str) -> &str {
     }
 }
 
-fn describe(n: Option<&GpuNode>) -> String {
+/// One node of a tree as the difference reports print it.
+pub(crate) fn describe(n: Option<&GpuNode>) -> String {
     match n {
         None => "absent".into(),
         Some(n) if n.is_leaf() => format!(

@@ -18,7 +18,7 @@ use sahbvh::gpu::{GpuBuilder, GpuContext, GpuOptions, Planning, TimingSource};
 use sahbvh::motion::{Animation, MotionKind};
 use sahbvh::render::{Camera, CameraOverrides, Lighting, SceneTracer, SceneView};
 use sahbvh::trace::{Hit, Ray, RayTracer};
-use sahbvh::{Backend, BuildConfig, Bvh, GpuNode, Scene, TriangleMesh};
+use sahbvh::{Backend, BuildConfig, Bvh, Scene, TriangleMesh};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -432,20 +432,7 @@ fn cpu_tree(mesh: &TriangleMesh, config: &BuildConfig) -> Result<Bvh, String> {
 
 /// Where two trees of one scene first differ: the node, its path and both versions.
 fn first_difference(cpu: &Bvh, gpu: &Bvh) -> String {
-    let describe = |n: Option<&GpuNode>| match n {
-        None => "absent".to_string(),
-        Some(n) if n.is_leaf() => format!(
-            "leaf of {} from {}, box {:?}..{:?}",
-            n.count, n.child_or_first, n.min, n.max
-        ),
-        Some(n) => format!(
-            "inner, children {}/{}, box {:?}..{:?}",
-            n.child_or_first,
-            n.child_or_first + 1,
-            n.min,
-            n.max
-        ),
-    };
+    use super::diff::describe;
     let nodes = cpu.nodes.len().max(gpu.nodes.len());
     if let Some(i) = (0..nodes).find(|&i| cpu.nodes.get(i) != gpu.nodes.get(i)) {
         let tree = if i < cpu.nodes.len() { cpu } else { gpu };
@@ -1073,6 +1060,7 @@ fn trace_part(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sahbvh::GpuNode;
 
     #[test]
     fn sizes_parse_and_bad_ones_are_named() {
