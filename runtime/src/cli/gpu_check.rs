@@ -966,15 +966,8 @@ fn incoherent_rays(mesh: &TriangleMesh, n: usize) -> Vec<Ray> {
             hi[a] = hi[a].max(p[a]);
         }
     }
-    // splitmix64: reproducible everywhere, no dependency.
-    let mut state = 0x5eed_u64;
-    let mut next = move || {
-        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
-    };
+    let mut rng = sahbvh_kernels::rng::SeededRng::new(0x5eed);
+    let mut next = move || rng.unit_f32();
     (0..n)
         .map(|_| {
             let origin = std::array::from_fn(|a| lo[a] + (hi[a] - lo[a]) * next());

@@ -240,11 +240,8 @@ mod tests {
     fn slab_is_conservative_at_grazing_corners() {
         // Rays aimed exactly at a box corner from many directions must enter the box.
         let (min, max) = ([0.1f32, 0.2, 0.3], [0.7f32, 0.9, 1.3]);
-        let mut state = 12345u32;
-        let mut rnd = || {
-            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
-            (state >> 8) as f32 / (1u32 << 24) as f32
-        };
+        let mut rng = sahbvh_kernels::rng::SeededRng::new(12345);
+        let mut rnd = || rng.unit_f32();
         for _ in 0..10_000 {
             let corner = [
                 if rnd() < 0.5 { min[0] } else { max[0] },
@@ -313,11 +310,8 @@ mod tests {
             })
             .collect();
         let tris: Vec<[[f32; 3]; 3]> = (0..7).map(|i| [c, ring[i], ring[(i + 1) % 7]]).collect();
-        let mut state = 7u32;
-        let mut rnd = || {
-            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
-            (state >> 8) as f32 / (1u32 << 24) as f32
-        };
+        let mut rng = sahbvh_kernels::rng::SeededRng::new(7);
+        let mut rnd = || rng.unit_f32();
         let mut checked = 0;
         for _ in 0..20_000 {
             // Aim at a point on a shared edge (or at the centre vertex).

@@ -558,11 +558,8 @@ mod tests {
         let triangles: Vec<[u32; 3]> = vec![[0, 1, 2], [1, 3, 2], [0, 4, 1]];
         let mesh = TriangleMesh::new(&positions, &triangles);
         let p = pack(&[0, 1, 2], &mesh);
-        let mut state = 99u32;
-        let mut rnd = || {
-            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
-            (state >> 8) as f32 / (1u32 << 24) as f32
-        };
+        let mut rng = sahbvh_kernels::rng::SeededRng::new(99);
+        let mut rnd = || rng.unit_f32();
         let mut hits = 0;
         for i in 0..5000 {
             let o = [rnd() * 3.0 - 1.0, rnd() * 3.0 - 1.0, 2.0 + rnd()];
