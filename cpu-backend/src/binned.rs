@@ -7,12 +7,13 @@
 
 use crate::binner::Binner;
 use crate::lanes::{max4, min4, min4_count};
+use crate::small::{build_small_subtrees, KeptRoot};
 use rayon::prelude::*;
 use sahbvh_kernels::plan::{LevelExecutor, LevelPlan};
 use sahbvh_kernels::rules;
 use sahbvh_kernels::{
     run_schedule, Bin, BuildConfig, Bvh, GpuNode, MeshError, NoProgress, NodeRecord, PrimRef,
-    ScheduleStats, SplitDecision, Tier, TriangleMesh,
+    ScheduleStats, SmallSubtree, SplitDecision, Tier, TriangleMesh,
 };
 use wide::{f32x4, i32x4, CmpEq};
 
@@ -49,6 +50,10 @@ pub struct CpuExecutor<'m> {
     records: Vec<[NodeRecord; 2]>,
     nodes: Vec<GpuNode>,
     prim_indices: Vec<u32>,
+    /// Levels run so far: the last one wrote `refs[levels_run % 2]`.
+    levels_run: u32,
+    /// The small subtrees' roots, in the order they were kept.
+    small: Vec<KeptRoot>,
 }
 
 /// Branch-free [`sahbvh_kernels::layout::ordered_key`] for the hot loops.
@@ -98,7 +103,7 @@ const TOUCH_AHEAD: usize = 64;
 /// are already under way: the hardware prefetcher restarts at every 4 KB page, and with it the
 /// binning of out-of-cache references took 9.1 ns each instead of 5.2 (microbenchmark).
 #[derive(Clone, Copy)]
-struct Stream<'a> {
+pub(crate) struct Stream<'a> {
     refs: &'a [PrimRef],
     /// `refs` and what follows it in its buffer (only read ahead).
     ahead: &'a [PrimRef],
@@ -114,7 +119,7 @@ impl<'a> Stream<'a> {
     }
 
     /// References already in cache: nothing to read ahead.
-    fn cached(refs: &'a [PrimRef]) -> Self {
+    pub(crate) fn cached(refs: &'a [PrimRef]) -> Self {
         Stream { refs, ahead: &[] }
     }
 
@@ -133,7 +138,7 @@ impl<'a> Stream<'a> {
 }
 
 /// Bins `refs` into `out` (`3 * B` bins, axis-major).
-fn bin_refs(binner: &Binner, refs: Stream, out: &mut [Bin]) {
+pub(crate) fn bin_refs(binner: &Binner, refs: Stream, out: &mut [Bin]) {
     let b = out.len() / 3;
     refs.for_each(|r| {
         let k = binner.bins_of(Binner::centroid(r));
@@ -149,7 +154,7 @@ fn bin_refs(binner: &Binner, refs: Stream, out: &mut [Bin]) {
 /// ([`rules::index_bit_fallback`]). Only a node without any valid plane needs it, so it is
 /// computed for those alone rather than in every binning pass (the GPU's binning kernel
 /// computes it on the way; the value is the same).
-fn index_bits(refs: &[PrimRef], min_triangle: u32) -> u32 {
+pub(crate) fn index_bits(refs: &[PrimRef], min_triangle: u32) -> u32 {
     refs.iter()
         .fold(0, |bits, r| bits | (r.triangle ^ min_triangle))
 }
@@ -238,9 +243,9 @@ fn bin_refs_windowed(
 /// atomics, and min/max makes the order irrelevant), in SIMD lanes: the triangle box as floats
 /// (lane 3 at its empty value), the centroid box as signed keys ([`signed_keys`]).
 #[derive(Clone, Copy)]
-struct SideBounds {
-    tri_min: f32x4,
-    tri_max: f32x4,
+pub(crate) struct SideBounds {
+    pub(crate) tri_min: f32x4,
+    pub(crate) tri_max: f32x4,
     cen_min: i32x4,
     cen_max: i32x4,
     min_triangle: u32,
@@ -267,7 +272,7 @@ impl SideBounds {
     /// The bounds of `refs`. Plain float min/max equals key order for the triangle boxes:
     /// reference boxes hold no `-0.0` and no NaN. Centroids may be `-0.0` (a product by 0.25
     /// that underflows), so they are compared as keys.
-    fn of(refs: &[PrimRef]) -> SideBounds {
+    pub(crate) fn of(refs: &[PrimRef]) -> SideBounds {
         let mut s = SideBounds::EMPTY;
         for r in refs {
             let (lo, hi) = Binner::corners(r);
@@ -289,7 +294,7 @@ impl SideBounds {
         self.min_triangle = self.min_triangle.min(o.min_triangle);
     }
 
-    fn record(&self, node: u32, start: u32, count: u32) -> NodeRecord {
+    pub(crate) fn record(&self, node: u32, start: u32, count: u32) -> NodeRecord {
         let tri = |v: f32x4| {
             let v = v.to_array();
             [key(v[0]), key(v[1]), key(v[2])]
@@ -339,6 +344,8 @@ impl<'m> CpuExecutor<'m> {
             records: Vec::new(),
             nodes: Vec::new(),
             prim_indices: Vec::new(),
+            levels_run: 0,
+            small: Vec::new(),
         }
     }
 
@@ -431,7 +438,7 @@ fn reference_pass(mesh: &TriangleMesh) -> Result<(Vec<PrimRef>, NodeRecord), Mes
 /// (the GPU's per-group offsets: left from the node's start, right from its end), stably in this
 /// backend; returns the left count. Branch-free: the side of a reference is data, and the
 /// branch mispredicted.
-fn partition_into(src: Stream, out: &mut [PrimRef], side: SideTest) -> usize {
+pub(crate) fn partition_into(src: Stream, out: &mut [PrimRef], side: SideTest) -> usize {
     debug_assert_eq!(src.refs.len(), out.len());
     let (mut l, mut r) = (0, out.len());
     src.for_each(|p| {
@@ -472,7 +479,7 @@ fn partition_apart(
 
 /// A split decision as the partition applies it: one compare per reference.
 #[derive(Clone, Copy)]
-enum SideTest {
+pub(crate) enum SideTest {
     /// Binned: left when `c[axis] - origin < threshold`, the threshold being the same product
     /// `extent * fraction` the winning round binned with ([`rules::goes_left_of_plane`]).
     Plane {
@@ -485,7 +492,7 @@ enum SideTest {
 }
 
 impl SideTest {
-    fn of(r: &NodeRecord, d: &SplitDecision) -> SideTest {
+    pub(crate) fn of(r: &NodeRecord, d: &SplitDecision) -> SideTest {
         if d.axis == SplitDecision::INDEX_BIT {
             return SideTest::IndexBit(d.split);
         }
@@ -588,6 +595,8 @@ impl LevelExecutor for CpuExecutor<'_> {
         // was a millisecond of every conference build).
         self.refs[1] = filled_in_parallel(bytemuck::Zeroable::zeroed(), n);
         self.records = vec![[root; 2]];
+        self.levels_run = 0;
+        self.small.clear();
         Ok(())
     }
 
@@ -617,10 +626,8 @@ impl LevelExecutor for CpuExecutor<'_> {
             let e = (r.start + r.count).min(r.start + (g + 1) * tpg) as usize;
             s..e
         };
-        // The medium and large tasks, which several work groups share, by ordinal.
-        let shared_tasks: Vec<usize> = (0..task_count)
-            .filter(|&t| plan.tiers[t] != Tier::Small)
-            .collect();
+        // Every task of a level is medium or large: several work groups share it.
+        let shared_tasks: Vec<usize> = (0..task_count).collect();
         let mut owner = vec![(0u32, 0u32); plan.total_groups as usize];
         for ga in plan.medium.groups.iter().chain(&plan.large.groups) {
             owner[(plan.tasks[ga.task as usize].group_base + ga.group_in_task) as usize] =
@@ -737,7 +744,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                     scratch.resize(stride, Bin::EMPTY);
                     let bins = &mut scratch[..];
                     match plan.tiers[t] {
-                        Tier::Small => unreachable!("shared tasks are medium or large"),
+                        Tier::Small => unreachable!("small nodes are subtree roots, not tasks"),
                         Tier::Medium => reduce_groups(t, 0..task.group_count, bins),
                         Tier::Large => {
                             for c in 0..task.group_count.div_ceil(fan_in) {
@@ -751,7 +758,7 @@ impl LevelExecutor for CpuExecutor<'_> {
             round_group_bins.push(group_bins);
             prev_binnings = binnings;
         }
-        // The decisions of the shared tasks, by search (a small task decides in its own job).
+        // The decisions, by search.
         let decisions: Vec<SplitDecision> = shared_tasks
             .par_iter()
             .zip(&searches)
@@ -769,8 +776,6 @@ impl LevelExecutor for CpuExecutor<'_> {
         // 4. Partition: each group's left count (from its own bins for a binned split; counted
         //    for the index-bit fallback), offsets in group order (what the GPU's one atomic per
         //    group yields, made deterministic), left from the node's start, right from its end.
-        //    A small node is one work group doing bin, split and partition back to back, as the
-        //    small kernel does on-chip (its references stay in cache here).
         let count_left = |side: SideTest, refs: &[PrimRef]| {
             refs.iter().filter(|p| side.goes_left(p)).count() as u32
         };
@@ -802,103 +807,75 @@ impl LevelExecutor for CpuExecutor<'_> {
             .into_par_iter()
             .zip(child_nodes.par_chunks_mut(2))
             .enumerate()
-            .map_init(
-                Vec::new,
-                |scratch: &mut Vec<Bin>, (t, ((out, prims, parent), slots))| {
-                    let r = &records[t];
-                    let tri_bounds = r.tri_bounds();
-                    let decision = search_of[t] as usize;
-                    let (sides, n_left) = match decisions.get(decision).copied() {
-                        None => {
-                            let src = &refs_in[group_range(t, 0)];
-                            let b = Binner::whole(&r.centroid_bounds(), self.config.bins);
-                            scratch.clear();
-                            scratch.resize(stride, Bin::EMPTY);
-                            bin_refs(&b, Stream::of(refs_in, group_range(t, 0)), scratch);
-                            let mut d = rules::choose_split(scratch, &tri_bounds, 0);
-                            if d.axis == SplitDecision::INDEX_BIT {
-                                let bits = index_bits(src, r.min_triangle);
-                                d = rules::choose_split(scratch, &tri_bounds, bits);
-                            }
-                            let side = SideTest::of(r, &d);
-                            let n_left = partition_into(Stream::cached(src), out, side);
-                            debug_assert!(
-                                d.axis == SplitDecision::INDEX_BIT
-                                    || n_left == d.left_count as usize
-                            );
-                            // The children's bounds from the written windows, still in L1.
-                            let (lw, rw) = out.split_at(n_left);
-                            ([SideBounds::of(lw), SideBounds::of(rw)], n_left as u32)
-                        }
-                        Some(d) => {
-                            let groups = plan.tasks[t].group_count;
-                            let side = SideTest::of(r, &d);
-                            let lefts: Vec<u32> =
-                                (0..groups).map(|g| group_left(t, &d, g)).collect();
-                            let n_left: u32 = lefts.iter().sum();
-                            let (mut lrest, mut rrest) = out.split_at_mut(n_left as usize);
-                            let mut jobs = Vec::with_capacity(groups as usize);
-                            for (g, &nl) in lefts.iter().enumerate() {
-                                let src = Stream::of(refs_in, group_range(t, g as u32));
-                                let nr = src.refs.len() - nl as usize;
-                                let (lw, lt) = std::mem::take(&mut lrest).split_at_mut(nl as usize);
-                                let keep = rrest.len() - nr;
-                                let (rt, rw) = std::mem::take(&mut rrest).split_at_mut(keep);
-                                lrest = lt;
-                                rrest = rt;
-                                jobs.push((src, lw, rw));
-                            }
-                            let sides = jobs
-                                .into_par_iter()
-                                .map_init(Vec::new, |scratch, (src, lw, rw)| {
-                                    partition_apart(src, lw, rw, side, scratch)
-                                })
-                                .reduce(
-                                    || [SideBounds::EMPTY; 2],
-                                    |mut a, b| {
-                                        a[0].merge(&b[0]);
-                                        a[1].merge(&b[1]);
-                                        a
-                                    },
-                                );
-                            (sides, n_left)
-                        }
-                    };
-                    *parent = GpuNode {
-                        min: tri_bounds.min,
-                        child_or_first: child_base + 2 * t as u32,
-                        max: tri_bounds.max,
-                        count: 0,
-                    };
-                    let kids = [(0, n_left), (n_left, r.count - n_left)];
-                    let mut recs: [NodeRecord; 2] = bytemuck::Zeroable::zeroed();
-                    for side in 0..2 {
-                        let (local, count) = kids[side];
-                        let start = r.start + local;
-                        let c =
-                            sides[side].record(child_base + (2 * t + side) as u32, start, count);
-                        if count <= leaf_size {
-                            // The record's box, without the round trip through keys.
-                            let (lo, hi) = (sides[side].tri_min, sides[side].tri_max);
-                            let (lo, hi) = (lo.to_array(), hi.to_array());
-                            slots[side] = GpuNode {
-                                min: [lo[0], lo[1], lo[2]],
-                                child_or_first: start,
-                                max: [hi[0], hi[1], hi[2]],
-                                count,
-                            };
-                            let range = local as usize..(local + count) as usize;
-                            let dst = &mut prims[range.clone()];
-                            for (d, p) in dst.iter_mut().zip(&out[range]) {
-                                *d = p.triangle;
-                            }
-                            dst.sort_unstable();
-                        }
-                        recs[side] = c;
+            .map(|(t, ((out, prims, parent), slots))| {
+                let r = &records[t];
+                let tri_bounds = r.tri_bounds();
+                let d = decisions[search_of[t] as usize];
+                let (sides, n_left) = {
+                    let groups = plan.tasks[t].group_count;
+                    let side = SideTest::of(r, &d);
+                    let lefts: Vec<u32> = (0..groups).map(|g| group_left(t, &d, g)).collect();
+                    let n_left: u32 = lefts.iter().sum();
+                    let (mut lrest, mut rrest) = out.split_at_mut(n_left as usize);
+                    let mut jobs = Vec::with_capacity(groups as usize);
+                    for (g, &nl) in lefts.iter().enumerate() {
+                        let src = Stream::of(refs_in, group_range(t, g as u32));
+                        let nr = src.refs.len() - nl as usize;
+                        let (lw, lt) = std::mem::take(&mut lrest).split_at_mut(nl as usize);
+                        let keep = rrest.len() - nr;
+                        let (rt, rw) = std::mem::take(&mut rrest).split_at_mut(keep);
+                        lrest = lt;
+                        rrest = rt;
+                        jobs.push((src, lw, rw));
                     }
-                    recs
-                },
-            )
+                    let sides = jobs
+                        .into_par_iter()
+                        .map_init(Vec::new, |scratch, (src, lw, rw)| {
+                            partition_apart(src, lw, rw, side, scratch)
+                        })
+                        .reduce(
+                            || [SideBounds::EMPTY; 2],
+                            |mut a, b| {
+                                a[0].merge(&b[0]);
+                                a[1].merge(&b[1]);
+                                a
+                            },
+                        );
+                    (sides, n_left)
+                };
+                *parent = GpuNode {
+                    min: tri_bounds.min,
+                    child_or_first: child_base + 2 * t as u32,
+                    max: tri_bounds.max,
+                    count: 0,
+                };
+                let kids = [(0, n_left), (n_left, r.count - n_left)];
+                let mut recs: [NodeRecord; 2] = bytemuck::Zeroable::zeroed();
+                for side in 0..2 {
+                    let (local, count) = kids[side];
+                    let start = r.start + local;
+                    let c = sides[side].record(child_base + (2 * t + side) as u32, start, count);
+                    if count <= leaf_size {
+                        // The record's box, without the round trip through keys.
+                        let (lo, hi) = (sides[side].tri_min, sides[side].tri_max);
+                        let (lo, hi) = (lo.to_array(), hi.to_array());
+                        slots[side] = GpuNode {
+                            min: [lo[0], lo[1], lo[2]],
+                            child_or_first: start,
+                            max: [hi[0], hi[1], hi[2]],
+                            count,
+                        };
+                        let range = local as usize..(local + count) as usize;
+                        let dst = &mut prims[range.clone()];
+                        for (d, p) in dst.iter_mut().zip(&out[range]) {
+                            *d = p.triangle;
+                        }
+                        dst.sort_unstable();
+                    }
+                    recs[side] = c;
+                }
+                recs
+            })
             .collect_into_vec(&mut new_records);
         let summary = new_records
             .par_iter()
@@ -906,7 +883,32 @@ impl LevelExecutor for CpuExecutor<'_> {
             .map(|[l, r]| [l.count, r.count])
             .collect();
         self.records = new_records;
+        self.levels_run += 1;
         Ok(summary)
+    }
+
+    fn keep_small_roots(&mut self, slots: &[u32]) -> Result<(), Self::Error> {
+        let refs_buffer = self.levels_run % 2;
+        let depth = self.levels_run;
+        self.small.extend(slots.iter().map(|&s| KeptRoot {
+            subtree: SmallSubtree {
+                record: self.records[s as usize / 2][s as usize % 2],
+                refs_buffer,
+            },
+            depth,
+        }));
+        Ok(())
+    }
+
+    fn build_small_subtrees(&mut self, top_nodes: u32) -> Result<u32, Self::Error> {
+        build_small_subtrees(
+            &self.small,
+            &self.refs,
+            &self.config,
+            top_nodes,
+            &mut self.nodes,
+            &mut self.prim_indices,
+        )
     }
 
     fn finish(&mut self, node_count: u32) -> Result<(), Self::Error> {
@@ -1028,7 +1030,31 @@ pub(crate) mod tests {
             let (bvh, stats) = build(&mesh, &cfg).unwrap();
             bvh.validate(&mesh, cfg.leaf_size)
                 .unwrap_or_else(|e| panic!("n={n}: {e}"));
+            assert!(bvh.in_canonical_order(cfg.small_below, cfg.leaf_size), "n={n}");
             assert_eq!(stats.nodes as usize, bvh.nodes.len());
+        }
+    }
+
+    /// The small subtrees change the numbering, never the tree: with every node split level
+    /// by level (`small_below` at its least, leaf_size + 1) the numbering is breadth-first over
+    /// the whole tree, and the same tree renumbered breadth-first equals it.
+    #[test]
+    fn small_subtrees_give_the_tree_the_levels_give() {
+        let (p, t) = soup(20_000, 3);
+        let mesh = TriangleMesh::new(&p, &t);
+        for cfg in [BuildConfig::paper(), BuildConfig::default()] {
+            let levels = BuildConfig {
+                small_below: cfg.leaf_size + 1,
+                ..cfg
+            };
+            let (by_levels, s0) = build(&mesh, &levels).unwrap();
+            let (with_small, s1) = build(&mesh, &cfg).unwrap();
+            assert_eq!(s0.tasks_per_tier[0], 0);
+            assert!(s1.tasks_per_tier[0] > 0 && s1.levels < s0.levels);
+            assert_eq!(by_levels, by_levels.breadth_first());
+            assert_ne!(with_small, by_levels);
+            assert_eq!(with_small.breadth_first(), by_levels);
+            assert_eq!(by_levels.canonical(cfg.small_below, cfg.leaf_size), with_small);
         }
     }
 

@@ -126,9 +126,10 @@ mod tests {
             build(&mesh, &cfg, cfg.leaf_size).unwrap(),
             crate::lbvh::build(&mesh, &cfg).unwrap()
         );
-        // A cutoff above the triangle count bins the whole scene: the binned tree itself.
+        // A cutoff above the triangle count bins the whole scene: the binned tree itself (in
+        // the breadth-first numbering every other builder's tree has).
         let (binned, _) = crate::binned::build(&mesh, &cfg).unwrap();
-        assert_eq!(build(&mesh, &cfg, 5000).unwrap(), binned);
+        assert_eq!(build(&mesh, &cfg, 5000).unwrap(), binned.breadth_first());
         // In between, quality lies between the two (SAH, lower is better).
         let sah = |b: &Bvh| b.stats(1.0, 1.0).sah;
         let mid = sah(&build(&mesh, &cfg, 512).unwrap());

@@ -14,6 +14,7 @@ mod binner;
 pub mod hybrid;
 mod lanes;
 pub mod lbvh;
+mod small;
 pub mod sweep;
 
 pub use binned::build;

@@ -87,9 +87,10 @@ impl Bvh {
         }
     }
 
-    /// Checks every invariant of the canonical form against the mesh it was built from:
+    /// Checks every invariant of a tree against the mesh it was built from:
     /// each triangle in exactly one leaf; leaf ranges tile `prim_indices` and are sorted; every
-    /// node reached exactly once, children numbered level by level after their parent; leaf
+    /// node but the root the child of exactly one node numbered before it, children in adjacent
+    /// pairs (the order itself is [`Bvh::in_canonical_order`]'s to check); leaf
     /// boxes equal the union of their triangles' boxes and inner boxes the union of their
     /// children's (bounds are exact min/max, so equality, not mere containment); no leaf above
     /// `max_leaf_size`.
@@ -120,16 +121,16 @@ impl Bvh {
                 return err(0, format!("triangle {t} out of range or referenced twice"));
             }
         }
-        let mut reached = vec![false; self.nodes.len()];
-        reached[0] = true;
-        let mut next_child = 1usize;
+        // Every node but the root is the child of exactly one node numbered before it.
+        let mut parent_of = vec![u32::MAX; self.nodes.len()];
         let mut next_first = 0u32;
-        // Canonical order means a BFS over the tree visits nodes in index order.
+        let mut children = 0usize;
         for (i, node) in self.nodes.iter().enumerate() {
-            if !reached[i] {
+            if i > 0 && parent_of[i] == u32::MAX {
                 return err(
                     i,
-                    "not reached from the root (or reached out of order)".into(),
+                    "not a child of any node numbered before it (unreachable or out of order)"
+                        .into(),
                 );
             }
             if node.is_leaf() {
@@ -166,15 +167,26 @@ impl Bvh {
                 next_first += node.count;
             } else {
                 let l = node.child_or_first as usize;
-                if l != next_child || l + 1 >= self.nodes.len() {
+                if l <= i || l + 1 >= self.nodes.len() {
                     return err(
                         i,
-                        format!("left child {l}, expected {next_child} (canonical order)"),
+                        format!(
+                            "children {l} and {} not after the node and within the {} nodes",
+                            l + 1,
+                            self.nodes.len()
+                        ),
                     );
                 }
-                next_child += 2;
-                reached[l] = true;
-                reached[l + 1] = true;
+                for c in [l, l + 1] {
+                    if parent_of[c] != u32::MAX {
+                        return err(
+                            i,
+                            format!("child {c} is already a child of node {}", parent_of[c]),
+                        );
+                    }
+                    parent_of[c] = i as u32;
+                }
+                children += 2;
                 let u = self.nodes[l].aabb().union(&self.nodes[l + 1].aabb());
                 if u != node.aabb() {
                     return err(
@@ -184,13 +196,10 @@ impl Bvh {
                 }
             }
         }
-        if next_child != self.nodes.len() {
+        if children + 1 != self.nodes.len() {
             return err(
                 0,
-                format!(
-                    "{} nodes but children end at {next_child}",
-                    self.nodes.len()
-                ),
+                format!("{} nodes but {children} children", self.nodes.len()),
             );
         }
         if next_first != n {
@@ -223,6 +232,110 @@ impl Bvh {
         h.write(bytemuck::cast_slice(&self.nodes));
         h.write(bytemuck::cast_slice(&self.prim_indices));
         format!("{:016x}", h.finish())
+    }
+
+    /// Triangles under each node.
+    fn subtree_counts(&self) -> Vec<u32> {
+        let mut counts = vec![0u32; self.nodes.len()];
+        // Children are numbered after their parents: a reverse sweep sees them first.
+        for i in (0..self.nodes.len()).rev() {
+            let n = &self.nodes[i];
+            counts[i] = if n.is_leaf() {
+                n.count
+            } else {
+                let l = n.child_or_first as usize;
+                counts.get(l).copied().unwrap_or(0) + counts.get(l + 1).copied().unwrap_or(0)
+            };
+        }
+        counts
+    }
+
+    /// The same tree in the binned builder's canonical numbering for small subtrees below
+    /// `small_below` triangles and leaves of at most `leaf_size` (see
+    /// [`crate::plan`]): the nodes split level by level (at least `small_below` triangles) and
+    /// their children breadth-first, then each small subtree as one breadth-first block, blocks
+    /// in the order of their roots. Needs a valid tree ([`Bvh::validate`]).
+    pub fn canonical(&self, small_below: u32, leaf_size: u32) -> Bvh {
+        let counts = self.subtree_counts();
+        let inner = |i: u32| !self.nodes[i as usize].is_leaf();
+        let children = |i: u32| {
+            let l = self.nodes[i as usize].child_or_first;
+            [l, l + 1]
+        };
+        // Old indices in canonical order.
+        let mut order = vec![0u32];
+        let mut small_roots = Vec::new();
+        let mut at = 0;
+        while at < order.len() {
+            let i = order[at];
+            if inner(i) && counts[i as usize] >= small_below {
+                order.extend(children(i));
+            } else if inner(i) && counts[i as usize] > leaf_size {
+                small_roots.push(i);
+            } else if inner(i) {
+                // A node of at most leaf_size triangles that was split anyway: not canonical,
+                // but still a tree; number it with the top.
+                order.extend(children(i));
+            }
+            at += 1;
+        }
+        for root in small_roots {
+            let mut queue = vec![root];
+            let mut q = 0;
+            while q < queue.len() {
+                let i = queue[q];
+                if inner(i) {
+                    queue.extend(children(i));
+                    order.extend(children(i));
+                }
+                q += 1;
+            }
+        }
+        let mut new_of = vec![0u32; self.nodes.len()];
+        for (new, &old) in order.iter().enumerate() {
+            new_of[old as usize] = new as u32;
+        }
+        let nodes = order
+            .iter()
+            .map(|&old| {
+                let mut n = self.nodes[old as usize];
+                if !n.is_leaf() {
+                    n.child_or_first = new_of[n.child_or_first as usize];
+                }
+                n
+            })
+            .collect();
+        Bvh {
+            nodes,
+            prim_indices: self.prim_indices.clone(),
+        }
+    }
+
+    /// Whether the tree is numbered in the binned builder's canonical order for `small_below`
+    /// and `leaf_size` ([`Bvh::canonical`]).
+    pub fn in_canonical_order(&self, small_below: u32, leaf_size: u32) -> bool {
+        self.canonical(small_below, leaf_size).nodes == self.nodes
+    }
+
+    /// The same tree numbered breadth-first over the whole tree (left before right, leaf
+    /// ranges left to right): a numbering-independent form, so that two builds can be compared
+    /// as trees (same nodes, boxes and leaves) whatever order their nodes were written in.
+    pub fn breadth_first(&self) -> Bvh {
+        let nodes: Vec<TreeNode> = self
+            .nodes
+            .iter()
+            .map(|n| TreeNode {
+                aabb: Aabb {
+                    min: n.min,
+                    max: n.max,
+                },
+                left: n.child_or_first,
+                right: n.child_or_first + 1,
+                first: n.child_or_first,
+                count: n.count,
+            })
+            .collect();
+        Bvh::from_tree(&nodes, 0, &self.prim_indices)
     }
 
     /// The tree as `sahbvh-tree-v1` JSON (see the README), ready for `serde_json::to_writer`.

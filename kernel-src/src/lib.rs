@@ -34,6 +34,6 @@ pub use layout::{
 };
 pub use mesh::{MeshError, TriangleMesh};
 pub use plan::{
-    plan_level, run_schedule, LevelExecutor, LevelPlan, NoProgress, PendingTask, ScheduleCounters,
-    ScheduleStats, Tier,
+    next_level, plan_level, run_schedule, LevelExecutor, LevelPlan, NextLevel, NoProgress,
+    PendingTask, ScheduleCounters, ScheduleStats, SmallSubtree, Tier,
 };

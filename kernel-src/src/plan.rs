@@ -6,17 +6,26 @@
 //! assignments (task of each group, index of the group within its task) that every dispatch
 //! receives. Both backends execute exactly these plans; they differ only in who runs a step.
 //!
-//! Canonical node order falls out of the schedule: the root is node 0, and the two children of
+//! Only medium and large nodes (at least `small_below` triangles) are split level by level. A
+//! child of fewer triangles (but more than a leaf's) becomes the root of a *small subtree*,
+//! which one job (one work group on the GPU) builds to its leaves once the levels are done.
+//!
+//! Canonical node order falls out of the schedule: the root is node 0; the two children of
 //! the level's task with ordinal `t` are nodes `child_node_base + 2t` (left) and `+ 2t + 1`
-//! (right), so nodes are numbered level by level, left before right, whatever the timing.
+//! (right), so the shared top of the tree is numbered level by level, left before right. Then
+//! every small subtree follows as one contiguous block (its root's descendants; the root itself
+//! is a node of the top), blocks in the order of their roots' numbers. Inside a block, nodes
+//! are numbered breadth-first too: the `k`-th inner node of the subtree in that order (its root
+//! is the 0th) has its children at block positions `2k` and `2k + 1`. See [`SmallSubtree`].
 
 use crate::config::BuildConfig;
-use crate::layout::{GroupAssignment, LevelTask};
+use crate::layout::{GroupAssignment, LevelTask, NodeRecord};
 
 /// The three kernel tiers of the paper.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
 pub enum Tier {
-    /// Fewer than `small_below` triangles: one work group does bin, split and partition on-chip.
+    /// Fewer than `small_below` triangles: one work group builds the node's whole subtree
+    /// on-chip, after the levels (see [`SmallSubtree`]).
     Small,
     /// `small_below..=large_above` triangles: several groups, one reduction pass.
     Medium,
@@ -78,10 +87,8 @@ pub struct LevelPlan {
     pub tasks: Vec<LevelTask>,
     /// Triangle count per task, by ordinal (host-side only).
     pub counts: Vec<u32>,
-    /// Tier per task, by ordinal.
+    /// Tier per task, by ordinal (medium or large: small nodes are subtree roots, not tasks).
     pub tiers: Vec<Tier>,
-    /// Small tier.
-    pub small: TierPlan,
     /// Medium tier.
     pub medium: TierPlan,
     /// Large tier.
@@ -95,10 +102,10 @@ pub struct LevelPlan {
 }
 
 impl LevelPlan {
-    /// The plan of one tier.
+    /// The plan of a tier that has level tasks (medium or large).
     pub fn tier(&self, t: Tier) -> &TierPlan {
         match t {
-            Tier::Small => &self.small,
+            Tier::Small => panic!("small nodes are subtree roots, never level tasks"),
             Tier::Medium => &self.medium,
             Tier::Large => &self.large,
         }
@@ -110,7 +117,8 @@ impl LevelPlan {
     }
 }
 
-/// Plans one level: tiers, group assignments and storage offsets, in task order.
+/// Plans one level: tiers, group assignments and storage offsets, in task order. Every pending
+/// task has at least `small_below` triangles (see [`next_level`]).
 pub fn plan_level(
     level: u32,
     child_node_base: u32,
@@ -123,7 +131,6 @@ pub fn plan_level(
         tasks: Vec::with_capacity(pending.len()),
         counts: Vec::with_capacity(pending.len()),
         tiers: Vec::with_capacity(pending.len()),
-        small: TierPlan::default(),
         medium: TierPlan::default(),
         large: TierPlan::default(),
         large_partials: Vec::new(),
@@ -133,30 +140,29 @@ pub fn plan_level(
     for (ordinal, p) in pending.iter().enumerate() {
         let ordinal = ordinal as u32;
         let tier = Tier::of(p.count, config);
-        let (group_count, group_base, partial_base) = match tier {
-            Tier::Small => (1, 0, 0),
-            Tier::Medium | Tier::Large => {
-                let g = p.count.div_ceil(config.triangles_per_group);
-                let base = plan.total_groups;
-                plan.total_groups += g;
-                let mut pbase = 0;
-                if tier == Tier::Large {
-                    pbase = plan.total_partials;
-                    let chunks = g.div_ceil(config.reduction_fan_in);
-                    plan.total_partials += chunks;
-                    plan.large_partials
-                        .extend((0..chunks).map(|c| GroupAssignment {
-                            task: ordinal,
-                            group_in_task: c,
-                        }));
-                }
-                (g, base, pbase)
-            }
-        };
-        let tp = match tier {
-            Tier::Small => &mut plan.small,
-            Tier::Medium => &mut plan.medium,
-            Tier::Large => &mut plan.large,
+        assert!(
+            tier != Tier::Small,
+            "a node of {} triangles is a small subtree's root, not a level task",
+            p.count
+        );
+        let group_count = p.count.div_ceil(config.triangles_per_group);
+        let group_base = plan.total_groups;
+        plan.total_groups += group_count;
+        let mut partial_base = 0;
+        if tier == Tier::Large {
+            partial_base = plan.total_partials;
+            let chunks = group_count.div_ceil(config.reduction_fan_in);
+            plan.total_partials += chunks;
+            plan.large_partials
+                .extend((0..chunks).map(|c| GroupAssignment {
+                    task: ordinal,
+                    group_in_task: c,
+                }));
+        }
+        let tp = if tier == Tier::Large {
+            &mut plan.large
+        } else {
+            &mut plan.medium
         };
         tp.tasks.push(ordinal);
         tp.groups.extend((0..group_count).map(|g| GroupAssignment {
@@ -175,28 +181,61 @@ pub fn plan_level(
     plan
 }
 
-/// The next level's pending tasks from this level's split summary: per task ordinal
-/// `[left_count, right_count]`. Children with more than `leaf_size` triangles become tasks,
-/// in node order; their records sit at slot `2 * ordinal + side`.
-pub fn next_pending(summary: &[[u32; 2]], leaf_size: u32) -> Vec<PendingTask> {
-    let mut next = Vec::new();
+/// What a level's children become: the next level's tasks (at least `small_below`
+/// triangles) and the roots of small subtrees (more than `leaf_size`, fewer than
+/// `small_below`), both as record slots `2 * ordinal + side`, in node order.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct NextLevel {
+    /// The next level's tasks.
+    pub pending: Vec<PendingTask>,
+    /// Record slots of the children that root small subtrees.
+    pub small_roots: Vec<u32>,
+}
+
+/// Sorts a level's children by their counts (per task ordinal `[left_count, right_count]`, the
+/// level summary) into the next level's tasks and small subtree roots; leaves are neither.
+pub fn next_level(summary: &[[u32; 2]], config: &BuildConfig) -> NextLevel {
+    let mut next = NextLevel::default();
     for (t, counts) in summary.iter().enumerate() {
         for (side, &count) in counts.iter().enumerate() {
-            if count > leaf_size {
-                next.push(PendingTask {
-                    record: 2 * t as u32 + side as u32,
-                    count,
-                });
+            let record = 2 * t as u32 + side as u32;
+            if count >= config.small_below {
+                next.pending.push(PendingTask { record, count });
+            } else if count > config.leaf_size {
+                next.small_roots.push(record);
             }
         }
     }
     next
 }
 
+/// The roots of the small subtrees, as an executor keeps them for the final phase: the record
+/// of each root (its node number, reference range and bounds) and which of the two reference
+/// buffers holds its references (the one its level wrote: level `L` writes buffer
+/// `(L + 1) % 2`; the root of the whole tree, kept before any level, is in buffer 0).
+///
+/// The phase builds every subtree to its leaves: the subtree with `n` triangles rooted at
+/// reference `start` writes its block of at most `2 * (n - 1)` nodes in a scratch area at
+/// `2 * start` (ranges of different roots are disjoint), with child indices relative to the
+/// block, and its block size; an exclusive prefix sum of the sizes, after the `top_nodes` nodes
+/// of the levels, gives each block its place; the placement copies the blocks there, adding the
+/// block's base to inner nodes' child indices, and writes each root's node (`child_or_first`
+/// = its block's base).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SmallSubtree {
+    /// The root's record.
+    pub record: NodeRecord,
+    /// The reference buffer (0 or 1) that holds its references.
+    pub refs_buffer: u32,
+}
+
 /// A backend that executes the schedule's steps.
 ///
-/// The driver [`run_schedule`] calls `begin` once, `run_level` for every level, then `finish`.
-/// Record slot 0 of the "previous level" before the first level is the root's record.
+/// The driver [`run_schedule`] calls `begin` once, `run_level` for every level (with
+/// `keep_small_roots` after a level whose children include small subtree roots, or before the
+/// first level when the root itself is one), `build_small_subtrees` once the levels are done
+/// (when any subtree was kept), then `finish`. Record slot 0 of the "previous level" before
+/// the first level is the root's record.
 pub trait LevelExecutor {
     /// The backend's error.
     type Error;
@@ -205,6 +244,14 @@ pub trait LevelExecutor {
     /// Runs one level; returns per task ordinal `[left_count, right_count]` (the only data the
     /// host reads back per level).
     fn run_level(&mut self, plan: &LevelPlan) -> Result<Vec<[u32; 2]>, Self::Error>;
+    /// Keeps the records at `slots` of the last level's children (the root's record, slot 0,
+    /// before the first level) as small subtree roots, after those kept before, together with
+    /// the reference buffer the last level wrote (see [`SmallSubtree`]).
+    fn keep_small_roots(&mut self, slots: &[u32]) -> Result<(), Self::Error>;
+    /// Builds every kept small subtree to its leaves and places the blocks after the
+    /// `top_nodes` nodes of the levels, in the order the roots were kept; returns the number of
+    /// nodes of the whole tree.
+    fn build_small_subtrees(&mut self, top_nodes: u32) -> Result<u32, Self::Error>;
     /// Finishes the tree (canonical leaf order) once all levels ran; `node_count` nodes exist.
     fn finish(&mut self, node_count: u32) -> Result<(), Self::Error>;
 }
@@ -212,13 +259,13 @@ pub trait LevelExecutor {
 /// What the schedule did, for reports.
 #[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct ScheduleStats {
-    /// Levels executed.
+    /// Breadth-first levels executed (the small subtrees are not levels).
     pub levels: u32,
     /// Nodes created (including the root).
     pub nodes: u32,
-    /// Tasks per tier over the whole build: small, medium, large.
+    /// Tasks per tier over the whole build: small (one per small subtree), medium, large.
     pub tasks_per_tier: [u32; 3],
-    /// Work groups per tier over the whole build: small, medium, large.
+    /// Work groups per tier over the whole build: small (one per small subtree), medium, large.
     pub groups_per_tier: [u32; 3],
 }
 
@@ -279,18 +326,21 @@ where
         nodes: 1,
         ..Default::default()
     };
-    let mut pending = if triangle_count > config.leaf_size {
-        vec![PendingTask {
+    let mut small_roots = 0u32;
+    let mut pending = Vec::new();
+    if triangle_count >= config.small_below {
+        pending.push(PendingTask {
             record: 0,
             count: triangle_count,
-        }]
-    } else {
-        Vec::new()
-    };
+        });
+    } else if triangle_count > config.leaf_size {
+        exec.keep_small_roots(&[0])?;
+        small_roots = 1;
+    }
     let mut level = 0;
     while !pending.is_empty() {
         let plan = plan_level(level, stats.nodes, &pending, config);
-        for (i, t) in Tier::ALL.iter().enumerate() {
+        for (i, t) in Tier::ALL.iter().enumerate().skip(1) {
             stats.tasks_per_tier[i] += plan.tier(*t).tasks.len() as u32;
             stats.groups_per_tier[i] += plan.tier(*t).groups.len() as u32;
         }
@@ -309,10 +359,20 @@ where
             }
         }
         stats.nodes += 2 * plan.task_count();
-        pending = next_pending(&summary, config.leaf_size);
+        let next = next_level(&summary, config);
+        if !next.small_roots.is_empty() {
+            exec.keep_small_roots(&next.small_roots)?;
+            small_roots += next.small_roots.len() as u32;
+        }
+        pending = next.pending;
         level += 1;
     }
     stats.levels = level;
+    stats.tasks_per_tier[0] = small_roots;
+    stats.groups_per_tier[0] = small_roots;
+    if small_roots > 0 {
+        stats.nodes = exec.build_small_subtrees(stats.nodes)?;
+    }
     exec.finish(stats.nodes)?;
     Ok(stats)
 }
@@ -330,10 +390,6 @@ mod tests {
                 count: 100_000,
             },
             PendingTask {
-                record: 1,
-                count: 255,
-            },
-            PendingTask {
                 record: 2,
                 count: 256,
             },
@@ -349,65 +405,101 @@ mod tests {
         let p = plan_level(3, 17, &pending, &c);
         assert_eq!(
             p.tiers,
-            vec![
-                Tier::Large,
-                Tier::Small,
-                Tier::Medium,
-                Tier::Medium,
-                Tier::Large
-            ]
+            vec![Tier::Large, Tier::Medium, Tier::Medium, Tier::Large]
         );
-        assert_eq!(p.large.tasks, vec![0, 4]);
-        assert_eq!(p.small.tasks, vec![1]);
-        assert_eq!(p.medium.tasks, vec![2, 3]);
+        assert_eq!(p.large.tasks, vec![0, 3]);
+        assert_eq!(p.medium.tasks, vec![1, 2]);
         // ceil(100000/512) = 196 groups, then 1, 64, 65.
         assert_eq!(p.tasks[0].group_count, 196);
-        assert_eq!(p.tasks[2].group_base, 196);
-        assert_eq!(p.tasks[3].group_base, 197);
-        assert_eq!(p.tasks[4].group_base, 261);
+        assert_eq!(p.tasks[1].group_base, 196);
+        assert_eq!(p.tasks[2].group_base, 197);
+        assert_eq!(p.tasks[3].group_base, 261);
         assert_eq!(p.total_groups, 196 + 1 + 64 + 65);
         assert_eq!(p.large.groups.len(), 196 + 65);
         assert_eq!(
             p.large.groups[196],
             GroupAssignment {
-                task: 4,
+                task: 3,
                 group_in_task: 0
             }
         );
         // 196 groups -> 4 partials of 64; 65 -> 2.
         assert_eq!(p.total_partials, 6);
-        assert_eq!(p.tasks[4].partial_base, 4);
+        assert_eq!(p.tasks[3].partial_base, 4);
         assert_eq!(p.tasks[1].group_count, 1);
     }
 
     #[test]
-    fn next_pending_keeps_node_order() {
-        let next = next_pending(&[[3, 9], [5, 4]], 4);
+    #[should_panic(expected = "small subtree's root")]
+    fn a_small_node_is_never_a_level_task() {
+        let pending = [PendingTask {
+            record: 0,
+            count: 255,
+        }];
+        plan_level(0, 1, &pending, &BuildConfig::paper());
+    }
+
+    #[test]
+    fn next_level_sorts_children_in_node_order() {
+        let c = BuildConfig {
+            leaf_size: 4,
+            small_below: 8,
+            ..BuildConfig::paper()
+        };
+        let next = next_level(&[[3, 9], [5, 8], [7, 4]], &c);
         assert_eq!(
-            next,
+            next.pending,
             vec![
                 PendingTask {
                     record: 1,
                     count: 9
                 },
                 PendingTask {
-                    record: 2,
-                    count: 5
+                    record: 3,
+                    count: 8
                 }
             ]
         );
+        assert_eq!(next.small_roots, vec![2, 4]);
     }
 
-    /// An executor that splits every task by a fixed rule, to test the driver alone.
-    struct Splitter(fn(u32) -> [u32; 2]);
+    /// An executor that splits every task by a fixed rule, to test the driver alone; a small
+    /// subtree of `n` triangles counts as `2 * (n - 1)` nodes (leaves of one).
+    #[derive(Default)]
+    struct Splitter {
+        rule: Option<fn(u32) -> [u32; 2]>,
+        counts: Vec<u32>,
+        kept: Vec<u32>,
+    }
+
+    impl Splitter {
+        fn new(rule: fn(u32) -> [u32; 2]) -> Splitter {
+            Splitter {
+                rule: Some(rule),
+                ..Default::default()
+            }
+        }
+    }
 
     impl LevelExecutor for Splitter {
         type Error = NoProgress;
-        fn begin(&mut self, _: u32) -> Result<(), NoProgress> {
+        fn begin(&mut self, n: u32) -> Result<(), NoProgress> {
+            self.counts = vec![n];
             Ok(())
         }
         fn run_level(&mut self, plan: &LevelPlan) -> Result<Vec<[u32; 2]>, NoProgress> {
-            Ok(plan.counts.iter().map(|&c| (self.0)(c)).collect())
+            let rule = self.rule.expect("a rule");
+            let summary: Vec<[u32; 2]> = plan.counts.iter().map(|&c| rule(c)).collect();
+            self.counts = summary.iter().flatten().copied().collect();
+            Ok(summary)
+        }
+        fn keep_small_roots(&mut self, slots: &[u32]) -> Result<(), NoProgress> {
+            self.kept
+                .extend(slots.iter().map(|&s| self.counts[s as usize]));
+            Ok(())
+        }
+        fn build_small_subtrees(&mut self, top_nodes: u32) -> Result<u32, NoProgress> {
+            Ok(top_nodes + self.kept.iter().map(|n| 2 * (n - 1)).sum::<u32>())
         }
         fn finish(&mut self, _: u32) -> Result<(), NoProgress> {
             Ok(())
@@ -417,11 +509,15 @@ mod tests {
     #[test]
     fn a_split_with_an_empty_side_stops_the_build() {
         let c = BuildConfig::paper();
-        let halves = run_schedule(&mut Splitter(|n| [n / 2, n - n / 2]), 1000, &c).unwrap();
-        assert_eq!(halves.levels, 8);
+        // 100000 -> 8 levels of halving to 390/391 triangles, whose children (195) are small.
+        let mut halves = Splitter::new(|n| [n / 2, n - n / 2]);
+        let stats = run_schedule(&mut halves, 100_000, &c).unwrap();
+        assert_eq!(stats.levels, 9);
+        assert_eq!(stats.tasks_per_tier[0], 512);
+        assert_eq!(stats.nodes, 1 + 2 * 511 + 2 * (100_000 - 512));
         // Peeling one triangle per level is slow but progresses.
-        assert!(run_schedule(&mut Splitter(|n| [1, n - 1]), 100, &c).is_ok());
-        let stuck = run_schedule(&mut Splitter(|n| [0, n]), 1000, &c).unwrap_err();
+        assert!(run_schedule(&mut Splitter::new(|n| [1, n - 1]), 1000, &c).is_ok());
+        let stuck = run_schedule(&mut Splitter::new(|n| [0, n]), 1000, &c).unwrap_err();
         assert_eq!(
             stuck,
             NoProgress {
@@ -433,7 +529,19 @@ mod tests {
             }
         );
         assert!(stuck.to_string().contains("no progress at level 0"));
-        let lossy = run_schedule(&mut Splitter(|n| [n / 2, n / 2 - 1]), 1000, &c).unwrap_err();
+        let lossy = run_schedule(&mut Splitter::new(|n| [n / 2, n / 2 - 1]), 1000, &c).unwrap_err();
         assert_eq!((lossy.left, lossy.right), (500, 499));
+    }
+
+    #[test]
+    fn a_small_root_is_a_subtree_without_levels() {
+        let c = BuildConfig::paper();
+        let mut s = Splitter::default();
+        let stats = run_schedule(&mut s, 100, &c).unwrap();
+        assert_eq!((stats.levels, stats.tasks_per_tier[0]), (0, 1));
+        assert_eq!(stats.nodes, 1 + 2 * 99);
+        assert_eq!(s.kept, vec![100]);
+        let leaf = run_schedule(&mut Splitter::default(), 4, &c).unwrap();
+        assert_eq!((leaf.levels, leaf.nodes, leaf.tasks_per_tier[0]), (0, 1, 0));
     }
 }

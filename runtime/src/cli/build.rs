@@ -149,6 +149,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             "load_ms": load_ms,
             "mtris_per_s": mtris,
             "digest": bvh.digest(),
+            "breadth_first_digest": bvh.breadth_first().digest(),
         });
         if a.builder == Builder::Binned {
             report["levels"] = counters.levels.into();

@@ -1,0 +1,203 @@
+//! The small subtrees: every node of fewer than `small_below` triangles (and more than a leaf's)
+//! is built to its leaves by one job, breadth-first, on a private copy of its references that
+//! stays in cache; then the blocks are placed after the levels' nodes. Mirrors the kernels
+//! `small` (one work group per subtree), `small_offsets` and `small_place`; the block layout is
+//! that of [`sahbvh_kernels::SmallSubtree`].
+
+use crate::binned::{bin_refs, index_bits, partition_into, SideBounds, SideTest, Stream};
+use crate::binner::Binner;
+use rayon::prelude::*;
+use sahbvh_kernels::rules;
+use sahbvh_kernels::{
+    Bin, BuildConfig, GpuNode, NoProgress, NodeRecord, PrimRef, SmallSubtree, SplitDecision,
+};
+use std::collections::VecDeque;
+
+/// A small subtree kept for the final phase: its root and the depth of that root in the tree
+/// (for error reports).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct KeptRoot {
+    pub subtree: SmallSubtree,
+    pub depth: u32,
+}
+
+/// One subtree's output: its block (child indices relative to the block, leaves' `first`
+/// absolute) and its leaves' triangle numbers over the root's reference range.
+struct Built {
+    block: Vec<GpuNode>,
+    prims: Vec<u32>,
+}
+
+/// Per-job scratch: the references being partitioned, a copy to partition from, the bins.
+#[derive(Default)]
+struct Scratch {
+    work: Vec<PrimRef>,
+    copy: Vec<PrimRef>,
+    bins: Vec<Bin>,
+}
+
+/// The box of a side as the node stores it (the bounds' floats: keys round-trip to them).
+fn node_of(side: &SideBounds, child_or_first: u32, count: u32) -> GpuNode {
+    let (lo, hi) = (side.tri_min.to_array(), side.tri_max.to_array());
+    GpuNode {
+        min: [lo[0], lo[1], lo[2]],
+        child_or_first,
+        max: [hi[0], hi[1], hi[2]],
+        count,
+    }
+}
+
+/// Builds the subtree of `root` (index `index` among the kept roots) from `refs`, the buffer
+/// holding its references: each node binned over its whole centroid extent and split by
+/// [`rules::choose_split`] exactly as a level would split it (small nodes get no refinement
+/// rounds: `refine_from >= small_below`), nodes numbered breadth-first in the block.
+fn build_subtree(
+    kept: &KeptRoot,
+    index: u32,
+    refs: &[PrimRef],
+    config: &BuildConfig,
+    scratch: &mut Scratch,
+) -> Result<Built, NoProgress> {
+    let root = kept.subtree.record;
+    let range = root.start as usize..(root.start + root.count) as usize;
+    scratch.work.clear();
+    scratch.work.extend_from_slice(&refs[range]);
+    let stride = 3 * config.bins as usize;
+    let mut block: Vec<GpuNode> = Vec::with_capacity(2 * root.count as usize);
+    let mut prims = vec![0u32; root.count as usize];
+    // Pending inner nodes in block order: the record and the block position (None: the root).
+    let mut queue: VecDeque<(NodeRecord, Option<usize>, u32)> = VecDeque::new();
+    queue.push_back((root, None, kept.depth));
+    while let Some((r, position, depth)) = queue.pop_front() {
+        let local = (r.start - root.start) as usize;
+        let n = r.count as usize;
+        let node_refs = &mut scratch.work[local..local + n];
+        let binner = Binner::whole(&r.centroid_bounds(), config.bins);
+        scratch.bins.clear();
+        scratch.bins.resize(stride, Bin::EMPTY);
+        bin_refs(&binner, Stream::cached(node_refs), &mut scratch.bins);
+        let tri_bounds = r.tri_bounds();
+        let mut d = rules::choose_split(&scratch.bins, &tri_bounds, 0);
+        if d.axis == SplitDecision::INDEX_BIT {
+            let bits = index_bits(node_refs, r.min_triangle);
+            d = rules::choose_split(&scratch.bins, &tri_bounds, bits);
+        }
+        scratch.copy.clear();
+        scratch.copy.extend_from_slice(node_refs);
+        let n_left = partition_into(
+            Stream::cached(&scratch.copy),
+            node_refs,
+            SideTest::of(&r, &d),
+        );
+        if n_left == 0 || n_left == n {
+            return Err(NoProgress {
+                level: depth,
+                task: index,
+                count: r.count,
+                left: n_left as u32,
+                right: (n - n_left) as u32,
+            });
+        }
+        let (left, right) = node_refs.split_at(n_left);
+        let sides = [SideBounds::of(left), SideBounds::of(right)];
+        let first_child = block.len();
+        if let Some(p) = position {
+            block[p].child_or_first = first_child as u32;
+        }
+        let kids = [(0, n_left), (n_left, n - n_left)];
+        for (side, &(offset, count)) in kids.iter().enumerate() {
+            let start = r.start + (offset) as u32;
+            if count as u32 <= config.leaf_size {
+                block.push(node_of(&sides[side], start, count as u32));
+                let at = local + offset;
+                let leaf = &mut prims[at..at + count];
+                for (p, q) in leaf.iter_mut().zip(&scratch.work[at..at + count]) {
+                    *p = q.triangle;
+                }
+                leaf.sort_unstable();
+            } else {
+                block.push(node_of(&sides[side], 0, 0));
+                let record = sides[side].record(0, start, count as u32);
+                queue.push_back((record, Some(first_child + side), depth + 1));
+            }
+        }
+    }
+    Ok(Built { block, prims })
+}
+
+/// Builds every kept subtree (in parallel, one job each) from `refs` (the two reference
+/// buffers), then places the blocks after the `top_nodes` nodes of the levels in the order the
+/// roots were kept, writing each root's node and every leaf's triangle numbers. Returns the
+/// node count of the whole tree.
+pub(crate) fn build_small_subtrees(
+    kept: &[KeptRoot],
+    refs: &[Vec<PrimRef>; 2],
+    config: &BuildConfig,
+    top_nodes: u32,
+    nodes: &mut Vec<GpuNode>,
+    prim_indices: &mut [u32],
+) -> Result<u32, NoProgress> {
+    let built: Vec<Built> = kept
+        .par_iter()
+        .enumerate()
+        .map_init(Scratch::default, |scratch, (i, k)| {
+            let buffer = &refs[k.subtree.refs_buffer as usize];
+            build_subtree(k, i as u32, buffer, config, scratch)
+        })
+        .collect::<Result<_, _>>()?;
+    // small_offsets: each block's base, after the levels' nodes.
+    let mut bases = Vec::with_capacity(built.len());
+    let mut total = top_nodes;
+    for b in &built {
+        bases.push(total);
+        total += b.block.len() as u32;
+    }
+    debug_assert_eq!(nodes.len(), top_nodes as usize);
+    nodes.resize(total as usize, bytemuck::Zeroable::zeroed());
+    // small_place: the roots' nodes, then the blocks (ascending, so split off in turn).
+    for (k, &base) in kept.iter().zip(&bases) {
+        let r = &k.subtree.record;
+        let b = r.tri_bounds();
+        nodes[r.node as usize] = GpuNode {
+            min: b.min,
+            child_or_first: base,
+            max: b.max,
+            count: 0,
+        };
+    }
+    let mut rest = &mut nodes[top_nodes as usize..];
+    let mut windows = Vec::with_capacity(built.len());
+    for b in &built {
+        let (mine, tail) = std::mem::take(&mut rest).split_at_mut(b.block.len());
+        windows.push(mine);
+        rest = tail;
+    }
+    windows
+        .into_par_iter()
+        .zip(built.par_iter().zip(&bases))
+        .for_each(|(out, (b, &base))| {
+            for (o, n) in out.iter_mut().zip(&b.block) {
+                *o = *n;
+                if n.count == 0 {
+                    o.child_or_first += base;
+                }
+            }
+        });
+    // The leaves' triangle numbers, root ranges being disjoint (in start order).
+    let mut order: Vec<usize> = (0..kept.len()).collect();
+    order.sort_unstable_by_key(|&i| kept[i].subtree.record.start);
+    let mut rest = prim_indices;
+    let mut at = 0u32;
+    let mut jobs = Vec::with_capacity(order.len());
+    for i in order {
+        let r = &kept[i].subtree.record;
+        let (_, tail) = std::mem::take(&mut rest).split_at_mut((r.start - at) as usize);
+        let (mine, tail) = tail.split_at_mut(r.count as usize);
+        rest = tail;
+        at = r.start + r.count;
+        jobs.push((mine, &built[i].prims));
+    }
+    jobs.into_par_iter()
+        .for_each(|(out, prims)| out.copy_from_slice(prims));
+    Ok(total)
+}
