@@ -57,11 +57,18 @@ pub enum Role {
     DispatchArgs,
     /// GPU planning: the schedule's [`PlanStats`], summed over the levels.
     Stats,
+    /// The small subtrees' roots (`SmallSubtree`), in the order of their node numbers.
+    SmallRoots,
+    /// Scratch for the small subtrees' blocks (`GpuNode`): the block of the root whose
+    /// references start at `s` at `2 * s`, child indices relative to the block.
+    SubtreeNodes,
+    /// Per small subtree (`u32`): its block's size, then (in place) the block's first node.
+    SubtreeSizes,
 }
 
 impl Role {
     /// Every role, in binding order.
-    pub const ALL: [Role; 21] = [
+    pub const ALL: [Role; 24] = [
         Role::Params,
         Role::Positions,
         Role::Indices,
@@ -83,6 +90,9 @@ impl Role {
         Role::BlockTotals,
         Role::DispatchArgs,
         Role::Stats,
+        Role::SmallRoots,
+        Role::SubtreeNodes,
+        Role::SubtreeSizes,
     ];
 
     /// The binding number (in group 0).
@@ -114,6 +124,9 @@ impl Role {
             Role::BlockTotals => "block_totals",
             Role::DispatchArgs => "dispatch_args",
             Role::Stats => "stats",
+            Role::SmallRoots => "small_roots",
+            Role::SubtreeNodes => "subtree_nodes",
+            Role::SubtreeSizes => "subtree_sizes",
         }
     }
 
@@ -145,7 +158,12 @@ pub struct TierRange {
 }
 const _: () = assert!(std::mem::size_of::<TierRange>() == 32);
 
-/// The per-level uniform every kernel reads. 128 bytes.
+/// The per-level uniform every kernel reads. 144 bytes.
+///
+/// `tiers[0]` (the small tier) describes the small subtrees in [`Role::SmallRoots`]: its
+/// `task_offset` is where the level's planner appends the roots among the level's children,
+/// its `task_count` the roots kept so far (the subtree kernels' dispatch, which runs as the
+/// level after the last one).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct LevelParams {
@@ -195,7 +213,7 @@ pub struct DispatchSize {
     pub z: u32,
 }
 
-/// The dispatch sizes of one level, written by the GPU planner of the level before. 120 bytes.
+/// The dispatch sizes of one level, written by the GPU planner of the level before. 108 bytes.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct LevelDispatches {
@@ -213,20 +231,19 @@ pub struct LevelDispatches {
     pub large_tasks: DispatchSize,
     /// Large-tier emission.
     pub large_emit: DispatchSize,
-    /// Small-tier kernel: one group per task.
-    pub small_tasks: DispatchSize,
-    /// Small-tier emission.
-    pub small_emit: DispatchSize,
+    /// The small subtree kernels (`small`, `small_place`): one group per subtree once no
+    /// level task is left, else none.
+    pub small_subtrees: DispatchSize,
     /// The planner's per-block passes over the level's children.
     pub plan_blocks: DispatchSize,
 }
-const _: () = assert!(std::mem::size_of::<LevelDispatches>() == 120);
+const _: () = assert!(std::mem::size_of::<LevelDispatches>() == 108);
 
 /// Per block of a level's children: how many of each kind precede (or are in) it. 32 bytes.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct PlanTotals {
-    /// Children that become tasks.
+    /// Children that become tasks (medium or large).
     pub tasks: u32,
     /// ... of them in the medium tier.
     pub medium: u32,
@@ -238,8 +255,10 @@ pub struct PlanTotals {
     pub large_groups: u32,
     /// Partial reductions of the large tasks.
     pub large_partials: u32,
+    /// Children that become small subtree roots.
+    pub small: u32,
     /// Padding.
-    pub _pad: [u32; 2],
+    pub _pad: u32,
 }
 const _: () = assert!(std::mem::size_of::<PlanTotals>() == 32);
 
@@ -261,8 +280,9 @@ pub struct PlanStats {
     pub next_medium: u32,
     /// ... of them large.
     pub next_large: u32,
-    /// Padding.
-    pub _pad: u32,
+    /// Small subtrees whose build stopped at a split with an empty side (an executor bug,
+    /// reported as an error instead of a wrong tree).
+    pub no_progress: u32,
 }
 const _: () = assert!(std::mem::size_of::<PlanStats>() == 48);
 
@@ -316,8 +336,7 @@ pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
             ("large_partials", "DispatchSize"),
             ("large_tasks", "DispatchSize"),
             ("large_emit", "DispatchSize"),
-            ("small_tasks", "DispatchSize"),
-            ("small_emit", "DispatchSize"),
+            ("small_subtrees", "DispatchSize"),
             ("plan_blocks", "DispatchSize"),
         ],
         rust_size: std::mem::size_of::<LevelDispatches>(),
@@ -331,8 +350,8 @@ pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
             ("medium_groups", "u32"),
             ("large_groups", "u32"),
             ("large_partials", "u32"),
-            ("pad0", "u32"),
-            ("pad1", "u32"),
+            ("small", "u32"),
+            ("pad", "u32"),
         ],
         rust_size: std::mem::size_of::<PlanTotals>(),
     },
@@ -346,7 +365,7 @@ pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
             ("next_tasks", "u32"),
             ("next_medium", "u32"),
             ("next_large", "u32"),
-            ("pad", "u32"),
+            ("no_progress", "u32"),
         ],
         rust_size: std::mem::size_of::<PlanStats>(),
     },

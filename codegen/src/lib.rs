@@ -9,7 +9,7 @@
 //!
 //! | tier | stages of a level, in dispatch order ([`level_stages`]) |
 //! |---|---|
-//! | small | `small`, `emit` |
+//! | small | none: after the levels, `small`, `small_offsets`, `small_place` ([`SMALL_STAGES`]) |
 //! | medium | `bin`, `reduce`, `split`, `partition`, `emit` |
 //! | large | `bin`, `reduce`, `reduce_final`, `split`, `partition`, `emit` |
 //!
@@ -63,7 +63,8 @@ pub enum Stage {
     Split,
     /// Partition with one atomic per group per side; child bounds.
     Partition,
-    /// A whole small node on-chip: bin, split, partition, child records.
+    /// A whole small subtree on-chip, one work group each: every node binned, split and
+    /// partitioned, the block written to scratch.
     Small,
     /// Inner nodes, leaves and their sorted prim indices.
     Emit,
@@ -73,13 +74,18 @@ pub enum Stage {
     /// GPU planning, pass 2 (one work group): prefix over the blocks, the next level's
     /// uniform, dispatch sizes and schedule statistics.
     PlanOffsets,
-    /// GPU planning, pass 3: the next level's LevelTasks, task lists and group assignments.
+    /// GPU planning, pass 3: the next level's LevelTasks, task lists and group assignments,
+    /// and the small subtree roots among the level's children.
     PlanWrite,
+    /// One work group: the small subtrees' blocks' first nodes (a prefix sum of their sizes).
+    SmallOffsets,
+    /// The small subtrees' blocks copied into place, and their roots' nodes.
+    SmallPlace,
 }
 
 impl Stage {
     /// Every stage.
-    pub const ALL: [Stage; 11] = [
+    pub const ALL: [Stage; 13] = [
         Stage::Prepare,
         Stage::Bin,
         Stage::Reduce,
@@ -91,6 +97,8 @@ impl Stage {
         Stage::PlanScan,
         Stage::PlanOffsets,
         Stage::PlanWrite,
+        Stage::SmallOffsets,
+        Stage::SmallPlace,
     ];
 
     /// Lower-case name, as used in template and file names.
@@ -107,6 +115,8 @@ impl Stage {
             Stage::PlanScan => "plan_scan",
             Stage::PlanOffsets => "plan_offsets",
             Stage::PlanWrite => "plan_write",
+            Stage::SmallOffsets => "small_offsets",
+            Stage::SmallPlace => "small_place",
         }
     }
 
@@ -126,10 +136,11 @@ impl fmt::Display for Stage {
     }
 }
 
-/// The stages one level runs for the tasks of `tier`, in dispatch order.
+/// The stages one level runs for the tasks of `tier`, in dispatch order (none for the small
+/// tier: its nodes are subtree roots, built by the [`SMALL_STAGES`] after the levels).
 pub fn level_stages(tier: Tier) -> &'static [Stage] {
     match tier {
-        Tier::Small => &[Stage::Small, Stage::Emit],
+        Tier::Small => &[],
         Tier::Medium => &[
             Stage::Bin,
             Stage::Reduce,
@@ -177,12 +188,19 @@ pub fn level_passes(tier: Tier, refine: u32) -> Vec<(Stage, u32)> {
 /// The GPU planner's stages, in dispatch order (after a level's tier stages).
 pub const PLAN_STAGES: [Stage; 3] = [Stage::PlanScan, Stage::PlanOffsets, Stage::PlanWrite];
 
-/// Every stage that has a variant in `tier`: `prepare`, the tier's [`level_stages`], and the
-/// [`PLAN_STAGES`]. `prepare` and the planner do not depend on the tier; a build compiles them
-/// in the variant of its root's tier.
+/// The small subtrees' stages, in dispatch order, once after the levels: build every subtree
+/// (one work group each), place the blocks (one work group), copy them into place.
+pub const SMALL_STAGES: [Stage; 3] = [Stage::Small, Stage::SmallOffsets, Stage::SmallPlace];
+
+/// Every stage that has a variant in `tier`: `prepare`, the tier's [`level_stages`] (for the
+/// small tier the [`SMALL_STAGES`]), and the [`PLAN_STAGES`]. `prepare` and the planner do not
+/// depend on the tier; a build compiles them in the variant of its root's tier.
 pub fn stages_of(tier: Tier) -> Vec<Stage> {
     let mut v = vec![Stage::Prepare];
     v.extend_from_slice(level_stages(tier));
+    if tier == Tier::Small {
+        v.extend_from_slice(&SMALL_STAGES);
+    }
     v.extend_from_slice(&PLAN_STAGES);
     v
 }
@@ -524,7 +542,13 @@ fn hex(x: u32) -> String {
 impl TemplateContext {
     fn new(key: &VariantKey) -> TemplateContext {
         let slots = 3 * key.bins;
-        let teams = (key.workgroup_size / slots).clamp(1, MAX_TEAMS);
+        // The small kernel bins nodes of fewer than 512 references: one team of owners scans
+        // them fast enough, and its workgroup memory goes to the staged references instead.
+        let teams = if key.stage == Stage::Small {
+            1
+        } else {
+            (key.workgroup_size / slots).clamp(1, MAX_TEAMS)
+        };
         let team_slots = teams * slots;
         TemplateContext {
             stage: key.stage.name(),

@@ -57,8 +57,7 @@ fn interface_structs_match_rust_and_the_atomic_view_matches_node_record() {
         std::mem::offset_of!(interface::LevelDispatches, large_partials),
         std::mem::offset_of!(interface::LevelDispatches, large_tasks),
         std::mem::offset_of!(interface::LevelDispatches, large_emit),
-        std::mem::offset_of!(interface::LevelDispatches, small_tasks),
-        std::mem::offset_of!(interface::LevelDispatches, small_emit),
+        std::mem::offset_of!(interface::LevelDispatches, small_subtrees),
         std::mem::offset_of!(interface::LevelDispatches, plan_blocks),
     ];
     for ((name, offset), rust) in dispatches.iter().zip(rust) {
@@ -122,9 +121,11 @@ fn rejects_stages_a_tier_does_not_have() {
          plan_offsets, plan_write)"
     );
     assert!(render(&VariantKey::new(Stage::Bin, Tier::Small, 16)).is_err());
+    assert!(render(&VariantKey::new(Stage::Emit, Tier::Small, 16)).is_err());
+    assert!(render(&VariantKey::new(Stage::Small, Tier::Medium, 16)).is_err());
     let e = render(&VariantKey {
         workgroup_size: 100,
-        ..VariantKey::new(Stage::Emit, Tier::Small, 16)
+        ..VariantKey::new(Stage::Emit, Tier::Medium, 16)
     })
     .unwrap_err();
     assert!(matches!(e, CodegenError::WorkgroupSize { .. }), "{e}");
@@ -141,7 +142,7 @@ fn rejects_stages_a_tier_does_not_have() {
     }
     let e = render(&VariantKey {
         small_capacity: 128,
-        ..VariantKey::new(Stage::Emit, Tier::Small, 16)
+        ..VariantKey::new(Stage::SmallPlace, Tier::Small, 16)
     })
     .unwrap_err();
     assert!(matches!(e, CodegenError::SmallCapacity { .. }), "{e}");
@@ -149,7 +150,7 @@ fn rejects_stages_a_tier_does_not_have() {
 
 #[test]
 fn parse_errors_name_the_variant_and_the_line() {
-    let key = VariantKey::new(Stage::Emit, Tier::Small, 16);
+    let key = VariantKey::new(Stage::Emit, Tier::Medium, 16);
     let broken = "fn main() {\n    let x = ;\n}\n";
     let e = naga::front::wgsl::parse_str(broken).unwrap_err();
     let line = e.location(broken).unwrap().line_number;
@@ -163,7 +164,7 @@ fn parse_errors_name_the_variant_and_the_line() {
     };
     let text = err.to_string();
     assert!(
-        text.starts_with("variant emit.small.b16.w256: WGSL parse error at line 2:"),
+        text.starts_with("variant emit.medium.b16.w256: WGSL parse error at line 2:"),
         "{text}"
     );
     assert!(
@@ -176,13 +177,14 @@ fn parse_errors_name_the_variant_and_the_line() {
 fn stages_per_tier_are_data() {
     assert!(stages_of(Tier::Large).contains(&Stage::ReduceFinal));
     assert!(!stages_of(Tier::Medium).contains(&Stage::ReduceFinal));
-    assert_eq!(level_stages(Tier::Small), &[Stage::Small, Stage::Emit]);
+    assert_eq!(level_stages(Tier::Small), &[]);
     assert_eq!(
         stages_of(Tier::Small),
         vec![
             Stage::Prepare,
             Stage::Small,
-            Stage::Emit,
+            Stage::SmallOffsets,
+            Stage::SmallPlace,
             Stage::PlanScan,
             Stage::PlanOffsets,
             Stage::PlanWrite
@@ -342,10 +344,7 @@ fn refinement_round_variants_validate() {
             (Stage::Emit, 0),
         ]
     );
-    assert_eq!(
-        level_passes(Tier::Small, 2),
-        vec![(Stage::Small, 0), (Stage::Emit, 0)]
-    );
+    assert_eq!(level_passes(Tier::Small, 2), vec![]);
 }
 
 #[test]

@@ -894,6 +894,7 @@ impl LevelExecutor for CpuExecutor<'_> {
             subtree: SmallSubtree {
                 record: self.records[s as usize / 2][s as usize % 2],
                 refs_buffer,
+                _pad: [0; 3],
             },
             depth,
         }));
@@ -1030,7 +1031,10 @@ pub(crate) mod tests {
             let (bvh, stats) = build(&mesh, &cfg).unwrap();
             bvh.validate(&mesh, cfg.leaf_size)
                 .unwrap_or_else(|e| panic!("n={n}: {e}"));
-            assert!(bvh.in_canonical_order(cfg.small_below, cfg.leaf_size), "n={n}");
+            assert!(
+                bvh.in_canonical_order(cfg.small_below, cfg.leaf_size),
+                "n={n}"
+            );
             assert_eq!(stats.nodes as usize, bvh.nodes.len());
         }
     }
@@ -1054,7 +1058,10 @@ pub(crate) mod tests {
             assert_eq!(by_levels, by_levels.breadth_first());
             assert_ne!(with_small, by_levels);
             assert_eq!(with_small.breadth_first(), by_levels);
-            assert_eq!(by_levels.canonical(cfg.small_below, cfg.leaf_size), with_small);
+            assert_eq!(
+                by_levels.canonical(cfg.small_below, cfg.leaf_size),
+                with_small
+            );
         }
     }
 

@@ -442,6 +442,30 @@ impl SplitDecision {
     }
 }
 
+/// The roots of the small subtrees, as an executor keeps them for the final phase: the record
+/// of each root (its node number, reference range and bounds) and which of the two reference
+/// buffers holds its references (the one its level wrote: level `L` writes buffer
+/// `(L + 1) % 2`; the root of the whole tree, kept before any level, is in buffer 0).
+///
+/// The phase builds every subtree to its leaves: the subtree with `n` triangles rooted at
+/// reference `start` writes its block of at most `2 * (n - 1)` nodes in a scratch area at
+/// `2 * start` (ranges of different roots are disjoint), with child indices relative to the
+/// block, and its block size; an exclusive prefix sum of the sizes, after the `top_nodes` nodes
+/// of the levels, gives each block its place; the placement copies the blocks there, adding the
+/// block's base to inner nodes' child indices, and writes each root's node (`child_or_first`
+/// = its block's base).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
+pub struct SmallSubtree {
+    /// The root's record.
+    pub record: NodeRecord,
+    /// The reference buffer (0 or 1) that holds its references.
+    pub refs_buffer: u32,
+    /// Padding to the 16-byte alignment of the record.
+    pub _pad: [u32; 3],
+}
+const _: () = assert!(std::mem::size_of::<SmallSubtree>() == 80);
+
 /// WGSL declarations of every contract struct, generated from the Rust definitions above.
 ///
 /// The field order, names and types are written here once; a test in this crate checks that
@@ -533,6 +557,17 @@ pub const STRUCTS: &[WgslStruct] = &[
         rust_size: std::mem::size_of::<NodeRecord>(),
     },
     WgslStruct {
+        name: "SmallSubtree",
+        fields: &[
+            ("record", "NodeRecord"),
+            ("refs_buffer", "u32"),
+            ("pad0", "u32"),
+            ("pad1", "u32"),
+            ("pad2", "u32"),
+        ],
+        rust_size: std::mem::size_of::<SmallSubtree>(),
+    },
+    WgslStruct {
         name: "SplitDecision",
         fields: &[
             ("axis", "u32"),
@@ -560,7 +595,14 @@ pub fn wgsl_size(fields: &[(&str, &str)]) -> usize {
             t if t.starts_with("vec2") => (8, 8),
             t if t.starts_with("vec3") => (12, 16),
             t if t.starts_with("vec4") => (16, 16),
-            t => panic!("wgsl_size: unsupported type {t}"),
+            // A struct declared before (16-aligned: every one has a vec3 or vec4 field).
+            t => {
+                let inner = STRUCTS
+                    .iter()
+                    .find(|s| s.name == t)
+                    .unwrap_or_else(|| panic!("wgsl_size: unsupported type {t}"));
+                (wgsl_size(inner.fields), 16)
+            }
         };
         offset = offset.div_ceil(align) * align + size;
         max_align = max_align.max(align);

@@ -30,10 +30,11 @@ pub mod templates;
 pub use bvh::{Bvh, InvalidTree, TreeStats};
 pub use config::{BuildConfig, ConfigError};
 pub use layout::{
-    Aabb, Bin, GpuNode, GroupAssignment, LevelTask, NodeRecord, PrimRef, SplitDecision,
+    Aabb, Bin, GpuNode, GroupAssignment, LevelTask, NodeRecord, PrimRef, SmallSubtree,
+    SplitDecision,
 };
 pub use mesh::{MeshError, TriangleMesh};
 pub use plan::{
     next_level, plan_level, run_schedule, LevelExecutor, LevelPlan, NextLevel, NoProgress,
-    PendingTask, ScheduleCounters, ScheduleStats, SmallSubtree, Tier,
+    PendingTask, ScheduleCounters, ScheduleStats, Tier,
 };

@@ -16,16 +16,17 @@
 //! every small subtree follows as one contiguous block (its root's descendants; the root itself
 //! is a node of the top), blocks in the order of their roots' numbers. Inside a block, nodes
 //! are numbered breadth-first too: the `k`-th inner node of the subtree in that order (its root
-//! is the 0th) has its children at block positions `2k` and `2k + 1`. See [`SmallSubtree`].
+//! is the 0th) has its children at block positions `2k` and `2k + 1`. See
+//! [`crate::layout::SmallSubtree`].
 
 use crate::config::BuildConfig;
-use crate::layout::{GroupAssignment, LevelTask, NodeRecord};
+use crate::layout::{GroupAssignment, LevelTask};
 
 /// The three kernel tiers of the paper.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
 pub enum Tier {
     /// Fewer than `small_below` triangles: one work group builds the node's whole subtree
-    /// on-chip, after the levels (see [`SmallSubtree`]).
+    /// on-chip, after the levels (see [`crate::layout::SmallSubtree`]).
     Small,
     /// `small_below..=large_above` triangles: several groups, one reduction pass.
     Medium,
@@ -209,26 +210,6 @@ pub fn next_level(summary: &[[u32; 2]], config: &BuildConfig) -> NextLevel {
     next
 }
 
-/// The roots of the small subtrees, as an executor keeps them for the final phase: the record
-/// of each root (its node number, reference range and bounds) and which of the two reference
-/// buffers holds its references (the one its level wrote: level `L` writes buffer
-/// `(L + 1) % 2`; the root of the whole tree, kept before any level, is in buffer 0).
-///
-/// The phase builds every subtree to its leaves: the subtree with `n` triangles rooted at
-/// reference `start` writes its block of at most `2 * (n - 1)` nodes in a scratch area at
-/// `2 * start` (ranges of different roots are disjoint), with child indices relative to the
-/// block, and its block size; an exclusive prefix sum of the sizes, after the `top_nodes` nodes
-/// of the levels, gives each block its place; the placement copies the blocks there, adding the
-/// block's base to inner nodes' child indices, and writes each root's node (`child_or_first`
-/// = its block's base).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct SmallSubtree {
-    /// The root's record.
-    pub record: NodeRecord,
-    /// The reference buffer (0 or 1) that holds its references.
-    pub refs_buffer: u32,
-}
-
 /// A backend that executes the schedule's steps.
 ///
 /// The driver [`run_schedule`] calls `begin` once, `run_level` for every level (with
@@ -246,7 +227,7 @@ pub trait LevelExecutor {
     fn run_level(&mut self, plan: &LevelPlan) -> Result<Vec<[u32; 2]>, Self::Error>;
     /// Keeps the records at `slots` of the last level's children (the root's record, slot 0,
     /// before the first level) as small subtree roots, after those kept before, together with
-    /// the reference buffer the last level wrote (see [`SmallSubtree`]).
+    /// the reference buffer the last level wrote (see [`crate::layout::SmallSubtree`]).
     fn keep_small_roots(&mut self, slots: &[u32]) -> Result<(), Self::Error>;
     /// Builds every kept small subtree to its leaves and places the blocks after the
     /// `top_nodes` nodes of the levels, in the order the roots were kept; returns the number of

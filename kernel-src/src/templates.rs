@@ -2,8 +2,8 @@
 //! not the user's run. Rendering and validation live in the `sahbvh-codegen` crate.
 //!
 //! One template per build stage (`prepare`, `bin`, `reduce`, `reduce_final`, `split`,
-//! `partition`, `small`, `emit`, and the GPU planner's `plan_scan`, `plan_offsets`,
-//! `plan_write`); tier, bin count and work-group size are template context,
+//! `partition`, `emit`, the GPU planner's `plan_scan`, `plan_offsets`, `plan_write`, and the
+//! small subtrees' `small`, `small_offsets`, `small_place`); tier, bin count and work-group size are template context,
 //! never copies. The `partials/` pieces (keys and u64 helpers, the binning rules, the bin
 //! ownership scheme, the split search, child bounds, the prefix sum) are included by the stages
 //! that need them. `trace_module` (the public traversal module) and `trace` (the GPU tracer's
@@ -60,6 +60,14 @@ pub const TEMPLATES: &[(&str, &str)] = &[
     (
         "small.wgsl.tera",
         include_str!("../templates/small.wgsl.tera"),
+    ),
+    (
+        "small_offsets.wgsl.tera",
+        include_str!("../templates/small_offsets.wgsl.tera"),
+    ),
+    (
+        "small_place.wgsl.tera",
+        include_str!("../templates/small_place.wgsl.tera"),
     ),
     (
         "emit.wgsl.tera",

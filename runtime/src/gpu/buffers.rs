@@ -7,7 +7,7 @@ use sahbvh_codegen::interface::{
 };
 use sahbvh_codegen::WORKGROUP_SIZES;
 use sahbvh_kernels::layout::{
-    GpuNode, GroupAssignment, LevelTask, NodeRecord, PrimRef, SplitDecision,
+    GpuNode, GroupAssignment, LevelTask, NodeRecord, PrimRef, SmallSubtree, SplitDecision,
 };
 use sahbvh_kernels::BuildConfig;
 use std::mem::size_of;
@@ -113,6 +113,12 @@ pub(crate) struct BuildBuffers {
     pub block_totals: wgpu::Buffer,
     /// GPU planning: the next level's uniform, copied into `params` before the level runs.
     pub next_params: wgpu::Buffer,
+    /// The small subtrees' roots, in the order of their node numbers.
+    pub small_roots: wgpu::Buffer,
+    /// Per small subtree, its block's size, then its block's first node.
+    pub subtree_sizes: wgpu::Buffer,
+    /// The small subtrees' blocks before they are placed.
+    pub subtree_nodes: wgpu::Buffer,
     /// GPU planning: indirect dispatch sizes; level `L` reads `[L % 2]`, its planner writes the
     /// other.
     pub dispatch_args: [wgpu::Buffer; 2],
@@ -163,7 +169,8 @@ fn specs(cap: &Capacity) -> Vec<Spec> {
                 "{} NodeRecords of 64 bytes (two such buffers)",
                 2 * cap.tasks
             ),
-            usage: STORAGE,
+            // Host planning copies the small subtrees' roots out.
+            usage: STORAGE_OUT,
         },
         Spec {
             name: "nodes",
@@ -241,6 +248,28 @@ fn specs(cap: &Capacity) -> Vec<Spec> {
             bytes: cap.tasks * 8,
             holds: format!("{} tasks of 2 u32", cap.tasks),
             usage: STORAGE_OUT,
+        },
+        // Small subtrees hold disjoint runs of more than leaf_size triangles: at most
+        // `cap.tasks` of them.
+        Spec {
+            name: "small_roots",
+            bytes: cap.tasks * size_of::<SmallSubtree>() as u64,
+            holds: format!("{} SmallSubtrees of 80 bytes", cap.tasks),
+            usage: STORAGE,
+        },
+        Spec {
+            name: "subtree_sizes",
+            bytes: cap.tasks * 4,
+            holds: format!("{} u32", cap.tasks),
+            usage: STORAGE,
+        },
+        // The subtree of `m` triangles has at most 2 (m - 1) nodes below its root, at
+        // 2 * (its first reference).
+        Spec {
+            name: "subtree_nodes",
+            bytes: 2 * n * size_of::<GpuNode>() as u64,
+            holds: format!("{} GpuNodes of 32 bytes", 2 * n),
+            usage: STORAGE,
         },
     ]
 }
@@ -376,6 +405,9 @@ impl BuildBuffers {
             cursors: by_name("cursors"),
             cursors_readback: readback("cursors readback", bytes_of("cursors")),
             block_totals: by_name("block_totals"),
+            small_roots: by_name("small_roots"),
+            subtree_sizes: by_name("subtree_sizes"),
+            subtree_nodes: by_name("subtree_nodes"),
             next_params: small("next params", size_of::<LevelParams>() as u64, STORAGE_OUT),
             dispatch_args: [0, 1].map(|_| {
                 small(
@@ -418,6 +450,9 @@ impl BuildBuffers {
             cursors_readback,
             block_totals,
             next_params,
+            small_roots,
+            subtree_sizes,
+            subtree_nodes,
             dispatch_args,
             stats,
             stats_readback,
@@ -441,6 +476,9 @@ impl BuildBuffers {
             cursors_readback,
             block_totals,
             next_params,
+            small_roots,
+            subtree_sizes,
+            subtree_nodes,
             stats,
             stats_readback,
             decisions_readback,
@@ -476,6 +514,9 @@ impl BuildBuffers {
             "decisions" => &self.decisions,
             "cursors" => &self.cursors,
             "block_totals" => &self.block_totals,
+            "small_roots" => &self.small_roots,
+            "subtree_sizes" => &self.subtree_sizes,
+            "subtree_nodes" => &self.subtree_nodes,
             other => unreachable!("no buffer {other}"),
         }
     }
@@ -506,6 +547,9 @@ impl BuildBuffers {
             // Written by the planner of level `parity` for the next level.
             Role::DispatchArgs => &self.dispatch_args[1 - parity],
             Role::Stats => &self.stats,
+            Role::SmallRoots => &self.small_roots,
+            Role::SubtreeNodes => &self.subtree_nodes,
+            Role::SubtreeSizes => &self.subtree_sizes,
         }
     }
 }

@@ -20,8 +20,8 @@ use super::kernels::KernelCache;
 use super::timing::{StageTimings, TimedStage, TimingSource};
 use super::GpuError;
 use sahbvh_codegen::interface::{LevelDispatches, LevelParams, PlanStats, TierRange};
-use sahbvh_codegen::{level_passes, Stage, VariantKey, SMALL_CAPACITY};
-use sahbvh_kernels::layout::{GpuNode, GroupAssignment, NodeRecord, SplitDecision};
+use sahbvh_codegen::{level_passes, Stage, VariantKey, SMALL_CAPACITY, SMALL_STAGES};
+use sahbvh_kernels::layout::{GpuNode, GroupAssignment, NodeRecord, SmallSubtree, SplitDecision};
 use sahbvh_kernels::plan::{plan_level, LevelExecutor, LevelPlan, PendingTask};
 use sahbvh_kernels::{BuildConfig, ScheduleCounters, ScheduleStats, Tier};
 use std::mem::offset_of;
@@ -65,10 +65,10 @@ pub(crate) fn batch_end(
     config: &BuildConfig,
     min_batch: u32,
 ) -> u32 {
+    // Level tasks are medium or large: the levels end where no node has small_below.
     let below = match max_tier {
         Tier::Large => config.large_above,
-        Tier::Medium => config.small_below - 1,
-        Tier::Small => config.leaf_size,
+        Tier::Medium | Tier::Small => config.small_below - 1,
     };
     let balanced = certain_levels(n, below.max(1));
     let expected = balanced + (3 * balanced).div_ceil(5);
@@ -80,7 +80,7 @@ pub(crate) struct GpuExecutor<'b> {
     ctx: &'b GpuContext,
     kernels: &'b mut KernelCache,
     buffers: &'b BuildBuffers,
-    /// The configuration the GPU plans with (`small_below` possibly lowered to fit the device).
+    /// The configuration.
     config: BuildConfig,
     workgroup_size: u32,
     /// References the small kernel stages in workgroup memory.
@@ -112,6 +112,13 @@ pub(crate) struct GpuExecutor<'b> {
     /// Per timed level, the stage of each pass (their timestamps are resolved on the GPU and
     /// read back once, by `finish`).
     timed: Vec<Vec<TimedStage>>,
+    /// Levels run so far (host planning): the last one wrote `refs[levels_run % 2]`.
+    levels_run: u32,
+    /// Small subtree roots kept so far (host planning).
+    small_kept: u32,
+    /// Host planning: records to copy into `small_roots` at the start of the next submission
+    /// (before the next level overwrites them): `(records buffer, byte offset, small root)`.
+    root_copies: Vec<(usize, u64, u32)>,
 }
 
 /// How many work groups a pass dispatches.
@@ -140,7 +147,7 @@ fn timed(stage: Stage) -> TimedStage {
         Stage::Reduce | Stage::ReduceFinal => TimedStage::Reduction,
         Stage::Split => TimedStage::Split,
         Stage::Partition => TimedStage::Partition,
-        Stage::Small => TimedStage::SmallTier,
+        Stage::Small | Stage::SmallOffsets | Stage::SmallPlace => TimedStage::SmallTier,
         Stage::Emit => TimedStage::Emission,
         Stage::PlanScan | Stage::PlanOffsets | Stage::PlanWrite => TimedStage::Planning,
     }
@@ -154,6 +161,7 @@ fn tier_index(tier: Tier) -> usize {
 /// [`LevelDispatches`] for the next level).
 fn dispatch_count(stage: Stage, tier: Tier, range: &TierRange, workgroup_size: u32) -> u32 {
     match stage {
+        Stage::SmallOffsets => 1,
         Stage::Bin | Stage::Partition => range.group_count,
         Stage::Reduce if tier == Tier::Large => range.partial_count,
         Stage::Emit => (2 * range.task_count).div_ceil(workgroup_size),
@@ -171,15 +179,14 @@ fn dispatch_offset(stage: Stage, tier: Tier) -> u64 {
         (Tier::Large, Stage::Reduce) => offset_of!(LevelDispatches, large_partials),
         (Tier::Large, Stage::Emit) => offset_of!(LevelDispatches, large_emit),
         (Tier::Large, _) => offset_of!(LevelDispatches, large_tasks),
-        (Tier::Small, Stage::Emit) => offset_of!(LevelDispatches, small_emit),
-        (Tier::Small, _) => offset_of!(LevelDispatches, small_tasks),
+        (Tier::Small, _) => offset_of!(LevelDispatches, small_subtrees),
     };
     offset as u64
 }
 
 impl<'b> GpuExecutor<'b> {
     /// An executor over `buffers` (with room for the scene) for `triangle_count` triangles, with
-    /// the user's `config` (planned with `small_below` lowered to `small_capacity`).
+    /// `config`; the small kernel holds `small_capacity` (at least `small_below - 1`) references.
     pub fn new(
         ctx: &'b GpuContext,
         kernels: &'b mut KernelCache,
@@ -198,7 +205,7 @@ impl<'b> GpuExecutor<'b> {
             ctx,
             kernels,
             buffers,
-            config: super::planned_config(config, small_capacity),
+            config: *config,
             workgroup_size,
             small_capacity,
             // Refinement by node size (none without rounds).
@@ -218,6 +225,9 @@ impl<'b> GpuExecutor<'b> {
             previous_child_base: 0,
             last_decisions: Vec::new(),
             timed: Vec::new(),
+            levels_run: 0,
+            small_kept: 0,
+            root_copies: Vec::new(),
         }
     }
 
@@ -288,10 +298,9 @@ impl<'b> GpuExecutor<'b> {
     /// Uploads a host-made level plan and its uniform; returns the tiers' ranges.
     fn upload_plan(&self, plan: &LevelPlan) -> Result<[TierRange; 3], GpuError> {
         let cap = &self.buffers.capacity;
-        let (m, l, s) = (
+        let (m, l) = (
             plan.medium.tasks.len() as u32,
             plan.large.tasks.len() as u32,
-            plan.small.tasks.len() as u32,
         );
         let (mg, lg, lp) = (
             plan.medium.groups.len() as u32,
@@ -318,13 +327,12 @@ impl<'b> GpuExecutor<'b> {
                 cap.partials
             )));
         }
-        // Task list: medium, large, small; groups: medium, large, large partials.
+        // Task list: medium, large; groups: medium, large, large partials.
         let task_list: Vec<u32> = plan
             .medium
             .tasks
             .iter()
             .chain(&plan.large.tasks)
-            .chain(&plan.small.tasks)
             .copied()
             .collect();
         let groups: Vec<GroupAssignment> = plan
@@ -352,11 +360,7 @@ impl<'b> GpuExecutor<'b> {
             partial_count: lp,
             ..Default::default()
         };
-        tiers[tier_index(Tier::Small)] = TierRange {
-            task_offset: m + l,
-            task_count: s,
-            ..Default::default()
-        };
+        tiers[tier_index(Tier::Small)] = self.small_range();
         let params = self.params(plan.level, plan.child_node_base, plan.task_count(), tiers);
         self.ctx.scoped("uploading a level plan", || {
             let q = self.ctx.queue();
@@ -376,10 +380,49 @@ impl<'b> GpuExecutor<'b> {
         Ok(tiers)
     }
 
+    /// The small tier's range in a level's uniform: where the level's planner appends the
+    /// subtree roots among its children, and the roots so far (see `LevelParams`).
+    fn small_range(&self) -> TierRange {
+        TierRange {
+            task_offset: self.small_kept,
+            task_count: self.small_kept,
+            ..Default::default()
+        }
+    }
+
+    /// The small subtree passes ([`SMALL_STAGES`]) as the level after `level`'s last: their
+    /// uniform is that level's (`tiers[Small]` counting every root), their parity its.
+    fn small_passes(&self, parity: usize, dispatch: impl Fn(Stage) -> Dispatch) -> Vec<Pass> {
+        SMALL_STAGES
+            .iter()
+            .map(|&stage| Pass {
+                key: self.key(stage, Tier::Small),
+                stage: timed(stage),
+                parity,
+                dispatch: dispatch(stage),
+            })
+            .collect()
+    }
+
+    /// Host planning: records the copies of the roots kept since the last submission.
+    fn encode_root_copies(&mut self, encoder: &mut wgpu::CommandEncoder) {
+        let record = std::mem::size_of::<NodeRecord>() as u64;
+        let entry = std::mem::size_of::<SmallSubtree>() as u64;
+        for (buffer, offset, root) in self.root_copies.drain(..) {
+            encoder.copy_buffer_to_buffer(
+                &self.buffers.records[buffer],
+                offset,
+                &self.buffers.small_roots,
+                root as u64 * entry,
+                record,
+            );
+        }
+    }
+
     /// The passes of the tiers present in a host-made plan.
     fn host_tier_passes(&self, tiers: &[TierRange; 3], parity: usize) -> Vec<Pass> {
         let mut passes = Vec::new();
-        for tier in [Tier::Large, Tier::Medium, Tier::Small] {
+        for tier in [Tier::Large, Tier::Medium] {
             let range = tiers[tier_index(tier)];
             if range.task_count == 0 {
                 continue;
@@ -518,6 +561,8 @@ impl<'b> GpuExecutor<'b> {
     /// submits, waits, and returns the cursors.
     fn run(&mut self, passes: &[Pass], tasks: u32) -> Result<Vec<[u32; 2]>, GpuError> {
         let mut encoder = self.new_encoder();
+        // The last level's roots, before this level overwrites nothing of theirs yet.
+        self.encode_root_copies(&mut encoder);
         self.encode(&mut encoder, passes)?;
         let cursor_bytes = tasks as u64 * 8;
         if cursor_bytes > 0 {
@@ -575,6 +620,18 @@ impl<'b> GpuExecutor<'b> {
                 ..Default::default()
             });
         }
+        if n < self.config.small_below {
+            // The root is a small subtree: no level, only the small phase, as run_schedule.
+            self.keep_small_roots(&[0])?;
+            let nodes = self.build_small_subtrees(1)?;
+            self.finish(nodes)?;
+            return Ok(ScheduleStats {
+                nodes,
+                tasks_per_tier: [1, 0, 0],
+                groups_per_tier: [1, 0, 0],
+                ..Default::default()
+            });
+        }
         // Level 0 is planned by the host, as run_schedule does.
         let root = [PendingTask {
             record: 0,
@@ -587,7 +644,7 @@ impl<'b> GpuExecutor<'b> {
             nodes: 1,
             ..Default::default()
         };
-        for (i, t) in Tier::ALL.iter().enumerate() {
+        for (i, t) in Tier::ALL.iter().enumerate().skip(1) {
             stats.tasks_per_tier[i] = plan0.tier(*t).tasks.len() as u32;
             stats.groups_per_tier[i] = plan0.tier(*t).groups.len() as u32;
         }
@@ -603,6 +660,9 @@ impl<'b> GpuExecutor<'b> {
         let mut min_batch = LEVELS_PER_SUBMISSION;
         loop {
             let end = batch_end(level, max_tier, n, &self.config, min_batch);
+            // A batch that should see the last medium task also records the small phase
+            // (empty dispatches if the levels turn out to go on).
+            let small_phase = max_tier == Tier::Medium;
             if end == level + min_batch {
                 min_batch = (2 * min_batch).min(MAX_LEVELS_PER_SUBMISSION);
             }
@@ -623,7 +683,7 @@ impl<'b> GpuExecutor<'b> {
                         0,
                         std::mem::size_of::<LevelParams>() as u64,
                     );
-                    for tier in [Tier::Large, Tier::Medium, Tier::Small]
+                    for tier in [Tier::Large, Tier::Medium]
                         .into_iter()
                         .filter(|t| *t <= max_tier)
                     {
@@ -657,35 +717,18 @@ impl<'b> GpuExecutor<'b> {
                 self.encode(&mut encoder, &passes)?;
                 self.counters.levels += 1;
             }
-            encoder.copy_buffer_to_buffer(
-                &self.buffers.stats,
-                0,
-                &self.buffers.stats_readback,
-                0,
-                std::mem::size_of::<PlanStats>() as u64,
-            );
-            let root_bytes = std::mem::size_of::<GpuNode>() as u64;
-            encoder.copy_buffer_to_buffer(
-                &self.buffers.nodes,
-                0,
-                &self.buffers.stats_readback,
-                ROOT_OFFSET,
-                root_bytes,
-            );
-            let submitted = self.submit(encoder)?;
-            self.counters.host_waits += 1;
-            let read_back: Vec<u32> = read(
-                self.ctx,
-                &self.buffers.stats_readback,
-                ROOT_OFFSET + root_bytes,
-                "reading the planner's statistics",
-            )?;
-            self.resume_host(submitted);
-            let bytes: &[u8] = bytemuck::cast_slice(&read_back);
-            stats = bytemuck::pod_read_unaligned(&bytes[..ROOT_OFFSET as usize]);
-            self.root = Some(bytemuck::pod_read_unaligned(&bytes[ROOT_OFFSET as usize..]));
+            if small_phase {
+                self.encode_small_phase(&mut encoder, end)?;
+            }
+            stats = self.read_stats(encoder)?;
             level = end;
             if stats.next_tasks == 0 {
+                if !small_phase && stats.tasks_per_tier[0] > 0 {
+                    // The levels ended earlier than expected: the small phase on its own.
+                    let mut encoder = self.new_encoder();
+                    self.encode_small_phase(&mut encoder, end)?;
+                    stats = self.read_stats(encoder)?;
+                }
                 break;
             }
             if stats.levels as u64 > 2 * self.buffers.capacity.triangles + 1 {
@@ -702,6 +745,9 @@ impl<'b> GpuExecutor<'b> {
                 Tier::Small
             };
         }
+        if stats.no_progress != 0 {
+            return Err(no_progress(stats.no_progress));
+        }
         self.timings.levels = stats.levels;
         self.finish(stats.nodes)?;
         Ok(ScheduleStats {
@@ -710,6 +756,59 @@ impl<'b> GpuExecutor<'b> {
             tasks_per_tier: stats.tasks_per_tier,
             groups_per_tier: stats.groups_per_tier,
         })
+    }
+
+    /// Records the small phase (GPU planning) as level `level`, after the batch's last
+    /// recorded level: its uniform is the one that level's planner wrote, its dispatch sizes
+    /// too (none while any level task is left).
+    fn encode_small_phase(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        level: u32,
+    ) -> Result<(), GpuError> {
+        encoder.copy_buffer_to_buffer(
+            &self.buffers.next_params,
+            0,
+            &self.buffers.params,
+            0,
+            std::mem::size_of::<LevelParams>() as u64,
+        );
+        let passes = self.small_passes((level % 2) as usize, |stage| match stage {
+            Stage::SmallOffsets => Dispatch::Direct(1),
+            _ => Dispatch::Indirect(dispatch_offset(stage, Tier::Small)),
+        });
+        self.encode(encoder, &passes)
+    }
+
+    /// Copies the statistics and the root node out, submits `encoder`, waits and reads them.
+    fn read_stats(&mut self, mut encoder: wgpu::CommandEncoder) -> Result<PlanStats, GpuError> {
+        encoder.copy_buffer_to_buffer(
+            &self.buffers.stats,
+            0,
+            &self.buffers.stats_readback,
+            0,
+            std::mem::size_of::<PlanStats>() as u64,
+        );
+        let root_bytes = std::mem::size_of::<GpuNode>() as u64;
+        encoder.copy_buffer_to_buffer(
+            &self.buffers.nodes,
+            0,
+            &self.buffers.stats_readback,
+            ROOT_OFFSET,
+            root_bytes,
+        );
+        let submitted = self.submit(encoder)?;
+        self.counters.host_waits += 1;
+        let read_back: Vec<u32> = read(
+            self.ctx,
+            &self.buffers.stats_readback,
+            ROOT_OFFSET + root_bytes,
+            "reading the planner's statistics",
+        )?;
+        self.resume_host(submitted);
+        let bytes: &[u8] = bytemuck::cast_slice(&read_back);
+        self.root = Some(bytemuck::pod_read_unaligned(&bytes[ROOT_OFFSET as usize..]));
+        Ok(bytemuck::pod_read_unaligned(&bytes[..ROOT_OFFSET as usize]))
     }
 
     /// Reads the root node back (one more submission and wait, counted), for a build whose
@@ -770,6 +869,14 @@ impl<'b> GpuExecutor<'b> {
         }
         Ok(())
     }
+}
+
+/// The error of a build whose small subtree kernel met a split with an empty side.
+fn no_progress(subtrees: u32) -> GpuError {
+    GpuError::Internal(format!(
+        "the build made no progress in {subtrees} small subtree(s): a split left a side empty \
+         (an executor bug; please report it with the scene)"
+    ))
 }
 
 /// Maps the first `bytes` of `buffer` (MAP_READ) after the queue drains and copies them out.
@@ -839,9 +946,82 @@ impl LevelExecutor for GpuExecutor<'_> {
             }
         }
         self.previous_child_base = plan.child_node_base;
+        self.levels_run += 1;
         self.timings.levels += 1;
         self.counters.levels += 1;
         Ok(summary)
+    }
+
+    fn keep_small_roots(&mut self, slots: &[u32]) -> Result<(), GpuError> {
+        // The records of the level just run are in records[levels_run % 2] (the root's in
+        // records[0]); the root entries' other fields are written now, the records copied at
+        // the start of the next submission (queue writes land before it).
+        let buffer = (self.levels_run % 2) as usize;
+        let record = std::mem::size_of::<NodeRecord>() as u64;
+        let entries: Vec<SmallSubtree> = slots
+            .iter()
+            .map(|_| SmallSubtree {
+                refs_buffer: self.levels_run % 2,
+                ..bytemuck::Zeroable::zeroed()
+            })
+            .collect();
+        let first = self.small_kept;
+        if first as u64 + slots.len() as u64 > self.buffers.capacity.tasks {
+            return Err(GpuError::Internal(format!(
+                "{} small subtrees, room for {}",
+                first as u64 + slots.len() as u64,
+                self.buffers.capacity.tasks
+            )));
+        }
+        self.ctx.scoped("uploading small subtree roots", || {
+            self.ctx.queue().write_buffer(
+                &self.buffers.small_roots,
+                first as u64 * std::mem::size_of::<SmallSubtree>() as u64,
+                bytemuck::cast_slice(&entries),
+            );
+        })?;
+        for (i, &slot) in slots.iter().enumerate() {
+            self.root_copies
+                .push((buffer, slot as u64 * record, first + i as u32));
+        }
+        self.small_kept += slots.len() as u32;
+        Ok(())
+    }
+
+    fn build_small_subtrees(&mut self, top_nodes: u32) -> Result<u32, GpuError> {
+        // The small phase runs as the level after the last one.
+        let mut params = self.params(self.levels_run, top_nodes, 0, [TierRange::default(); 3]);
+        params.tiers[tier_index(Tier::Small)] = self.small_range();
+        let stats = PlanStats {
+            nodes: top_nodes,
+            ..Default::default()
+        };
+        self.ctx.scoped("uploading the small phase's uniform", || {
+            let q = self.ctx.queue();
+            q.write_buffer(&self.buffers.params, 0, bytemuck::bytes_of(&params));
+            q.write_buffer(&self.buffers.stats, 0, bytemuck::bytes_of(&stats));
+        })?;
+        let mut encoder = self.new_encoder();
+        if std::mem::take(&mut self.prepare_pending) {
+            // The root is a small subtree: its record is the prepare pass's.
+            let prepare = self.prepare_pass();
+            self.encode(&mut encoder, &[prepare])?;
+        }
+        self.encode_root_copies(&mut encoder);
+        let roots = self.small_kept;
+        let passes = self.small_passes((self.levels_run % 2) as usize, |stage| {
+            Dispatch::Direct(if stage == Stage::SmallOffsets {
+                1
+            } else {
+                roots
+            })
+        });
+        self.encode(&mut encoder, &passes)?;
+        let stats = self.read_stats(encoder)?;
+        if stats.no_progress != 0 {
+            return Err(no_progress(stats.no_progress));
+        }
+        Ok(stats.nodes)
     }
 
     fn finish(&mut self, _node_count: u32) -> Result<(), GpuError> {

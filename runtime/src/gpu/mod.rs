@@ -193,10 +193,8 @@ pub struct GpuBuild {
     pub upload_ms: f64,
     /// True when this build had to (re)allocate the buffers.
     pub allocated: bool,
-    /// The small-tier threshold the GPU planned with: the configuration's, or lower where the
-    /// device's workgroup memory cannot hold that many references (tier thresholds never
-    /// change the tree).
-    pub small_below: u32,
+    /// References the small subtree kernel holds on-chip (at least `small_below - 1`).
+    pub small_capacity: u32,
 }
 
 /// The GPU-resident tree of the last build.
@@ -232,24 +230,13 @@ pub struct GpuBuilder {
     planning: Planning,
     /// The split decision of every inner node of the last build, when recorded.
     decisions: std::collections::HashMap<u32, sahbvh_kernels::SplitDecision>,
-    /// The small-kernel capacity chosen per `(bins, workgroup size)` on this device.
-    small_capacities: std::collections::HashMap<(u32, u32), u32>,
+    /// Workgroup memory of the small kernel per `(bins, workgroup size, capacity)`.
+    small_capacities: std::collections::HashMap<(u32, u32, u32), u32>,
     /// Whether builds time every pass with GPU timestamps.
     timestamps: bool,
     /// The vertex indices in the index buffer, kept so that a rebuild of the same triangles
     /// uploads only the positions.
     resident_indices: Vec<[u32; 3]>,
-}
-
-/// The configuration the GPU plans with when its small kernel stages `small_capacity`
-/// references: `small_below` lowered to that capacity. Tier thresholds only choose which kernels
-/// run a task, never its split (refinement follows the configured `small_below`), so the tree
-/// stays the CPU's.
-pub(crate) fn planned_config(config: &BuildConfig, small_capacity: u32) -> BuildConfig {
-    BuildConfig {
-        small_below: config.small_below.min(small_capacity),
-        ..*config
-    }
 }
 
 impl GpuBuilder {
@@ -302,42 +289,47 @@ impl GpuBuilder {
         }
     }
 
-    /// The largest small-kernel capacity whose workgroup memory this device has
-    /// ([`SMALL_CAPACITY`] where it fits; halved down to [`MIN_SMALL_CAPACITY`]); the GPU plans
-    /// with `small_below` lowered to it ([`planned_config`]). A device that cannot hold even
-    /// the smallest capacity gets the limit error when the kernel is compiled.
+    /// The small-kernel capacity a build with `config` needs: the smallest power of two that
+    /// holds a small subtree's `small_below - 1` references (at least [`MIN_SMALL_CAPACITY`]).
+    /// The canonical numbering depends on `small_below` (small subtrees are numbered as
+    /// blocks), so the GPU cannot plan with a lower one: a device whose workgroup memory cannot
+    /// hold the kernel gets a limit error that names the threshold to lower.
     fn fit_small_tier(&mut self, config: &BuildConfig) -> Result<u32, GpuError> {
-        let slot = (config.bins, self.workgroup_size);
-        let capacity = match self.small_capacities.get(&slot) {
-            Some(&c) => c,
+        let capacity = (config.small_below - 1)
+            .next_power_of_two()
+            .clamp(MIN_SMALL_CAPACITY, SMALL_CAPACITY);
+        let slot = (config.bins, self.workgroup_size, capacity);
+        let needed = match self.small_capacities.get(&slot) {
+            Some(&bytes) => bytes,
             None => {
-                let limit = self
-                    .ctx
-                    .device()
-                    .limits()
-                    .max_compute_workgroup_storage_size;
-                let mut capacity = SMALL_CAPACITY;
-                while capacity > MIN_SMALL_CAPACITY {
-                    let key = VariantKey {
-                        workgroup_size: self.workgroup_size,
-                        small_capacity: capacity,
-                        ..VariantKey::new(Stage::Small, Tier::Small, config.bins)
-                    };
-                    if sahbvh_codegen::render_kernel(&key)?.workgroup_memory_bytes <= limit {
-                        break;
-                    }
-                    capacity /= 2;
-                }
-                if capacity < SMALL_CAPACITY {
-                    log::info!(
-                        "small tier: {capacity} references per work group (the device has \
-                         {limit} bytes of workgroup memory)"
-                    );
-                }
-                self.small_capacities.insert(slot, capacity);
-                capacity
+                let key = VariantKey {
+                    workgroup_size: self.workgroup_size,
+                    small_capacity: capacity,
+                    ..VariantKey::new(Stage::Small, Tier::Small, config.bins)
+                };
+                let bytes = sahbvh_codegen::render_kernel(&key)?.workgroup_memory_bytes;
+                self.small_capacities.insert(slot, bytes);
+                bytes
             }
         };
+        let limit = self
+            .ctx
+            .device()
+            .limits()
+            .max_compute_workgroup_storage_size;
+        if needed > limit {
+            return Err(GpuError::Limit {
+                limit: "max_compute_workgroup_storage_size",
+                available: limit as u64,
+                needed: needed as u64,
+                unit: " bytes",
+                what: format!(
+                    "the small subtree kernel for small_below = {} ({capacity} references \
+                     on-chip; a lower `small` in the config needs less)",
+                    config.small_below
+                ),
+            });
+        }
         Ok(capacity)
     }
 
@@ -462,9 +454,6 @@ impl GpuBuilder {
         self.built = None;
         let n = mesh.triangle_count();
         let small_capacity = self.fit_small_tier(config)?;
-        let user_config = config;
-        let planned = planned_config(config, small_capacity);
-        let config = &planned;
         let cap = Capacity::needed(n, mesh.positions.len(), config);
         let timestamps = self.timestamps && self.ctx.has_timestamps();
         let allocated = !self
@@ -514,7 +503,7 @@ impl GpuBuilder {
             &self.ctx,
             &mut self.kernels,
             buffers,
-            user_config,
+            config,
             self.workgroup_size,
             small_capacity,
             n,
@@ -553,7 +542,7 @@ impl GpuBuilder {
             build_ms,
             upload_ms,
             allocated,
-            small_below: config.small_below,
+            small_capacity,
         })
     }
 
