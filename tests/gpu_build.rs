@@ -378,45 +378,50 @@ fn limits_are_reported_by_name_with_the_scene_size() {
             "a scene of 3000 triangles: buffer `positions` holds 9000 vertices of 12 bytes needs \
              108000 bytes, above the adapter's max_storage_buffer_binding_size of 65536 bytes"
         );
-        // 1000 triangles fit the buffers. The default small kernel (512 references staged)
-        // needs more than 16 KiB of workgroup memory, so the builder takes a smaller capacity
-        // and plans with a lower small-tier threshold: the tree is still the CPU's.
+        // 1000 triangles fit the buffers, and the small subtree kernel for small_below = 256
+        // (256 references on-chip) fits 16 KiB of workgroup memory: the tree is the CPU's.
         let (p, t) = soup(1000, 1);
         let mesh = TriangleMesh::new(&p, &t);
         let report = small.build(&mesh, &BuildConfig::paper()).unwrap();
-        assert!(
-            report.small_below < 256,
-            "planned with small_below {}",
-            report.small_below
-        );
+        assert_eq!(report.small_capacity, 256);
         let (cpu, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
         assert_eq!(small.read_back().unwrap(), cpu);
-        // The GPU's own planner plans with the same lowered threshold.
-        small.set_planning(sahbvh::gpu::Planning::Gpu);
+        small.set_planning(sahbvh::gpu::Planning::Host);
         small.build(&mesh, &BuildConfig::paper()).unwrap();
         assert_eq!(small.read_back().unwrap(), cpu);
-        // With refinement rounds from 256 triangles too: nodes that the lowered threshold moves
-        // into the medium tier are refined by their size only, as on the CPU.
-        let refining = BuildConfig {
-            refine_from: 256,
-            ..BuildConfig::default()
+        // small_below = 512 needs 512 references on-chip: more than 16 KiB. The numbering
+        // depends on small_below, so the builder refuses rather than planning with a lower one.
+        let big_small = BuildConfig {
+            small_below: 512,
+            ..BuildConfig::paper()
         };
-        let refined = sahbvh_cpu::build(&mesh, &refining).unwrap().0;
-        assert_ne!(refined, cpu, "the rounds change some plane of this soup");
-        for planning in [sahbvh::gpu::Planning::Host, sahbvh::gpu::Planning::Gpu] {
-            small.set_planning(planning);
-            small.build(&mesh, &refining).unwrap();
-            assert_eq!(small.read_back().unwrap(), refined, "{planning:?} planning");
-        }
+        let e = small.build(&mesh, &big_small).unwrap_err().to_string();
+        assert!(
+            e.starts_with("the small subtree kernel for small_below = 512 (512 references on-chip"),
+            "{e}"
+        );
+        assert!(
+            e.contains("above the adapter's max_compute_workgroup_storage_size of 16384 bytes"),
+            "{e}"
+        );
+        // A lower small_below needs a smaller kernel: small_below = 64 holds 64 references.
+        let low = BuildConfig {
+            small_below: 64,
+            ..BuildConfig::paper()
+        };
+        let report = small.build(&mesh, &low).unwrap();
+        assert_eq!(report.small_capacity, 64);
+        assert_eq!(
+            small.read_back().unwrap(),
+            sahbvh_cpu::build(&mesh, &low).unwrap().0
+        );
         let compiled: Vec<String> = small
             .compiled_variants()
             .iter()
             .map(|(k, _)| k.to_string())
             .collect();
         assert!(
-            compiled
-                .iter()
-                .any(|k| k.starts_with("small.small.b16.w256.c")),
+            compiled.contains(&"small.small.b16.w256.c64".to_string()),
             "{compiled:?}"
         );
     });

@@ -871,10 +871,21 @@ impl<'b> GpuExecutor<'b> {
     }
 }
 
-/// The error of a build whose small subtree kernel met a split with an empty side.
-fn no_progress(subtrees: u32) -> GpuError {
+/// The error of a build whose small subtree kernel failed: `PlanStats::no_progress` counts
+/// subtrees that met a split with an empty side (low 16 bits) and subtrees the adapter cut
+/// short (high 16 bits).
+fn no_progress(failed: u32) -> GpuError {
+    let (stuck, cut) = (failed & 0xffff, failed >> 16);
+    if cut > 0 {
+        return GpuError::Internal(format!(
+            "the adapter cut the small subtree kernel short in {cut} subtree(s): it ends a \
+             shader's loops after a fixed number of iterations (lavapipe: 65535), and a subtree \
+             of many small nodes needs more; a lower `small` or fewer `bins` in the config needs \
+             fewer"
+        ));
+    }
     GpuError::Internal(format!(
-        "the build made no progress in {subtrees} small subtree(s): a split left a side empty \
+        "the build made no progress in {stuck} small subtree(s): a split left a side empty \
          (an executor bug; please report it with the scene)"
     ))
 }
