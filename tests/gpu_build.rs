@@ -587,7 +587,11 @@ fn counters_count_what_the_executor_records() {
     with_gpu("counters_count_what_the_executor_records", |gpu| {
         let (p, t) = soup(3000, 77);
         let mesh = TriangleMesh::new(&p, &t);
-        let cfg = config(16, 4, 1024, 2);
+        // Small subtrees from 8 triangles down: the levels go deep enough for several batches.
+        let cfg = BuildConfig {
+            small_below: 8,
+            ..config(16, 4, 1024, 2)
+        };
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             gpu.set_record_decisions(false);
             gpu.set_timestamps(false);
@@ -596,8 +600,9 @@ fn counters_count_what_the_executor_records() {
             let c = host.counters;
             assert_eq!(c.levels, host.schedule.levels);
             // Host planning: every level is one submission and one wait for its counts (the
-            // prepare pass rides with level 0).
-            assert_eq!((c.submits, c.host_waits), (c.levels, c.levels));
+            // prepare pass rides with level 0), the small subtrees one more.
+            assert!(host.schedule.tasks_per_tier[0] > 0);
+            assert_eq!((c.submits, c.host_waits), (c.levels + 1, c.levels + 1));
             assert_eq!(c.dispatches, host.timings.dispatches);
             assert!(host.timings.gpu_ms.is_empty(), "timestamps are opt-in");
             let cpu_levels = sahbvh::backend::build_cpu(&mesh, &cfg).unwrap().counters;
@@ -693,8 +698,14 @@ fn a_deep_top_takes_more_batches_and_gives_the_cpu_tree() {
                         let tree = assert_same_tree(gpu, &what, &mesh, &cfg);
                         let o = gpu.build(&mesh, &cfg).unwrap();
                         let depth = tree.stats(1.0, 1.0).depth;
-                        assert!(depth >= 35, "{what}: depth {depth}");
-                        assert_eq!(o.schedule.levels, depth, "{what}");
+                        // The lines are peeled off one triangle per level while the soup keeps
+                        // their node above small_below: a deep top (the subtrees below it are
+                        // not levels).
+                        let levels = o.schedule.levels;
+                        assert!(
+                            levels >= 25 && levels < depth,
+                            "{what}: {levels} of {depth}"
+                        );
                         if planning == Planning::Gpu {
                             let c = o.counters;
                             // Past the estimated depth the batches double: a few more of them,

@@ -204,7 +204,12 @@ fn the_package_runs_with_nothing_installed_and_reports_every_part() {
     for b in builds {
         positive(b, "warm_median_ms");
         positive(b, "cold_ms");
-        positive(b, "levels");
+        // The Cornell box (36 triangles) is one small subtree: no breadth-first level.
+        if b["scene"] == "cornell-box" {
+            assert_eq!(b["levels"], 0, "{b}");
+        } else {
+            positive(b, "levels");
+        }
         positive(b, "dispatches");
         positive(b, "host_waits");
         positive(b, "upload_median_ms");

@@ -111,17 +111,20 @@ pub fn sahbvh_command(target: Target) -> std::process::Command {
 
 /// The snapshot text of a tree, the same from every backend: node, leaf and depth figures, the
 /// SAH cost (K_T = K_I = 1, normalised by root area) to 6 significant digits, and
-/// [`Bvh::digest`](sahbvh_kernels::Bvh::digest), which pins the tree bit for bit.
+/// [`Bvh::digest`](sahbvh_kernels::Bvh::digest), which pins the tree bit for bit, and the digest
+/// of its breadth-first renumbering, which pins it whatever the numbering.
 pub fn tree_digest(bvh: &sahbvh_kernels::Bvh) -> String {
     let s = bvh.stats(1.0, 1.0);
     format!(
-        "nodes {}\nleaves {}\ndepth {}\nmax_leaf_size {}\nsah {} (K_T=1, K_I=1, normalised by root area)\ndigest {}\n",
+        "nodes {}\nleaves {}\ndepth {}\nmax_leaf_size {}\nsah {} (K_T=1, K_I=1, normalised by root area)\ndigest {}\nbreadth-first digest {}\n",
         s.nodes,
         s.leaves,
         s.depth,
         s.max_leaf_size,
         significant(s.sah, 6),
-        bvh.digest()
+        bvh.digest(),
+        // Numbering-independent: the same tree gives the same value in any node order.
+        bvh.breadth_first().digest()
     )
 }
 

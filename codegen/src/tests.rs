@@ -238,11 +238,22 @@ fn small_capacities_shrink_workgroup_memory() {
 
 #[test]
 fn default_workgroup_size_fits_lavapipe_workgroup_memory_for_every_bin_count() {
-    // lavapipe (and many desktop GPUs) offer 32 KiB; the small kernel is the largest user.
+    // lavapipe (and many desktop GPUs) offer 32 KiB; the small kernel is the largest user, in
+    // the capacity the default small_below (256) needs. (With small_below = 512 it holds twice
+    // the references: 64 bins then need more than 32 KiB, and such a device refuses that
+    // config by name.)
     for bins in MIN_BINS..=MAX_BINS {
         for tier in Tier::ALL {
             for stage in stages_of(tier) {
-                let k = render_kernel(&VariantKey::new(stage, tier, bins)).unwrap();
+                let key = VariantKey {
+                    small_capacity: if stage == Stage::Small {
+                        256
+                    } else {
+                        SMALL_CAPACITY
+                    },
+                    ..VariantKey::new(stage, tier, bins)
+                };
+                let k = render_kernel(&key).unwrap();
                 assert!(
                     k.workgroup_memory_bytes <= 32 * 1024,
                     "{}: {} bytes",
