@@ -6,14 +6,18 @@
 //! through four triangle counts: the scene's own `n`, `n/2`, `3n/2` (the scene plus a shifted
 //! copy of its first half, so the builder must grow past its first size) and `n/3`. The first
 //! build of every phase is checked against a fresh builder's tree; every `--validate-every`-th
-//! build is validated. The resident memory is sampled after every build. The first cycle is
-//! the warm-up (every size has been allocated once); the peak of the second cycle is the
-//! post-warm-up level, and the peak of everything after it must stay within `--max-growth`
-//! percent of that level. Peaks over whole cycles are compared, not single samples: the
-//! allocator returns large blocks to the system as the sizes change, so one sample swings by a
-//! few MiB either way, while a leak raises every later cycle's peak. On the GPU the builder's
-//! buffer bytes must not grow after the warm-up at all. The run always ends on a full-size
-//! build.
+//! build is validated. The memory is sampled after every build: the resident set size, and
+//! where the C allocator reports it (glibc) the heap in use, the bytes of every block the
+//! process holds allocated. The first cycle is the warm-up (every size has been allocated
+//! once); the peak of the second cycle is the post-warm-up level, and the peak of everything
+//! after it must stay within `--max-growth` percent of that level. The check is made on the
+//! heap in use where there is one: a leak raises it, while the resident size also counts the
+//! freed memory each of glibc's per-thread arenas keeps for reuse, which rises in steps to a
+//! plateau as work stealing gives each thread its turn at the largest allocations (a
+//! 10-minute dragon soak measured it; see docs/robustness.md). Without heap figures the resident
+//! size is checked. Peaks over whole cycles are compared, not single samples, since either
+//! figure swings with the phase size. On the GPU the builder's buffer bytes must not grow after
+//! the warm-up at all. The run always ends on a full-size build.
 
 use super::args::ConfigArgs;
 use super::render::load_scene;
@@ -57,8 +61,8 @@ pub struct Args {
     /// Validate every this many builds (the first build of every phase always is).
     #[arg(long, default_value_t = 25)]
     pub validate_every: u64,
-    /// Largest allowed growth of the resident memory from the post-warm-up level to the end,
-    /// in percent.
+    /// Largest allowed growth of the memory (the heap in use where the allocator reports it,
+    /// else the resident size) from the post-warm-up level to the end, in percent.
     #[arg(long, default_value_t = 5.0)]
     pub max_growth: f64,
     /// Growth in MiB allowed on top of `--max-growth`: the allocator's own swing, which on a
@@ -95,6 +99,24 @@ const MOTION_FRAMES: u32 = 240;
 /// Invalid trees whose message is printed; later ones are only counted.
 const REPORTED_FAILURES: u64 = 5;
 
+/// The heap in use: bytes of the blocks this process holds allocated from the C allocator (the
+/// Rust allocator's too, which is `malloc`), small and mmapped ones, from glibc's `mallinfo2`.
+/// Unlike the resident size it leaves out the freed memory the allocator keeps for reuse.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+#[allow(unsafe_code)]
+fn heap_bytes() -> Option<u64> {
+    // SAFETY: `mallinfo2` takes no arguments and returns a plain struct by value; glibc reads
+    // its statistics under each arena's lock, so any thread may call it at any time.
+    let info = unsafe { libc::mallinfo2() };
+    Some((info.uordblks + info.hblkhd) as u64)
+}
+
+/// No heap figures outside glibc: the memory check falls back to the resident size.
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn heap_bytes() -> Option<u64> {
+    None
+}
+
 /// Resident set size of this process, in bytes, from `/proc/self/status`.
 fn rss_bytes() -> Result<u64, String> {
     let status = std::fs::read_to_string("/proc/self/status")
@@ -114,15 +136,19 @@ fn mib(bytes: u64) -> f64 {
 
 /// The kept builder.
 enum Kept {
-    /// The CPU backend keeps no builder object; its last tree is held like the GPU's.
-    Cpu(Option<Bvh>),
+    /// The CPU backend keeps no builder object; its last tree is held like the GPU's. The pool
+    /// builds the reference trees.
+    Cpu {
+        last: Option<Bvh>,
+        reference: rayon::ThreadPool,
+    },
     Gpu(Box<GpuBuilder>),
 }
 
 impl Kept {
     fn build(&mut self, mesh: &TriangleMesh, config: &BuildConfig) -> Result<(), sahbvh::Error> {
         match self {
-            Kept::Cpu(last) => {
+            Kept::Cpu { last, .. } => {
                 // Dropped first so that two trees never coexist, as on the GPU.
                 *last = None;
                 *last = Some(sahbvh_cpu::build(mesh, config)?.0);
@@ -136,25 +162,23 @@ impl Kept {
 
     fn tree(&self) -> Result<Bvh, sahbvh::Error> {
         match self {
-            Kept::Cpu(last) => Ok(last.clone().expect("built before read")),
+            Kept::Cpu { last, .. } => Ok(last.clone().expect("built before read")),
             Kept::Gpu(gpu) => Ok(gpu.read_back()?),
         }
     }
 
-    /// The tree of a builder that has never built before: on the GPU a new builder on the
-    /// same device (its own kernels and buffers); on the CPU a new rayon pool of as many
-    /// threads, so the kept pool's threads and their scratch memory play no part.
+    /// The tree of a builder that shares nothing with the kept one: on the GPU a new builder
+    /// on the same device (its own kernels and buffers); on the CPU the reference pool, whose
+    /// threads (and their scratch memory) are not the kept pool's. One reference pool serves
+    /// the whole run: a new pool per check would start new threads every phase, and glibc
+    /// gives new threads further malloc arenas (up to eight per core), each keeping its freed
+    /// memory, which the soak would then measure as growth.
     fn fresh_tree(&self, mesh: &TriangleMesh, config: &BuildConfig) -> Result<Bvh, String> {
         match self {
-            Kept::Cpu(_) => {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(rayon::current_num_threads())
-                    .build()
-                    .map_err(|e| format!("cannot start a rayon pool: {e}"))?;
-                pool.install(|| sahbvh_cpu::build(mesh, config))
-                    .map(|(bvh, _)| bvh)
-                    .map_err(|e| e.to_string())
-            }
+            Kept::Cpu { reference, .. } => reference
+                .install(|| sahbvh_cpu::build(mesh, config))
+                .map(|(bvh, _)| bvh)
+                .map_err(|e| e.to_string()),
             Kept::Gpu(gpu) => {
                 let ctx = gpu.context();
                 let mut fresh = GpuBuilder::from_device(ctx.device().clone(), ctx.queue().clone());
@@ -166,14 +190,16 @@ impl Kept {
 
     fn buffer_bytes(&self) -> Option<u64> {
         match self {
-            Kept::Cpu(_) => None,
+            Kept::Cpu { .. } => None,
             Kept::Gpu(gpu) => Some(gpu.buffer_bytes()),
         }
     }
 
     fn describe(&self) -> String {
         match self {
-            Kept::Cpu(_) => format!("cpu (rayon, {} threads)", rayon::current_num_threads()),
+            Kept::Cpu { .. } => {
+                format!("cpu (rayon, {} threads)", rayon::current_num_threads())
+            }
             Kept::Gpu(gpu) => format!("gpu: {}", gpu.context().description()),
         }
     }
@@ -230,11 +256,19 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     drop(rest);
 
     let mut kept = match a.backend {
-        SoakBackend::Cpu => Kept::Cpu(None),
+        SoakBackend::Cpu => Kept::Cpu {
+            last: None,
+            reference: rayon::ThreadPoolBuilder::new()
+                .num_threads(rayon::current_num_threads())
+                .thread_name(|i| format!("soak-reference-{i}"))
+                .build()
+                .map_err(|e| format!("cannot start the reference rayon pool: {e}"))?,
+        },
         SoakBackend::Gpu => Kept::Gpu(Box::new(GpuBuilder::new()?)),
     };
     // After the device is up: the driver's own start-up memory is not the builds'.
     let rss_start = rss_bytes()?;
+    let heap_start = heap_bytes();
     if !a.json {
         println!(
             "soak     {} ({n} triangles), {:?} motion, {} s on {}, config {}",
@@ -257,14 +291,17 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let mut invalid: u64 = 0;
     let mut mismatched: u64 = 0;
     let mut phase_checks: u64 = 0;
+    // Where the time goes: the kept builder's builds, the fresh builders' trees, and reading
+    // back and validating (a slow adapter makes the split worth knowing).
+    let (mut build_s, mut fresh_s, mut validate_s) = (0.0f64, 0.0f64, 0.0f64);
     let mut rss_peak = rss_start;
-    // Peaks of the first cycle after the warm-up, and of everything after that cycle.
-    let mut rss_warm: Option<u64> = None;
-    let mut rss_late: Option<u64> = None;
+    // Peak per cycle of four phases: cycle 0 is the warm-up, cycle 1 the post-warm-up level.
+    let mut rss_cycles: Vec<u64> = Vec::new();
+    let mut heap_cycles: Vec<u64> = Vec::new();
     let mut gpu_start: Option<u64> = None;
     let mut gpu_warm: Option<u64> = None;
     let mut last_progress = start;
-    let rss_end = loop {
+    let (rss_end, heap_end) = loop {
         let finishing = start.elapsed().as_secs_f64() >= a.seconds
             || a.max_builds.is_some_and(|m| builds + 1 >= m);
         let phase = (builds / a.resize_every) as usize;
@@ -286,10 +323,13 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
                 TriangleMesh::new(&grown_positions, &grown_triangles)
             }
         };
+        let t = Instant::now();
         kept.build(&mesh, &config)?;
+        build_s += t.elapsed().as_secs_f64();
         builds += 1;
         let check_fresh = phase_start && !finishing;
         if check_fresh || builds.is_multiple_of(a.validate_every) || finishing {
+            let t = Instant::now();
             let tree = kept.tree()?;
             validated += 1;
             if let Err(e) = tree.validate(&mesh, config.leaf_size) {
@@ -301,9 +341,12 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
                     );
                 }
             }
+            validate_s += t.elapsed().as_secs_f64();
             if check_fresh {
                 phase_checks += 1;
+                let t = Instant::now();
                 let fresh = kept.fresh_tree(&mesh, &config)?;
+                fresh_s += t.elapsed().as_secs_f64();
                 if fresh != tree {
                     mismatched += 1;
                     if mismatched <= REPORTED_FAILURES {
@@ -318,47 +361,63 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             }
         }
         let rss = rss_bytes()?;
+        let heap = heap_bytes();
         rss_peak = rss_peak.max(rss);
         if gpu_start.is_none() {
             gpu_start = kept.buffer_bytes();
         }
-        match phase / CYCLE.len() {
-            0 => {}
-            1 => {
-                rss_warm = Some(rss_warm.unwrap_or(0).max(rss));
-                gpu_warm = gpu_warm.or(kept.buffer_bytes());
-            }
-            _ => rss_late = Some(rss_late.unwrap_or(0).max(rss)),
+        let cycle = phase / CYCLE.len();
+        if rss_cycles.len() <= cycle {
+            rss_cycles.resize(cycle + 1, 0);
+            heap_cycles.resize(cycle + 1, 0);
+        }
+        rss_cycles[cycle] = rss_cycles[cycle].max(rss);
+        heap_cycles[cycle] = heap_cycles[cycle].max(heap.unwrap_or(0));
+        if cycle == 1 {
+            gpu_warm = gpu_warm.or(kept.buffer_bytes());
         }
         if !a.json && last_progress.elapsed().as_secs_f64() >= 10.0 {
             last_progress = Instant::now();
             eprintln!(
-                "  {:>6.0} s  {builds} builds  rss {:.1} MiB{}",
+                "  {:>6.0} s  {builds} builds  rss {:.1} MiB{}{}",
                 start.elapsed().as_secs_f64(),
                 mib(rss),
+                heap.map(|h| format!("  heap {:.1} MiB", mib(h)))
+                    .unwrap_or_default(),
                 kept.buffer_bytes()
                     .map(|b| format!("  gpu buffers {:.1} MiB", mib(b)))
                     .unwrap_or_default()
             );
         }
         if finishing {
-            break rss;
+            break (rss, heap);
         }
     };
     let seconds = start.elapsed().as_secs_f64();
     let gpu_end = kept.buffer_bytes();
 
-    let growth_pct = rss_warm
-        .zip(rss_late)
-        .map(|(w, l)| 100.0 * (l as f64 - w as f64) / w as f64);
-    let rss_ok = rss_warm
-        .zip(rss_late)
-        .is_none_or(|(w, l)| mib(l) <= mib(w) * (1.0 + a.max_growth / 100.0) + a.slack_mib);
+    // The post-warm-up level and the peak after it, of either figure; judged only with at
+    // least three cycles begun (warm-up, level, later).
+    let levels = |cycles: &[u64]| {
+        (cycles.len() >= 3).then(|| (cycles[1], cycles[2..].iter().copied().max().unwrap_or(0)))
+    };
+    let growth = |(w, l): (u64, u64)| 100.0 * (l as f64 - w as f64) / w as f64;
+    let rss_levels = levels(&rss_cycles);
+    let heap_levels = heap_start.and(levels(&heap_cycles));
+    let measure = if heap_start.is_some() { "heap" } else { "rss" };
+    let checked = if heap_start.is_some() {
+        heap_levels
+    } else {
+        rss_levels
+    };
+    let memory_ok =
+        checked.is_none_or(|(w, l)| mib(l) <= mib(w) * (1.0 + a.max_growth / 100.0) + a.slack_mib);
     let gpu_ok = match (gpu_warm, gpu_end) {
         (Some(w), Some(e)) => e <= w,
         _ => true,
     };
-    let ok = invalid == 0 && mismatched == 0 && rss_ok && gpu_ok;
+    let ok = invalid == 0 && mismatched == 0 && memory_ok && gpu_ok;
+    let cycles_mib = |cycles: &[u64]| cycles.iter().map(|&b| mib(b)).collect::<Vec<f64>>();
 
     if a.json {
         let mut report = serde_json::json!({
@@ -369,19 +428,32 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             "seconds": seconds,
             "builds": builds,
             "builds_per_s": builds as f64 / seconds,
+            "build_seconds": build_s,
+            "fresh_check_seconds": fresh_s,
+            "validate_seconds": validate_s,
             "validated": validated,
             "invalid_trees": invalid,
             "phase_checks": phase_checks,
             "mismatched_trees": mismatched,
-            "memory_checked": growth_pct.is_some(),
+            "memory_checked": checked.is_some(),
+            "memory_measure": measure,
             "rss_start_mib": mib(rss_start),
-            "rss_warm_mib": rss_warm.map(mib),
-            "rss_late_peak_mib": rss_late.map(mib),
+            "rss_warm_mib": rss_levels.map(|(w, _)| mib(w)),
+            "rss_late_peak_mib": rss_levels.map(|(_, l)| mib(l)),
             "rss_end_mib": mib(rss_end),
             "rss_peak_mib": mib(rss_peak),
-            "rss_growth_pct": growth_pct,
+            "rss_growth_pct": rss_levels.map(growth),
+            "rss_cycle_peaks_mib": cycles_mib(&rss_cycles),
             "ok": ok,
         });
+        if let (Some(s), Some(e)) = (heap_start, heap_end) {
+            report["heap_start_mib"] = mib(s).into();
+            report["heap_warm_mib"] = heap_levels.map(|(w, _)| mib(w)).into();
+            report["heap_late_peak_mib"] = heap_levels.map(|(_, l)| mib(l)).into();
+            report["heap_end_mib"] = mib(e).into();
+            report["heap_growth_pct"] = heap_levels.map(growth).into();
+            report["heap_cycle_peaks_mib"] = cycles_mib(&heap_cycles).into();
+        }
         if let (Some(s), Some(e)) = (gpu_start, gpu_end) {
             report["gpu_buffer_bytes_start"] = s.into();
             report["gpu_buffer_bytes_warm"] = gpu_warm.into();
@@ -390,40 +462,50 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         println!(
-            "builds   {builds} in {seconds:.1} s ({:.2} builds/s, checks included)",
+            "builds   {builds} in {seconds:.1} s ({:.2} builds/s, checks included): {build_s:.1} s building, {fresh_s:.1} s fresh-builder checks, {validate_s:.1} s reading back and validating",
             builds as f64 / seconds
         );
         println!(
             "trees    {validated} validated, {invalid} invalid; {phase_checks} phase starts checked against a fresh builder, {mismatched} differ"
         );
-        let level = |v: Option<u64>| v.map_or("-".to_string(), |b| format!("{:.1} MiB", mib(b)));
-        println!(
-            "rss      start {:.1} MiB, end {:.1} MiB, peak {:.1} MiB",
-            mib(rss_start),
-            mib(rss_end),
-            mib(rss_peak)
-        );
-        println!(
-            "         cycle peaks: post-warm-up {}, later {}{}",
-            level(rss_warm),
-            level(rss_late),
-            growth_pct
-                .map(|g| format!(
-                    " ({g:+.1}%, at most +{}% + {} MiB allowed)",
-                    a.max_growth, a.slack_mib
-                ))
-                .unwrap_or_default()
-        );
+        let levels_line = |name: &str,
+                           start: u64,
+                           end: u64,
+                           levels: Option<(u64, u64)>,
+                           judged: bool| {
+            println!(
+                "{name:<8} start {:.1} MiB, end {:.1} MiB; cycle peaks: post-warm-up {}, later {}{}",
+                mib(start),
+                mib(end),
+                levels.map_or("-".to_string(), |(w, _)| format!("{:.1} MiB", mib(w))),
+                levels.map_or("-".to_string(), |(_, l)| format!("{:.1} MiB", mib(l))),
+                match (levels, judged) {
+                    (Some(l), true) => format!(
+                        " ({:+.1}%, at most +{}% + {} MiB allowed)",
+                        growth(l),
+                        a.max_growth,
+                        a.slack_mib
+                    ),
+                    (Some(l), false) => format!(" ({:+.1}%, not judged)", growth(l)),
+                    (None, _) => String::new(),
+                }
+            );
+        };
+        levels_line("rss", rss_start, rss_end, rss_levels, measure == "rss");
+        println!("         peak {:.1} MiB", mib(rss_peak));
+        if let (Some(s), Some(e)) = (heap_start, heap_end) {
+            levels_line("heap", s, e, heap_levels, true);
+        }
         if let (Some(s), Some(e)) = (gpu_start, gpu_end) {
             println!(
                 "gpu      buffers {s} bytes after the first build, {} after warm-up, {e} at the end",
                 gpu_warm.map_or("-".to_string(), |w| w.to_string())
             );
         }
-        if growth_pct.is_none() {
+        if checked.is_none() {
             println!(
                 "note     memory growth not checked: that takes more than {} builds (three cycles of four phases of --resize-every {})",
-                3 * CYCLE.len() as u64 * a.resize_every,
+                2 * CYCLE.len() as u64 * a.resize_every,
                 a.resize_every
             );
         }
