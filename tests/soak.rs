@@ -43,6 +43,36 @@ fn soak(backend: &str, scene: &str) -> serde_json::Value {
     assert_eq!(report["mismatched_trees"], 0, "{report}");
     assert_eq!(report["memory_checked"], true, "{report}");
     assert_eq!(report["ok"], true, "{report}");
+    // Builds 1-13 of one-build phases fall in cycles 0-3: one peak per cycle.
+    assert_eq!(
+        report["rss_cycle_peaks_mib"].as_array().map(Vec::len),
+        Some(4),
+        "{report}"
+    );
+    let seconds = report["seconds"].as_f64().unwrap();
+    let parts: f64 = ["build_seconds", "fresh_check_seconds", "validate_seconds"]
+        .iter()
+        .map(|k| {
+            report[*k]
+                .as_f64()
+                .unwrap_or_else(|| panic!("no `{k}` in {report}"))
+        })
+        .sum();
+    assert!(parts > 0.0 && parts <= seconds, "{report}");
+    if cfg!(all(target_os = "linux", target_env = "gnu")) {
+        // glibc reports the heap in use, and the check is made on it.
+        assert_eq!(report["memory_measure"], "heap", "{report}");
+        let (warm, late) = (
+            report["heap_warm_mib"].as_f64().unwrap(),
+            report["heap_late_peak_mib"].as_f64().unwrap(),
+        );
+        assert!(warm > 0.0 && late > 0.0, "{report}");
+        assert_eq!(
+            report["heap_cycle_peaks_mib"].as_array().map(Vec::len),
+            Some(4),
+            "{report}"
+        );
+    }
     let (end, peak) = (
         report["rss_end_mib"].as_f64().unwrap(),
         report["rss_peak_mib"].as_f64().unwrap(),
