@@ -118,6 +118,10 @@ fn short_gpu_soak() {
         Some(end),
         "{report}"
     );
+    // Allocated for the first size and again for the grown one, never after.
+    assert_eq!(report["gpu_buffer_allocations"], 2, "{report}");
+    let compiled = report["gpu_kernels_compiled"].as_u64().unwrap();
+    assert!(compiled > 0, "{report}");
 }
 
 #[test]

@@ -195,6 +195,15 @@ impl Kept {
         }
     }
 
+    /// How often the kept GPU builder compiled a kernel variant and allocated its buffers:
+    /// both should stop after the warm-up, or every build pays for them again.
+    fn gpu_setups(&self) -> Option<(usize, u64)> {
+        match self {
+            Kept::Cpu { .. } => None,
+            Kept::Gpu(gpu) => Some((gpu.compiled_variants().len(), gpu.buffer_generation())),
+        }
+    }
+
     fn describe(&self) -> String {
         match self {
             Kept::Cpu { .. } => {
@@ -459,6 +468,10 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             report["gpu_buffer_bytes_warm"] = gpu_warm.into();
             report["gpu_buffer_bytes_end"] = e.into();
         }
+        if let Some((compiled, allocations)) = kept.gpu_setups() {
+            report["gpu_kernels_compiled"] = compiled.into();
+            report["gpu_buffer_allocations"] = allocations.into();
+        }
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         println!(
@@ -500,6 +513,11 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             println!(
                 "gpu      buffers {s} bytes after the first build, {} after warm-up, {e} at the end",
                 gpu_warm.map_or("-".to_string(), |w| w.to_string())
+            );
+        }
+        if let Some((compiled, allocations)) = kept.gpu_setups() {
+            println!(
+                "         the kept builder compiled {compiled} kernel variants and allocated its buffers {allocations} times"
             );
         }
         if checked.is_none() {
