@@ -7,6 +7,11 @@
 //! `first_binding ..= first_binding + 3`: nodes (`GpuNode`), prim indices (`u32`), positions
 //! (three `f32` per vertex) and indices (three `u32` per triangle), exactly the buffers the GPU
 //! builder keeps. The kernels add a uniform, the rays and the results at `+4 ..= +6`.
+//!
+//! Two tree layouts ([`TreeLayout`]): the canonical binary tree as built, and the wide tree
+//! that [`collapse_kernel`] derives from it on the GPU (the same 32-byte nodes, one per child
+//! box, bound where the binary nodes go; prim indices, positions and indices are the binary
+//! tree's).
 
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 use sahbvh_kernels::layout::{WgslStruct, STRUCTS};
@@ -18,6 +23,14 @@ use std::fmt;
 pub const DEFAULT_STACK_SIZE: u32 = 64;
 /// Invocations per work group of the trace kernels.
 pub const TRACE_WORKGROUP_SIZE: u32 = 64;
+/// Invocations per work group of the collapse kernels (and nodes per block of their scan).
+pub const COLLAPSE_WORKGROUP_SIZE: u32 = 256;
+/// The most children (lanes) of a wide node: an inner lane stores `lanes - 1` in its low
+/// [`WIDE_LANE_BITS`] bits.
+pub const MAX_WIDE_WIDTH: u32 = 8;
+/// Bits of an inner lane's `child_or_first` that hold its wide node's lane count minus one;
+/// the bits above hold the node's first lane, so a wide tree has fewer than `2^29` lanes.
+pub const WIDE_LANE_BITS: u32 = 3;
 
 /// `1 + 2 gamma(3)` (PBRT's bound on three rounded operations): how much a slab test widens a
 /// box. The CPU tracer's `sahbvh::trace::intersect::SLAB_SLACK` is the same expression (a test
@@ -49,15 +62,48 @@ pub const TRACE_STRUCTS: &[WgslStruct] = &[
     },
 ];
 
-/// Where the module's bindings go, and its stack size.
+/// Which tree a traversal walks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TreeLayout {
+    /// The canonical binary tree: node 0 the root, the children of an inner node at
+    /// `child_or_first` and `child_or_first + 1`.
+    Binary,
+    /// The wide tree of [`collapse_kernel`]: lane 0 the root box; an inner lane's wide node is
+    /// the run of lanes `child_or_first >> 3 .. + (child_or_first & 7) + 1`; leaves as in the
+    /// binary tree. The default: fewer nodes visited per ray for the same hits.
+    #[default]
+    Wide,
+}
+
+impl TreeLayout {
+    /// Lower-case name, as in the template context.
+    pub fn name(self) -> &'static str {
+        match self {
+            TreeLayout::Binary => "binary",
+            TreeLayout::Wide => "wide",
+        }
+    }
+}
+
+impl fmt::Display for TreeLayout {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Where the module's bindings go, its stack size and the tree layout it walks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
 pub struct ModuleOptions {
     /// Bind group of the tree buffers.
     pub group: u32,
     /// Binding of the nodes; prim indices, positions and indices follow.
     pub first_binding: u32,
-    /// Stack entries per ray (the deepest tree the module can traverse).
+    /// Stack entries per ray (the deepest tree the module can traverse: the binary tree's
+    /// depth bounds the wide tree's stack too).
     pub stack_size: u32,
+    /// The tree bound at `first_binding`.
+    pub layout: TreeLayout,
 }
 
 impl Default for ModuleOptions {
@@ -66,6 +112,7 @@ impl Default for ModuleOptions {
             group: 0,
             first_binding: 0,
             stack_size: DEFAULT_STACK_SIZE,
+            layout: TreeLayout::default(),
         }
     }
 }
@@ -131,12 +178,17 @@ struct TraceContext {
     stack_size: u32,
     workgroup_size: u32,
     mode: &'static str,
+    layout: &'static str,
     node_struct: String,
     trace_structs: String,
     slab_slack: String,
 }
 
-fn context(options: &ModuleOptions, mode: TraceMode) -> Result<TraceContext, TraceCodegenError> {
+/// The template context; `mode` is `None` for the module and the collapse.
+fn context(
+    options: &ModuleOptions,
+    mode: Option<TraceMode>,
+) -> Result<TraceContext, TraceCodegenError> {
     if !(1..=1024).contains(&options.stack_size) {
         return Err(TraceCodegenError::Options(format!(
             "stack size {} outside 1..=1024",
@@ -167,8 +219,12 @@ fn context(options: &ModuleOptions, mode: TraceMode) -> Result<TraceContext, Tra
         group: options.group,
         first_binding: options.first_binding,
         stack_size: options.stack_size,
-        workgroup_size: TRACE_WORKGROUP_SIZE,
-        mode: mode.name(),
+        workgroup_size: match mode {
+            Some(_) => TRACE_WORKGROUP_SIZE,
+            None => COLLAPSE_WORKGROUP_SIZE,
+        },
+        mode: mode.map_or("", TraceMode::name),
+        layout: options.layout.name(),
         node_struct: format!(
             "// sahbvh_kernels::layout::GpuNode, 32 bytes.\n{}",
             declare("SahbvhNode", node)
@@ -226,24 +282,42 @@ fn validate(wgsl: &str, what: &str) -> Result<(), TraceCodegenError> {
 /// `sahbvh_closest_hit(SahbvhRay) -> SahbvhHit` and `sahbvh_any_hit(SahbvhRay) -> bool`, to be
 /// pasted into a user's shader (it has no entry point of its own).
 pub fn trace_module(options: &ModuleOptions) -> Result<String, TraceCodegenError> {
-    let ctx = context(options, TraceMode::Closest)?;
-    let wgsl = render_template("trace_module.wgsl.tera", "module", &ctx)?;
-    validate(&wgsl, "module")?;
+    let ctx = context(options, None)?;
+    let what = format!("module {}", options.layout);
+    let wgsl = render_template("trace_module.wgsl.tera", &what, &ctx)?;
+    validate(&wgsl, &what)?;
     Ok(wgsl)
 }
 
-/// A trace kernel (entry point `main`), validated; its tree bindings are `options`', at
-/// group 0.
-pub fn trace_kernel(mode: TraceMode, stack_size: u32) -> Result<String, TraceCodegenError> {
+/// A trace kernel (entry point `main`) over `layout`, validated; its tree bindings are at
+/// group 0, bindings 0..=3.
+pub fn trace_kernel(
+    layout: TreeLayout,
+    mode: TraceMode,
+    stack_size: u32,
+) -> Result<String, TraceCodegenError> {
     let options = ModuleOptions {
         group: 0,
         first_binding: 0,
         stack_size,
+        layout,
     };
-    let ctx = context(&options, mode)?;
-    let what = format!("kernel {mode}");
+    let ctx = context(&options, Some(mode))?;
+    let what = format!("kernel {layout} {mode}");
     let wgsl = render_template("trace.wgsl.tera", &what, &ctx)?;
     validate(&wgsl, &what)?;
+    Ok(wgsl)
+}
+
+/// The collapse kernels (entry points `collapse_clear`, `collapse_expand`,
+/// `collapse_scan_blocks`, `collapse_scan_top`, `collapse_write`; bindings in the template's
+/// header), validated: the binary tree in a GPU buffer into the wide tree
+/// ([`TreeLayout::Wide`]) in another, with no host round trip. The width (4 or 8 lanes) is a
+/// uniform, so one module serves both.
+pub fn collapse_kernel() -> Result<String, TraceCodegenError> {
+    let ctx = context(&ModuleOptions::default(), None)?;
+    let wgsl = render_template("trace_collapse.wgsl.tera", "collapse", &ctx)?;
+    validate(&wgsl, "collapse")?;
     Ok(wgsl)
 }
 
@@ -255,35 +329,67 @@ mod tests {
     fn module_and_kernels_validate() {
         let m = trace_module(&ModuleOptions::default()).unwrap();
         assert!(m.contains("fn sahbvh_closest_hit(ray: SahbvhRay) -> SahbvhHit"));
-        let moved = trace_module(&ModuleOptions {
-            group: 2,
-            first_binding: 5,
-            stack_size: 32,
+        for layout in [TreeLayout::Binary, TreeLayout::Wide] {
+            let moved = trace_module(&ModuleOptions {
+                group: 2,
+                first_binding: 5,
+                stack_size: 32,
+                layout,
+            })
+            .unwrap();
+            assert!(moved.contains("@group(2) @binding(8) var<storage, read> sahbvh_indices"));
+            for mode in [TraceMode::Closest, TraceMode::Occluded] {
+                let k = trace_kernel(layout, mode, DEFAULT_STACK_SIZE).unwrap();
+                assert!(k.contains("fn main("));
+            }
+            assert!(trace_kernel(layout, TraceMode::Closest, 0).is_err());
+        }
+        // The wide traversal reads the lane word; the binary one never does.
+        let wide = trace_module(&ModuleOptions::default()).unwrap();
+        assert!(wide.contains("(n.child_or_first & 7u) + 1u"));
+        let binary = trace_module(&ModuleOptions {
+            layout: TreeLayout::Binary,
+            ..ModuleOptions::default()
         })
         .unwrap();
-        assert!(moved.contains("@group(2) @binding(8) var<storage, read> sahbvh_indices"));
-        for mode in [TraceMode::Closest, TraceMode::Occluded] {
-            let k = trace_kernel(mode, DEFAULT_STACK_SIZE).unwrap();
-            assert!(k.contains("fn main("));
+        assert!(!binary.contains("& 7u"));
+        let c = collapse_kernel().unwrap();
+        for entry in [
+            "collapse_clear",
+            "collapse_expand",
+            "collapse_scan_blocks",
+            "collapse_scan_top",
+            "collapse_write",
+        ] {
+            assert!(c.contains(&format!("fn {entry}(")), "{entry}");
         }
-        assert!(trace_kernel(TraceMode::Closest, 0).is_err());
     }
 
     /// The rendered WGSL, as reviewable snapshots (a template change shows up as a diff).
     #[test]
     fn rendered_wgsl_snapshots() {
+        let binary = ModuleOptions {
+            layout: TreeLayout::Binary,
+            ..ModuleOptions::default()
+        };
+        insta::assert_snapshot!("trace_module.wgsl", trace_module(&binary).unwrap());
         insta::assert_snapshot!(
-            "trace_module.wgsl",
+            "trace_module.wide.wgsl",
             trace_module(&ModuleOptions::default()).unwrap()
         );
-        insta::assert_snapshot!(
-            "trace.closest.wgsl",
-            trace_kernel(TraceMode::Closest, DEFAULT_STACK_SIZE).unwrap()
-        );
-        insta::assert_snapshot!(
-            "trace.occluded.wgsl",
-            trace_kernel(TraceMode::Occluded, DEFAULT_STACK_SIZE).unwrap()
-        );
+        for layout in [TreeLayout::Binary, TreeLayout::Wide] {
+            let suffix = match layout {
+                TreeLayout::Binary => "",
+                TreeLayout::Wide => ".wide",
+            };
+            for mode in [TraceMode::Closest, TraceMode::Occluded] {
+                insta::assert_snapshot!(
+                    format!("trace.{mode}{suffix}.wgsl"),
+                    trace_kernel(layout, mode, DEFAULT_STACK_SIZE).unwrap()
+                );
+            }
+        }
+        insta::assert_snapshot!("trace_collapse.wgsl", collapse_kernel().unwrap());
     }
 
     #[test]

@@ -7,7 +7,8 @@
 //! never copies. The `partials/` pieces (keys and u64 helpers, the binning rules, the bin
 //! ownership scheme, the split search, child bounds, the prefix sum) are included by the stages
 //! that need them. `trace_module` (the public traversal module) and `trace` (the GPU tracer's
-//! kernels, which include it) are rendered by `sahbvh_codegen::trace`.
+//! kernels, which include it) and `trace_collapse` (the GPU collapse of the binary tree into the
+//! wide tree the tracer traverses) are rendered by `sahbvh_codegen::trace`.
 
 /// `(name, source)` of every template file in `kernel-src/templates/`; names are the paths
 /// relative to that folder, as `{% include %}` refers to them.
@@ -88,6 +89,10 @@ pub const TEMPLATES: &[(&str, &str)] = &[
     (
         "trace.wgsl.tera",
         include_str!("../templates/trace.wgsl.tera"),
+    ),
+    (
+        "trace_collapse.wgsl.tera",
+        include_str!("../templates/trace_collapse.wgsl.tera"),
     ),
 ];
 
