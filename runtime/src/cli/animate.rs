@@ -54,8 +54,9 @@ pub struct Args {
     /// The camera (framed from the scene at rest when not given).
     #[command(flatten)]
     pub camera: CameraArgs,
-    /// Which tree the CPU tracer traverses: `binary` (the build's canonical tree), `wide4` or
-    /// `wide8` (the default; both collapsed from it after each build). The GPU tracer takes `binary`.
+    /// Which tree the tracer traverses: `binary` (the build's canonical tree), `wide4` or
+    /// `wide8` (the default; both collapsed from it after each build, on the GPU for the GPU
+    /// tracer).
     #[arg(long, value_enum)]
     pub trace_bvh: Option<sahbvh::trace::TraceBvh>,
     /// The build parameters.

@@ -42,8 +42,9 @@ pub struct Args {
     /// Exposure multiplier before tone mapping.
     #[arg(long, default_value_t = 1.0)]
     pub exposure: f32,
-    /// Which tree the CPU tracer traverses: `binary` (the build's canonical tree), `wide4` or
-    /// `wide8` (the default; both collapsed from it after each build). The GPU tracer takes `binary`.
+    /// Which tree the tracer traverses: `binary` (the build's canonical tree), `wide4` or
+    /// `wide8` (the default; both collapsed from it after each build, on the GPU for the GPU
+    /// tracer).
     #[arg(long, value_enum)]
     pub trace_bvh: Option<sahbvh::trace::TraceBvh>,
     /// The build parameters.

@@ -103,6 +103,8 @@ impl SceneTracer {
                 let tree = builder
                     .tree()
                     .ok_or_else(|| TraceError::Gpu("the build left no tree".into()))?;
+                // The wide layouts' collapse runs here, on the GPU; its time is reported apart
+                // ([`SceneTracer::collapse`]), not in the build's.
                 tracer.set_resident_tree(&tree, outcome.schedule.levels)?;
                 Ok(outcome.build_ms)
             }
@@ -119,27 +121,33 @@ impl SceneTracer {
         }
     }
 
-    /// Makes the CPU tracer traverse `layout` from the next [`SceneTracer::build`] on. The GPU
-    /// tracer traverses the binary tree only: any other layout is refused there.
+    /// Makes the tracer traverse `layout` from the next [`SceneTracer::build`] on, on either
+    /// backend (the GPU collapses the builder's tree on the GPU).
     pub fn set_trace_bvh(&mut self, layout: TraceBvh) -> Result<(), FrameError> {
         match &mut self.engine {
-            Engine::Cpu { tracer, .. } => {
-                tracer.set_layout(layout);
-                Ok(())
-            }
-            Engine::Gpu { .. } if layout == TraceBvh::Binary => Ok(()),
-            Engine::Gpu { .. } => Err(TraceError::Gpu(format!(
-                "--trace-bvh {layout}: the GPU tracer traverses the binary tree only"
-            ))
-            .into()),
+            Engine::Cpu { tracer, .. } => tracer.set_layout(layout),
+            Engine::Gpu { tracer, .. } => tracer.set_layout(layout),
+        }
+        Ok(())
+    }
+
+    /// The layout traversed (from the next build on, when just changed).
+    pub fn trace_bvh(&self) -> TraceBvh {
+        match &self.engine {
+            Engine::Cpu { tracer, .. } => tracer.layout(),
+            Engine::Gpu { tracer, .. } => tracer.layout(),
         }
     }
 
-    /// The wide layout of the last build and the milliseconds its collapse took (CPU tracer
-    /// over a wide layout only; the collapse is part of the frame, after the build).
+    /// The wide layout of the last build and the milliseconds its collapse took (`None` for
+    /// the binary layout; the collapse is part of the frame, after the build: on the GPU, from
+    /// submission to completion).
     pub fn collapse(&self) -> Option<(TraceBvh, f64)> {
         match &self.engine {
             Engine::Cpu { tracer, .. } if tracer.layout() != TraceBvh::Binary => {
+                Some((tracer.layout(), tracer.collapse_ms()))
+            }
+            Engine::Gpu { tracer, .. } if tracer.layout() != TraceBvh::Binary => {
                 Some((tracer.layout(), tracer.collapse_ms()))
             }
             _ => None,

@@ -6,13 +6,24 @@
 //! bind the tree with [`tree_bind_group_layout_entries`] / [`tree_bind_group_entries`] and call
 //! `sahbvh_closest_hit(ray)` or `sahbvh_any_hit(ray)` (see `runtime/examples/gpu_ray_queries.rs`).
 //!
+//! The tracer walks the layout [`GpuTracer::set_layout`] names, as the CPU tracer does
+//! ([`TraceBvh`], 8-wide by default): for a wide layout, every new tree is first collapsed on
+//! the GPU by the collapse kernels ([`super::gpu_wide`] describes the result), from the binary
+//! tree in the builder's buffers or in the tracer's upload, so a frame loop never reads the
+//! tree back. The collapse is timed on its own ([`GpuTracer::collapse_ms`]).
+//!
 //! Results equal the CPU tracer's wherever the device divides correctly rounded (lavapipe
 //! does); the kernel's header comment lists what WGSL forces to differ.
 
-use super::{Hit, Ray, RayTracer, TraceError};
+use super::gpu_wide::{gpu_width, structural_depth};
+use super::{Hit, Ray, RayTracer, TraceBvh, TraceError};
 use crate::gpu::{GpuContext, GpuError, GpuTree};
-use sahbvh_codegen::trace::{trace_kernel, TraceMode, DEFAULT_STACK_SIZE, TRACE_WORKGROUP_SIZE};
+use sahbvh_codegen::trace::{
+    collapse_kernel, trace_kernel, TraceMode, TreeLayout, COLLAPSE_WORKGROUP_SIZE,
+    DEFAULT_STACK_SIZE, TRACE_WORKGROUP_SIZE, WIDE_LANE_BITS,
+};
 use sahbvh_kernels::{Bvh, GpuNode, TriangleMesh};
+use std::time::Instant;
 
 pub use sahbvh_codegen::trace::{trace_module as traversal_module, ModuleOptions};
 
@@ -63,6 +74,39 @@ fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
     }
 }
 
+/// `SahbvhCollapseParams` of the collapse kernels. 16 bytes.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+struct CollapseParams {
+    node_count: u32,
+    width: u32,
+    block_count: u32,
+    /// Always 0 (the kernels' opaque zero).
+    zero: u32,
+}
+
+/// The collapse kernels' pipelines, in dispatch order: clear, expand, scan blocks, scan top,
+/// write.
+struct CollapseKernels {
+    layout: wgpu::BindGroupLayout,
+    pipelines: [wgpu::ComputePipeline; 5],
+    params: wgpu::Buffer,
+}
+
+/// The collapse's output and scratch, grown on demand and then reused.
+struct CollapseBuffers {
+    /// The wide tree's lanes (at most one per binary node).
+    lanes: wgpu::Buffer,
+    /// Per binary node: state, lane count, offset in its block.
+    state: wgpu::Buffer,
+    counts: wgpu::Buffer,
+    offsets: wgpu::Buffer,
+    /// Per block of [`COLLAPSE_WORKGROUP_SIZE`] nodes.
+    block_sums: wgpu::Buffer,
+    /// Binary nodes the buffers hold.
+    capacity: u64,
+}
+
 /// `SahbvhTraceParams` of the kernel. 16 bytes.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
@@ -72,10 +116,14 @@ struct TraceParams {
     _pad: [u32; 2],
 }
 
-/// The four tree buffers (nodes, prim indices, positions, indices).
+/// The four tree buffers (nodes or wide lanes, prim indices, positions, indices) and what the
+/// first one holds.
 #[derive(Clone, Debug)]
 struct TreeBuffers {
     buffers: [wgpu::Buffer; 4],
+    layout: TreeLayout,
+    /// The tree has no node: every ray misses (no kernel runs).
+    empty: bool,
 }
 
 /// Batch buffers, grown on demand and then reused.
@@ -91,8 +139,14 @@ struct BatchBuffers {
 /// [`GpuTracer::set_resident_tree`] every frame: pipelines, tree and batch buffers are reused.
 pub struct GpuTracer {
     ctx: GpuContext,
-    closest: wgpu::ComputePipeline,
-    occluded: wgpu::ComputePipeline,
+    /// Closest and occluded kernels over the binary tree, then over the wide tree.
+    kernels: [[wgpu::ComputePipeline; 2]; 2],
+    collapse: CollapseKernels,
+    collapse_buffers: Option<CollapseBuffers>,
+    /// The layout the next tree is traced with.
+    trace_bvh: TraceBvh,
+    /// Time of the last collapse (0 when the last tree was traced as it was built).
+    collapse_ms: f64,
     layout: wgpu::BindGroupLayout,
     params: wgpu::Buffer,
     /// Uploaded trees (reused when the next one fits).
@@ -123,10 +177,17 @@ impl GpuTracer {
     pub fn new(ctx: &GpuContext) -> Result<GpuTracer, TraceError> {
         let stack_size = DEFAULT_STACK_SIZE;
         let device = ctx.device();
-        let kernels = [TraceMode::Closest, TraceMode::Occluded]
-            .map(|m| trace_kernel(m, stack_size).map_err(|e| TraceError::Gpu(e.to_string())));
-        let [closest_src, occluded_src] = kernels;
-        let (closest_src, occluded_src) = (closest_src?, occluded_src?);
+        let codegen = |e: sahbvh_codegen::trace::TraceCodegenError| TraceError::Gpu(e.to_string());
+        let mut sources = Vec::new();
+        for layout in [TreeLayout::Binary, TreeLayout::Wide] {
+            for mode in [TraceMode::Closest, TraceMode::Occluded] {
+                sources.push((
+                    format!("sahbvh trace {layout} {mode}"),
+                    trace_kernel(layout, mode, stack_size).map_err(codegen)?,
+                ));
+            }
+        }
+        let collapse_src = collapse_kernel().map_err(codegen)?;
         let built = ctx
             .scoped("compiling the trace kernels", || {
                 let mut entries: Vec<wgpu::BindGroupLayoutEntry> =
@@ -167,22 +228,27 @@ impl GpuTracer {
                         cache: None,
                     })
                 };
-                let closest = pipeline("sahbvh trace closest", &closest_src);
-                let occluded = pipeline("sahbvh trace occluded", &occluded_src);
+                let p: Vec<wgpu::ComputePipeline> =
+                    sources.iter().map(|(l, src)| pipeline(l, src)).collect();
+                let kernels = [[p[0].clone(), p[1].clone()], [p[2].clone(), p[3].clone()]];
+                let collapse = collapse_pipelines(device, &collapse_src);
                 let params = device.create_buffer(&wgpu::BufferDescriptor {
                     label: Some("sahbvh trace params"),
                     size: std::mem::size_of::<TraceParams>() as u64,
                     usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                     mapped_at_creation: false,
                 });
-                (closest, occluded, layout, params)
+                (kernels, collapse, layout, params)
             })
             .map_err(gpu)?;
-        let (closest, occluded, layout, params) = built;
+        let (kernels, collapse, layout, params) = built;
         let mut tracer = GpuTracer {
             ctx: ctx.clone(),
-            closest,
-            occluded,
+            kernels,
+            collapse,
+            collapse_buffers: None,
+            trace_bvh: TraceBvh::default(),
+            collapse_ms: 0.0,
             layout,
             params,
             own: None,
@@ -210,20 +276,26 @@ impl GpuTracer {
             }],
             prim_indices: vec![0],
         };
-        self.set_tree(&bvh, &mesh)?;
-        let ray = [Ray::new([0.25, 0.25, 1.0], [0.0, 0.0, -1.0])];
-        let (mut hit, mut blocked) = ([Hit::MISS], [false]);
-        self.closest_hits(&ray, &mut hit)?;
-        self.occluded(&ray, &mut blocked)?;
-        if hit[0].triangle != 0 || !blocked[0] {
-            return Err(TraceError::Gpu(format!(
-                "the trace kernels miss a ray through the middle of a triangle on {} (got {:?}, occluded {})",
-                self.ctx.description(),
-                hit[0],
-                blocked[0]
-            )));
+        let chosen = self.trace_bvh;
+        for layout in [TraceBvh::Binary, TraceBvh::Wide8] {
+            self.trace_bvh = layout;
+            self.set_tree(&bvh, &mesh)?;
+            let ray = [Ray::new([0.25, 0.25, 1.0], [0.0, 0.0, -1.0])];
+            let (mut hit, mut blocked) = ([Hit::MISS], [false]);
+            self.closest_hits(&ray, &mut hit)?;
+            self.occluded(&ray, &mut blocked)?;
+            if hit[0].triangle != 0 || !blocked[0] {
+                return Err(TraceError::Gpu(format!(
+                    "the {layout} trace kernels miss a ray through the middle of a triangle on {} (got {:?}, occluded {})",
+                    self.ctx.description(),
+                    hit[0],
+                    blocked[0]
+                )));
+            }
         }
+        self.trace_bvh = chosen;
         self.tree = None;
+        self.collapse_ms = 0.0;
         Ok(())
     }
 
@@ -232,10 +304,73 @@ impl GpuTracer {
         &self.ctx
     }
 
+    /// The layout trees are traced with (8-wide unless set otherwise).
+    pub fn layout(&self) -> TraceBvh {
+        self.trace_bvh
+    }
+
+    /// Traces the trees given from now on as `layout`; takes effect at the next
+    /// [`GpuTracer::set_tree`] or [`GpuTracer::set_resident_tree`].
+    pub fn set_layout(&mut self, layout: TraceBvh) {
+        self.trace_bvh = layout;
+    }
+
+    /// Milliseconds the last tree's collapse took on the GPU, submission to completion (0 for
+    /// the binary layout).
+    pub fn collapse_ms(&self) -> f64 {
+        self.collapse_ms
+    }
+
+    /// The first `count` nodes of the tree traced now, read back: the binary nodes, or the
+    /// wide tree's lanes ([`super::gpu_wide`]). For tests and diagnostics; a frame never needs
+    /// it.
+    pub fn read_traced_nodes(&self, count: usize) -> Result<Vec<GpuNode>, TraceError> {
+        let tree = self.tree.as_ref().ok_or_else(|| {
+            TraceError::Gpu("no tree set (set_tree or set_resident_tree first)".into())
+        })?;
+        let bytes = (count * std::mem::size_of::<GpuNode>()) as u64;
+        if bytes > tree.buffers[0].size() || (tree.empty && count > 0) {
+            return Err(TraceError::Gpu(format!(
+                "{count} nodes asked for, more than the traced tree's buffer holds"
+            )));
+        }
+        if count == 0 {
+            return Ok(Vec::new());
+        }
+        let staging = self
+            .ctx
+            .scoped("reading the traced tree back", || {
+                let staging = self.ctx.device().create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("sahbvh traced tree read-back"),
+                    size: bytes,
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                });
+                let mut encoder =
+                    self.ctx
+                        .device()
+                        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                            label: Some("sahbvh traced tree read-back"),
+                        });
+                encoder.copy_buffer_to_buffer(&tree.buffers[0], 0, &staging, 0, bytes);
+                self.ctx.queue().submit([encoder.finish()]);
+                staging
+            })
+            .map_err(gpu)?;
+        let mut out = Vec::new();
+        read_mapped(&self.ctx, &staging, bytes, |data| {
+            out = bytemuck::pod_collect_to_vec(data);
+        })
+        .map_err(gpu)?;
+        Ok(out)
+    }
+
     /// Uploads `bvh` (built from `mesh`) as the tree to trace, into buffers kept from earlier
     /// uploads when they are large enough.
+    /// For a wide layout the upload is then collapsed on the GPU, like a builder's tree.
     pub fn set_tree(&mut self, bvh: &Bvh, mesh: &TriangleMesh) -> Result<(), TraceError> {
-        self.check_depth(super::cpu::tree_depth(&bvh.nodes) as u32)?;
+        let depth = structural_depth(&bvh.nodes).map_err(TraceError::Gpu)?;
+        self.check_depth(depth)?;
         let data: [&[u8]; 4] = [
             bytemuck::cast_slice(&bvh.nodes),
             bytemuck::cast_slice(&bvh.prim_indices),
@@ -264,13 +399,22 @@ impl GpuTracer {
                         device.create_buffer(&wgpu::BufferDescriptor {
                             label: Some(names[i]),
                             size: sizes[i],
-                            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+                            usage: wgpu::BufferUsages::STORAGE
+                                | wgpu::BufferUsages::COPY_DST
+                                | wgpu::BufferUsages::COPY_SRC,
                             mapped_at_creation: false,
                         })
                     })
                 })
                 .map_err(gpu)?;
-            self.own = Some((TreeBuffers { buffers }, sizes));
+            self.own = Some((
+                TreeBuffers {
+                    buffers,
+                    layout: TreeLayout::Binary,
+                    empty: false,
+                },
+                sizes,
+            ));
         }
         let (own, _) = self.own.as_ref().expect("allocated");
         self.ctx
@@ -282,18 +426,186 @@ impl GpuTracer {
                 }
             })
             .map_err(gpu)?;
-        self.tree = Some(own.clone());
-        Ok(())
+        let own = own.clone();
+        self.use_tree(own, bvh.nodes.len() as u32, depth)
     }
 
     /// Traces the tree a [`GpuBuilder`](crate::gpu::GpuBuilder) on the same device left on the
     /// GPU (no copy); `levels` is the build's `ScheduleStats::levels`, which bounds the depth.
+    /// For a wide layout the tree is collapsed on the GPU first, into the tracer's buffers.
     pub fn set_resident_tree(&mut self, tree: &GpuTree<'_>, levels: u32) -> Result<(), TraceError> {
         self.check_depth(levels)?;
-        self.tree = Some(TreeBuffers {
+        let buffers = TreeBuffers {
             buffers: [tree.nodes, tree.prim_indices, tree.positions, tree.indices]
                 .map(|b| b.clone()),
-        });
+            layout: TreeLayout::Binary,
+            empty: false,
+        };
+        self.use_tree(buffers, tree.node_count, levels)
+    }
+
+    /// Makes `binary` (a binary tree of `node_count` nodes, at most `depth` levels below the
+    /// root) the tree traced, collapsed first when the layout is wide.
+    fn use_tree(
+        &mut self,
+        binary: TreeBuffers,
+        node_count: u32,
+        depth: u32,
+    ) -> Result<(), TraceError> {
+        self.tree = None;
+        self.collapse_ms = 0.0;
+        let empty = node_count == 0;
+        let tree = match gpu_width(self.trace_bvh) {
+            Some(width) if !empty => {
+                let start = Instant::now();
+                let lanes = self.collapse(&binary.buffers[0], node_count, width, depth)?;
+                self.collapse_ms = start.elapsed().as_secs_f64() * 1e3;
+                let [_, prim, pos, idx] = binary.buffers;
+                TreeBuffers {
+                    buffers: [lanes, prim, pos, idx],
+                    layout: TreeLayout::Wide,
+                    empty,
+                }
+            }
+            _ => TreeBuffers { empty, ..binary },
+        };
+        self.tree = Some(tree);
+        Ok(())
+    }
+
+    /// Collapses the binary tree in `nodes` (`node_count` nodes, `depth` levels below the
+    /// root at most) into the wide tree of at most `width` lanes per node, on the GPU; waits
+    /// for it and returns the buffer of lanes.
+    fn collapse(
+        &mut self,
+        nodes: &wgpu::Buffer,
+        node_count: u32,
+        width: u32,
+        depth: u32,
+    ) -> Result<wgpu::Buffer, TraceError> {
+        let wg = COLLAPSE_WORKGROUP_SIZE;
+        let groups = node_count.div_ceil(wg);
+        let max_groups = self
+            .ctx
+            .device()
+            .limits()
+            .max_compute_workgroups_per_dimension;
+        // Lanes (at most one per node) must fit the packed lane word, and one dispatch row
+        // covers every node.
+        if groups > max_groups || u64::from(node_count) >= 1 << (32 - WIDE_LANE_BITS) {
+            return Err(TraceError::Gpu(format!(
+                "a tree of {node_count} nodes is above the GPU collapse's {} (trace it with --trace-bvh binary)",
+                (u64::from(max_groups) * u64::from(wg)).min(1 << (32 - WIDE_LANE_BITS)) - 1
+            )));
+        }
+        self.ensure_collapse_buffers(u64::from(node_count))?;
+        let b = self.collapse_buffers.as_ref().expect("allocated");
+        let k = &self.collapse;
+        let params = CollapseParams {
+            node_count,
+            width,
+            block_count: groups,
+            zero: 0,
+        };
+        self.ctx
+            .scoped("collapsing the tree for the wide traversal", || {
+                let device = self.ctx.device();
+                let queue = self.ctx.queue();
+                queue.write_buffer(&k.params, 0, bytemuck::bytes_of(&params));
+                let resources = [
+                    &k.params,
+                    nodes,
+                    &b.lanes,
+                    &b.state,
+                    &b.counts,
+                    &b.offsets,
+                    &b.block_sums,
+                ];
+                let entries: Vec<wgpu::BindGroupEntry> = resources
+                    .iter()
+                    .enumerate()
+                    .map(|(i, r)| wgpu::BindGroupEntry {
+                        binding: i as u32,
+                        resource: r.as_entire_binding(),
+                    })
+                    .collect();
+                let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("sahbvh collapse"),
+                    layout: &k.layout,
+                    entries: &entries,
+                });
+                let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("sahbvh collapse"),
+                });
+                {
+                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: Some("sahbvh collapse"),
+                        timestamp_writes: None,
+                    });
+                    pass.set_bind_group(0, &group, &[]);
+                    let [clear, expand, scan_blocks, scan_top, write] = &k.pipelines;
+                    pass.set_pipeline(clear);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                    // Each pass expands at least one more wide level; there are at most as
+                    // many wide levels as binary ones.
+                    pass.set_pipeline(expand);
+                    for _ in 0..depth.max(1) {
+                        pass.dispatch_workgroups(groups, 1, 1);
+                    }
+                    pass.set_pipeline(scan_blocks);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                    pass.set_pipeline(scan_top);
+                    pass.dispatch_workgroups(1, 1, 1);
+                    pass.set_pipeline(write);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                }
+                queue.submit([encoder.finish()]);
+            })
+            .map_err(gpu)?;
+        self.ctx
+            .wait("collapsing the tree for the wide traversal")
+            .map_err(gpu)?;
+        Ok(b.lanes.clone())
+    }
+
+    fn ensure_collapse_buffers(&mut self, nodes: u64) -> Result<(), TraceError> {
+        if self
+            .collapse_buffers
+            .as_ref()
+            .is_some_and(|b| b.capacity >= nodes)
+        {
+            return Ok(());
+        }
+        self.collapse_buffers = None;
+        let capacity = nodes.next_power_of_two().max(nodes).max(1);
+        let blocks = capacity.div_ceil(u64::from(COLLAPSE_WORKGROUP_SIZE));
+        let device = self.ctx.device();
+        let buffer = |label, size: u64, usage| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        use wgpu::BufferUsages as U;
+        let node_bytes = std::mem::size_of::<GpuNode>() as u64;
+        let buffers = self
+            .ctx
+            .scoped("allocating the collapse's buffers", || CollapseBuffers {
+                lanes: buffer(
+                    "sahbvh wide lanes",
+                    capacity * node_bytes,
+                    U::STORAGE | U::COPY_SRC,
+                ),
+                state: buffer("sahbvh collapse state", capacity * 4, U::STORAGE),
+                counts: buffer("sahbvh collapse counts", capacity * 4, U::STORAGE),
+                offsets: buffer("sahbvh collapse offsets", capacity * 4, U::STORAGE),
+                block_sums: buffer("sahbvh collapse block sums", blocks * 4, U::STORAGE),
+                capacity,
+            })
+            .map_err(gpu)?;
+        self.collapse_buffers = Some(buffers);
         Ok(())
     }
 
@@ -317,6 +629,16 @@ impl GpuTracer {
         let tree = self.tree.clone().ok_or_else(|| {
             TraceError::Gpu("no tree set (set_tree or set_resident_tree first)".into())
         })?;
+        if tree.empty {
+            let miss: &[u8] = match mode {
+                TraceMode::Closest => bytemuck::bytes_of(&Hit::MISS),
+                TraceMode::Occluded => &[0; 4],
+            };
+            for i in 0..rays.len() {
+                store(i, miss);
+            }
+            return Ok(());
+        }
         let result_size: u64 = match mode {
             TraceMode::Closest => std::mem::size_of::<Hit>() as u64,
             TraceMode::Occluded => 4,
@@ -343,9 +665,13 @@ impl GpuTracer {
                 _pad: [0; 2],
             };
             let bytes = n as u64 * result_size;
+            let kernels = &self.kernels[match tree.layout {
+                TreeLayout::Binary => 0,
+                TreeLayout::Wide => 1,
+            }];
             let pipeline = match mode {
-                TraceMode::Closest => &self.closest,
-                TraceMode::Occluded => &self.occluded,
+                TraceMode::Closest => &kernels[0],
+                TraceMode::Occluded => &kernels[1],
             };
             self.ctx
                 .scoped("tracing a batch of rays", || {
@@ -448,6 +774,63 @@ impl GpuTracer {
     }
 }
 
+/// The bind group layout and pipelines of the collapse kernels (`src`) on `device`.
+fn collapse_pipelines(device: &wgpu::Device, src: &str) -> CollapseKernels {
+    let mut entries = vec![wgpu::BindGroupLayoutEntry {
+        binding: 0,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Uniform,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }];
+    entries.push(storage_entry(1, true));
+    entries.extend((2..7).map(|b| storage_entry(b, false)));
+    let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("sahbvh collapse"),
+        entries: &entries,
+    });
+    let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("sahbvh collapse"),
+        bind_group_layouts: &[Some(&layout)],
+        immediate_size: 0,
+    });
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("sahbvh collapse"),
+        source: wgpu::ShaderSource::Wgsl(src.into()),
+    });
+    let pipelines = [
+        "collapse_clear",
+        "collapse_expand",
+        "collapse_scan_blocks",
+        "collapse_scan_top",
+        "collapse_write",
+    ]
+    .map(|entry| {
+        device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(entry),
+            layout: Some(&pipeline_layout),
+            module: &module,
+            entry_point: Some(entry),
+            compilation_options: Default::default(),
+            cache: None,
+        })
+    });
+    let params = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("sahbvh collapse params"),
+        size: std::mem::size_of::<CollapseParams>() as u64,
+        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    CollapseKernels {
+        layout,
+        pipelines,
+        params,
+    }
+}
+
 /// Maps the first `bytes` of `buffer`, hands them to `f`, unmaps.
 fn read_mapped(
     ctx: &GpuContext,
@@ -505,7 +888,7 @@ impl RayTracer for GpuTracer {
     }
 
     fn describe(&self) -> String {
-        format!("gpu ({})", self.ctx.description())
+        format!("gpu ({}, {} BVH)", self.ctx.description(), self.trace_bvh)
     }
 }
 

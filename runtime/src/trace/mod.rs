@@ -6,7 +6,8 @@
 //! | [`intersect`] | the robust slab test and the watertight ray/triangle test (Woop et al. 2013) |
 //! | [`cpu`] | [`CpuTracer`]: rayon, ordered traversal with a full per-ray stack, over the binary or a wide tree ([`TraceBvh`]) |
 //! | [`wide`] | the 4- and 8-wide trees collapsed from the binary tree, with SIMD box and triangle tests |
-//! | [`gpu`] | [`GpuTracer`]: the same traversal in WGSL, and the public WGSL traversal module |
+//! | [`gpu`] | [`GpuTracer`]: the same traversals in WGSL, and the public WGSL traversal module |
+//! | [`gpu_wide`] | the wide tree of the GPU tracer (collapsed on the GPU) and its host reference |
 //! | [`brute`] | every-triangle references for tests |
 //!
 //! Tracers work on batches of rays ([`RayTracer`]): the renderer shades on the CPU and hands
@@ -16,6 +17,7 @@
 pub mod brute;
 pub mod cpu;
 pub mod gpu;
+pub mod gpu_wide;
 pub mod intersect;
 pub mod ray;
 pub mod wide;

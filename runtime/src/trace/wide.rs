@@ -30,7 +30,7 @@ use wide::{f32x4, CmpEq, CmpGe, CmpGt, CmpLe, CmpLt, CmpNe};
 const LANES: usize = 4;
 
 /// The widest node supported (two blocks of four lanes).
-const MAX_WIDTH: usize = 8;
+pub(crate) const MAX_WIDTH: usize = 8;
 
 /// The child word of an empty lane.
 const EMPTY: u32 = u32::MAX;
@@ -168,6 +168,40 @@ fn half_area(n: &GpuNode) -> f32 {
     d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
 }
 
+/// The lanes (binary nodes) of the wide node rooted at binary node `b`, at most `width`: the
+/// collapse rule of the module header. The root may be a leaf (then it is its only lane); every
+/// other node handed here is inner. Shared with the GPU collapse's host reference
+/// ([`super::gpu_wide::wide_lanes`]), so both trees have the same nodes.
+pub(crate) fn open_lanes(bin: &[GpuNode], b: u32, width: usize) -> ([u32; MAX_WIDTH], usize) {
+    let mut lanes = [0u32; MAX_WIDTH];
+    lanes[0] = b;
+    if bin[b as usize].is_leaf() {
+        return (lanes, 1);
+    }
+    let l = bin[b as usize].child_or_first;
+    lanes[0] = l;
+    lanes[1] = l + 1;
+    let mut len = 2;
+    while len < width {
+        let mut open = None;
+        let mut open_area = f32::NEG_INFINITY;
+        for (i, &c) in lanes[..len].iter().enumerate() {
+            let n = &bin[c as usize];
+            if !n.is_leaf() && half_area(n) > open_area {
+                open = Some(i);
+                open_area = half_area(n);
+            }
+        }
+        let Some(i) = open else { break };
+        let l = bin[lanes[i] as usize].child_or_first;
+        lanes.copy_within(i + 1..len, i + 2);
+        lanes[i] = l;
+        lanes[i + 1] = l + 1;
+        len += 1;
+    }
+    (lanes, len)
+}
+
 impl<const K: usize> WideBvh<K> {
     const WIDTH: usize = {
         assert!(K >= 1 && K * LANES <= MAX_WIDTH, "4- or 8-wide nodes only");
@@ -218,33 +252,7 @@ impl<const K: usize> WideBvh<K> {
         let mut max_depth = 1;
         while let Some((b, w, depth)) = self.work.pop() {
             max_depth = max_depth.max(depth);
-            let mut lanes = [0u32; MAX_WIDTH];
-            let mut len = 1;
-            lanes[0] = b;
-            // The root may be a leaf; every other node handed here is inner.
-            if !bin[b as usize].is_leaf() {
-                let l = bin[b as usize].child_or_first;
-                lanes[0] = l;
-                lanes[1] = l + 1;
-                len = 2;
-                while len < width {
-                    let mut open = None;
-                    let mut open_area = f32::NEG_INFINITY;
-                    for (i, &c) in lanes[..len].iter().enumerate() {
-                        let n = &bin[c as usize];
-                        if !n.is_leaf() && half_area(n) > open_area {
-                            open = Some(i);
-                            open_area = half_area(n);
-                        }
-                    }
-                    let Some(i) = open else { break };
-                    let l = bin[lanes[i] as usize].child_or_first;
-                    lanes.copy_within(i + 1..len, i + 2);
-                    lanes[i] = l;
-                    lanes[i + 1] = l + 1;
-                    len += 1;
-                }
-            }
+            let (lanes, len) = open_lanes(bin, b, width);
             let mut node = NodeBuilder::<K>::new();
             let mut inner = [(0u32, 0u32); MAX_WIDTH];
             let mut inner_len = 0;
