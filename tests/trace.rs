@@ -254,18 +254,27 @@ fn exact_division(ctx: &GpuContext) -> bool {
     ctx.adapter_info().name.contains("llvmpipe")
 }
 
-/// The GPU tracer against brute force (same triangle, or the same distance within 1e-6 where
-/// two triangles tie) and against the CPU tracer (bit for bit where division is exact, see
-/// [`exact_division`]).
-fn check_gpu(tracer: &mut GpuTracer, ctx: &GpuContext, scene: &Scene, rays: &[Ray]) {
+/// The GPU tracer over `layout` against brute force (same triangle, or the same distance within
+/// 1e-6 where two triangles tie) and against the CPU tracer over the same layout (bit for bit
+/// where division is exact, see [`exact_division`]).
+fn check_gpu(
+    tracer: &mut GpuTracer,
+    ctx: &GpuContext,
+    scene: &Scene,
+    rays: &[Ray],
+    layout: TraceBvh,
+) {
     let mesh = scene.mesh();
     let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
+    tracer.set_layout(layout);
     tracer.set_tree(&bvh, &mesh).unwrap();
+    assert_eq!(tracer.layout(), layout);
+    assert!(tracer.describe().contains(layout.name()));
     let mut hits = vec![Hit::MISS; rays.len()];
     tracer.closest_hits(rays, &mut hits).unwrap();
     let mut occluded = vec![false; rays.len()];
     tracer.occluded(rays, &mut occluded).unwrap();
-    let cpu = CpuTracer::new(&bvh, &mesh);
+    let cpu = CpuTracer::with_layout(&bvh, &mesh, layout);
     let mut exact = 0;
     for (i, r) in rays.iter().enumerate() {
         let want = brute::closest_hit(&mesh, r);
@@ -273,14 +282,14 @@ fn check_gpu(tracer: &mut GpuTracer, ctx: &GpuContext, scene: &Scene, rays: &[Ra
             want.is_hit() && hits[i].is_hit() && (hits[i].t - want.t).abs() <= 1e-6 * want.t.abs();
         assert!(
             hits[i].triangle == want.triangle || tie,
-            "{}: ray {i} {r:?}: GPU {:?}, brute force {want:?}",
+            "{} ({layout}): ray {i} {r:?}: GPU {:?}, brute force {want:?}",
             scene.name,
             hits[i]
         );
         assert_eq!(
             occluded[i],
             brute::any_hit(&mesh, r),
-            "{}: GPU any-hit of ray {i} {r:?}",
+            "{} ({layout}): GPU any-hit of ray {i} {r:?}",
             scene.name
         );
         let c = cpu.closest_hit(r);
@@ -297,7 +306,7 @@ fn check_gpu(tracer: &mut GpuTracer, ctx: &GpuContext, scene: &Scene, rays: &[Ra
             // an edge function exactly 0 in f32, which the CPU refines in f64 and WGSL cannot.
             assert!(
                 matches!(i % 6, 3 | 4),
-                "{}: ray {i} {r:?}: GPU {:?} differs from CPU {c:?} on {}",
+                "{} ({layout}): ray {i} {r:?}: GPU {:?} differs from CPU {c:?} on {}",
                 scene.name,
                 hits[i],
                 ctx.description()
@@ -305,7 +314,7 @@ fn check_gpu(tracer: &mut GpuTracer, ctx: &GpuContext, scene: &Scene, rays: &[Ra
         }
     }
     eprintln!(
-        "{}: GPU = CPU bit for bit on {exact} of {} rays ({})",
+        "{} ({layout}): GPU = CPU bit for bit on {exact} of {} rays ({})",
         scene.name,
         rays.len(),
         ctx.description()
@@ -322,7 +331,9 @@ fn gpu_tracer_matches_brute_force_and_the_cpu() {
                 (fixtures::sphere_field(2), 12),
             ] {
                 let rays = rays_for(&scene, 3000, seed);
-                check_gpu(tracer, ctx, &scene, &rays);
+                for layout in TraceBvh::ALL {
+                    check_gpu(tracer, ctx, &scene, &rays, layout);
+                }
             }
         },
     );
@@ -337,32 +348,228 @@ fn gpu_tracer_traces_the_builders_resident_tree() {
             let mesh = scene.mesh();
             let mut builder = GpuBuilder::with_context(ctx.clone());
             let outcome = builder.build(&mesh, &BuildConfig::paper()).unwrap();
+            let rays = rays_for(&scene, 2000, 13);
+            let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
+            let cpu = CpuTracer::new(&bvh, &mesh);
+            for layout in TraceBvh::ALL {
+                tracer.set_layout(layout);
+                tracer
+                    .set_resident_tree(&builder.tree().unwrap(), outcome.schedule.levels)
+                    .unwrap();
+                let mut hits = vec![Hit::MISS; rays.len()];
+                tracer.closest_hits(&rays, &mut hits).unwrap();
+                let differing: Vec<usize> = (0..rays.len())
+                    .filter(|&i| cpu.closest_hit(&rays[i]).triangle != hits[i].triangle)
+                    .collect();
+                if exact_division(ctx) {
+                    // Only rays aimed exactly at vertices or edges may differ (see `check_gpu`).
+                    assert!(
+                        differing.iter().all(|i| matches!(i % 6, 3 | 4)),
+                        "{differing:?}"
+                    );
+                }
+                let differing = differing.len();
+                assert!(
+                    differing * 100 <= rays.len(),
+                    "{layout}: {differing} of {} rays hit another triangle",
+                    rays.len()
+                );
+            }
+        },
+    );
+}
+
+/// The GPU collapse writes the host reference's wide tree bit for bit, from an uploaded tree
+/// and from the tree the GPU builder leaves on the GPU, 4- and 8-wide.
+#[test]
+fn gpu_collapse_matches_the_host_reference() {
+    use sahbvh::trace::gpu_wide::wide_lanes;
+    with_gpu_tracer("gpu_collapse_matches_the_host_reference", |tracer, ctx| {
+        let soup = sahbvh::procedural::soup(2000, 5);
+        let (deep_scene, deep_bvh) = chain(60);
+        let mut trees = Vec::new();
+        for scene in [fixtures::cornell_box(), soup, fixtures::sphere_field(2)] {
+            let mesh = scene.mesh();
+            for leaf_size in [1, 4] {
+                let config = BuildConfig {
+                    leaf_size,
+                    ..BuildConfig::paper()
+                };
+                let (bvh, _) = sahbvh_cpu::build(&mesh, &config).unwrap();
+                trees.push((scene.clone(), bvh));
+            }
+        }
+        trees.push((deep_scene, deep_bvh));
+        for (scene, bvh) in &trees {
+            let mesh = scene.mesh();
+            for (layout, width) in [(TraceBvh::Wide4, 4), (TraceBvh::Wide8, 8)] {
+                let want = wide_lanes(bvh, width).unwrap();
+                tracer.set_layout(layout);
+                tracer.set_tree(bvh, &mesh).unwrap();
+                let got = tracer.read_traced_nodes(want.len()).unwrap();
+                assert!(
+                    got == want,
+                    "{} ({layout}): the GPU collapse differs from the host reference",
+                    scene.name
+                );
+                assert!(tracer.collapse_ms() > 0.0);
+            }
+        }
+        // The builder's resident tree (the frame loop's path: no read-back before tracing).
+        let scene = fixtures::sphere_field(3);
+        let mesh = scene.mesh();
+        let mut builder = GpuBuilder::with_context(ctx.clone());
+        let outcome = builder.build(&mesh, &BuildConfig::default()).unwrap();
+        let bvh = builder.read_back().unwrap();
+        for (layout, width) in [(TraceBvh::Wide4, 4), (TraceBvh::Wide8, 8)] {
+            tracer.set_layout(layout);
             tracer
                 .set_resident_tree(&builder.tree().unwrap(), outcome.schedule.levels)
                 .unwrap();
-            let rays = rays_for(&scene, 2000, 13);
-            let mut hits = vec![Hit::MISS; rays.len()];
-            tracer.closest_hits(&rays, &mut hits).unwrap();
-            let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
-            let cpu = CpuTracer::new(&bvh, &mesh);
-            let differing: Vec<usize> = (0..rays.len())
-                .filter(|&i| cpu.closest_hit(&rays[i]).triangle != hits[i].triangle)
-                .collect();
-            if exact_division(ctx) {
-                // Only rays aimed exactly at vertices or edges may differ (see `check_gpu`).
-                assert!(
-                    differing.iter().all(|i| matches!(i % 6, 3 | 4)),
-                    "{differing:?}"
-                );
-            }
-            let differing = differing.len();
+            let want = wide_lanes(&bvh, width).unwrap();
+            // Wide nodes: one per inner lane (the CPU test of the collapse checks the same).
+            let wide_nodes = want.iter().filter(|n| n.count == 0).count();
+            let inner = bvh.nodes.iter().filter(|n| n.count == 0).count();
+            eprintln!("{layout}: {wide_nodes} wide nodes for {inner} binary inner nodes");
             assert!(
-                differing * 100 <= rays.len(),
-                "{differing} of {} rays hit another triangle",
-                rays.len()
+                wide_nodes * 3 < inner * 2,
+                "{layout}: {wide_nodes} wide nodes for {inner}"
             );
-        },
-    );
+            assert!(
+                tracer.read_traced_nodes(want.len()).unwrap() == want,
+                "{layout}: the GPU collapse of the resident tree differs from the host reference"
+            );
+        }
+        // The binary layout traces the tree as it was built.
+        tracer.set_layout(TraceBvh::Binary);
+        tracer.set_tree(&bvh, &mesh).unwrap();
+        assert_eq!(tracer.collapse_ms(), 0.0);
+        assert!(tracer.read_traced_nodes(bvh.nodes.len()).unwrap() == bvh.nodes);
+    });
+}
+
+/// The rays of a frame of `scene`: primary rays through a `w` x `h` image from a point in front
+/// of the scene, shadow rays from their hits (on `cpu`) to a light above it, and incoherent
+/// rays (random origins in the box, random directions).
+fn frame_rays(scene: &Scene, cpu: &CpuTracer, (w, h): (u32, u32)) -> Vec<(&'static str, Vec<Ray>)> {
+    let b = scene.mesh().bounds();
+    let c: [f32; 3] = std::array::from_fn(|a| 0.5 * (b.min[a] + b.max[a]));
+    let ext: [f32; 3] = std::array::from_fn(|a| b.max[a] - b.min[a]);
+    let size = ext.iter().fold(0.0f32, |m, &e| m.max(e));
+    let eye = [c[0] + 0.1 * size, c[1] + 0.2 * size, c[2] + 1.6 * size];
+    let primary: Vec<Ray> = (0..h)
+        .flat_map(|y| {
+            (0..w).map(move |x| {
+                let u = (x as f32 + 0.5) / w as f32 - 0.5;
+                let v = 0.5 - (y as f32 + 0.5) / h as f32;
+                let target = [c[0] + u * size, c[1] + v * size, c[2]];
+                Ray::new(eye, std::array::from_fn(|a| target[a] - eye[a]))
+            })
+        })
+        .collect();
+    let light = [c[0] - 0.3 * size, b.max[1] + 0.5 * size, c[2] + 0.4 * size];
+    let shadow: Vec<Ray> = primary
+        .iter()
+        .filter_map(|r| {
+            let hit = cpu.closest_hit(r);
+            hit.is_hit().then(|| {
+                let p: [f32; 3] = std::array::from_fn(|a| r.origin[a] + r.dir[a] * hit.t);
+                Ray {
+                    origin: p,
+                    tmin: 1e-3,
+                    dir: std::array::from_fn(|a| light[a] - p[a]),
+                    tmax: 1.0 - 1e-3,
+                }
+            })
+        })
+        .collect();
+    let mut g = Lcg(0x1ce);
+    let incoherent = (0..w * h)
+        .map(|_| {
+            let o = std::array::from_fn(|a| g.range(b.min[a], b.max[a]));
+            Ray::new(
+                o,
+                [g.range(-1.0, 1.0), g.range(-1.0, 1.0), g.range(-1.0, 1.0)],
+            )
+        })
+        .collect();
+    vec![
+        ("primary", primary),
+        ("shadow", shadow),
+        ("incoherent", incoherent),
+    ]
+}
+
+/// The GPU tracer over every layout against the CPU tracer on the rays of a frame (primary,
+/// shadow, incoherent; closest and occluded) of the Cornell box, the bunny and a random soup:
+/// the same hits, bit for bit where division is exact, except rays on shared edges (an edge
+/// function exactly zero in f32, which the CPU refines in f64), which must still hit an
+/// equally near triangle.
+#[test]
+fn gpu_layouts_match_the_cpu_on_frame_rays() {
+    let mut scenes = vec![fixtures::cornell_box(), sahbvh::procedural::soup(5000, 9)];
+    if let Some(path) = sahbvh_tests::shared_scene_file("bunny on the GPU", "bunny/bunny.obj.gz") {
+        scenes.push(sahbvh::scene::load_obj_file(&path).unwrap());
+    }
+    with_gpu_tracer("gpu_layouts_match_the_cpu_on_frame_rays", |tracer, ctx| {
+        for scene in &scenes {
+            let mesh = scene.mesh();
+            let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::default()).unwrap();
+            let reference = CpuTracer::with_layout(&bvh, &mesh, TraceBvh::Binary);
+            let sets = frame_rays(scene, &reference, (64, 48));
+            for layout in TraceBvh::ALL {
+                tracer.set_layout(layout);
+                tracer.set_tree(&bvh, &mesh).unwrap();
+                let cpu = CpuTracer::with_layout(&bvh, &mesh, layout);
+                for (kind, rays) in &sets {
+                    let mut hits = vec![Hit::MISS; rays.len()];
+                    tracer.closest_hits(rays, &mut hits).unwrap();
+                    let mut occluded = vec![false; rays.len()];
+                    tracer.occluded(rays, &mut occluded).unwrap();
+                    let (mut edge, mut hit_count) = (0, 0);
+                    for (i, r) in rays.iter().enumerate() {
+                        let c = cpu.closest_hit(r);
+                        hit_count += c.is_hit() as usize;
+                        let g = hits[i];
+                        let bits =
+                            |h: &Hit| (h.triangle, h.t.to_bits(), h.u.to_bits(), h.v.to_bits());
+                        let blocked = cpu.any_hit(r);
+                        if bits(&g) == bits(&c) && occluded[i] == blocked {
+                            continue;
+                        }
+                        // Not the same: only a ray grazing an edge (counted, and rare), and
+                        // still a right answer: the same triangle, or one as near.
+                        let near =
+                            g.is_hit() && c.is_hit() && (g.t - c.t).abs() <= 1e-5 * c.t.abs();
+                        assert!(
+                            g.triangle == c.triangle || near,
+                            "{} {kind} ({layout}): ray {i} {r:?}: GPU {g:?}, CPU {c:?}",
+                            scene.name
+                        );
+                        edge += 1;
+                    }
+                    assert!(
+                        edge * 200 <= rays.len(),
+                        "{} {kind} ({layout}): {edge} of {} rays differ from the CPU",
+                        scene.name,
+                        rays.len()
+                    );
+                    assert!(
+                        hit_count * 10 > rays.len(),
+                        "{} {kind}: only {hit_count} of {} rays hit",
+                        scene.name,
+                        rays.len()
+                    );
+                    eprintln!(
+                        "{} {kind} ({layout}): {} rays, {hit_count} hit, {edge} differ from the CPU in the last bits ({})",
+                        scene.name,
+                        rays.len(),
+                        ctx.description()
+                    );
+                }
+            }
+        }
+    });
 }
 
 /// A canonical tree of `depth` levels: every inner node has a leaf (one triangle) on the left
