@@ -456,6 +456,20 @@ fn gpu_ray_queries_example_runs() {
     );
     let corner = img.get_pixel(1, 1).0;
     assert!(corner[2] > corner[0], "sky {corner:?}");
+    // The binary traversal over the builder's tree as it is draws the very same image.
+    let binary_png = dir.path().join("binary.png");
+    let o = sahbvh_tests::sahbvh_command(sahbvh_tests::Target::Example("gpu_ray_queries"))
+        .arg(&binary_png)
+        .arg("binary")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("over the binary tree"));
+    let binary = image::open(&binary_png).unwrap().into_rgb8();
+    assert!(
+        binary == img,
+        "the binary and the wide traversal draw different images"
+    );
 }
 
 /// The `sahbvh` binary, built once per test run.

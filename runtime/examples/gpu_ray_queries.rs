@@ -1,18 +1,23 @@
 //! Your own GPU pipeline doing its own ray queries against a tree sahbvh built on the GPU.
 //!
 //! sahbvh builds the BVH of the bundled Cornell box with `GpuBuilder`; the tree stays on the
-//! GPU. This example's own compute shader includes sahbvh's WGSL traversal module, binds the
-//! builder's buffers (group 0) next to its own output image (group 1), and per pixel shoots a
-//! camera ray (`sahbvh_closest_hit`) and a shadow ray (`sahbvh_any_hit`), shading geometry only
-//! (no materials). The image is read back and written as `gpu_ray_queries.png`.
+//! GPU, where `GpuCollapse` turns it into the 8-wide tree of the wide traversal. This example's
+//! own compute shader includes sahbvh's WGSL traversal module (wide, the default), binds the
+//! wide tree (group 0) next to its own output image (group 1), and per pixel shoots a camera
+//! ray (`sahbvh_closest_hit`) and a shadow ray (`sahbvh_any_hit`), shading geometry only (no
+//! materials). The image is read back and written as `gpu_ray_queries.png`. Nothing but the
+//! image comes back to the host.
 //!
-//! Run: `cargo run -p sahbvh --example gpu_ray_queries [out.png]` (needs a GPU adapter;
-//! lavapipe will do).
+//! Run: `cargo run -p sahbvh --example gpu_ray_queries [out.png] [binary|wide4|wide8]` (needs
+//! a GPU adapter; lavapipe will do). `binary` binds the builder's tree as it is and includes
+//! the binary traversal.
 
 use sahbvh::gpu::{wgpu, GpuBuilder};
 use sahbvh::trace::gpu::{
-    traversal_module, tree_bind_group_entries, tree_bind_group_layout_entries, ModuleOptions,
+    traversal_module, tree_bind_group_entries, tree_bind_group_layout_entries, GpuCollapse,
+    ModuleOptions, TreeLayout,
 };
+use sahbvh::trace::TraceBvh;
 use sahbvh::{BuildConfig, Scene};
 
 const WIDTH: u32 = 256;
@@ -68,6 +73,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = std::env::args()
         .nth(1)
         .unwrap_or_else(|| "gpu_ray_queries.png".into());
+    let layout: TraceBvh = match std::env::args().nth(2) {
+        Some(name) => name.parse()?,
+        None => TraceBvh::default(),
+    };
     let scene = Scene::load("default")?;
     let mut builder = match GpuBuilder::new() {
         Ok(b) => b,
@@ -83,12 +92,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         build.build_ms,
         builder.context().description()
     );
-    let tree = builder.tree().expect("a successful build leaves its tree");
+    let built = builder.tree().expect("a successful build leaves its tree");
     let device = builder.context().device();
     let queue = builder.context().queue();
+    // The wide layouts: collapse the tree where it is (a few dispatches, no read-back).
+    let mut collapse = GpuCollapse::new(builder.context())?;
+    let (tree, tree_layout) = match layout {
+        TraceBvh::Binary => (built, TreeLayout::Binary),
+        wide => (
+            collapse.collapse_tree(&built, build.schedule.levels, wide)?,
+            TreeLayout::Wide,
+        ),
+    };
 
     // sahbvh's module at group 0, bindings 0..=3, then this example's code.
-    let wgsl = traversal_module(&ModuleOptions::default())? + SHADER;
+    let options = ModuleOptions {
+        layout: tree_layout,
+        ..ModuleOptions::default()
+    };
+    let wgsl = traversal_module(&options)? + SHADER;
     let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
         label: Some("gpu_ray_queries"),
         source: wgpu::ShaderSource::Wgsl(wgsl.into()),
@@ -172,7 +194,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .expect("WIDTH * HEIGHT pixels")
         .save(&out)?;
     println!(
-        "wrote {out} ({WIDTH}x{HEIGHT}): camera and shadow rays traced by the example's own shader"
+        "wrote {out} ({WIDTH}x{HEIGHT}): camera and shadow rays traced over the {layout} tree by the example's own shader"
     );
     Ok(())
 }

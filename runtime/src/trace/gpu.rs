@@ -19,13 +19,13 @@ use super::gpu_wide::{gpu_width, structural_depth};
 use super::{Hit, Ray, RayTracer, TraceBvh, TraceError};
 use crate::gpu::{GpuContext, GpuError, GpuTree};
 use sahbvh_codegen::trace::{
-    collapse_kernel, trace_kernel, TraceMode, TreeLayout, COLLAPSE_WORKGROUP_SIZE,
-    DEFAULT_STACK_SIZE, TRACE_WORKGROUP_SIZE, WIDE_LANE_BITS,
+    collapse_kernel, trace_kernel, TraceMode, COLLAPSE_WORKGROUP_SIZE, DEFAULT_STACK_SIZE,
+    TRACE_WORKGROUP_SIZE, WIDE_LANE_BITS,
 };
 use sahbvh_kernels::{Bvh, GpuNode, TriangleMesh};
 use std::time::Instant;
 
-pub use sahbvh_codegen::trace::{trace_module as traversal_module, ModuleOptions};
+pub use sahbvh_codegen::trace::{trace_module as traversal_module, ModuleOptions, TreeLayout};
 
 /// The GPU tracer's "infinity": ray intervals end here at the latest (WGSL may assume that no
 /// value is infinite, so `+inf` is never uploaded).
@@ -107,6 +107,200 @@ struct CollapseBuffers {
     capacity: u64,
 }
 
+/// The GPU collapse of a binary tree into the wide tree of [`super::gpu_wide`], for tracers
+/// of your own that include the wide traversal module ([`ModuleOptions::layout`]): collapse the
+/// builder's resident tree with [`GpuCollapse::collapse_tree`] and bind the result as usual
+/// ([`tree_bind_group_entries`]). [`GpuTracer`] keeps one. Its buffers are reused from tree
+/// to tree.
+pub struct GpuCollapse {
+    ctx: GpuContext,
+    kernels: CollapseKernels,
+    buffers: Option<CollapseBuffers>,
+}
+
+impl std::fmt::Debug for GpuCollapse {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuCollapse")
+            .field("device", &self.ctx.description())
+            .finish()
+    }
+}
+
+impl GpuCollapse {
+    /// The collapse kernels on `ctx` (rendered, validated and compiled).
+    pub fn new(ctx: &GpuContext) -> Result<GpuCollapse, TraceError> {
+        let src = collapse_kernel().map_err(|e| TraceError::Gpu(e.to_string()))?;
+        let kernels = ctx
+            .scoped("compiling the collapse kernels", || {
+                collapse_pipelines(ctx.device(), &src)
+            })
+            .map_err(gpu)?;
+        Ok(GpuCollapse {
+            ctx: ctx.clone(),
+            kernels,
+            buffers: None,
+        })
+    }
+
+    /// `tree` (a [`GpuBuilder`](crate::gpu::GpuBuilder)'s, `levels` its
+    /// `ScheduleStats::levels`) as the wide tree of `layout`: the same prim indices, positions
+    /// and indices, and this collapse's lanes in place of the nodes (`node_count` then bounds
+    /// the lanes). `layout` must be wide.
+    pub fn collapse_tree<'a>(
+        &'a mut self,
+        tree: &GpuTree<'a>,
+        levels: u32,
+        layout: TraceBvh,
+    ) -> Result<GpuTree<'a>, TraceError> {
+        let width = gpu_width(layout).ok_or_else(|| {
+            TraceError::Gpu("the binary layout needs no collapse: bind the tree as it is".into())
+        })?;
+        let lanes = self.collapse(tree.nodes, tree.node_count, width, levels)?;
+        Ok(GpuTree {
+            nodes: lanes,
+            ..*tree
+        })
+    }
+
+    /// Collapses the binary tree in `nodes` (`node_count` nodes, `depth` levels below the
+    /// root at most) into the wide tree of at most `width` lanes per node (2..=8), on the GPU;
+    /// waits for it and returns the buffer of lanes (valid until the next collapse).
+    pub fn collapse(
+        &mut self,
+        nodes: &wgpu::Buffer,
+        node_count: u32,
+        width: u32,
+        depth: u32,
+    ) -> Result<&wgpu::Buffer, TraceError> {
+        if !(2..=sahbvh_codegen::trace::MAX_WIDE_WIDTH).contains(&width) {
+            return Err(TraceError::Gpu(format!(
+                "wide width {width} outside 2..={}",
+                sahbvh_codegen::trace::MAX_WIDE_WIDTH
+            )));
+        }
+        let wg = COLLAPSE_WORKGROUP_SIZE;
+        let groups = node_count.div_ceil(wg);
+        let max_groups = self
+            .ctx
+            .device()
+            .limits()
+            .max_compute_workgroups_per_dimension;
+        // Lanes (at most one per node) must fit the packed lane word, and one dispatch row
+        // covers every node.
+        if groups > max_groups || u64::from(node_count) >= 1 << (32 - WIDE_LANE_BITS) {
+            return Err(TraceError::Gpu(format!(
+                "a tree of {node_count} nodes is above the GPU collapse's {} (trace it with --trace-bvh binary)",
+                (u64::from(max_groups) * u64::from(wg)).min(1 << (32 - WIDE_LANE_BITS)) - 1
+            )));
+        }
+        self.ensure_buffers(u64::from(node_count))?;
+        let b = self.buffers.as_ref().expect("allocated");
+        let k = &self.kernels;
+        let params = CollapseParams {
+            node_count,
+            width,
+            block_count: groups,
+            zero: 0,
+        };
+        self.ctx
+            .scoped("collapsing the tree for the wide traversal", || {
+                let device = self.ctx.device();
+                let queue = self.ctx.queue();
+                queue.write_buffer(&k.params, 0, bytemuck::bytes_of(&params));
+                let resources = [
+                    &k.params,
+                    nodes,
+                    &b.lanes,
+                    &b.state,
+                    &b.counts,
+                    &b.offsets,
+                    &b.block_sums,
+                ];
+                let entries: Vec<wgpu::BindGroupEntry> = resources
+                    .iter()
+                    .enumerate()
+                    .map(|(i, r)| wgpu::BindGroupEntry {
+                        binding: i as u32,
+                        resource: r.as_entire_binding(),
+                    })
+                    .collect();
+                let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("sahbvh collapse"),
+                    layout: &k.layout,
+                    entries: &entries,
+                });
+                let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("sahbvh collapse"),
+                });
+                {
+                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: Some("sahbvh collapse"),
+                        timestamp_writes: None,
+                    });
+                    pass.set_bind_group(0, &group, &[]);
+                    let [clear, expand, scan_blocks, scan_top, write] = &k.pipelines;
+                    pass.set_pipeline(clear);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                    // Each pass expands at least one more wide level; there are at most as
+                    // many wide levels as binary ones.
+                    pass.set_pipeline(expand);
+                    for _ in 0..depth.max(1) {
+                        pass.dispatch_workgroups(groups, 1, 1);
+                    }
+                    pass.set_pipeline(scan_blocks);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                    pass.set_pipeline(scan_top);
+                    pass.dispatch_workgroups(1, 1, 1);
+                    pass.set_pipeline(write);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                }
+                queue.submit([encoder.finish()]);
+            })
+            .map_err(gpu)?;
+        self.ctx
+            .wait("collapsing the tree for the wide traversal")
+            .map_err(gpu)?;
+        Ok(&b.lanes)
+    }
+
+    fn ensure_buffers(&mut self, nodes: u64) -> Result<(), TraceError> {
+        if self.buffers.as_ref().is_some_and(|b| b.capacity >= nodes) {
+            return Ok(());
+        }
+        self.buffers = None;
+        let capacity = nodes.next_power_of_two().max(nodes).max(1);
+        let blocks = capacity.div_ceil(u64::from(COLLAPSE_WORKGROUP_SIZE));
+        let device = self.ctx.device();
+        let buffer = |label, size: u64, usage| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        use wgpu::BufferUsages as U;
+        let node_bytes = std::mem::size_of::<GpuNode>() as u64;
+        let buffers = self
+            .ctx
+            .scoped("allocating the collapse's buffers", || CollapseBuffers {
+                lanes: buffer(
+                    "sahbvh wide lanes",
+                    capacity * node_bytes,
+                    U::STORAGE | U::COPY_SRC,
+                ),
+                state: buffer("sahbvh collapse state", capacity * 4, U::STORAGE),
+                counts: buffer("sahbvh collapse counts", capacity * 4, U::STORAGE),
+                offsets: buffer("sahbvh collapse offsets", capacity * 4, U::STORAGE),
+                block_sums: buffer("sahbvh collapse block sums", blocks * 4, U::STORAGE),
+                capacity,
+            })
+            .map_err(gpu)?;
+        self.buffers = Some(buffers);
+        Ok(())
+    }
+}
+
 /// `SahbvhTraceParams` of the kernel. 16 bytes.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
@@ -141,8 +335,7 @@ pub struct GpuTracer {
     ctx: GpuContext,
     /// Closest and occluded kernels over the binary tree, then over the wide tree.
     kernels: [[wgpu::ComputePipeline; 2]; 2],
-    collapse: CollapseKernels,
-    collapse_buffers: Option<CollapseBuffers>,
+    collapse: GpuCollapse,
     /// The layout the next tree is traced with.
     trace_bvh: TraceBvh,
     /// Time of the last collapse (0 when the last tree was traced as it was built).
@@ -187,7 +380,7 @@ impl GpuTracer {
                 ));
             }
         }
-        let collapse_src = collapse_kernel().map_err(codegen)?;
+        let collapse = GpuCollapse::new(ctx)?;
         let built = ctx
             .scoped("compiling the trace kernels", || {
                 let mut entries: Vec<wgpu::BindGroupLayoutEntry> =
@@ -231,22 +424,20 @@ impl GpuTracer {
                 let p: Vec<wgpu::ComputePipeline> =
                     sources.iter().map(|(l, src)| pipeline(l, src)).collect();
                 let kernels = [[p[0].clone(), p[1].clone()], [p[2].clone(), p[3].clone()]];
-                let collapse = collapse_pipelines(device, &collapse_src);
                 let params = device.create_buffer(&wgpu::BufferDescriptor {
                     label: Some("sahbvh trace params"),
                     size: std::mem::size_of::<TraceParams>() as u64,
                     usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                     mapped_at_creation: false,
                 });
-                (kernels, collapse, layout, params)
+                (kernels, layout, params)
             })
             .map_err(gpu)?;
-        let (kernels, collapse, layout, params) = built;
+        let (kernels, layout, params) = built;
         let mut tracer = GpuTracer {
             ctx: ctx.clone(),
             kernels,
             collapse,
-            collapse_buffers: None,
             trace_bvh: TraceBvh::default(),
             collapse_ms: 0.0,
             layout,
@@ -458,7 +649,10 @@ impl GpuTracer {
         let tree = match gpu_width(self.trace_bvh) {
             Some(width) if !empty => {
                 let start = Instant::now();
-                let lanes = self.collapse(&binary.buffers[0], node_count, width, depth)?;
+                let lanes = self
+                    .collapse
+                    .collapse(&binary.buffers[0], node_count, width, depth)?
+                    .clone();
                 self.collapse_ms = start.elapsed().as_secs_f64() * 1e3;
                 let [_, prim, pos, idx] = binary.buffers;
                 TreeBuffers {
@@ -470,142 +664,6 @@ impl GpuTracer {
             _ => TreeBuffers { empty, ..binary },
         };
         self.tree = Some(tree);
-        Ok(())
-    }
-
-    /// Collapses the binary tree in `nodes` (`node_count` nodes, `depth` levels below the
-    /// root at most) into the wide tree of at most `width` lanes per node, on the GPU; waits
-    /// for it and returns the buffer of lanes.
-    fn collapse(
-        &mut self,
-        nodes: &wgpu::Buffer,
-        node_count: u32,
-        width: u32,
-        depth: u32,
-    ) -> Result<wgpu::Buffer, TraceError> {
-        let wg = COLLAPSE_WORKGROUP_SIZE;
-        let groups = node_count.div_ceil(wg);
-        let max_groups = self
-            .ctx
-            .device()
-            .limits()
-            .max_compute_workgroups_per_dimension;
-        // Lanes (at most one per node) must fit the packed lane word, and one dispatch row
-        // covers every node.
-        if groups > max_groups || u64::from(node_count) >= 1 << (32 - WIDE_LANE_BITS) {
-            return Err(TraceError::Gpu(format!(
-                "a tree of {node_count} nodes is above the GPU collapse's {} (trace it with --trace-bvh binary)",
-                (u64::from(max_groups) * u64::from(wg)).min(1 << (32 - WIDE_LANE_BITS)) - 1
-            )));
-        }
-        self.ensure_collapse_buffers(u64::from(node_count))?;
-        let b = self.collapse_buffers.as_ref().expect("allocated");
-        let k = &self.collapse;
-        let params = CollapseParams {
-            node_count,
-            width,
-            block_count: groups,
-            zero: 0,
-        };
-        self.ctx
-            .scoped("collapsing the tree for the wide traversal", || {
-                let device = self.ctx.device();
-                let queue = self.ctx.queue();
-                queue.write_buffer(&k.params, 0, bytemuck::bytes_of(&params));
-                let resources = [
-                    &k.params,
-                    nodes,
-                    &b.lanes,
-                    &b.state,
-                    &b.counts,
-                    &b.offsets,
-                    &b.block_sums,
-                ];
-                let entries: Vec<wgpu::BindGroupEntry> = resources
-                    .iter()
-                    .enumerate()
-                    .map(|(i, r)| wgpu::BindGroupEntry {
-                        binding: i as u32,
-                        resource: r.as_entire_binding(),
-                    })
-                    .collect();
-                let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some("sahbvh collapse"),
-                    layout: &k.layout,
-                    entries: &entries,
-                });
-                let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("sahbvh collapse"),
-                });
-                {
-                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                        label: Some("sahbvh collapse"),
-                        timestamp_writes: None,
-                    });
-                    pass.set_bind_group(0, &group, &[]);
-                    let [clear, expand, scan_blocks, scan_top, write] = &k.pipelines;
-                    pass.set_pipeline(clear);
-                    pass.dispatch_workgroups(groups, 1, 1);
-                    // Each pass expands at least one more wide level; there are at most as
-                    // many wide levels as binary ones.
-                    pass.set_pipeline(expand);
-                    for _ in 0..depth.max(1) {
-                        pass.dispatch_workgroups(groups, 1, 1);
-                    }
-                    pass.set_pipeline(scan_blocks);
-                    pass.dispatch_workgroups(groups, 1, 1);
-                    pass.set_pipeline(scan_top);
-                    pass.dispatch_workgroups(1, 1, 1);
-                    pass.set_pipeline(write);
-                    pass.dispatch_workgroups(groups, 1, 1);
-                }
-                queue.submit([encoder.finish()]);
-            })
-            .map_err(gpu)?;
-        self.ctx
-            .wait("collapsing the tree for the wide traversal")
-            .map_err(gpu)?;
-        Ok(b.lanes.clone())
-    }
-
-    fn ensure_collapse_buffers(&mut self, nodes: u64) -> Result<(), TraceError> {
-        if self
-            .collapse_buffers
-            .as_ref()
-            .is_some_and(|b| b.capacity >= nodes)
-        {
-            return Ok(());
-        }
-        self.collapse_buffers = None;
-        let capacity = nodes.next_power_of_two().max(nodes).max(1);
-        let blocks = capacity.div_ceil(u64::from(COLLAPSE_WORKGROUP_SIZE));
-        let device = self.ctx.device();
-        let buffer = |label, size: u64, usage| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size,
-                usage,
-                mapped_at_creation: false,
-            })
-        };
-        use wgpu::BufferUsages as U;
-        let node_bytes = std::mem::size_of::<GpuNode>() as u64;
-        let buffers = self
-            .ctx
-            .scoped("allocating the collapse's buffers", || CollapseBuffers {
-                lanes: buffer(
-                    "sahbvh wide lanes",
-                    capacity * node_bytes,
-                    U::STORAGE | U::COPY_SRC,
-                ),
-                state: buffer("sahbvh collapse state", capacity * 4, U::STORAGE),
-                counts: buffer("sahbvh collapse counts", capacity * 4, U::STORAGE),
-                offsets: buffer("sahbvh collapse offsets", capacity * 4, U::STORAGE),
-                block_sums: buffer("sahbvh collapse block sums", blocks * 4, U::STORAGE),
-                capacity,
-            })
-            .map_err(gpu)?;
-        self.collapse_buffers = Some(buffers);
         Ok(())
     }
 
