@@ -161,7 +161,7 @@ fn the_package_runs_with_nothing_installed_and_reports_every_part() {
     assert!(ok, "run.sh failed:\n{out}");
     assert!(out.contains("adapter: "), "the adapter is printed:\n{out}");
     let j = json(&report, &out);
-    assert_eq!(j["format"], "sahbvh-gpu-check-v1");
+    assert_eq!(j["format"], "sahbvh-gpu-check-v2");
     assert_eq!(j["finished"], true, "{out}");
     assert_eq!(j["all_identical"], true, "{out}");
     assert_eq!(rows(&j, "errors").len(), 0, "{out}");
@@ -228,12 +228,25 @@ fn the_package_runs_with_nothing_installed_and_reports_every_part() {
     assert_eq!(frames.len(), 1);
     assert_eq!(frames[0]["frames"], 2);
     positive(&frames[0], "frame_median_ms");
+    // The frame loop traces the default layout, collapsed on the GPU every frame.
+    assert_eq!(frames[0]["trace_bvh"], "wide8");
+    positive(&frames[0], "collapse_median_ms");
     let tracing = rows(&j, "tracing");
-    let kinds: Vec<&str> = tracing
+    let kinds: Vec<String> = tracing
         .iter()
-        .map(|r| r["rays_kind"].as_str().unwrap())
+        .map(|r| {
+            format!(
+                "{} {}",
+                r["trace_bvh"].as_str().unwrap(),
+                r["rays_kind"].as_str().unwrap()
+            )
+        })
         .collect();
-    assert_eq!(kinds, ["primary", "shadow", "incoherent"]);
+    let want: Vec<String> = ["binary", "wide4", "wide8"]
+        .iter()
+        .flat_map(|l| ["primary", "shadow", "incoherent"].map(|k| format!("{l} {k}")))
+        .collect();
+    assert_eq!(kinds, want);
     for r in tracing {
         positive(r, "mrays_per_s");
     }

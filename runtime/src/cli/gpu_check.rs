@@ -17,7 +17,7 @@ use report::{
 use sahbvh::gpu::{GpuBuilder, GpuContext, GpuOptions, Planning, TimingSource};
 use sahbvh::motion::{Animation, MotionKind};
 use sahbvh::render::{Camera, CameraOverrides, Lighting, SceneTracer, SceneView};
-use sahbvh::trace::{Hit, Ray, RayTracer};
+use sahbvh::trace::{Hit, Ray, RayTracer, TraceBvh};
 use sahbvh::{Backend, BuildConfig, Bvh, Scene, TriangleMesh};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -891,9 +891,9 @@ fn frame_part(
         match row {
             Ok(row) => {
                 println!(
-                    "frames {} at {}x{}: {} frames, median {:.2} ms (build {:.2}, primary {:.2}, shadow {:.2}), worst {:.2} ms",
-                    row.scene, row.width, row.height, row.frames, row.frame_median_ms,
-                    row.build_median_ms, row.primary_median_ms, row.shadow_median_ms, row.frame_worst_ms
+                    "frames {} at {}x{} ({} BVH): {} frames, median {:.2} ms (build {:.2}, collapse {:.2}, primary {:.2}, shadow {:.2}), worst {:.2} ms",
+                    row.scene, row.width, row.height, row.trace_bvh, row.frames, row.frame_median_ms,
+                    row.build_median_ms, row.collapse_median_ms, row.primary_median_ms, row.shadow_median_ms, row.frame_worst_ms
                 );
                 run.report.frames.push(row);
                 run.save();
@@ -918,8 +918,8 @@ fn frame_loop(
     let mut hits = vec![Hit::MISS; primary.len()];
     let mut shadow = Vec::with_capacity(primary.len());
     let mut occluded = vec![false; primary.len()];
-    let (mut build, mut prim, mut shad, mut total) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut build, mut collapse, mut prim, mut shad, mut total) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let e = |e: &dyn std::fmt::Display| e.to_string();
     for f in 0..frames {
         if Instant::now() >= limit && !total.is_empty() {
@@ -929,6 +929,8 @@ fn frame_loop(
         let mesh = anim.frame(f).mesh();
         let t0 = Instant::now();
         build.push(tracer.build(&mesh).map_err(|x| e(&x))?);
+        // The wide layouts' collapse runs inside `build`, on the GPU, after the build proper.
+        collapse.push(tracer.collapse().map_or(0.0, |(_, ms)| ms));
         let t1 = Instant::now();
         tracer
             .closest_hits(&primary, &mut hits)
@@ -948,6 +950,8 @@ fn frame_loop(
         width: size.0,
         height: size.1,
         frames: total.len(),
+        trace_bvh: tracer.trace_bvh().name().into(),
+        collapse_median_ms: median(&collapse),
         build_median_ms: median(&build),
         build_worst_ms: max(&build),
         primary_median_ms: median(&prim),
@@ -1002,35 +1006,44 @@ fn trace_part(
             // One untimed pass of each kind (the buffers are sized on first use).
             tracer.closest_hits(&primary, &mut hits).map_err(e)?;
             let shadow_count = shadow_rays(&primary, &hits, light, &mut shadow);
-            tracer.occluded(&shadow, &mut occluded).map_err(e)?;
             let mut rows = Vec::new();
-            for kind in ["primary", "shadow", "incoherent"] {
-                let mut ms = Vec::new();
-                for _ in 0..batches {
-                    let t = Instant::now();
-                    match kind {
-                        "primary" => tracer.closest_hits(&primary, &mut hits).map_err(e)?,
-                        "shadow" => tracer.occluded(&shadow, &mut occluded).map_err(e)?,
-                        _ => tracer.closest_hits(&random, &mut hits).map_err(e)?,
+            // Every layout on the same rays (the shadow rays of the first one's hits: all
+            // layouts find the same hits), so the binary/wide trade is read off one run.
+            for layout in TraceBvh::ALL {
+                tracer.set_trace_bvh(layout).map_err(|x| x.to_string())?;
+                tracer.build(&scene.mesh()).map_err(|x| x.to_string())?;
+                tracer.closest_hits(&primary, &mut hits).map_err(e)?;
+                tracer.occluded(&shadow, &mut occluded).map_err(e)?;
+                tracer.closest_hits(&random, &mut hits).map_err(e)?;
+                for kind in ["primary", "shadow", "incoherent"] {
+                    let mut ms = Vec::new();
+                    for _ in 0..batches {
+                        let t = Instant::now();
+                        match kind {
+                            "primary" => tracer.closest_hits(&primary, &mut hits).map_err(e)?,
+                            "shadow" => tracer.occluded(&shadow, &mut occluded).map_err(e)?,
+                            _ => tracer.closest_hits(&random, &mut hits).map_err(e)?,
+                        }
+                        ms.push(t.elapsed().as_secs_f64() * 1e3);
                     }
-                    ms.push(t.elapsed().as_secs_f64() * 1e3);
+                    let rays = if kind == "shadow" {
+                        shadow_count
+                    } else {
+                        primary.len()
+                    };
+                    let m = median(&ms);
+                    rows.push(TraceRow {
+                        scene: s.name.clone(),
+                        triangles: scene.triangles.len() as u32,
+                        config: config.0.clone(),
+                        trace_bvh: layout.name().into(),
+                        rays_kind: kind.into(),
+                        rays,
+                        batches: ms.len(),
+                        median_ms: m,
+                        mrays_per_s: rays as f64 / m / 1e3,
+                    });
                 }
-                let rays = if kind == "shadow" {
-                    shadow_count
-                } else {
-                    primary.len()
-                };
-                let m = median(&ms);
-                rows.push(TraceRow {
-                    scene: s.name.clone(),
-                    triangles: scene.triangles.len() as u32,
-                    config: config.0.clone(),
-                    rays_kind: kind.into(),
-                    rays,
-                    batches: ms.len(),
-                    median_ms: m,
-                    mrays_per_s: rays as f64 / m / 1e3,
-                });
             }
             Ok(rows)
         });
@@ -1038,8 +1051,8 @@ fn trace_part(
             Ok(rows) => {
                 for r in &rows {
                     println!(
-                        "trace {} {}: {} rays in {:.2} ms, {:.1} Mrays/s",
-                        r.scene, r.rays_kind, r.rays, r.median_ms, r.mrays_per_s
+                        "trace {} {} {}: {} rays in {:.2} ms, {:.1} Mrays/s",
+                        r.scene, r.trace_bvh, r.rays_kind, r.rays, r.median_ms, r.mrays_per_s
                     );
                 }
                 run.report.tracing.extend(rows);

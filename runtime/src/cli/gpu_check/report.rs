@@ -10,7 +10,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// Name of the JSON format, checked by readers.
-pub const FORMAT: &str = "sahbvh-gpu-check-v1";
+pub const FORMAT: &str = "sahbvh-gpu-check-v2";
 
 /// The adapter the check ran on.
 #[derive(Clone, Debug, Default, Serialize)]
@@ -152,6 +152,11 @@ pub struct FrameRow {
     pub height: u32,
     /// Frames timed.
     pub frames: usize,
+    /// The layout traced (`binary`, `wide4`, `wide8`: the default).
+    pub trace_bvh: String,
+    /// Median ms of the wide layout's collapse on the GPU (0 for `binary`); part of the frame,
+    /// not of the build.
+    pub collapse_median_ms: f64,
     /// Median build ms.
     pub build_median_ms: f64,
     /// Slowest build ms.
@@ -175,6 +180,8 @@ pub struct TraceRow {
     pub triangles: u32,
     /// Build parameters of the traced tree.
     pub config: String,
+    /// The layout traced: `binary`, `wide4` or `wide8`.
+    pub trace_bvh: String,
     /// `primary`, `shadow` or `incoherent`.
     pub rays_kind: String,
     /// Rays traced per batch (skipped placeholder rays not counted).
@@ -454,20 +461,22 @@ impl Report {
             );
             let _ = writeln!(
                 m,
-                "| scene | triangles | config | size | frames | build median | build worst | primary median | shadow median | frame median | frame worst | FPS median |\n|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"
+                "| scene | triangles | config | BVH | size | frames | build median | build worst | collapse median | primary median | shadow median | frame median | frame worst | FPS median |\n|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
             );
             for r in &self.frames {
                 let _ = writeln!(
                     m,
-                    "| {} | {} | {} | {}x{} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} |",
+                    "| {} | {} | {} | {} | {}x{} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} |",
                     r.scene,
                     r.triangles,
                     r.config,
+                    r.trace_bvh,
                     r.width,
                     r.height,
                     r.frames,
                     r.build_median_ms,
                     r.build_worst_ms,
+                    r.collapse_median_ms,
                     r.primary_median_ms,
                     r.shadow_median_ms,
                     r.frame_median_ms,
@@ -484,15 +493,16 @@ impl Report {
             );
             let _ = writeln!(
                 m,
-                "| scene | triangles | config | rays | count | batches | median ms | Mrays/s |\n|---|---:|---|---|---:|---:|---:|---:|"
+                "| scene | triangles | config | BVH | rays | count | batches | median ms | Mrays/s |\n|---|---:|---|---|---|---:|---:|---:|---:|"
             );
             for r in &self.tracing {
                 let _ = writeln!(
                     m,
-                    "| {} | {} | {} | {} | {} | {} | {:.2} | {:.1} |",
+                    "| {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.1} |",
                     r.scene,
                     r.triangles,
                     r.config,
+                    r.trace_bvh,
                     r.rays_kind,
                     r.rays,
                     r.batches,
