@@ -440,6 +440,16 @@ fn gpu_collapse_matches_the_host_reference() {
                 "{layout}: the GPU collapse of the resident tree differs from the host reference"
             );
         }
+        // Told too few levels, the collapse finds out on the GPU and runs again with more.
+        tracer.set_layout(TraceBvh::Wide4);
+        tracer
+            .set_resident_tree(&builder.tree().unwrap(), 1)
+            .unwrap();
+        let want = wide_lanes(&bvh, 4).unwrap();
+        assert!(
+            tracer.read_traced_nodes(want.len()).unwrap() == want,
+            "a collapse told of one level only differs from the host reference"
+        );
         // The binary layout traces the tree as it was built.
         tracer.set_layout(TraceBvh::Binary);
         tracer.set_tree(&bvh, &mesh).unwrap();

@@ -103,6 +103,9 @@ struct CollapseBuffers {
     offsets: wgpu::Buffer,
     /// Per block of [`COLLAPSE_WORKGROUP_SIZE`] nodes.
     block_sums: wgpu::Buffer,
+    /// One word, nonzero when the expand passes were too few, and its read-back copy.
+    status: wgpu::Buffer,
+    status_read: wgpu::Buffer,
     /// Binary nodes the buffers hold.
     capacity: u64,
 }
@@ -162,9 +165,11 @@ impl GpuCollapse {
         })
     }
 
-    /// Collapses the binary tree in `nodes` (`node_count` nodes, `depth` levels below the
-    /// root at most) into the wide tree of at most `width` lanes per node (2..=8), on the GPU;
-    /// waits for it and returns the buffer of lanes (valid until the next collapse).
+    /// Collapses the binary tree in `nodes` (`node_count` nodes, about `depth` levels below
+    /// the root) into the wide tree of at most `width` lanes per node (2..=8), on the GPU;
+    /// waits for it and returns the buffer of lanes (valid until the next collapse). `depth`
+    /// sizes the first try: when the tree is deeper, the kernels say so (one status word read
+    /// back) and the collapse runs again with twice the passes.
     pub fn collapse(
         &mut self,
         nodes: &wgpu::Buffer,
@@ -202,64 +207,81 @@ impl GpuCollapse {
             block_count: groups,
             zero: 0,
         };
-        self.ctx
-            .scoped("collapsing the tree for the wide traversal", || {
-                let device = self.ctx.device();
-                let queue = self.ctx.queue();
-                queue.write_buffer(&k.params, 0, bytemuck::bytes_of(&params));
-                let resources = [
-                    &k.params,
-                    nodes,
-                    &b.lanes,
-                    &b.state,
-                    &b.counts,
-                    &b.offsets,
-                    &b.block_sums,
-                ];
-                let entries: Vec<wgpu::BindGroupEntry> = resources
-                    .iter()
-                    .enumerate()
-                    .map(|(i, r)| wgpu::BindGroupEntry {
-                        binding: i as u32,
-                        resource: r.as_entire_binding(),
-                    })
-                    .collect();
-                let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some("sahbvh collapse"),
-                    layout: &k.layout,
-                    entries: &entries,
-                });
-                let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("sahbvh collapse"),
-                });
-                {
-                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+        // Each expand pass expands at least one more wide level, and there are at most as many
+        // wide levels as binary ones.
+        let mut passes = depth.max(1);
+        loop {
+            self.ctx
+                .scoped("collapsing the tree for the wide traversal", || {
+                    let device = self.ctx.device();
+                    let queue = self.ctx.queue();
+                    queue.write_buffer(&k.params, 0, bytemuck::bytes_of(&params));
+                    let resources = [
+                        &k.params,
+                        nodes,
+                        &b.lanes,
+                        &b.state,
+                        &b.counts,
+                        &b.offsets,
+                        &b.block_sums,
+                        &b.status,
+                    ];
+                    let entries: Vec<wgpu::BindGroupEntry> = resources
+                        .iter()
+                        .enumerate()
+                        .map(|(i, r)| wgpu::BindGroupEntry {
+                            binding: i as u32,
+                            resource: r.as_entire_binding(),
+                        })
+                        .collect();
+                    let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
                         label: Some("sahbvh collapse"),
-                        timestamp_writes: None,
+                        layout: &k.layout,
+                        entries: &entries,
                     });
-                    pass.set_bind_group(0, &group, &[]);
-                    let [clear, expand, scan_blocks, scan_top, write] = &k.pipelines;
-                    pass.set_pipeline(clear);
-                    pass.dispatch_workgroups(groups, 1, 1);
-                    // Each pass expands at least one more wide level; there are at most as
-                    // many wide levels as binary ones.
-                    pass.set_pipeline(expand);
-                    for _ in 0..depth.max(1) {
+                    let mut encoder =
+                        device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                            label: Some("sahbvh collapse"),
+                        });
+                    {
+                        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                            label: Some("sahbvh collapse"),
+                            timestamp_writes: None,
+                        });
+                        pass.set_bind_group(0, &group, &[]);
+                        let [clear, expand, scan_blocks, scan_top, write] = &k.pipelines;
+                        pass.set_pipeline(clear);
+                        pass.dispatch_workgroups(groups, 1, 1);
+                        pass.set_pipeline(expand);
+                        for _ in 0..passes {
+                            pass.dispatch_workgroups(groups, 1, 1);
+                        }
+                        pass.set_pipeline(scan_blocks);
+                        pass.dispatch_workgroups(groups, 1, 1);
+                        pass.set_pipeline(scan_top);
+                        pass.dispatch_workgroups(1, 1, 1);
+                        pass.set_pipeline(write);
                         pass.dispatch_workgroups(groups, 1, 1);
                     }
-                    pass.set_pipeline(scan_blocks);
-                    pass.dispatch_workgroups(groups, 1, 1);
-                    pass.set_pipeline(scan_top);
-                    pass.dispatch_workgroups(1, 1, 1);
-                    pass.set_pipeline(write);
-                    pass.dispatch_workgroups(groups, 1, 1);
-                }
-                queue.submit([encoder.finish()]);
+                    encoder.copy_buffer_to_buffer(&b.status, 0, &b.status_read, 0, 4);
+                    queue.submit([encoder.finish()]);
+                })
+                .map_err(gpu)?;
+            let mut pending = 0u32;
+            read_mapped(&self.ctx, &b.status_read, 4, |d| {
+                pending = u32::from_le_bytes(d.try_into().expect("4 bytes"));
             })
             .map_err(gpu)?;
-        self.ctx
-            .wait("collapsing the tree for the wide traversal")
-            .map_err(gpu)?;
+            if pending == 0 {
+                break;
+            }
+            if passes >= node_count {
+                return Err(TraceError::Gpu(format!(
+                    "the collapse of a {node_count}-node tree did not finish in {passes} passes: not a tree"
+                )));
+            }
+            passes = passes.saturating_mul(2).min(node_count);
+        }
         Ok(&b.lanes)
     }
 
@@ -293,6 +315,12 @@ impl GpuCollapse {
                 counts: buffer("sahbvh collapse counts", capacity * 4, U::STORAGE),
                 offsets: buffer("sahbvh collapse offsets", capacity * 4, U::STORAGE),
                 block_sums: buffer("sahbvh collapse block sums", blocks * 4, U::STORAGE),
+                status: buffer("sahbvh collapse status", 4, U::STORAGE | U::COPY_SRC),
+                status_read: buffer(
+                    "sahbvh collapse status read-back",
+                    4,
+                    U::MAP_READ | U::COPY_DST,
+                ),
                 capacity,
             })
             .map_err(gpu)?;
@@ -845,7 +873,7 @@ fn collapse_pipelines(device: &wgpu::Device, src: &str) -> CollapseKernels {
         count: None,
     }];
     entries.push(storage_entry(1, true));
-    entries.extend((2..7).map(|b| storage_entry(b, false)));
+    entries.extend((2..8).map(|b| storage_entry(b, false)));
     let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("sahbvh collapse"),
         entries: &entries,
