@@ -733,3 +733,54 @@ fn scene_tracer_layouts_give_the_same_hits() {
     let e = "wide16".parse::<TraceBvh>().unwrap_err();
     assert!(e.contains("binary, wide4, wide8"), "{e}");
 }
+
+/// The GPU frame loop's tracer (`SceneTracer` on the GPU: the builder's resident tree,
+/// collapsed on the GPU) takes every layout, reports the collapse, and finds the CPU tracer's
+/// hits on the rays of a frame.
+#[test]
+fn gpu_scene_tracer_takes_every_layout() {
+    use sahbvh::render::SceneTracer;
+    let mut tracer = match SceneTracer::new(sahbvh::Backend::Gpu, &BuildConfig::default()) {
+        Ok(t) => t,
+        Err(e) => {
+            return sahbvh_tests::skip_without_gpu(
+                "gpu_scene_tracer_takes_every_layout",
+                &e.to_string(),
+            )
+        }
+    };
+    let scene = fixtures::cornell_box();
+    let mesh = scene.mesh();
+    let (bvh, _) = sahbvh_cpu::build(&mesh, &BuildConfig::default()).unwrap();
+    let cpu = CpuTracer::new(&bvh, &mesh);
+    let sets = frame_rays(&scene, &cpu, (48, 36));
+    // The default is the CPU's default, wide8.
+    assert_eq!(tracer.trace_bvh(), TraceBvh::Wide8);
+    for layout in TraceBvh::ALL {
+        tracer.set_trace_bvh(layout).unwrap();
+        tracer.build(&mesh).unwrap();
+        match tracer.collapse() {
+            None => assert_eq!(layout, TraceBvh::Binary),
+            Some((l, ms)) => assert!(l == layout && ms > 0.0, "{l} {ms}"),
+        }
+        assert!(tracer.describe().contains(layout.name()));
+        for (kind, rays) in &sets {
+            let mut hits = vec![Hit::MISS; rays.len()];
+            tracer.closest_hits(rays, &mut hits).unwrap();
+            let mut occluded = vec![false; rays.len()];
+            tracer.occluded(rays, &mut occluded).unwrap();
+            let differing = (0..rays.len())
+                .filter(|&i| {
+                    let c = cpu.closest_hit(&rays[i]);
+                    (c.triangle, c.t.to_bits()) != (hits[i].triangle, hits[i].t.to_bits())
+                        || cpu.any_hit(&rays[i]) != occluded[i]
+                })
+                .count();
+            assert!(
+                differing * 200 <= rays.len(),
+                "{kind} ({layout}): {differing} of {} rays differ from the CPU",
+                rays.len()
+            );
+        }
+    }
+}
