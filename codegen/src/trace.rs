@@ -182,7 +182,32 @@ struct TraceContext {
     node_struct: String,
     trace_structs: String,
     slab_slack: String,
+    sort_network: &'static [(u32, u32)],
 }
+
+/// A sorting network of 8 keys (19 compare-exchanges, optimal for 8), for the wide traversal's
+/// nearest-first order; a test checks it sorts every 0/1 input.
+const SORT_NETWORK_8: &[(u32, u32)] = &[
+    (0, 2),
+    (1, 3),
+    (4, 6),
+    (5, 7),
+    (0, 4),
+    (1, 5),
+    (2, 6),
+    (3, 7),
+    (0, 1),
+    (2, 3),
+    (4, 5),
+    (6, 7),
+    (2, 4),
+    (3, 5),
+    (1, 4),
+    (3, 6),
+    (1, 2),
+    (3, 4),
+    (5, 6),
+];
 
 /// The template context; `mode` is `None` for the module and the collapse.
 fn context(
@@ -235,6 +260,7 @@ fn context(
             .collect::<Vec<_>>()
             .join("\n"),
         slab_slack: crate::f32_literal(SLAB_SLACK),
+        sort_network: SORT_NETWORK_8,
     })
 }
 
@@ -390,6 +416,21 @@ mod tests {
             }
         }
         insta::assert_snapshot!("trace_collapse.wgsl", collapse_kernel().unwrap());
+    }
+
+    /// The 0-1 principle: a network that sorts every input of zeros and ones sorts everything.
+    #[test]
+    fn the_sorting_network_sorts() {
+        for bits in 0u32..256 {
+            let mut v: Vec<u32> = (0..8).map(|i| bits >> i & 1).collect();
+            for &(a, b) in SORT_NETWORK_8 {
+                let (a, b) = (a as usize, b as usize);
+                if v[a] > v[b] {
+                    v.swap(a, b);
+                }
+            }
+            assert!(v.windows(2).all(|w| w[0] <= w[1]), "{bits:08b}: {v:?}");
+        }
     }
 
     #[test]
