@@ -234,6 +234,17 @@ fn small_capacities_shrink_workgroup_memory() {
         last = k.workgroup_memory_bytes;
     }
     assert!(last <= 16 * 1024, "capacity 32 needs {last} bytes");
+    // The default small_below (256) runs on devices with WebGPU's minimum of 16 KiB.
+    let default = render_kernel(&VariantKey {
+        small_capacity: 256,
+        ..VariantKey::new(Stage::Small, Tier::Small, 16)
+    })
+    .unwrap();
+    assert!(
+        default.workgroup_memory_bytes <= 15 * 1024,
+        "{} bytes",
+        default.workgroup_memory_bytes
+    );
 }
 
 #[test]
