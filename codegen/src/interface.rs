@@ -41,8 +41,6 @@ pub enum Role {
     GroupBins,
     /// Large-tier partial reductions (`BinSet`).
     PartialBins,
-    /// Per medium/large task, by task-list position (`BinSet`).
-    NodeBins,
     /// Per task ordinal (`SplitDecision`).
     Decisions,
     /// Two `u32` per task ordinal: references taken on the left and the right; after the level,
@@ -68,7 +66,7 @@ pub enum Role {
 
 impl Role {
     /// Every role, in binding order.
-    pub const ALL: [Role; 24] = [
+    pub const ALL: [Role; 23] = [
         Role::Params,
         Role::Positions,
         Role::Indices,
@@ -83,7 +81,6 @@ impl Role {
         Role::TaskList,
         Role::GroupBins,
         Role::PartialBins,
-        Role::NodeBins,
         Role::Decisions,
         Role::Cursors,
         Role::NextParams,
@@ -117,7 +114,6 @@ impl Role {
             Role::TaskList => "task_list",
             Role::GroupBins => "group_bins",
             Role::PartialBins => "partial_bins",
-            Role::NodeBins => "node_bins",
             Role::Decisions => "decisions",
             Role::Cursors => "cursors",
             Role::NextParams => "next_params",
@@ -144,8 +140,7 @@ pub struct TierRange {
     pub group_offset: u32,
     /// Work groups of the tier's binning and partition dispatches.
     pub group_count: u32,
-    /// First entry of the tier's task ordinals in [`Role::TaskList`]; for the medium and large
-    /// tiers also the tier's first slot in [`Role::NodeBins`].
+    /// First entry of the tier's task ordinals in [`Role::TaskList`].
     pub task_offset: u32,
     /// Tasks of the tier.
     pub task_count: u32,

@@ -10,8 +10,8 @@
 //! | tier | stages of a level, in dispatch order ([`level_stages`]) |
 //! |---|---|
 //! | small | none: after the levels, `small`, `small_offsets`, `small_place` ([`SMALL_STAGES`]) |
-//! | medium | `bin`, `reduce`, `split`, `partition`, `emit` |
-//! | large | `bin`, `reduce`, `reduce_final`, `split`, `partition`, `emit` |
+//! | medium | `bin`, `split` (reducing the groups' bins), `partition`, `emit` |
+//! | large | `bin`, `reduce` (partials), `split` (reducing the partials), `partition`, `emit` |
 //!
 //! Every tier also lists the once-per-build `prepare` and the GPU planner's `plan_scan`,
 //! `plan_offsets`, `plan_write` ([`stages_of`]): those do not depend on the tier, and a build
@@ -55,10 +55,9 @@ pub enum Stage {
     Prepare,
     /// Per-work-group bins (medium and large tiers).
     Bin,
-    /// Bin reduction: per node (medium) or per partial (large).
+    /// Large tier: partial bin reductions of `reduction_fan_in` groups each.
     Reduce,
-    /// Final reduction of the large tier's partials.
-    ReduceFinal,
+    /// The node's bin reduction (over its groups' bins, or a large node's partials) and the
     /// SAH split search; initialises the child records and cursors.
     Split,
     /// Partition with one atomic per group per side; child bounds.
@@ -85,11 +84,10 @@ pub enum Stage {
 
 impl Stage {
     /// Every stage.
-    pub const ALL: [Stage; 13] = [
+    pub const ALL: [Stage; 12] = [
         Stage::Prepare,
         Stage::Bin,
         Stage::Reduce,
-        Stage::ReduceFinal,
         Stage::Split,
         Stage::Partition,
         Stage::Small,
@@ -107,7 +105,6 @@ impl Stage {
             Stage::Prepare => "prepare",
             Stage::Bin => "bin",
             Stage::Reduce => "reduce",
-            Stage::ReduceFinal => "reduce_final",
             Stage::Split => "split",
             Stage::Partition => "partition",
             Stage::Small => "small",
@@ -141,17 +138,10 @@ impl fmt::Display for Stage {
 pub fn level_stages(tier: Tier) -> &'static [Stage] {
     match tier {
         Tier::Small => &[],
-        Tier::Medium => &[
-            Stage::Bin,
-            Stage::Reduce,
-            Stage::Split,
-            Stage::Partition,
-            Stage::Emit,
-        ],
+        Tier::Medium => &[Stage::Bin, Stage::Split, Stage::Partition, Stage::Emit],
         Tier::Large => &[
             Stage::Bin,
             Stage::Reduce,
-            Stage::ReduceFinal,
             Stage::Split,
             Stage::Partition,
             Stage::Emit,

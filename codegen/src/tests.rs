@@ -113,12 +113,12 @@ fn rejects_bins_outside_the_range_with_the_variant_named() {
 
 #[test]
 fn rejects_stages_a_tier_does_not_have() {
-    let e = render(&VariantKey::new(Stage::ReduceFinal, Tier::Medium, 16)).unwrap_err();
+    let e = render(&VariantKey::new(Stage::Reduce, Tier::Medium, 16)).unwrap_err();
     assert_eq!(
         e.to_string(),
-        "variant reduce_final.medium.b16.w256: the medium tier has no `reduce_final` stage \
-         (its stages: prepare, bin, reduce, split, partition, emit, plan_scan, \
-         plan_offsets, plan_write)"
+        "variant reduce.medium.b16.w256: the medium tier has no `reduce` stage \
+         (its stages: prepare, bin, split, partition, emit, plan_scan, plan_offsets, \
+         plan_write)"
     );
     assert!(render(&VariantKey::new(Stage::Bin, Tier::Small, 16)).is_err());
     assert!(render(&VariantKey::new(Stage::Emit, Tier::Small, 16)).is_err());
@@ -175,8 +175,8 @@ fn parse_errors_name_the_variant_and_the_line() {
 
 #[test]
 fn stages_per_tier_are_data() {
-    assert!(stages_of(Tier::Large).contains(&Stage::ReduceFinal));
-    assert!(!stages_of(Tier::Medium).contains(&Stage::ReduceFinal));
+    assert!(stages_of(Tier::Large).contains(&Stage::Reduce));
+    assert!(!stages_of(Tier::Medium).contains(&Stage::Reduce));
     assert_eq!(level_stages(Tier::Small), &[]);
     assert_eq!(
         stages_of(Tier::Small),
@@ -355,6 +355,17 @@ fn refinement_round_variants_validate() {
     );
     assert_eq!(
         level_passes(Tier::Medium, 1),
+        vec![
+            (Stage::Bin, 0),
+            (Stage::Split, 0),
+            (Stage::Bin, 1),
+            (Stage::Split, 1),
+            (Stage::Partition, 0),
+            (Stage::Emit, 0),
+        ]
+    );
+    assert_eq!(
+        level_passes(Tier::Large, 1),
         vec![
             (Stage::Bin, 0),
             (Stage::Reduce, 0),

@@ -1,7 +1,7 @@
 //! The WGSL tera templates, embedded at compile time so that a missing template fails the build,
 //! not the user's run. Rendering and validation live in the `sahbvh-codegen` crate.
 //!
-//! One template per build stage (`prepare`, `bin`, `reduce`, `reduce_final`, `split`,
+//! One template per build stage (`prepare`, `bin`, `reduce`, `split`,
 //! `partition`, `emit`, the GPU planner's `plan_scan`, `plan_offsets`, `plan_write`, and the
 //! small subtrees' `small`, `small_offsets`, `small_place`); tier, bin count and work-group size are template context,
 //! never copies. The `partials/` pieces (keys and u64 helpers, the binning rules, the bin
@@ -45,10 +45,6 @@ pub const TEMPLATES: &[(&str, &str)] = &[
     (
         "reduce.wgsl.tera",
         include_str!("../templates/reduce.wgsl.tera"),
-    ),
-    (
-        "reduce_final.wgsl.tera",
-        include_str!("../templates/reduce_final.wgsl.tera"),
     ),
     (
         "split.wgsl.tera",

@@ -16,7 +16,7 @@ pub struct Args {
     /// Tiers to render (small, medium, large), comma-separated; all by default.
     #[arg(long, value_delimiter = ',')]
     pub tiers: Vec<String>,
-    /// Stages to render (prepare, bin, reduce, reduce_final, split, partition, small, emit),
+    /// Stages to render (prepare, bin, reduce, split, partition, emit, small, small_offsets, small_place),
     /// comma-separated; every stage of each tier by default.
     #[arg(long, value_delimiter = ',')]
     pub stages: Vec<String>,

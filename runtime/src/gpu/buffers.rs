@@ -12,14 +12,15 @@ use sahbvh_kernels::layout::{
 use sahbvh_kernels::BuildConfig;
 use std::mem::size_of;
 
-/// Timestamp queries per level: at most one pass per stage of every tier, with the medium and
-/// large tiers' bin, reduce and split passes repeated for up to `MAX_REFINE` = 3 refinement
-/// rounds (2 + 14 + 18), the prepare pass and the three planner passes (38), rounded up to a
-/// multiple of the resolve alignment; two timestamps each.
+/// Timestamp queries per level: at most one pass per stage of every tier, with the medium
+/// tier's bin and split passes and the large tier's bin, reduce and split passes repeated for up
+/// to `MAX_REFINE` = 3 refinement rounds (10 + 14), the prepare pass and the three planner
+/// passes (28; the small phase has 3), rounded up to a multiple of the resolve alignment; two
+/// timestamps each.
 pub(crate) const MAX_PASSES_PER_LEVEL: u32 = 48;
 const _: () = assert!(
-    2 + (3 * (1 + sahbvh_kernels::rules::MAX_REFINE) + 2)
-        + (4 * (1 + sahbvh_kernels::rules::MAX_REFINE) + 2)
+    (2 * (1 + sahbvh_kernels::rules::MAX_REFINE) + 2)
+        + (3 * (1 + sahbvh_kernels::rules::MAX_REFINE) + 2)
         + 4
         <= MAX_PASSES_PER_LEVEL
 );
@@ -104,7 +105,6 @@ pub(crate) struct BuildBuffers {
     pub task_list: wgpu::Buffer,
     pub group_bins: wgpu::Buffer,
     pub partial_bins: wgpu::Buffer,
-    pub node_bins: wgpu::Buffer,
     pub decisions: wgpu::Buffer,
     pub cursors: wgpu::Buffer,
     /// Mappable copy of the cursors (the level summary).
@@ -212,15 +212,6 @@ fn specs(cap: &Capacity) -> Vec<Spec> {
             name: "partial_bins",
             bytes: cap.partials * cap.bin_set_bytes,
             holds: format!("{} bin sets of {} bytes", cap.partials, cap.bin_set_bytes),
-            usage: STORAGE,
-        },
-        Spec {
-            name: "node_bins",
-            bytes: cap.multi_group_tasks * cap.bin_set_bytes,
-            holds: format!(
-                "{} bin sets of {} bytes",
-                cap.multi_group_tasks, cap.bin_set_bytes
-            ),
             usage: STORAGE,
         },
         Spec {
@@ -400,7 +391,6 @@ impl BuildBuffers {
             task_list: by_name("task_list"),
             group_bins: by_name("group_bins"),
             partial_bins: by_name("partial_bins"),
-            node_bins: by_name("node_bins"),
             decisions: by_name("decisions"),
             cursors: by_name("cursors"),
             cursors_readback: readback("cursors readback", bytes_of("cursors")),
@@ -444,7 +434,6 @@ impl BuildBuffers {
             task_list,
             group_bins,
             partial_bins,
-            node_bins,
             decisions,
             cursors,
             cursors_readback,
@@ -470,7 +459,6 @@ impl BuildBuffers {
             task_list,
             group_bins,
             partial_bins,
-            node_bins,
             decisions,
             cursors,
             cursors_readback,
@@ -510,7 +498,6 @@ impl BuildBuffers {
             "task_list" => &self.task_list,
             "group_bins" => &self.group_bins,
             "partial_bins" => &self.partial_bins,
-            "node_bins" => &self.node_bins,
             "decisions" => &self.decisions,
             "cursors" => &self.cursors,
             "block_totals" => &self.block_totals,
@@ -539,7 +526,6 @@ impl BuildBuffers {
             Role::TaskList => &self.task_list,
             Role::GroupBins => &self.group_bins,
             Role::PartialBins => &self.partial_bins,
-            Role::NodeBins => &self.node_bins,
             Role::Decisions => &self.decisions,
             Role::Cursors => &self.cursors,
             Role::NextParams => &self.next_params,

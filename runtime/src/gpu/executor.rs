@@ -144,7 +144,7 @@ fn timed(stage: Stage) -> TimedStage {
     match stage {
         Stage::Prepare => TimedStage::Prepare,
         Stage::Bin => TimedStage::Binning,
-        Stage::Reduce | Stage::ReduceFinal => TimedStage::Reduction,
+        Stage::Reduce => TimedStage::Reduction,
         Stage::Split => TimedStage::Split,
         Stage::Partition => TimedStage::Partition,
         Stage::Small | Stage::SmallOffsets | Stage::SmallPlace => TimedStage::SmallTier,
