@@ -14,9 +14,9 @@ fn every_variant_renders_and_validates() {
         None,
         sahbvh_codegen::DEFAULT_WORKGROUP_SIZE,
     );
-    // prepare, the tier's stages (small: the 3 subtree stages; medium 5, large 6 per level)
-    // and the 3 planner stages, per tier.
-    assert_eq!(keys.len(), 5 * (3 * 4 + 3 + 5 + 6));
+    // prepare, emit and the 3 planner stages per tier, and the tier's own stages (small: the 3
+    // subtree stages; medium 3, large 4 per level).
+    assert_eq!(keys.len(), 5 * (3 * 5 + 3 + 3 + 4));
     for key in keys {
         if let Err(e) = render_kernel(&key) {
             panic!("{e}");

@@ -208,7 +208,7 @@ pub struct DispatchSize {
     pub z: u32,
 }
 
-/// The dispatch sizes of one level, written by the GPU planner of the level before. 108 bytes.
+/// The dispatch sizes of one level, written by the GPU planner of the level before. 84 bytes.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct LevelDispatches {
@@ -216,23 +216,19 @@ pub struct LevelDispatches {
     pub medium_groups: DispatchSize,
     /// Medium-tier reduction and split: one group per task.
     pub medium_tasks: DispatchSize,
-    /// Medium-tier emission: two invocations per task.
-    pub medium_emit: DispatchSize,
     /// Large-tier binning and partition.
     pub large_groups: DispatchSize,
     /// Large-tier partial reductions.
     pub large_partials: DispatchSize,
     /// Large-tier final reduction and split.
     pub large_tasks: DispatchSize,
-    /// Large-tier emission.
-    pub large_emit: DispatchSize,
     /// The small subtree kernels (`small`, `small_place`): one group per subtree once no
     /// level task is left, else none.
     pub small_subtrees: DispatchSize,
-    /// The planner's per-block passes over the level's children.
+    /// The planner's per-block passes over the level's children (`plan_scan` also emits them).
     pub plan_blocks: DispatchSize,
 }
-const _: () = assert!(std::mem::size_of::<LevelDispatches>() == 108);
+const _: () = assert!(std::mem::size_of::<LevelDispatches>() == 84);
 
 /// Per block of a level's children: how many of each kind precede (or are in) it. 32 bytes.
 #[repr(C)]
@@ -326,11 +322,9 @@ pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
         fields: &[
             ("medium_groups", "DispatchSize"),
             ("medium_tasks", "DispatchSize"),
-            ("medium_emit", "DispatchSize"),
             ("large_groups", "DispatchSize"),
             ("large_partials", "DispatchSize"),
             ("large_tasks", "DispatchSize"),
-            ("large_emit", "DispatchSize"),
             ("small_subtrees", "DispatchSize"),
             ("plan_blocks", "DispatchSize"),
         ],

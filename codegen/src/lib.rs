@@ -10,8 +10,11 @@
 //! | tier | stages of a level, in dispatch order ([`level_stages`]) |
 //! |---|---|
 //! | small | none: after the levels, `small`, `small_offsets`, `small_place` ([`SMALL_STAGES`]) |
-//! | medium | `bin`, `split` (reducing the groups' bins), `partition`, `emit` |
-//! | large | `bin`, `reduce` (partials), `split` (reducing the partials), `partition`, `emit` |
+//! | medium | `bin`, `split` (reducing the groups' bins), `partition` |
+//! | large | `bin`, `reduce` (partials), `split` (reducing the partials), `partition` |
+//!
+//! After every tier's passes, one `emit` over all the level's tasks (host planning), or the
+//! planner, whose `plan_scan` emits the level's children on the way (GPU planning).
 //!
 //! Every tier also lists the once-per-build `prepare` and the GPU planner's `plan_scan`,
 //! `plan_offsets`, `plan_write` ([`stages_of`]): those do not depend on the tier, and a build
@@ -65,10 +68,11 @@ pub enum Stage {
     /// A whole small subtree on-chip, one work group each: every node binned, split and
     /// partitioned, the block written to scratch.
     Small,
-    /// Inner nodes, leaves and their sorted prim indices.
+    /// Inner nodes, leaves and their sorted prim indices, all tasks of a level (host planning;
+    /// `plan_scan` does it with GPU planning).
     Emit,
-    /// GPU planning, pass 1: per block of the level's children, the totals of the next level's
-    /// tasks, tiers, groups and partials.
+    /// GPU planning, pass 1: emits the level's children and, per block of them, the totals of
+    /// the next level's tasks, tiers, groups and partials.
     PlanScan,
     /// GPU planning, pass 2 (one work group): prefix over the blocks, the next level's
     /// uniform, dispatch sizes and schedule statistics.
@@ -138,14 +142,8 @@ impl fmt::Display for Stage {
 pub fn level_stages(tier: Tier) -> &'static [Stage] {
     match tier {
         Tier::Small => &[],
-        Tier::Medium => &[Stage::Bin, Stage::Split, Stage::Partition, Stage::Emit],
-        Tier::Large => &[
-            Stage::Bin,
-            Stage::Reduce,
-            Stage::Split,
-            Stage::Partition,
-            Stage::Emit,
-        ],
+        Tier::Medium => &[Stage::Bin, Stage::Split, Stage::Partition],
+        Tier::Large => &[Stage::Bin, Stage::Reduce, Stage::Split, Stage::Partition],
     }
 }
 
@@ -183,11 +181,12 @@ pub const PLAN_STAGES: [Stage; 3] = [Stage::PlanScan, Stage::PlanOffsets, Stage:
 pub const SMALL_STAGES: [Stage; 3] = [Stage::Small, Stage::SmallOffsets, Stage::SmallPlace];
 
 /// Every stage that has a variant in `tier`: `prepare`, the tier's [`level_stages`] (for the
-/// small tier the [`SMALL_STAGES`]), and the [`PLAN_STAGES`]. `prepare` and the planner do not
-/// depend on the tier; a build compiles them in the variant of its root's tier.
+/// small tier the [`SMALL_STAGES`]), `emit` and the [`PLAN_STAGES`]. `prepare`, `emit` and the
+/// planner do not depend on the tier; a build compiles them in the variant of its root's tier.
 pub fn stages_of(tier: Tier) -> Vec<Stage> {
     let mut v = vec![Stage::Prepare];
     v.extend_from_slice(level_stages(tier));
+    v.push(Stage::Emit);
     if tier == Tier::Small {
         v.extend_from_slice(&SMALL_STAGES);
     }

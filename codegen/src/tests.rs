@@ -52,11 +52,9 @@ fn interface_structs_match_rust_and_the_atomic_view_matches_node_record() {
     let rust = [
         std::mem::offset_of!(interface::LevelDispatches, medium_groups),
         std::mem::offset_of!(interface::LevelDispatches, medium_tasks),
-        std::mem::offset_of!(interface::LevelDispatches, medium_emit),
         std::mem::offset_of!(interface::LevelDispatches, large_groups),
         std::mem::offset_of!(interface::LevelDispatches, large_partials),
         std::mem::offset_of!(interface::LevelDispatches, large_tasks),
-        std::mem::offset_of!(interface::LevelDispatches, large_emit),
         std::mem::offset_of!(interface::LevelDispatches, small_subtrees),
         std::mem::offset_of!(interface::LevelDispatches, plan_blocks),
     ];
@@ -121,7 +119,7 @@ fn rejects_stages_a_tier_does_not_have() {
          plan_write)"
     );
     assert!(render(&VariantKey::new(Stage::Bin, Tier::Small, 16)).is_err());
-    assert!(render(&VariantKey::new(Stage::Emit, Tier::Small, 16)).is_err());
+    assert!(render(&VariantKey::new(Stage::Partition, Tier::Small, 16)).is_err());
     assert!(render(&VariantKey::new(Stage::Small, Tier::Medium, 16)).is_err());
     let e = render(&VariantKey {
         workgroup_size: 100,
@@ -361,7 +359,6 @@ fn refinement_round_variants_validate() {
             (Stage::Bin, 1),
             (Stage::Split, 1),
             (Stage::Partition, 0),
-            (Stage::Emit, 0),
         ]
     );
     assert_eq!(
@@ -374,7 +371,6 @@ fn refinement_round_variants_validate() {
             (Stage::Reduce, 0),
             (Stage::Split, 1),
             (Stage::Partition, 0),
-            (Stage::Emit, 0),
         ]
     );
     assert_eq!(level_passes(Tier::Small, 2), vec![]);

@@ -71,6 +71,10 @@ pub const TEMPLATES: &[(&str, &str)] = &[
         include_str!("../templates/emit.wgsl.tera"),
     ),
     (
+        "partials/emit_child.wgsl.tera",
+        include_str!("../templates/partials/emit_child.wgsl.tera"),
+    ),
+    (
         "partials/plan_children.wgsl.tera",
         include_str!("../templates/partials/plan_children.wgsl.tera"),
     ),

@@ -159,12 +159,11 @@ fn tier_index(tier: Tier) -> usize {
 
 /// Work groups of `stage` for a tier's range of the level (what the GPU planner writes into
 /// [`LevelDispatches`] for the next level).
-fn dispatch_count(stage: Stage, tier: Tier, range: &TierRange, workgroup_size: u32) -> u32 {
+fn dispatch_count(stage: Stage, tier: Tier, range: &TierRange) -> u32 {
     match stage {
         Stage::SmallOffsets => 1,
         Stage::Bin | Stage::Partition => range.group_count,
         Stage::Reduce if tier == Tier::Large => range.partial_count,
-        Stage::Emit => (2 * range.task_count).div_ceil(workgroup_size),
         _ => range.task_count,
     }
 }
@@ -173,11 +172,9 @@ fn dispatch_count(stage: Stage, tier: Tier, range: &TierRange, workgroup_size: u
 fn dispatch_offset(stage: Stage, tier: Tier) -> u64 {
     let offset = match (tier, stage) {
         (Tier::Medium, Stage::Bin | Stage::Partition) => offset_of!(LevelDispatches, medium_groups),
-        (Tier::Medium, Stage::Emit) => offset_of!(LevelDispatches, medium_emit),
         (Tier::Medium, _) => offset_of!(LevelDispatches, medium_tasks),
         (Tier::Large, Stage::Bin | Stage::Partition) => offset_of!(LevelDispatches, large_groups),
         (Tier::Large, Stage::Reduce) => offset_of!(LevelDispatches, large_partials),
-        (Tier::Large, Stage::Emit) => offset_of!(LevelDispatches, large_emit),
         (Tier::Large, _) => offset_of!(LevelDispatches, large_tasks),
         (Tier::Small, _) => offset_of!(LevelDispatches, small_subtrees),
     };
@@ -432,12 +429,7 @@ impl<'b> GpuExecutor<'b> {
                     key: self.round_key(stage, tier, round),
                     stage: timed(stage),
                     parity,
-                    dispatch: Dispatch::Direct(dispatch_count(
-                        stage,
-                        tier,
-                        &range,
-                        self.workgroup_size,
-                    )),
+                    dispatch: Dispatch::Direct(dispatch_count(stage, tier, &range)),
                 });
             }
         }
@@ -944,6 +936,13 @@ impl LevelExecutor for GpuExecutor<'_> {
             passes.push(self.prepare_pass());
         }
         passes.extend(self.host_tier_passes(&tiers, parity));
+        // One emission for the tasks of every tier (GPU planning's plan_scan does it instead).
+        passes.push(Pass {
+            key: self.key(Stage::Emit, self.root_tier()),
+            stage: TimedStage::Emission,
+            parity,
+            dispatch: Dispatch::Direct((2 * plan.task_count()).div_ceil(self.workgroup_size)),
+        });
         let summary = self.run(&passes, plan.task_count())?;
         if let Some(recorded) = &mut self.decisions {
             for (task, d) in plan.tasks.iter().zip(&self.last_decisions) {
