@@ -14,9 +14,9 @@ fn every_variant_renders_and_validates() {
         None,
         sahbvh_codegen::DEFAULT_WORKGROUP_SIZE,
     );
-    // prepare, emit and the 3 planner stages per tier, and the tier's own stages (small: the 3
-    // subtree stages; medium 3, large 4 per level).
-    assert_eq!(keys.len(), 5 * (3 * 5 + 3 + 3 + 4));
+    // Per bin count: small: prepare, the 3 subtree stages, the 3 planner stages; medium:
+    // prepare, 3 level stages, emit, the planner; large: the same with 4 level stages.
+    assert_eq!(keys.len(), 5 * (7 + 8 + 9));
     for key in keys {
         if let Err(e) = render_kernel(&key) {
             panic!("{e}");

@@ -181,12 +181,15 @@ pub const PLAN_STAGES: [Stage; 3] = [Stage::PlanScan, Stage::PlanOffsets, Stage:
 pub const SMALL_STAGES: [Stage; 3] = [Stage::Small, Stage::SmallOffsets, Stage::SmallPlace];
 
 /// Every stage that has a variant in `tier`: `prepare`, the tier's [`level_stages`] (for the
-/// small tier the [`SMALL_STAGES`]), `emit` and the [`PLAN_STAGES`]. `prepare`, `emit` and the
-/// planner do not depend on the tier; a build compiles them in the variant of its root's tier.
+/// small tier the [`SMALL_STAGES`]), `emit` (medium and large) and the [`PLAN_STAGES`].
+/// `prepare`, `emit` and the planner do not depend on the tier; a build compiles them in the
+/// variant of its root's tier.
 pub fn stages_of(tier: Tier) -> Vec<Stage> {
     let mut v = vec![Stage::Prepare];
     v.extend_from_slice(level_stages(tier));
-    v.push(Stage::Emit);
+    if tier != Tier::Small {
+        v.push(Stage::Emit);
+    }
     if tier == Tier::Small {
         v.extend_from_slice(&SMALL_STAGES);
     }

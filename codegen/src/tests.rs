@@ -119,7 +119,7 @@ fn rejects_stages_a_tier_does_not_have() {
          plan_write)"
     );
     assert!(render(&VariantKey::new(Stage::Bin, Tier::Small, 16)).is_err());
-    assert!(render(&VariantKey::new(Stage::Partition, Tier::Small, 16)).is_err());
+    assert!(render(&VariantKey::new(Stage::Emit, Tier::Small, 16)).is_err());
     assert!(render(&VariantKey::new(Stage::Small, Tier::Medium, 16)).is_err());
     let e = render(&VariantKey {
         workgroup_size: 100,
