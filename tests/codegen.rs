@@ -58,11 +58,12 @@ fn write_variants_writes_files_and_manifest() {
     let dir = std::env::temp_dir().join(format!("sahbvh-codegen-test-{}", std::process::id()));
     let keys = variants(&[8, 16], &[Tier::Medium], None, 256);
     let manifest = write_variants(&dir, &keys).unwrap();
-    assert_eq!(manifest.variants.len(), 18);
+    // Per bin count: prepare, bin, split, partition, emit and the 3 planner stages.
+    assert_eq!(manifest.variants.len(), 16);
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap();
     let entries = json["variants"].as_array().unwrap();
-    assert_eq!(entries.len(), 18);
+    assert_eq!(entries.len(), 16);
     for (entry, key) in entries.iter().zip(&keys) {
         let file = entry["file"].as_str().unwrap();
         assert_eq!(file, key.file_name());
