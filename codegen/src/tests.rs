@@ -1,5 +1,9 @@
 use super::*;
+use interface::Role;
 use naga::proc::Layouter;
+use sahbvh_kernels::layout;
+use sahbvh_kernels::rules::{self, MAX_BINS, MIN_BINS};
+use sahbvh_kernels::Tier;
 
 /// Parses WGSL that must be valid and returns its module with layouts.
 fn module_of(src: &str) -> (naga::Module, Layouter) {

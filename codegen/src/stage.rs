@@ -1,0 +1,170 @@
+//! The build stages (one template each) and which run per tier and level.
+
+use crate::variant::VariantKey;
+use sahbvh_kernels::Tier;
+use serde::Serialize;
+use std::fmt;
+
+/// A build stage: one kernel template.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    /// PrimRefs from positions and indices; the root record's bounds.
+    Prepare,
+    /// Per-work-group bins (medium and large tiers).
+    Bin,
+    /// Large tier: partial bin reductions of `reduction_fan_in` groups each.
+    Reduce,
+    /// The node's bin reduction (over its groups' bins, or a large node's partials) and the
+    /// SAH split search; initialises the child records and cursors.
+    Split,
+    /// Partition with one atomic per group per side; child bounds.
+    Partition,
+    /// A whole small subtree on-chip, one work group each: every node binned, split and
+    /// partitioned, the block written to scratch.
+    Small,
+    /// Inner nodes, leaves and their sorted prim indices, all tasks of a level (host planning;
+    /// `plan_scan` does it with GPU planning).
+    Emit,
+    /// GPU planning, pass 1: emits the level's children and, per block of them, the totals of
+    /// the next level's tasks, tiers, groups and partials.
+    PlanScan,
+    /// GPU planning, pass 2 (one work group): prefix over the blocks, the next level's
+    /// uniform, dispatch sizes and schedule statistics.
+    PlanOffsets,
+    /// GPU planning, pass 3: the next level's LevelTasks, task lists and group assignments,
+    /// and the small subtree roots among the level's children.
+    PlanWrite,
+    /// One work group: the small subtrees' blocks' first nodes (a prefix sum of their sizes).
+    SmallOffsets,
+    /// The small subtrees' blocks copied into place, and their roots' nodes.
+    SmallPlace,
+}
+
+impl Stage {
+    /// Every stage.
+    pub const ALL: [Stage; 12] = [
+        Stage::Prepare,
+        Stage::Bin,
+        Stage::Reduce,
+        Stage::Split,
+        Stage::Partition,
+        Stage::Small,
+        Stage::Emit,
+        Stage::PlanScan,
+        Stage::PlanOffsets,
+        Stage::PlanWrite,
+        Stage::SmallOffsets,
+        Stage::SmallPlace,
+    ];
+
+    /// Lower-case name, as used in template and file names.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Prepare => "prepare",
+            Stage::Bin => "bin",
+            Stage::Reduce => "reduce",
+            Stage::Split => "split",
+            Stage::Partition => "partition",
+            Stage::Small => "small",
+            Stage::Emit => "emit",
+            Stage::PlanScan => "plan_scan",
+            Stage::PlanOffsets => "plan_offsets",
+            Stage::PlanWrite => "plan_write",
+            Stage::SmallOffsets => "small_offsets",
+            Stage::SmallPlace => "small_place",
+        }
+    }
+
+    /// The stage called `name`.
+    pub fn from_name(name: &str) -> Option<Stage> {
+        Stage::ALL.into_iter().find(|s| s.name() == name)
+    }
+
+    pub(crate) fn template(self) -> String {
+        format!("{}.wgsl.tera", self.name())
+    }
+}
+
+impl fmt::Display for Stage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The stages one level runs for the tasks of `tier`, in dispatch order (none for the small
+/// tier: its nodes are subtree roots, built by the [`SMALL_STAGES`] after the levels).
+pub fn level_stages(tier: Tier) -> &'static [Stage] {
+    match tier {
+        Tier::Small => &[],
+        Tier::Medium => &[Stage::Bin, Stage::Split, Stage::Partition],
+        Tier::Large => &[Stage::Bin, Stage::Reduce, Stage::Split, Stage::Partition],
+    }
+}
+
+/// The passes of one level of `tier` with `refine` refinement rounds, in dispatch order:
+/// [`level_stages`], with the binning, reduction and split search of the medium and large
+/// tiers repeated once per round (`(stage, round)`).
+pub fn level_passes(tier: Tier, refine: u32) -> Vec<(Stage, u32)> {
+    let stages = level_stages(tier);
+    let split_at = stages
+        .iter()
+        .position(|s| *s == Stage::Split)
+        .map_or(0, |i| i + 1);
+    let mut out: Vec<(Stage, u32)> = stages[..split_at].iter().map(|s| (*s, 0)).collect();
+    if split_at > 0 {
+        for round in 1..=refine {
+            out.extend(stages[..split_at].iter().map(|s| {
+                let r = if VariantKey::has_rounds(*s, tier) {
+                    round
+                } else {
+                    0
+                };
+                (*s, r)
+            }));
+        }
+    }
+    out.extend(stages[split_at..].iter().map(|s| (*s, 0)));
+    out
+}
+
+/// The GPU planner's stages, in dispatch order (after a level's tier stages).
+pub const PLAN_STAGES: [Stage; 3] = [Stage::PlanScan, Stage::PlanOffsets, Stage::PlanWrite];
+
+/// The small subtrees' stages, in dispatch order, once after the levels: build every subtree
+/// (one work group each), place the blocks (one work group), copy them into place.
+pub const SMALL_STAGES: [Stage; 3] = [Stage::Small, Stage::SmallOffsets, Stage::SmallPlace];
+
+/// Every stage that has a variant in `tier`: `prepare`, the tier's [`level_stages`] (for the
+/// small tier the [`SMALL_STAGES`]), `emit` (medium and large) and the [`PLAN_STAGES`].
+/// `prepare`, `emit` and the planner do not depend on the tier; a build compiles them in the
+/// variant of its root's tier.
+pub fn stages_of(tier: Tier) -> Vec<Stage> {
+    let mut v = vec![Stage::Prepare];
+    v.extend_from_slice(level_stages(tier));
+    if tier != Tier::Small {
+        v.push(Stage::Emit);
+    }
+    if tier == Tier::Small {
+        v.extend_from_slice(&SMALL_STAGES);
+    }
+    v.extend_from_slice(&PLAN_STAGES);
+    v
+}
+
+/// The tier called `name` (`small`, `medium`, `large`).
+pub fn tier_from_name(name: &str) -> Option<Tier> {
+    Tier::ALL.into_iter().find(|t| t.name() == name)
+}
+
+pub(crate) fn serialize_tier<S: serde::Serializer>(tier: &Tier, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(tier.name())
+}
+
+pub(crate) fn stage_list(tier: Tier) -> String {
+    stages_of(tier)
+        .iter()
+        .map(|s| s.name())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
