@@ -8,6 +8,7 @@
 use crate::binner::Binner;
 use crate::lanes::{max4, min4, min4_count};
 use crate::small::{build_small_subtrees, KeptRoot};
+use crate::split_simd;
 use rayon::prelude::*;
 use sahbvh_kernels::plan::{LevelExecutor, LevelPlan};
 use sahbvh_kernels::rules;
@@ -753,7 +754,12 @@ impl LevelExecutor for CpuExecutor<'_> {
                             }
                         }
                     }
-                    search.add_round(bins, &records[t].tri_bounds(), records[t].count);
+                    search.add_round_by(
+                        bins,
+                        &records[t].tri_bounds(),
+                        records[t].count,
+                        split_simd::best_on_axis,
+                    );
                 });
             round_group_bins.push(group_bins);
             prev_binnings = binnings;

@@ -15,6 +15,7 @@ pub mod hybrid;
 mod lanes;
 pub mod lbvh;
 mod small;
+mod split_simd;
 pub mod sweep;
 
 pub use binned::build;

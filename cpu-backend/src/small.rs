@@ -6,8 +6,8 @@
 
 use crate::binned::{bin_refs, index_bits, partition_into, SideBounds, SideTest, Stream};
 use crate::binner::Binner;
+use crate::split_simd;
 use rayon::prelude::*;
-use sahbvh_kernels::rules;
 use sahbvh_kernels::{
     Bin, BuildConfig, GpuNode, NoProgress, NodeRecord, PrimRef, SmallSubtree, SplitDecision,
 };
@@ -49,7 +49,7 @@ fn node_of(side: &SideBounds, child_or_first: u32, count: u32) -> GpuNode {
 
 /// Builds the subtree of `root` (index `index` among the kept roots) from `refs`, the buffer
 /// holding its references: each node binned over its whole centroid extent and split by
-/// [`rules::choose_split`] exactly as a level would split it (small nodes get no refinement
+/// [`sahbvh_kernels::rules::choose_split`] exactly as a level would split it (small nodes get no refinement
 /// rounds: `refine_from >= small_below`), nodes numbered breadth-first in the block.
 fn build_subtree(
     kept: &KeptRoot,
@@ -77,10 +77,10 @@ fn build_subtree(
         scratch.bins.resize(stride, Bin::EMPTY);
         bin_refs(&binner, Stream::cached(node_refs), &mut scratch.bins);
         let tri_bounds = r.tri_bounds();
-        let mut d = rules::choose_split(&scratch.bins, &tri_bounds, 0);
+        let mut d = split_simd::choose_split(&scratch.bins, &tri_bounds, 0);
         if d.axis == SplitDecision::INDEX_BIT {
             let bits = index_bits(node_refs, r.min_triangle);
-            d = rules::choose_split(&scratch.bins, &tri_bounds, bits);
+            d = split_simd::choose_split(&scratch.bins, &tri_bounds, bits);
         }
         scratch.copy.clear();
         scratch.copy.extend_from_slice(node_refs);

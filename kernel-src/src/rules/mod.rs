@@ -37,14 +37,12 @@
 //! keys and are never affected.
 
 use crate::layout::{Aabb, Bin, SplitDecision};
-use wide::{f32x4, CmpLt};
 
 mod axis_binning;
 mod quantizer;
 mod refine;
 mod sides;
 mod split_search;
-mod split_simd;
 #[cfg(test)]
 mod tests;
 
@@ -52,9 +50,7 @@ pub use axis_binning::*;
 pub use quantizer::*;
 pub use refine::*;
 pub use sides::*;
-use split_search::better;
 pub use split_search::*;
-use split_simd::{best_on_axis, GridBox4};
 
 /// Fewest bins per axis a build may use.
 pub const MIN_BINS: u32 = 2;

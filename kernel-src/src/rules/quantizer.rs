@@ -24,11 +24,16 @@ pub const QUANT_LEVELS: u32 = 1 << 15;
 /// A box without positive extent quantizes everything to 0.
 #[derive(Clone, Debug)]
 pub struct Quantizer {
-    // The SIMD fast path (`split_simd.rs`) reads these directly.
-    pub(super) origin_half: [f32; 3],
-    pub(super) scale0: f32,
-    pub(super) scale1: f32,
-    pub(super) active: bool,
+    /// Half the box's lower corner: a cell is `(x * 0.5 - origin_half) * scale0 * scale1`
+    /// (public for SIMD implementations of [`Quantizer::lo`] and [`Quantizer::hi`], such as the
+    /// CPU backend's).
+    pub origin_half: [f32; 3],
+    /// First factor of the grid's scale.
+    pub scale0: f32,
+    /// Second factor of the grid's scale.
+    pub scale1: f32,
+    /// False for an empty or point box: every cell is 0.
+    pub active: bool,
 }
 
 /// `2^p` for `p` in `-126..=127`, built from bits (no `powi`, identical on every backend).

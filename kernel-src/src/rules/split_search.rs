@@ -8,9 +8,50 @@ use super::*;
 /// True when a candidate of cost `cost` with `n_left` of `total` on its left replaces `best`
 /// (cost, n_left) in candidate order: cheaper, or as cheap and more balanced.
 #[inline]
-pub(super) fn better(best: Option<(u64, u32)>, cost: u64, n_left: u32, total: u32) -> bool {
+pub fn better(best: Option<(u64, u32)>, cost: u64, n_left: u32, total: u32) -> bool {
     let imbalance = |l: u32| l.abs_diff(total - l);
     best.is_none_or(|(c, l)| cost < c || (cost == c && imbalance(n_left) < imbalance(l)))
+}
+
+/// The best candidate plane of one axis in one binning round: `(cost, split, n_left)`.
+pub type AxisBest = (u64, u32, u32);
+
+/// The cheapest valid plane on one axis of a node's reduced bins (`axis_bins`, `B` bins), under
+/// the grid `q`, with `total` references in the node, by the definition: every non-empty bin
+/// quantized ([`Quantizer::quantize`]), the planes scored in order ([`split_cost`]) and the
+/// first of the cheapest, most balanced kept ([`better`]): cheaper, then more balanced, then
+/// the lower bin. `None` when no plane has references on both sides.
+pub fn best_on_axis(axis_bins: &[Bin], q: &Quantizer, total: u32) -> Option<AxisBest> {
+    let b = axis_bins.len();
+    let mut boxes = [QuantBox::EMPTY; MAX_BINS as usize];
+    for (out, x) in boxes.iter_mut().zip(axis_bins) {
+        if x.count > 0 {
+            *out = q.quantize(&x.aabb());
+        }
+    }
+    // Right side of the plane after bin s: bins s + 1 .. B.
+    let mut right = [QuantBox::EMPTY; MAX_BINS as usize];
+    let mut acc = QuantBox::EMPTY;
+    for s in (1..b).rev() {
+        acc.merge(&boxes[s]);
+        right[s - 1] = acc;
+    }
+    let mut best: Option<AxisBest> = None;
+    let mut left = QuantBox::EMPTY;
+    let mut n_left = 0u32;
+    for s in 0..b.saturating_sub(1) {
+        left.merge(&boxes[s]);
+        n_left += axis_bins[s].count;
+        let n_right = total - n_left;
+        if n_left == 0 || n_right == 0 {
+            continue;
+        }
+        let cost = split_cost(&left, n_left, &right[s], n_right);
+        if better(best.map(|(c, _, l)| (c, l)), cost, n_left, total) {
+            best = Some((cost, s as u32, n_left));
+        }
+    }
+    best
 }
 
 /// The split search of one node across its binning rounds (round 0, then `refine` refinement
@@ -72,36 +113,29 @@ impl SplitSearch {
     }
 
     /// Evaluates one round's reduced bins (`3 * B`, axis-major) of a node of `total`
-    /// references (binned by [`SplitSearch::binning`]). Bins of axes out of the search are not
-    /// read.
+    /// references (binned by [`SplitSearch::binning`]), each axis by [`best_on_axis`]. Bins of
+    /// axes out of the search are not read.
     pub fn add_round(&mut self, bins: &[Bin], tri_bounds: &Aabb, total: u32) {
-        // Scratch sized to the bin count: initialising 64 bins' worth was a fifth of the search
-        // of a small node.
-        if self.bins <= 16 {
-            self.add_round_with::<16>(bins, tri_bounds, total)
-        } else {
-            self.add_round_with::<{ MAX_BINS as usize }>(bins, tri_bounds, total)
-        }
+        self.add_round_by(bins, tri_bounds, total, best_on_axis)
     }
 
-    /// [`SplitSearch::add_round`] with scratch for `N >= B` bins.
-    fn add_round_with<const N: usize>(&mut self, bins: &[Bin], tri_bounds: &Aabb, total: u32) {
+    /// [`SplitSearch::add_round`] with another implementation of [`best_on_axis`] (the CPU
+    /// backend's SIMD sweep), which must return what it returns.
+    pub fn add_round_by(
+        &mut self,
+        bins: &[Bin],
+        tri_bounds: &Aabb,
+        total: u32,
+        mut axis_best: impl FnMut(&[Bin], &Quantizer, u32) -> Option<AxisBest>,
+    ) {
         let b = self.bins as usize;
         let q = Quantizer::new(tri_bounds);
         let round = self.rounds;
-        let mut grid = [GridBox4::EMPTY; N];
-        let mut right_area = [0u32; N];
         for axis in 0..3 {
             let Some(window) = self.next[axis] else {
                 continue;
             };
-            match best_on_axis(
-                &bins[axis * b..(axis + 1) * b],
-                &q,
-                total,
-                &mut grid,
-                &mut right_area,
-            ) {
+            match axis_best(&bins[axis * b..(axis + 1) * b], &q, total) {
                 Some((cost, split, n_left)) => {
                     self.last_split[axis] = split;
                     if better(self.best.map(|c| (c.0, c.3)), cost, n_left, total) {

@@ -84,23 +84,6 @@ proptest! {
     }
 
     #[test]
-    fn quantizer_lanes_equal_the_scalar_definition(min in -1e30f32..1e30, span in 0f32..1e30, ts in proptest::array::uniform4(0f32..=1.0)) {
-        let max = min + span;
-        let b = Aabb { min: [min, min - span, min], max: [max, max, max + span] };
-        let q = Quantizer::new(&b);
-        let x: [f32; 4] = std::array::from_fn(|a| {
-            let a3 = a.min(2);
-            (b.min[a3] + (b.max[a3] - b.min[a3]) * ts[a]).clamp(b.min[a3], b.max[a3])
-        });
-        let xs = [x[0], x[1], x[2], 0.0];
-        let (lo, hi) = (q.lo4(xs), q.hi4(xs));
-        for a in 0..3 {
-            prop_assert_eq!(lo[a], q.lo(a, x[a]));
-            prop_assert_eq!(hi[a], q.hi(a, x[a]));
-        }
-    }
-
-    #[test]
     fn quantizer_is_monotonic_and_bounded(min in -1e30f32..1e30, span in 0f32..1e30, t0 in 0f32..=1.0, t1 in 0f32..=1.0) {
         let max = min + span;
         let b = Aabb { min: [min; 3], max: [max; 3] };
