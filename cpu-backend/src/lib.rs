@@ -9,11 +9,16 @@
 //!
 //! The binned builder produces the same canonical tree as the GPU backend, bit for bit.
 
+mod bin;
 pub mod binned;
 mod binner;
+mod emit;
 pub mod hybrid;
 mod lanes;
 pub mod lbvh;
+mod partition;
+mod prepare;
+mod reduce;
 mod small;
 mod split_simd;
 pub mod sweep;

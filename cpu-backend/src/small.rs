@@ -4,8 +4,9 @@
 //! `small` (one work group per subtree), `small_offsets` and `small_place`; the block layout is
 //! that of [`sahbvh_kernels::SmallSubtree`].
 
-use crate::binned::{bin_refs, index_bits, partition_into, SideBounds, SideTest, Stream};
+use crate::bin::{bin_refs, index_bits, Stream};
 use crate::binner::Binner;
+use crate::partition::{partition_into, SideBounds, SideTest};
 use crate::split_simd;
 use rayon::prelude::*;
 use sahbvh_kernels::{

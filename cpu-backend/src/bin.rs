@@ -1,0 +1,182 @@
+//! Step 1 of a level, kernel `bin`: per work group bins of its share of a node's references,
+//! over the node's whole centroid extent or, in a refinement round, the windows of the last
+//! round (`bin_refs_windowed`); and the references as a stream read ahead.
+
+use crate::binner::Binner;
+use crate::lanes::{max4, min4, min4_count};
+use sahbvh_kernels::{Bin, PrimRef};
+
+/// Branch-free [`sahbvh_kernels::layout::ordered_key`] for the hot loops.
+#[inline(always)]
+pub(crate) fn key(x: f32) -> u32 {
+    let bits = x.to_bits();
+    bits ^ (((bits as i32) >> 31) as u32 | 0x8000_0000)
+}
+
+/// Adds a box, given as four lanes per corner, to a bin. Plain float min/max equals key order
+/// here: reference boxes never hold `-0.0` (see `Aabb::of_triangle`) nor NaN, so the bits are
+/// those the GPU gets. Lane 3 of the bin's lower corner is its count.
+#[inline(always)]
+pub(crate) fn bin_add(bin: &mut Bin, min: [f32; 4], max: [f32; 4]) {
+    let v: &mut [[f32; 4]; 2] = bytemuck::cast_mut(bin);
+    // Lane 3's +inf never wins the min, so the count's bits pass through to be incremented.
+    v[0] = min4_count(min, v[0]);
+    v[1] = max4(max, v[1]);
+}
+
+/// Merges bin `o` into `bin` (same argument as [`bin_add`]).
+#[inline(always)]
+pub(crate) fn bin_merge(bin: &mut Bin, o: &Bin) {
+    let count = bin.count + o.count;
+    let ov: &[[f32; 4]; 2] = bytemuck::cast_ref(o);
+    let v: &mut [[f32; 4]; 2] = bytemuck::cast_mut(bin);
+    v[0] = min4(ov[0], v[0]);
+    v[1] = max4(ov[1], v[1]);
+    // Lane 3 of the lower corners held the two counts; the sum replaces what min4 kept.
+    bin.count = count;
+}
+
+/// How many references ahead a [`Stream`] loads (2 KB).
+pub(crate) const TOUCH_AHEAD: usize = 64;
+
+/// A run of references read once, in order. Where they come from memory, not cache (a level's
+/// binning and partition passes stream 10 MB on conference), each step also loads the
+/// reference [`TOUCH_AHEAD`] places ahead in the buffer, so that the loads the loop waits for
+/// are already under way: the hardware prefetcher restarts at every 4 KB page, and with it the
+/// binning of out-of-cache references took 9.1 ns each instead of 5.2 (microbenchmark).
+#[derive(Clone, Copy)]
+pub(crate) struct Stream<'a> {
+    pub(crate) refs: &'a [PrimRef],
+    /// `refs` and what follows it in its buffer (only read ahead).
+    ahead: &'a [PrimRef],
+}
+
+impl<'a> Stream<'a> {
+    /// `buf[range]`, read ahead into the rest of `buf`.
+    pub(crate) fn of(buf: &'a [PrimRef], range: std::ops::Range<usize>) -> Self {
+        Stream {
+            refs: &buf[range.clone()],
+            ahead: &buf[range.start..],
+        }
+    }
+
+    /// References already in cache: nothing to read ahead.
+    pub(crate) fn cached(refs: &'a [PrimRef]) -> Self {
+        Stream { refs, ahead: &[] }
+    }
+
+    #[inline(always)]
+    pub(crate) fn for_each(self, mut f: impl FnMut(&PrimRef)) {
+        let mut touched = 0u32;
+        for (i, r) in self.refs.iter().enumerate() {
+            if let Some(x) = self.ahead.get(i + TOUCH_AHEAD) {
+                touched |= x.triangle;
+            }
+            f(r);
+        }
+        // The loads ahead must happen; their value does not matter.
+        std::hint::black_box(touched);
+    }
+}
+
+/// Bins `refs` into `out` (`3 * B` bins, axis-major).
+pub(crate) fn bin_refs(binner: &Binner, refs: Stream, out: &mut [Bin]) {
+    let b = out.len() / 3;
+    refs.for_each(|r| {
+        let k = binner.bins_of(Binner::centroid(r));
+        let (min, max) = Binner::corners(r);
+        let (min, max) = (min.to_array(), max.to_array());
+        bin_add(&mut out[k[0] as usize], min, max);
+        bin_add(&mut out[b + k[1] as usize], min, max);
+        bin_add(&mut out[2 * b + k[2] as usize], min, max);
+    });
+}
+
+/// The OR over `refs` of `triangle ^ min_triangle`: what the index-bit fallback splits on
+/// ([`rules::index_bit_fallback`]). Only a node without any valid plane needs it, so it is
+/// computed for those alone rather than in every binning pass (the GPU's binning kernel
+/// computes it on the way; the value is the same).
+pub(crate) fn index_bits(refs: &[PrimRef], min_triangle: u32) -> u32 {
+    refs.iter()
+        .fold(0, |bits, r| bits | (r.triangle ^ min_triangle))
+}
+
+/// One axis of a refinement round's binning: its window covers exactly the previous round's
+/// bins `split` and `split + 1`, i.e. the offsets `lo <= d < hi` (the previous round's
+/// thresholds `t[split]` and `t[split + 2]`, open-ended where those are outside `1..B`).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct WindowedAxis {
+    pub(crate) lo: f32,
+    hi: f32,
+    split: u32,
+}
+
+impl WindowedAxis {
+    pub(crate) fn new(prev: &Binner, axis: usize, split: u32, bins: u32) -> WindowedAxis {
+        WindowedAxis {
+            lo: if split == 0 {
+                f32::NEG_INFINITY
+            } else {
+                prev.threshold(axis, split)
+            },
+            hi: if split + 2 >= bins {
+                f32::INFINITY
+            } else {
+                prev.threshold(axis, split + 2)
+            },
+            split,
+        }
+    }
+}
+
+/// A refinement round's [`bin_refs`] with the previous round's bins of the same references
+/// (`prev`) known: on each axis in the search only the references inside its window are binned,
+/// then the previous round's bins below and above the window are merged into the first and the
+/// last bin. The same bins as binning every reference (the window's outer thresholds are, bit
+/// for bit, the previous round's: `rules::BinWindow`), for the work of the references near the
+/// plane. Axes out of the search (`None`) are left empty.
+pub(crate) fn bin_refs_windowed(
+    binner: &Binner,
+    axes: &[Option<WindowedAxis>; 3],
+    prev: &[Bin],
+    refs: Stream,
+    out: &mut [Bin],
+) {
+    if axes.iter().all(Option::is_none) {
+        // Out of the refinement: the split search reads none of these bins.
+        return;
+    }
+    let b = out.len() / 3;
+    let origin = [0, 1, 2].map(|a| binner.origin(a));
+    refs.for_each(|r| {
+        let cv = Binner::centroid(r);
+        let c = cv.to_array();
+        let min = [r.min[0], r.min[1], r.min[2], f32::INFINITY];
+        let max = [r.max[0], r.max[1], r.max[2], f32::NEG_INFINITY];
+        let inside: [bool; 3] = std::array::from_fn(|a| {
+            axes[a].is_some_and(|w| {
+                let d = c[a] - origin[a];
+                d >= w.lo && d < w.hi
+            })
+        });
+        if inside.iter().any(|&x| x) {
+            let k = binner.bins_of(cv);
+            for a in 0..3 {
+                if inside[a] {
+                    bin_add(&mut out[a * b + k[a] as usize], min, max);
+                }
+            }
+        }
+    });
+    for (a, w) in axes.iter().enumerate() {
+        let Some(w) = w else { continue };
+        let prev_axis = &prev[a * b..(a + 1) * b];
+        let s = w.split as usize;
+        for x in &prev_axis[..s] {
+            bin_merge(&mut out[a * b], x);
+        }
+        for x in &prev_axis[(s + 2).min(b)..] {
+            bin_merge(&mut out[a * b + b - 1], x);
+        }
+    }
+}
