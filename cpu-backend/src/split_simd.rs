@@ -191,25 +191,7 @@ mod tests {
             fill in 0.0f64..1.0,
             scale in prop_oneof![Just(1e-30f32), Just(1.0f32), Just(1e30f32)],
         ) {
-            let mut rng = sahbvh_kernels::rng::SeededRng::new(seed);
-            let mut rnd = move || rng.unit_f64();
-            let mut all = vec![Bin::EMPTY; 3 * bins];
-            let mut node = Aabb::EMPTY;
-            for b in all.iter_mut() {
-                if rnd() < fill {
-                    let lo: [f32; 3] = std::array::from_fn(|_| (rnd() as f32) * scale);
-                    let hi: [f32; 3] = std::array::from_fn(|a| lo[a] + (rnd() as f32) * scale * 0.3);
-                    let bb = Aabb { min: lo, max: hi };
-                    let n = 1 + (rnd() * 5.0) as u32;
-                    for _ in 0..n { b.add(&bb); }
-                    node.merge(&bb);
-                }
-            }
-            // The three axes bin the same triangles: axis 1 is axis 0 reversed, axis 2 rotated.
-            for i in 0..bins {
-                all[bins + i] = all[bins - 1 - i];
-                all[2 * bins + i] = all[(i + 1) % bins];
-            }
+            let (all, node) = rules::sample_bins(seed, bins, fill, scale);
             prop_assume!(!node.is_empty());
             prop_assert_eq!(choose_split(&all, &node, 5), rules::choose_split(&all, &node, 5));
             let q = Quantizer::new(&node);

@@ -54,6 +54,35 @@ pub fn best_on_axis(axis_bins: &[Bin], q: &Quantizer, total: u32) -> Option<Axis
     best
 }
 
+/// Random reduced bins of a node, for property tests of split searches (the definition's and
+/// faster ones): `bins` bins per axis, each axis 0 bin filled with probability `fill` by 1..=5
+/// copies of a box of extent up to `scale`; axis 1 is axis 0 reversed and axis 2 rotated by
+/// one, so that the three axes bin the same triangles. Returns the bins (axis-major) and the
+/// node's box (empty when no bin was filled).
+pub fn sample_bins(seed: u64, bins: usize, fill: f64, scale: f32) -> (Vec<Bin>, Aabb) {
+    let mut rng = crate::rng::SeededRng::new(seed);
+    let mut rnd = move || rng.unit_f64();
+    let mut all = vec![Bin::EMPTY; 3 * bins];
+    let mut node = Aabb::EMPTY;
+    for b in all[..bins].iter_mut() {
+        if rnd() < fill {
+            let lo: [f32; 3] = std::array::from_fn(|_| (rnd() as f32) * scale);
+            let hi: [f32; 3] = std::array::from_fn(|a| lo[a] + (rnd() as f32) * scale * 0.3);
+            let bb = Aabb { min: lo, max: hi };
+            let n = 1 + (rnd() * 5.0) as u32;
+            for _ in 0..n {
+                b.add(&bb);
+            }
+            node.merge(&bb);
+        }
+    }
+    for i in 0..bins {
+        all[bins + i] = all[bins - 1 - i];
+        all[2 * bins + i] = all[(i + 1) % bins];
+    }
+    (all, node)
+}
+
 /// The split search of one node across its binning rounds (round 0, then `refine` refinement
 /// rounds): the best plane so far over every round, axis and bin, in that order (a later
 /// candidate replaces the best only when cheaper, or as cheap and more balanced), and per axis
