@@ -130,6 +130,18 @@ fn invalid_configs() -> Vec<(BuildConfig, &'static str)> {
             "`leaf_size` = 33: allowed 1..=32",
         ),
         (
+            BuildConfig { max_leaf: 3, ..p },
+            "`max_leaf` = 3: allowed 4..=32 (at least leaf_size)",
+        ),
+        (
+            BuildConfig {
+                max_leaf: 16,
+                small_below: 16,
+                ..p
+            },
+            "`small_below` = 16: allowed 17..=512 (above max_leaf",
+        ),
+        (
             BuildConfig {
                 small_below: 300,
                 large_above: 200,

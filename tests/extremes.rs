@@ -91,8 +91,8 @@ fn paper_and_default() -> Vec<Variant> {
     vec![paper(), default()]
 }
 
-/// The non-default parameter extremes: fewest and most bins, smallest and largest leaves,
-/// most refinement rounds at the fewest refinable bins.
+/// The non-default parameter extremes: fewest and most bins, smallest and largest leaves, SAH
+/// leaves over the widest range of sizes, most refinement rounds at the fewest refinable bins.
 fn param_extremes() -> Vec<Variant> {
     let p = BuildConfig::paper();
     vec![
@@ -116,11 +116,19 @@ fn param_extremes() -> Vec<Variant> {
         },
         Variant {
             name: "leaf=1",
-            config: BuildConfig { leaf_size: 1, ..p },
+            config: p.with_leaf_size(1),
         },
         Variant {
             name: "leaf=32",
-            config: BuildConfig { leaf_size: 32, ..p },
+            config: p.with_leaf_size(32),
+        },
+        Variant {
+            name: "leaf=1,max_leaf=8",
+            config: BuildConfig {
+                leaf_size: 1,
+                max_leaf: 8,
+                ..p
+            },
         },
     ]
 }
@@ -264,7 +272,7 @@ fn every_extreme_through_every_builder() {
                         continue;
                     }
                 };
-                if let Err(e) = bvh.validate(&mesh, var.config.leaf_size) {
+                if let Err(e) = bvh.validate(&mesh, var.config.max_leaf) {
                     failures.push(format!("{what}: {e}"));
                     continue;
                 }

@@ -63,7 +63,7 @@ fn assert_same_tree(
         panic!("{what}: GPU tree differs from the CPU tree: {first}");
     }
     assert_eq!(tree.digest(), cpu.digest());
-    tree.validate(mesh, config.leaf_size).unwrap();
+    tree.validate(mesh, config.max_leaf).unwrap();
     tree
 }
 

@@ -231,13 +231,13 @@ proptest! {
         let mesh = s.mesh();
         mesh.check().unwrap();
         let tree = binned(&s, &cfg);
-        tree.validate(&mesh, cfg.leaf_size).map_err(|e| TestCaseError::fail(format!("binned: {e}")))?;
+        tree.validate(&mesh, cfg.max_leaf).map_err(|e| TestCaseError::fail(format!("binned: {e}")))?;
         let st = tree.stats(1.0, 1.0);
         prop_assert!(st.sah.is_finite() && st.sah >= 0.0, "binned SAH {}", st.sah);
         prop_assert_eq!(&binned(&s, &cfg), &tree, "binned build is deterministic");
 
         let sweep = sahbvh_cpu::sweep::build(&mesh, &cfg).unwrap();
-        sweep.validate(&mesh, cfg.leaf_size).map_err(|e| TestCaseError::fail(format!("sweep: {e}")))?;
+        sweep.validate(&mesh, cfg.max_leaf).map_err(|e| TestCaseError::fail(format!("sweep: {e}")))?;
         prop_assert!(sweep.stats(1.0, 1.0).sah.is_finite());
         // Both split down to the same leaf size over the same triangles: same root box.
         prop_assert_eq!(sweep.nodes[0].aabb(), tree.nodes[0].aabb());

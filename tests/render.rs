@@ -309,7 +309,7 @@ fn animated_trees_are_valid_every_frame() {
             let s = anim.frame(f);
             let mesh = s.mesh();
             let (bvh, _) = sahbvh_cpu::build(&mesh, &config).unwrap();
-            bvh.validate(&mesh, config.leaf_size)
+            bvh.validate(&mesh, config.max_leaf)
                 .unwrap_or_else(|e| panic!("{} {kind:?} frame {f}: {e}", scene.name));
             digests.push(bvh.digest());
             match tracer.as_mut() {

@@ -18,10 +18,7 @@ pub fn assert_tree_snapshot(name: &str, bvh: &Bvh) {
 pub fn build_and_validate(scene: &Scene) -> Bvh {
     let config = BuildConfig::paper();
     let report = sahbvh::build(&scene.mesh(), &config, Backend::Cpu).unwrap();
-    report
-        .bvh
-        .validate(&scene.mesh(), config.leaf_size)
-        .unwrap();
+    report.bvh.validate(&scene.mesh(), config.max_leaf).unwrap();
     report.bvh
 }
 
@@ -114,7 +111,7 @@ fn sweep_builder_validates_on_the_default_scene() {
     let scene = Scene::load("default").unwrap();
     let config = BuildConfig::paper();
     let sweep = sahbvh_cpu::sweep::build(&scene.mesh(), &config).unwrap();
-    sweep.validate(&scene.mesh(), config.leaf_size).unwrap();
+    sweep.validate(&scene.mesh(), config.max_leaf).unwrap();
     let binned = build_and_validate(&scene);
     // Full sweep considers every split binning does and more, so its tree is rarely worse.
     let (s, b) = (sweep.stats(1.0, 1.0).sah, binned.stats(1.0, 1.0).sah);
@@ -187,7 +184,7 @@ fn within_three_percent_of_the_sweep(name: &str, file: &str) {
     let sah = |bvh: &Bvh| bvh.stats(1.0, 1.0).sah;
     let config = BuildConfig::default();
     let binned = sahbvh::build(&mesh, &config, Backend::Cpu).unwrap().bvh;
-    binned.validate(&mesh, config.leaf_size).unwrap();
+    binned.validate(&mesh, config.max_leaf).unwrap();
     let sweep = sahbvh_cpu::sweep::build(&mesh, &config).unwrap();
     let ratio = sah(&binned) / sah(&sweep);
     eprintln!(

@@ -85,7 +85,7 @@ fn check_against_brute_force(scene: &Scene, rays: &[Ray]) -> usize {
 fn check_layout(scene: &Scene, rays: &[Ray], config: &BuildConfig, layout: TraceBvh) -> usize {
     let mesh = scene.mesh();
     let (bvh, _) = sahbvh_cpu::build(&mesh, config).expect("build");
-    bvh.validate(&mesh, config.leaf_size).expect("valid tree");
+    bvh.validate(&mesh, config.max_leaf).expect("valid tree");
     let mut tracer = CpuTracer::with_layout(&bvh, &mesh, layout);
     assert_eq!(tracer.layout(), layout);
     let mut hits = vec![Hit::MISS; rays.len()];

@@ -153,7 +153,7 @@ pub struct TierRange {
 }
 const _: () = assert!(std::mem::size_of::<TierRange>() == 32);
 
-/// The per-level uniform every kernel reads. 144 bytes.
+/// The per-level uniform every kernel reads. 160 bytes.
 ///
 /// `tiers[0]` (the small tier) describes the small subtrees in [`Role::SmallRoots`]: its
 /// `task_offset` is where the level's planner appends the roots among the level's children,
@@ -193,8 +193,14 @@ pub struct LevelParams {
     /// (`BuildConfig::refine_from`; `u32::MAX` without rounds): by size, never by the tier a
     /// task runs in (the GPU may plan with `small_below` lowered).
     pub refine_from: u32,
+    /// `BuildConfig::max_leaf` (the small kernel's leaf decision).
+    pub max_leaf: u32,
+    /// `K_T / K_I` as the leaf decision weighs it (`rules::traversal_weight`).
+    pub traversal_weight: u32,
+    /// Padding (a uniform's size is a multiple of 16 bytes).
+    pub _pad: [u32; 2],
 }
-const _: () = assert!(std::mem::size_of::<LevelParams>() == 144);
+const _: () = assert!(std::mem::size_of::<LevelParams>() == 160);
 
 /// Work groups of one indirect dispatch (`dispatch_workgroups_indirect` arguments). 12 bytes.
 #[repr(C)]
@@ -309,6 +315,10 @@ pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
             ("large_above", "u32"),
             ("max_workgroups_per_dimension", "u32"),
             ("refine_from", "u32"),
+            ("max_leaf", "u32"),
+            ("traversal_weight", "u32"),
+            ("pad0", "u32"),
+            ("pad1", "u32"),
         ],
         rust_size: std::mem::size_of::<LevelParams>(),
     },

@@ -569,6 +569,7 @@ pub(crate) mod tests {
                 BuildConfig {
                     bins: 2,
                     leaf_size: 1,
+                    max_leaf: 1,
                     ..BuildConfig::paper()
                 },
             ),
@@ -584,7 +585,7 @@ pub(crate) mod tests {
             let (p, t) = soup(n, 7);
             let mesh = TriangleMesh::new(&p, &t);
             let (bvh, stats) = build(&mesh, &cfg).unwrap();
-            bvh.validate(&mesh, cfg.leaf_size)
+            bvh.validate(&mesh, cfg.max_leaf)
                 .unwrap_or_else(|e| panic!("n={n}: {e}"));
             assert!(
                 bvh.in_canonical_order(cfg.small_below, cfg.leaf_size),
@@ -719,7 +720,7 @@ pub(crate) mod tests {
                 };
                 let a = one.install(|| build(&mesh, &cfg).unwrap().0);
                 let b = build(&mesh, &cfg).unwrap().0;
-                a.validate(&mesh, cfg.leaf_size).unwrap();
+                a.validate(&mesh, cfg.max_leaf).unwrap();
                 assert_eq!(a, b, "{bins} bins, {refine} rounds");
                 if bins == 16 {
                     assert_ne!(a.digest(), paper.digest(), "refinement changes some plane");

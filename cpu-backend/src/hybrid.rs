@@ -111,7 +111,7 @@ mod tests {
         let cfg = BuildConfig::paper();
         for cutoff in [1, 4, 5, 300, 4096, 20_000] {
             let bvh = build(&mesh, &cfg, cutoff).unwrap();
-            bvh.validate(&mesh, cfg.leaf_size)
+            bvh.validate(&mesh, cfg.max_leaf)
                 .unwrap_or_else(|e| panic!("cutoff {cutoff}: {e}"));
         }
     }

@@ -9,6 +9,7 @@ use crate::binner::Binner;
 use crate::partition::{partition_into, SideBounds, SideTest};
 use crate::split_simd;
 use rayon::prelude::*;
+use sahbvh_kernels::rules::{sah_leaf, traversal_weight};
 use sahbvh_kernels::{
     Bin, BuildConfig, GpuNode, NoProgress, NodeRecord, PrimRef, SmallSubtree, SplitDecision,
 };
@@ -23,7 +24,8 @@ pub(crate) struct KeptRoot {
 }
 
 /// One subtree's output: its block (child indices relative to the block, leaves' `first`
-/// absolute) and its leaves' triangle numbers over the root's reference range.
+/// absolute; empty when the root itself stays a leaf) and its leaves' triangle numbers over
+/// the root's reference range.
 struct Built {
     block: Vec<GpuNode>,
     prims: Vec<u32>,
@@ -48,10 +50,19 @@ fn node_of(side: &SideBounds, child_or_first: u32, count: u32) -> GpuNode {
     }
 }
 
+/// The triangle numbers of `refs`, sorted, into `out`: a leaf's `prim_indices`.
+fn write_leaf(out: &mut [u32], refs: &[PrimRef]) {
+    for (p, q) in out.iter_mut().zip(refs) {
+        *p = q.triangle;
+    }
+    out.sort_unstable();
+}
+
 /// Builds the subtree of `root` (index `index` among the kept roots) from `refs`, the buffer
 /// holding its references: each node binned over its whole centroid extent and split by
 /// [`sahbvh_kernels::rules::choose_split`] exactly as a level would split it (small nodes get no refinement
-/// rounds: `refine_from >= small_below`), nodes numbered breadth-first in the block.
+/// rounds: `refine_from >= small_below`) unless [`sahbvh_kernels::rules::sah_leaf`] keeps it a
+/// leaf, nodes numbered breadth-first in the block.
 fn build_subtree(
     kept: &KeptRoot,
     index: u32,
@@ -64,6 +75,7 @@ fn build_subtree(
     scratch.work.clear();
     scratch.work.extend_from_slice(&refs[range]);
     let stride = 3 * config.bins as usize;
+    let weight = traversal_weight(config.k_t, config.k_i);
     let mut block: Vec<GpuNode> = Vec::with_capacity(2 * root.count as usize);
     let mut prims = vec![0u32; root.count as usize];
     // Pending inner nodes in block order: the record and the block position (None: the root).
@@ -82,6 +94,14 @@ fn build_subtree(
         if d.axis == SplitDecision::INDEX_BIT {
             let bits = index_bits(node_refs, r.min_triangle);
             d = split_simd::choose_split(&scratch.bins, &tri_bounds, bits);
+        }
+        if sah_leaf(r.count, config.max_leaf, &tri_bounds, &d, weight) {
+            if let Some(p) = position {
+                block[p].child_or_first = r.start;
+                block[p].count = r.count;
+            }
+            write_leaf(&mut prims[local..local + n], node_refs);
+            continue;
         }
         scratch.copy.clear();
         scratch.copy.extend_from_slice(node_refs);
@@ -111,11 +131,7 @@ fn build_subtree(
             if count as u32 <= config.leaf_size {
                 block.push(node_of(&sides[side], start, count as u32));
                 let at = local + offset;
-                let leaf = &mut prims[at..at + count];
-                for (p, q) in leaf.iter_mut().zip(&scratch.work[at..at + count]) {
-                    *p = q.triangle;
-                }
-                leaf.sort_unstable();
+                write_leaf(&mut prims[at..at + count], &scratch.work[at..at + count]);
             } else {
                 block.push(node_of(&sides[side], 0, 0));
                 let record = sides[side].record(0, start, count as u32);
@@ -156,14 +172,20 @@ pub(crate) fn build_small_subtrees(
     debug_assert_eq!(nodes.len(), top_nodes as usize);
     nodes.resize(total as usize, bytemuck::Zeroable::zeroed());
     // small_place: the roots' nodes, then the blocks (ascending, so split off in turn).
-    for (k, &base) in kept.iter().zip(&bases) {
+    for ((k, &base), built) in kept.iter().zip(&bases).zip(&built) {
         let r = &k.subtree.record;
         let b = r.tri_bounds();
+        // An empty block: the root stays a leaf (sah_leaf).
+        let (child_or_first, count) = if built.block.is_empty() {
+            (r.start, r.count)
+        } else {
+            (base, 0)
+        };
         nodes[r.node as usize] = GpuNode {
             min: b.min,
-            child_or_first: base,
+            child_or_first,
             max: b.max,
-            count: 0,
+            count,
         };
     }
     let mut rest = &mut nodes[top_nodes as usize..];

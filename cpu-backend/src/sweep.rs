@@ -2,8 +2,9 @@
 //! (every position of every axis' centroid order), as in MacDonald & Booth 1990 and Wald 2007.
 //!
 //! It exists to measure what binning costs in tree quality, so it uses the same termination
-//! rule as the binned builder (split until a node holds at most `leaf_size` triangles) and the
-//! same SAH definition; only the candidate set differs. Costs are evaluated in `f64`. Subtrees
+//! rule as the binned builder (split until a node holds at most `leaf_size` triangles; between
+//! `leaf_size` and `max_leaf`, keep a leaf where the SAH says it costs no more than the best
+//! split) and the same SAH definition; only the candidate set differs. Costs are evaluated in `f64`. Subtrees
 //! are built in parallel with `rayon::join`; the result does not depend on the thread count
 //! (every decision is a deterministic function of the node's triangle set, ties broken by
 //! axis, then position, and sorting is by (centroid, triangle number)).
@@ -18,9 +19,23 @@ pub fn build(mesh: &TriangleMesh, config: &BuildConfig) -> Result<Bvh, crate::Bu
     config.validate()?;
     let mut refs = mesh.prim_refs();
     let mut nodes = Vec::new();
-    let root = subtree(&mut refs, 0, config.leaf_size, &mut nodes);
+    let leaves = Leaves {
+        min: config.leaf_size,
+        max: config.max_leaf,
+        traversal: config.k_t as f64 / config.k_i as f64,
+    };
+    let root = subtree(&mut refs, 0, leaves, &mut nodes);
     let prims: Vec<u32> = refs.iter().map(|r| r.triangle).collect();
     Ok(Bvh::from_tree(&nodes, root, &prims))
+}
+
+/// The leaf rule: at most `min` triangles always a leaf; up to `max` a leaf when `n * SA <=
+/// traversal * SA + (the best split's cost)`, `traversal` being `K_T / K_I`.
+#[derive(Clone, Copy)]
+struct Leaves {
+    min: u32,
+    max: u32,
+    traversal: f64,
 }
 
 fn centroid(r: &PrimRef, axis: usize) -> f64 {
@@ -33,19 +48,27 @@ fn bounds(refs: &[PrimRef]) -> Aabb {
 
 /// Builds the subtree over `refs` (which start at `offset` in the whole array); appends its
 /// nodes to `out` and returns the root's index in `out`.
-fn subtree(refs: &mut [PrimRef], offset: u32, leaf_size: u32, out: &mut Vec<TreeNode>) -> u32 {
+fn subtree(refs: &mut [PrimRef], offset: u32, leaves: Leaves, out: &mut Vec<TreeNode>) -> u32 {
     let aabb = bounds(refs);
-    if refs.len() as u32 <= leaf_size {
+    let n = refs.len() as u32;
+    let leaf = |out: &mut Vec<TreeNode>| {
         out.push(TreeNode {
             aabb,
             left: 0,
             right: 0,
             first: offset,
-            count: refs.len() as u32,
+            count: n,
         });
-        return out.len() as u32 - 1;
+        out.len() as u32 - 1
+    };
+    if n <= leaves.min {
+        return leaf(out);
     }
-    let (axis, split) = best_split(refs);
+    let (axis, split, cost) = best_split(refs);
+    let area = aabb.surface_area_f64();
+    if n <= leaves.max && n as f64 * area <= leaves.traversal * area + cost {
+        return leaf(out);
+    }
     refs.sort_unstable_by(|a, b| {
         centroid(a, axis)
             .total_cmp(&centroid(b, axis))
@@ -55,13 +78,13 @@ fn subtree(refs: &mut [PrimRef], offset: u32, leaf_size: u32, out: &mut Vec<Tree
     // Large subtrees in parallel; each side collects its own nodes, then they are appended.
     let ((lroot, lnodes), (rroot, rnodes)) = if l.len() + r.len() > 4096 {
         rayon::join(
-            || local(l, offset, leaf_size),
-            || local(r, offset + split as u32, leaf_size),
+            || local(l, offset, leaves),
+            || local(r, offset + split as u32, leaves),
         )
     } else {
         (
-            local(l, offset, leaf_size),
-            local(r, offset + split as u32, leaf_size),
+            local(l, offset, leaves),
+            local(r, offset + split as u32, leaves),
         )
     };
     let lbase = out.len() as u32;
@@ -78,9 +101,9 @@ fn subtree(refs: &mut [PrimRef], offset: u32, leaf_size: u32, out: &mut Vec<Tree
     out.len() as u32 - 1
 }
 
-fn local(refs: &mut [PrimRef], offset: u32, leaf_size: u32) -> (u32, Vec<TreeNode>) {
+fn local(refs: &mut [PrimRef], offset: u32, leaves: Leaves) -> (u32, Vec<TreeNode>) {
     let mut v = Vec::new();
-    let root = subtree(refs, offset, leaf_size, &mut v);
+    let root = subtree(refs, offset, leaves, &mut v);
     (root, v)
 }
 
@@ -96,8 +119,9 @@ fn append(out: &mut Vec<TreeNode>, nodes: Vec<TreeNode>) {
     }));
 }
 
-/// The exact SAH-best object split: `(axis, number of refs going left)`.
-fn best_split(refs: &[PrimRef]) -> (usize, usize) {
+/// The exact SAH-best object split: `(axis, number of refs going left, its cost SA(L) * N_L +
+/// SA(R) * N_R)`.
+fn best_split(refs: &[PrimRef]) -> (usize, usize, f64) {
     let n = refs.len();
     let candidates: Vec<(f64, usize, usize)> = (0..3)
         .into_par_iter()
@@ -134,7 +158,7 @@ fn best_split(refs: &[PrimRef]) -> (usize, usize) {
     let best = candidates
         .iter()
         .fold(candidates[0], |b, c| if c.0 < b.0 { *c } else { b });
-    (best.1, best.2)
+    (best.1, best.2, best.0)
 }
 
 #[cfg(test)]
@@ -147,7 +171,7 @@ mod tests {
         let mesh = TriangleMesh::new(&p, &t);
         let cfg = BuildConfig::paper();
         let sweep = build(&mesh, &cfg).unwrap();
-        sweep.validate(&mesh, cfg.leaf_size).unwrap();
+        sweep.validate(&mesh, cfg.max_leaf).unwrap();
         let (binned, _) = crate::binned::build(&mesh, &cfg).unwrap();
         let (s, b) = (sweep.stats(1.0, 1.0).sah, binned.stats(1.0, 1.0).sah);
         // Greedy top-down choices are not globally optimal, but on a uniform soup the exact

@@ -9,8 +9,14 @@ use serde::{Deserialize, Serialize};
 pub struct BuildConfig {
     /// Bins per axis (the paper: 16), in `2..=64`. All three axes are binned at once.
     pub bins: u32,
-    /// Nodes with at most this many triangles become leaves (the paper: 4); `1..=32`.
+    /// Nodes with at most this many triangles become leaves, always (the paper: 4); `1..=32`.
     pub leaf_size: u32,
+    /// Largest leaf: a node of more than `leaf_size` and at most `max_leaf` triangles becomes
+    /// a leaf when that costs no more by the SAH (with `k_t` and `k_i`) than its best split
+    /// ([`crate::rules::sah_leaf`]); larger nodes always split. `leaf_size..=32` and below
+    /// `small_below` (the decision is taken in the small subtrees). `max_leaf == leaf_size` is
+    /// the paper's fixed rule.
+    pub max_leaf: u32,
     /// A node with fewer triangles than this is in the small tier (the paper: 256): one work
     /// group finishes its level step on-chip. At most `triangles_per_group` and at most 512
     /// (the small kernel keeps the node's references in workgroup memory).
@@ -36,9 +42,11 @@ pub struct BuildConfig {
     /// rounds: from 1024 instead of 256 costs at most 0.4% SAH (sibenik) and saves 4-10% of the
     /// CPU build time.
     pub refine_from: u32,
-    /// SAH cost of a traversal step, used in reported costs (the paper's K_T; default 1).
+    /// SAH cost of a traversal step (the paper's K_T; default 1): in reported costs and in
+    /// the leaf decision (`max_leaf`).
     pub k_t: f32,
-    /// SAH cost of a triangle intersection, used in reported costs (the paper's K_I; default 1).
+    /// SAH cost of a triangle intersection (the paper's K_I; default 1): in reported costs and
+    /// in the leaf decision (`max_leaf`).
     pub k_i: f32,
 }
 
@@ -56,6 +64,7 @@ impl BuildConfig {
         BuildConfig {
             bins: 16,
             leaf_size: 4,
+            max_leaf: 4,
             small_below: 256,
             large_above: 32768,
             triangles_per_group: 512,
@@ -91,6 +100,7 @@ impl BuildConfig {
         BuildConfig {
             bins: 32,
             leaf_size: 2,
+            max_leaf: 2,
             refine: 2,
             ..BuildConfig::paper()
         }
@@ -133,14 +143,21 @@ impl BuildConfig {
                 "64..=4096".into(),
             );
         }
+        if self.max_leaf < self.leaf_size || self.max_leaf > 32 {
+            return bad(
+                "max_leaf",
+                self.max_leaf.to_string(),
+                format!("{}..=32 (at least leaf_size)", self.leaf_size),
+            );
+        }
         let small_max = self.triangles_per_group.min(512);
-        if self.small_below <= self.leaf_size || self.small_below > small_max {
+        if self.small_below <= self.max_leaf || self.small_below > small_max {
             return bad(
                 "small_below",
                 self.small_below.to_string(),
                 format!(
-                    "{}..={small_max} (above leaf_size, at most triangles_per_group and 512)",
-                    self.leaf_size + 1
+                    "{}..={small_max} (above max_leaf, at most triangles_per_group and 512)",
+                    self.max_leaf + 1
                 ),
             );
         }
@@ -195,8 +212,12 @@ impl BuildConfig {
     /// spaces, e.g. `bins=8,leaf=4,small=256,large=32768` or `fast,leaf=2`. This is the
     /// format `sahbvh tune` prints and `--config` accepts; [`BuildConfig::to_config_string`]
     /// writes it.
+    ///
+    /// `leaf=N` follows [`BuildConfig::with_leaf_size`]; an explicit `max_leaf` then applies
+    /// on top. A preset replaces everything before it.
     pub fn parse(s: &str) -> Result<BuildConfig, ConfigError> {
         let mut c = BuildConfig::standard();
+        let (mut leaf, mut max_leaf) = (None, None);
         for item in s.split([',', ' ']).filter(|t| !t.is_empty()) {
             let Some((k, v)) = item.split_once('=') else {
                 c = BuildConfig::preset(item).ok_or_else(|| {
@@ -204,6 +225,7 @@ impl BuildConfig {
                         "unknown preset `{item}` (known: default, paper, fast, quality)"
                     ))
                 })?;
+                (leaf, max_leaf) = (None, None);
                 continue;
             };
             let int = || {
@@ -216,7 +238,8 @@ impl BuildConfig {
             };
             match k {
                 "bins" => c.bins = int()?,
-                "leaf" | "leaf_size" => c.leaf_size = int()?,
+                "leaf" | "leaf_size" => leaf = Some(int()?),
+                "max_leaf" => max_leaf = Some(int()?),
                 "small" | "small_below" | "medium" => c.small_below = int()?,
                 "large" | "large_above" => c.large_above = int()?,
                 "group" | "triangles_per_group" => c.triangles_per_group = int()?,
@@ -228,16 +251,39 @@ impl BuildConfig {
                 _ => return Err(ConfigError::Syntax(format!("unknown key `{k}`"))),
             }
         }
+        if let Some(l) = leaf {
+            c = c.with_leaf_size(l);
+        }
+        if let Some(m) = max_leaf {
+            c.max_leaf = m;
+        }
         c.validate()?;
         Ok(c)
+    }
+
+    /// The config with `leaf_size = leaf` and the same kind of leaf rule: the fixed rule
+    /// (`max_leaf == leaf_size`) stays fixed at `leaf`; with SAH leaves `leaf` is the new
+    /// minimum and `max_leaf` rises to it if below. What `leaf=N` and `--leaf N` do.
+    pub fn with_leaf_size(self, leaf: u32) -> BuildConfig {
+        let max_leaf = if self.max_leaf == self.leaf_size {
+            leaf
+        } else {
+            self.max_leaf.max(leaf)
+        };
+        BuildConfig {
+            leaf_size: leaf,
+            max_leaf,
+            ..self
+        }
     }
 
     /// The config as a string [`BuildConfig::parse`] reads back to the same value.
     pub fn to_config_string(&self) -> String {
         format!(
-            "bins={},leaf={},small={},large={},group={},fan_in={},refine={},refine_from={},kt={},ki={}",
+            "bins={},leaf={},max_leaf={},small={},large={},group={},fan_in={},refine={},refine_from={},kt={},ki={}",
             self.bins,
             self.leaf_size,
+            self.max_leaf,
             self.small_below,
             self.large_above,
             self.triangles_per_group,
@@ -301,6 +347,9 @@ mod tests {
             "leaf=0",
             "small=300,large=200",
             "small=4",
+            "leaf=4,max_leaf=3",
+            "max_leaf=33",
+            "max_leaf=16,small=16",
             "bogus=1",
             "refine=4",
             "bins=12,refine=1",
@@ -312,5 +361,20 @@ mod tests {
             BuildConfig::parse("large=128K").unwrap().large_above,
             131072
         );
+    }
+
+    #[test]
+    fn leaf_without_max_leaf_keeps_the_presets_rule() {
+        let fixed = BuildConfig::parse("paper,leaf=8").unwrap();
+        assert_eq!((fixed.leaf_size, fixed.max_leaf), (8, 8));
+        let sah = BuildConfig::parse("paper,max_leaf=8,leaf=2").unwrap();
+        assert_eq!((sah.leaf_size, sah.max_leaf), (2, 8));
+        assert!(BuildConfig::parse("paper,max_leaf=8,leaf=12").is_err());
+        let sah = BuildConfig {
+            max_leaf: 8,
+            ..BuildConfig::paper()
+        };
+        assert_eq!(sah.with_leaf_size(12).max_leaf, 12);
+        assert_eq!(sah.with_leaf_size(1).max_leaf, 8);
     }
 }

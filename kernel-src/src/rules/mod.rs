@@ -39,6 +39,7 @@
 use crate::layout::{Aabb, Bin, SplitDecision};
 
 mod axis_binning;
+mod leaf;
 mod quantizer;
 mod refine;
 mod sides;
@@ -47,6 +48,7 @@ mod split_search;
 mod tests;
 
 pub use axis_binning::*;
+pub use leaf::*;
 pub use quantizer::*;
 pub use refine::*;
 pub use sides::*;

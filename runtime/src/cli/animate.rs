@@ -145,7 +145,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             let check = Instant::now();
             tracer
                 .tree()?
-                .validate(&mesh, config.leaf_size)
+                .validate(&mesh, config.max_leaf)
                 .map_err(|e| format!("frame {f}: {e}"))?;
             check_ms = check.elapsed().as_secs_f64() * 1e3;
         }

@@ -10,7 +10,8 @@ pub struct ConfigArgs {
     /// Bins per axis (overrides --config).
     #[arg(long)]
     pub bins: Option<u32>,
-    /// Largest leaf, in triangles (overrides --config).
+    /// Nodes of at most this many triangles are always leaves (overrides --config's
+    /// `leaf`; like `leaf=N`, it keeps the config's leaf rule: see `max_leaf`).
     #[arg(long)]
     pub leaf_size: Option<u32>,
     /// Refinement rounds of the split search of medium and large nodes, 0..=3 (overrides
@@ -35,7 +36,7 @@ impl ConfigArgs {
             config.refine = refine;
         }
         if let Some(leaf) = self.leaf_size {
-            config.leaf_size = leaf;
+            config = config.with_leaf_size(leaf);
         }
         config.validate()?;
         Ok(config)

@@ -112,7 +112,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         }
     }
     let bvh = tree.expect("--repeat is at least 1");
-    bvh.validate(&mesh, config.leaf_size)?;
+    bvh.validate(&mesh, config.max_leaf)?;
     if let Some(path) = &a.dump_tree {
         dump_tree(&bvh, path)?;
     }

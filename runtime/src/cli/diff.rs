@@ -283,7 +283,7 @@ fn report_difference(
         gpu_tree.nodes.len(),
         gpu_tree.digest()
     );
-    match gpu_tree.validate(mesh, config.leaf_size) {
+    match gpu_tree.validate(mesh, config.max_leaf) {
         Ok(()) => println!("the gpu tree is a valid tree of the scene"),
         Err(e) => println!("the gpu tree is not a valid tree of the scene: {e}"),
     }

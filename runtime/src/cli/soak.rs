@@ -341,7 +341,7 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
             let t = Instant::now();
             let tree = kept.tree()?;
             validated += 1;
-            if let Err(e) = tree.validate(&mesh, config.leaf_size) {
+            if let Err(e) = tree.validate(&mesh, config.max_leaf) {
                 invalid += 1;
                 if invalid <= REPORTED_FAILURES {
                     eprintln!(

@@ -3,6 +3,7 @@
 //!
 //! ```text
 //! sahbvh tune conference.obj.gz --bins 4,8,16,32 --refine 0,2 --medium 128,256,512 --large 8K,32K,128K
+//! sahbvh tune conference.obj.gz --bins 16 --leaf 1,2,4 --max-leaf 4,8,16
 //! ```
 //!
 //! `--medium` is where the medium tier starts (`small_below`), `--large` where the large tier
@@ -41,9 +42,14 @@ pub struct Args {
     /// Bin counts to try.
     #[arg(long, value_delimiter = ',', default_value = "4,8,16,32")]
     pub bins: Vec<String>,
-    /// Leaf sizes to try.
+    /// Leaf sizes to try (`leaf`: nodes of at most this many triangles are always leaves;
+    /// applied as `leaf=N` is, keeping the base config's leaf rule).
     #[arg(long, value_delimiter = ',', default_value = "4")]
     pub leaf: Vec<String>,
+    /// Largest leaves to try (`max_leaf`: up to this size the SAH decides whether a node is a
+    /// leaf; equal to the leaf size, the paper's fixed rule). Absent: the base config's.
+    #[arg(long, value_delimiter = ',')]
+    pub max_leaf: Vec<String>,
     /// Refinement rounds to try (0 is the paper's split search; bin counts that cannot be
     /// refined are skipped, and named, for rounds above 0).
     #[arg(long, value_delimiter = ',', default_value = "0,2")]
@@ -136,6 +142,14 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let base = BuildConfig::parse(&a.config)?;
     let bins = counts("bins", &a.bins)?;
     let leaves = counts("leaf", &a.leaf)?;
+    let max_leaves: Vec<Option<u32>> = if a.max_leaf.is_empty() {
+        vec![None]
+    } else {
+        counts("max-leaf", &a.max_leaf)?
+            .into_iter()
+            .map(Some)
+            .collect()
+    };
     let refines = counts("refine", &a.refine)?;
     let mediums = counts("medium", &a.medium)?;
     let larges = counts("large", &a.large)?;
@@ -151,19 +165,22 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     for &b in &bins {
         for &r in &refines {
             for &l in &leaves {
-                for &m in &mediums {
-                    for &g in &larges {
-                        let c = BuildConfig {
-                            bins: b,
-                            refine: r,
-                            leaf_size: l,
-                            small_below: m,
-                            large_above: g,
-                            ..base
-                        };
-                        match c.validate() {
-                            Ok(()) => combos.push(c),
-                            Err(e) => eprintln!("skipping {}: {e}", c.to_config_string()),
+                for &x in &max_leaves {
+                    for &m in &mediums {
+                        for &g in &larges {
+                            let with_leaf = base.with_leaf_size(l);
+                            let c = BuildConfig {
+                                bins: b,
+                                refine: r,
+                                max_leaf: x.unwrap_or(with_leaf.max_leaf),
+                                small_below: m,
+                                large_above: g,
+                                ..with_leaf
+                            };
+                            match c.validate() {
+                                Ok(()) => combos.push(c),
+                                Err(e) => eprintln!("skipping {}: {e}", c.to_config_string()),
+                            }
                         }
                     }
                 }
@@ -191,8 +208,13 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let mut trials = Vec::with_capacity(combos.len());
     for config in combos {
         bar.set_message(format!(
-            "bins={} refine={} leaf={} medium={} large={}",
-            config.bins, config.refine, config.leaf_size, config.small_below, config.large_above
+            "bins={} refine={} leaf={} max_leaf={} medium={} large={}",
+            config.bins,
+            config.refine,
+            config.leaf_size,
+            config.max_leaf,
+            config.small_below,
+            config.large_above
         ));
         // The GPU backend compiles each kernel variant lazily on its first build: the warm-up
         // pays for that, the timed builds do not.
@@ -234,17 +256,18 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         }
     );
     let frame = a.objective == Objective::Frame;
-    print!("| rank | bins | refine | leaf | medium from | large from | build ms | Mtris/s | SAH | SAH vs best |");
+    print!("| rank | bins | refine | leaf | max leaf | medium from | large from | build ms | Mtris/s | SAH | SAH vs best |");
     println!("{}", if frame { " trace ms | frame ms |" } else { "" });
-    print!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    print!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     println!("{}", if frame { "---:|---:|" } else { "" });
     for (i, t) in trials.iter().enumerate() {
         print!(
-            "| {} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.3} | {:+.1}% |",
+            "| {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.3} | {:+.1}% |",
             i + 1,
             t.config.bins,
             t.config.refine,
             t.config.leaf_size,
+            t.config.max_leaf,
             t.config.small_below,
             t.config.large_above,
             t.build_ms,

@@ -23,6 +23,7 @@ use sahbvh_codegen::interface::{LevelDispatches, LevelParams, PlanStats, TierRan
 use sahbvh_codegen::{level_passes, Stage, VariantKey, SMALL_CAPACITY, SMALL_STAGES};
 use sahbvh_kernels::layout::{GpuNode, GroupAssignment, NodeRecord, SmallSubtree, SplitDecision};
 use sahbvh_kernels::plan::{plan_level, LevelExecutor, LevelPlan, PendingTask};
+use sahbvh_kernels::rules::traversal_weight;
 use sahbvh_kernels::{BuildConfig, ScheduleCounters, ScheduleStats, Tier};
 use std::mem::offset_of;
 use std::time::Instant;
@@ -279,6 +280,9 @@ impl<'b> GpuExecutor<'b> {
                 .limits()
                 .max_compute_workgroups_per_dimension,
             refine_from: self.refine_from,
+            max_leaf: self.config.max_leaf,
+            traversal_weight: traversal_weight(self.config.k_t, self.config.k_i),
+            _pad: [0; 2],
         }
     }
 

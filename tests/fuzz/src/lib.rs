@@ -107,6 +107,7 @@ pub fn decode_raw(data: &[u8]) -> RawInput {
         refine_from: b.u16() as u32,
         k_t: f32::from_bits(b.u32()),
         k_i: f32::from_bits(b.u32()),
+        max_leaf: b.u8() as u32,
     };
     let positions = (0..nv)
         .map(|_| {
@@ -183,14 +184,14 @@ pub fn check_and_build(data: &[u8]) {
 /// Builds with both builders and checks every invariant; panics (a finding) otherwise.
 fn build_both(mesh: &TriangleMesh, config: &BuildConfig) -> (Bvh, Bvh) {
     let (binned, stats) = sahbvh_cpu::build(mesh, config).expect("valid input must build");
-    if let Err(e) = binned.validate(mesh, config.leaf_size) {
+    if let Err(e) = binned.validate(mesh, config.max_leaf) {
         panic!("binned tree invalid: {e}");
     }
     assert_eq!(stats.nodes as usize, binned.nodes.len());
     let s = binned.stats(config.k_t as f64, config.k_i as f64);
     assert!(s.sah.is_finite(), "binned SAH {}", s.sah);
     let sweep = sahbvh_cpu::sweep::build(mesh, config).expect("valid input must build");
-    if let Err(e) = sweep.validate(mesh, config.leaf_size) {
+    if let Err(e) = sweep.validate(mesh, config.max_leaf) {
         panic!("sweep tree invalid: {e}");
     }
     assert!(sweep.stats(1.0, 1.0).sah.is_finite());
@@ -206,8 +207,10 @@ fn build_both(mesh: &TriangleMesh, config: &BuildConfig) -> (Bvh, Bvh) {
 fn decode_config(b: &mut Bytes) -> BuildConfig {
     let bin_pick = b.u8() as u32;
     let leaf_size = 1 + b.u8() as u32 % 32;
+    // Half the inputs keep the fixed rule (max_leaf == leaf_size).
+    let max_leaf = leaf_size + (b.u8() as u32 % 64).saturating_sub(32) % (33 - leaf_size);
     let tpg = [64, 128, 512, 4096][b.u8() as usize % 4];
-    let small_below = leaf_size + 1 + b.u16() as u32 % (tpg.min(512) - leaf_size);
+    let small_below = max_leaf + 1 + b.u16() as u32 % (tpg.min(512) - max_leaf);
     let large_above = small_below + b.u16() as u32 % 2048;
     let reduction_fan_in = 2 + b.u8() as u32 % 15;
     let refine = b.u8() as u32 % (MAX_REFINE + 1);
@@ -224,6 +227,7 @@ fn decode_config(b: &mut Bytes) -> BuildConfig {
     BuildConfig {
         bins,
         leaf_size,
+        max_leaf,
         small_below,
         large_above,
         triangles_per_group: tpg,
