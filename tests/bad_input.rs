@@ -244,6 +244,13 @@ fn config_strings_name_what_is_wrong() {
     assert_eq!(BuildConfig::parse("").unwrap(), BuildConfig::default());
     assert_eq!(
         BuildConfig::parse("refine=0").unwrap(),
+        BuildConfig {
+            refine: 0,
+            ..BuildConfig::default()
+        }
+    );
+    assert_eq!(
+        BuildConfig::parse("refine=0,max_leaf=4,leaf=4").unwrap(),
         BuildConfig::paper()
     );
     assert_eq!(

@@ -28,7 +28,7 @@ fn default_scene_text_report() {
     for expected in [
         "scene       cornell-box (bundled default): 4036 triangles (0 degenerate, kept), 10 materials",
         "builder     binned SAH on cpu (rayon), ",
-        " threads, config bins=16,leaf=4,",
+        " threads, config bins=16,leaf=2,max_leaf=8,",
         "(K_T=1, K_I=1, normalised by root area)",
         "Mtris/s",
     ] {
@@ -90,10 +90,13 @@ fn json_report_keys() {
     assert_eq!(j["backend"], "cpu (rayon)");
     assert_eq!(j["sah_cost_model"], "K_T=1, K_I=1, normalised by root area");
     assert!(
-        j["config"].as_str().unwrap().starts_with("bins=8,leaf=2,"),
-        "--bins/--leaf-size override --config"
+        j["config"]
+            .as_str()
+            .unwrap()
+            .starts_with("bins=8,leaf=2,max_leaf=8,"),
+        "--bins/--leaf-size override --config, the default's SAH leaves stay"
     );
-    assert_eq!(j["max_leaf_size"].as_u64().map(|n| n <= 2), Some(true));
+    assert_eq!(j["max_leaf_size"].as_u64().map(|n| n <= 8), Some(true));
     assert_eq!(j["build_ms_runs"].as_array().unwrap().len(), 2);
     assert!(j["build_ms"].as_f64().unwrap() > 0.0 && j["threads"].as_u64().unwrap() >= 1);
 }

@@ -70,10 +70,9 @@ fn assert_same_tree(
 fn config(bins: u32, leaf_size: u32, large_above: u32, reduction_fan_in: u32) -> BuildConfig {
     BuildConfig {
         bins,
-        leaf_size,
         large_above,
         reduction_fan_in,
-        ..BuildConfig::paper()
+        ..BuildConfig::paper().with_leaf_size(leaf_size)
     }
 }
 
@@ -152,6 +151,62 @@ fn refinement_rounds_give_the_cpu_tree() {
         gpu.set_planning(Planning::default());
         if let Err(e) = result {
             std::panic::resume_unwind(e);
+        }
+    });
+}
+
+/// SAH leaves (`max_leaf` above `leaf_size`): subtree roots kept as leaves, a cheap and a dear
+/// traversal step, low small thresholds, identical centroids (the fallback, which stays a
+/// leaf). Where the rule must keep leaves above `leaf_size` (copies, a dear traversal step),
+/// the tree must have them, or the rule did not run.
+#[test]
+fn sah_leaves_give_the_cpu_tree() {
+    with_gpu("sah_leaves_give_the_cpu_tree", |gpu| {
+        let sah = |leaf_size, max_leaf, k_t, small_below| BuildConfig {
+            leaf_size,
+            max_leaf,
+            k_t,
+            small_below,
+            ..BuildConfig::paper()
+        };
+        let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        // (what, scene, config, whether leaves above leaf_size must appear)
+        let mut scenes: Vec<(String, Soup, BuildConfig, bool)> = vec![
+            (
+                "6 copies".into(),
+                (p.clone(), vec![[0, 1, 2]; 6]),
+                sah(1, 8, 1.0, 256),
+                true,
+            ),
+            (
+                "1500 copies".into(),
+                (p, vec![[0, 1, 2]; 1500]),
+                sah(2, 8, 1.0, 256),
+                true,
+            ),
+        ];
+        for (n, leaf, max_leaf, k_t, small, must) in [
+            (7, 1, 8, 100.0, 256, true),
+            (3000, 1, 8, 1.0, 256, false),
+            (3000, 2, 16, 1.0, 64, false),
+            (3000, 4, 32, 20.0, 512, true),
+            (2000, 1, 8, 0.5, 16, false),
+        ] {
+            scenes.push((
+                format!("soup of {n}, leaves {leaf}..={max_leaf}, K_T {k_t}, small below {small}"),
+                soup(n, 91 + n as u64),
+                sah(leaf, max_leaf, k_t, small),
+                must,
+            ));
+        }
+        for (what, (p, t), cfg, must) in &scenes {
+            let mesh = TriangleMesh::new(p, t);
+            let tree = assert_same_tree(gpu, what, &mesh, cfg);
+            let largest = tree.stats(1.0, 1.0).max_leaf_size;
+            assert!(
+                !must || largest > cfg.leaf_size,
+                "{what}: no SAH leaf (largest {largest})"
+            );
         }
     });
 }

@@ -144,8 +144,8 @@ fn make_soup(shape: Shape, n: usize, seed: u64) -> Soup {
 }
 
 /// Valid configs that reach every tier and reduction path with a few hundred triangles:
-/// small work groups, low tier thresholds, small fan-in, and refinement rounds (where the bin
-/// count allows them) from low node sizes.
+/// small work groups, low tier thresholds, small fan-in, refinement rounds (where the bin
+/// count allows them) from low node sizes, and SAH leaves.
 fn config() -> impl Strategy<Value = BuildConfig> {
     (
         2u32..=64,
@@ -156,13 +156,17 @@ fn config() -> impl Strategy<Value = BuildConfig> {
         2u32..=8,
         0u32..=3,
         0u32..=400,
+        prop_oneof![Just(0u32), 1u32..=16],
     )
         .prop_map(
-            |(bins, leaf_size, tpg, small, large, fan_in, refine, refine_from)| {
-                let small_below = leaf_size + 1 + small % (tpg.min(512) - leaf_size);
+            |(bins, leaf_size, tpg, small, large, fan_in, refine, refine_from, sah_range)| {
+                // Half the cases keep the fixed rule, the others decide leaves by SAH.
+                let max_leaf = (leaf_size + sah_range).min(32);
+                let small_below = max_leaf + 1 + small % (tpg.min(512) - max_leaf);
                 BuildConfig {
                     bins,
                     leaf_size,
+                    max_leaf,
                     triangles_per_group: tpg,
                     small_below,
                     large_above: small_below + large,

@@ -71,10 +71,7 @@ fn rays_for(scene: &Scene, n: usize, seed: u64) -> Vec<Ray> {
 fn check_against_brute_force(scene: &Scene, rays: &[Ray]) -> usize {
     let mut hit_count = 0;
     for leaf_size in [4, 8] {
-        let config = BuildConfig {
-            leaf_size,
-            ..BuildConfig::paper()
-        };
+        let config = BuildConfig::paper().with_leaf_size(leaf_size);
         for layout in TraceBvh::ALL {
             hit_count = check_layout(scene, rays, &config, layout);
         }
@@ -391,10 +388,7 @@ fn gpu_collapse_matches_the_host_reference() {
         for scene in [fixtures::cornell_box(), soup, fixtures::sphere_field(2)] {
             let mesh = scene.mesh();
             for leaf_size in [1, 4] {
-                let config = BuildConfig {
-                    leaf_size,
-                    ..BuildConfig::paper()
-                };
+                let config = BuildConfig::paper().with_leaf_size(leaf_size);
                 let (bvh, _) = sahbvh_cpu::build(&mesh, &config).unwrap();
                 trees.push((scene.clone(), bvh));
             }

@@ -61,9 +61,9 @@ pub trait Builder: Sync {
     fn family(&self) -> Family;
     /// Threads its build uses.
     fn threads(&self) -> usize;
-    /// For our builders: the leaf size their canonical tree is validated against
+    /// For our builders: the largest leaf their canonical tree is validated against
     /// (`Bvh::validate`). Peers' trees are not canonical by construction, so `None`.
-    fn leaf_size_to_validate(&self) -> Option<u32> {
+    fn largest_leaf_to_validate(&self) -> Option<u32> {
         None
     }
     /// True for the row of our default configuration (all threads, default trace layout).

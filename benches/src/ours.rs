@@ -79,8 +79,8 @@ impl Builder for Layout {
     fn threads(&self) -> usize {
         self.inner.threads()
     }
-    fn leaf_size_to_validate(&self) -> Option<u32> {
-        self.inner.leaf_size_to_validate()
+    fn largest_leaf_to_validate(&self) -> Option<u32> {
+        self.inner.largest_leaf_to_validate()
     }
     fn trace_bvh(&self) -> Option<TraceBvh> {
         Some(self.layout)
@@ -123,6 +123,9 @@ impl Builder for Ours {
         match *self {
             Ours::Binned(_) => {
                 let mut parts = vec![format!("bins={}", c.bins), format!("leaf={}", c.leaf_size)];
+                if c.max_leaf != c.leaf_size {
+                    parts.push(format!("max_leaf={}", c.max_leaf));
+                }
                 if c.refine != d.refine {
                     parts.push(format!("refine={}", c.refine));
                 }
@@ -135,6 +138,10 @@ impl Builder for Ours {
                 }
                 parts.join(",")
             }
+            Ours::Sweep(_) if c.max_leaf != c.leaf_size => format!(
+                "full sweep SAH, leaf={},max_leaf={}",
+                c.leaf_size, c.max_leaf
+            ),
             Ours::Sweep(_) => format!("full sweep SAH, leaf={}", c.leaf_size),
             Ours::Lbvh(_) => format!("LBVH, leaf={}", c.leaf_size),
             Ours::Hybrid(_, cut) => format!("hybrid LBVH>{cut}, bins={}", c.bins),
@@ -164,8 +171,8 @@ impl Builder for Ours {
         c.small_below == p.small_below && c.large_above == p.large_above
     }
 
-    fn leaf_size_to_validate(&self) -> Option<u32> {
-        Some(self.config().leaf_size)
+    fn largest_leaf_to_validate(&self) -> Option<u32> {
+        Some(self.config().max_leaf)
     }
 
     fn is_default(&self) -> bool {

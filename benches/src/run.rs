@@ -186,8 +186,8 @@ impl Builder for OneThread {
     fn threads(&self) -> usize {
         1
     }
-    fn leaf_size_to_validate(&self) -> Option<u32> {
-        self.inner.leaf_size_to_validate()
+    fn largest_leaf_to_validate(&self) -> Option<u32> {
+        self.inner.largest_leaf_to_validate()
     }
     fn worth_tracing(&self) -> bool {
         false
@@ -441,7 +441,7 @@ pub fn run(args: &Args) -> Result<(), String> {
             let mut stats = None;
             if let Some(bvh) = built.canonical() {
                 // Our trees must be valid canonical trees; a broken one fails the run.
-                if let Some(leaf) = b.leaf_size_to_validate() {
+                if let Some(leaf) = b.largest_leaf_to_validate() {
                     bvh.validate(&scene.mesh(), leaf)
                         .map_err(|e| format!("{} on {}: {e}", b.name(), scene.name))?;
                 }

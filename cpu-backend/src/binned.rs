@@ -602,7 +602,12 @@ pub(crate) mod tests {
     fn small_subtrees_give_the_tree_the_levels_give() {
         let (p, t) = soup(20_000, 3);
         let mesh = TriangleMesh::new(&p, &t);
-        for cfg in [BuildConfig::paper(), BuildConfig::default()] {
+        // Fixed leaf rules only: SAH leaves are decided in the small subtrees.
+        let refined = BuildConfig {
+            max_leaf: 2,
+            ..BuildConfig::default()
+        };
+        for cfg in [BuildConfig::paper(), refined] {
             let levels = BuildConfig {
                 small_below: cfg.leaf_size + 1,
                 ..cfg
@@ -767,9 +772,13 @@ pub(crate) mod tests {
         let mesh = TriangleMesh::new(&p, &t);
         // With refinement too: the fallback decision survives the later rounds.
         let (refined, _) = build(&mesh, &BuildConfig::standard()).unwrap();
-        let (bvh, _) = build(&mesh, &BuildConfig::paper()).unwrap();
+        let unrefined = BuildConfig {
+            refine: 0,
+            ..BuildConfig::standard()
+        };
+        let (bvh, _) = build(&mesh, &unrefined).unwrap();
         assert_eq!(refined, bvh);
-        bvh.validate(&mesh, 4).unwrap();
+        bvh.validate(&mesh, 8).unwrap();
         assert!(
             bvh.stats(1.0, 1.0).depth <= 10,
             "depth {}",

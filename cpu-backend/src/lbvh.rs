@@ -321,9 +321,8 @@ mod tests {
             let (p, t) = crate::binned::tests::soup(n, 5);
             let mesh = TriangleMesh::new(&p, &t);
             let cfg = BuildConfig {
-                leaf_size: leaf,
                 small_below: 256.max(leaf + 1),
-                ..BuildConfig::paper()
+                ..BuildConfig::paper().with_leaf_size(leaf)
             };
             let bvh = build(&mesh, &cfg).unwrap();
             bvh.validate(&mesh, leaf)

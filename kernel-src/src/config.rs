@@ -76,18 +76,22 @@ impl BuildConfig {
         }
     }
 
-    /// The default: the paper's parameters plus two refinement rounds for nodes of at least
-    /// 1024 triangles ([`BuildConfig::refine`]), which bring the SAH cost within 3% of
-    /// the full sweep's on the shared scenes (conference: 12% above it without them) for 1.3-1.5x
-    /// the CPU build time of the smaller scenes (see the README's figures).
+    /// The default: the paper's parameters plus SAH leaves of 2 to 8 triangles
+    /// ([`BuildConfig::max_leaf`]) and two refinement rounds for nodes of at least 1024
+    /// triangles ([`BuildConfig::refine`]). Measured on the shared scenes (SAH, `Bvh::stats`
+    /// with K_T = K_I = 1): within 2.3% of the full sweep with the same leaf rule, 3-5% below
+    /// the paper's leaves of 4 with the same rounds, for about 10-15% more CPU build time (see
+    /// `benches/RESULTS.md`).
     pub const fn standard() -> BuildConfig {
         BuildConfig {
+            leaf_size: 2,
+            max_leaf: 8,
             refine: 2,
             ..BuildConfig::paper()
         }
     }
 
-    /// Faster build, somewhat worse tree: 8 bins, no refinement.
+    /// Faster build, somewhat worse tree: 8 bins, no refinement, the paper's leaves.
     pub const fn fast() -> BuildConfig {
         BuildConfig {
             bins: 8,
@@ -95,13 +99,16 @@ impl BuildConfig {
         }
     }
 
-    /// Slower build, better tree: 32 bins, leaves of at most 2, two refinement rounds.
+    /// Slower build, better tree: the default's SAH leaves, three refinement rounds for every
+    /// node of at least 128 triangles (the small tier starting there, since small nodes get no
+    /// rounds).
     pub const fn quality() -> BuildConfig {
         BuildConfig {
-            bins: 32,
             leaf_size: 2,
-            max_leaf: 2,
-            refine: 2,
+            max_leaf: 8,
+            small_below: 128,
+            refine: 3,
+            refine_from: 128,
             ..BuildConfig::paper()
         }
     }

@@ -198,10 +198,7 @@ mod tests {
         let (positions, triangles) = soup(700);
         let mesh = TriangleMesh::new(&positions, &triangles);
         for leaf_size in [1, 4, 8] {
-            let config = sahbvh_kernels::BuildConfig {
-                leaf_size,
-                ..sahbvh_kernels::BuildConfig::paper()
-            };
+            let config = sahbvh_kernels::BuildConfig::paper().with_leaf_size(leaf_size);
             let (bvh, _) = sahbvh_cpu::build(&mesh, &config).expect("build");
             let leaves = bvh.nodes.iter().filter(|n| n.is_leaf()).count();
             let lanes4 = wide_lanes(&bvh, 4).unwrap();
