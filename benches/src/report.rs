@@ -1,9 +1,12 @@
 //! The markdown report: tables, ratios against the peers, targets, the paper's table, and a
 //! short reading of the trade, all computed from the run's numbers.
 
+use crate::builders::Builder;
 use crate::builders::Family;
+use crate::ours::Ours;
 use crate::run::{Results, Row};
 use crate::Args;
+use sahbvh::BuildConfig;
 use std::fmt::Write;
 
 /// `69451` -> `69K`, `4000000` -> `4M` (powers of 1000, for labels).
@@ -272,24 +275,25 @@ fn ratios(out: &mut String, res: &Results, scene: &str) {
     out.push('\n');
 }
 
-/// The row of the default config (the paper's plus two refinement rounds) on `scene`.
+/// The row of the default config on `scene` (all threads, default trace layout).
 fn default_row<'a>(rows: &'a [Row], scene: &str) -> Option<&'a Row> {
-    rows.iter().find(|r| {
-        r.scene == scene && r.family == Family::Ours && r.builder == "bins=16,leaf=4,refine=2"
-    })
+    rows.iter().find(|r| r.scene == scene && r.is_default)
 }
 
-/// The quality target: the default config's SAH within 3% of the full sweep's, per scene.
+/// The row of the full sweep with the default config's leaf rule on `scene`.
+fn default_sweep_row<'a>(rows: &'a [Row], scene: &str) -> Option<&'a Row> {
+    let name = Ours::Sweep(BuildConfig::default()).name();
+    rows.iter().find(|r| r.scene == scene && r.builder == name)
+}
+
+/// The quality target: the default config's SAH within 3% of the full sweep's with the same
+/// leaf rule, per scene.
 fn quality_target(out: &mut String, res: &Results) {
     for scene in ["bunny", "sponza", "sibenik", "conference"] {
-        let sweep = res
-            .rows
-            .iter()
-            .find(|r| r.scene == scene && r.builder.starts_with("full sweep SAH, leaf=4"));
         let (Some(d), Some(p), Some(w)) = (
             default_row(&res.rows, scene),
             paper_row(&res.rows, scene),
-            sweep,
+            default_sweep_row(&res.rows, scene),
         ) else {
             continue;
         };
@@ -298,8 +302,9 @@ fn quality_target(out: &mut String, res: &Results) {
         };
         let _ = writeln!(
             out,
-            "- Quality target on {scene}, default config (refine=2) SAH / full sweep SAH <= 1.03: **{:.4}** — {} \
-             (paper config {:.4}; default build {:.1} ms vs paper {:.1} ms, {:.2}x).",
+            "- Quality target on {scene}, default config ({}) SAH / full sweep SAH with the same leaf rule <= 1.03: \
+             **{:.4}** — {} (paper config {:.4}; default build {:.1} ms vs paper {:.1} ms, {:.2}x).",
+            d.builder,
             ds / ws,
             if ds / ws <= 1.03 { "met" } else { "NOT met" },
             ps / ws,
@@ -310,8 +315,53 @@ fn quality_target(out: &mut String, res: &Results) {
     }
 }
 
+/// The default and the quality preset against Embree's medium-quality builder: on conference
+/// faster at no worse SAH; on bunny, sponza and sibenik no worse SAH.
+fn embree_medium_target(out: &mut String, res: &Results) {
+    let quality = Ours::Binned(BuildConfig::quality()).name();
+    for scene in ["conference", "bunny", "sponza", "sibenik"] {
+        let embree = res
+            .rows
+            .iter()
+            .find(|r| r.scene == scene && r.builder == "embree rtcBuildBVH medium");
+        let quality_row = res
+            .rows
+            .iter()
+            .find(|r| r.scene == scene && r.builder == quality && r.threads > 1);
+        for (label, ours) in [
+            ("Default config", default_row(&res.rows, scene)),
+            ("Quality preset", quality_row),
+        ] {
+            let (Some(d), Some(e)) = (ours, embree) else {
+                continue;
+            };
+            let (Some(ds), Some(es)) = (d.sah(), e.sah()) else {
+                continue;
+            };
+            let faster = d.timing.median_ms < e.timing.median_ms;
+            let (goal, met) = if scene == "conference" {
+                ("faster at no worse SAH", faster && ds <= es)
+            } else {
+                ("no worse SAH", ds <= es)
+            };
+            let _ = writeln!(
+                out,
+                "- {label} ({}) vs Embree medium on {scene}, {goal}: ours {:.1} ms, SAH {ds:.2} vs Embree \
+                 {:.1} ms, SAH {es:.2} ({:.2}x its time, SAH {:+.2}%) — {}.",
+                d.builder,
+                d.timing.median_ms,
+                e.timing.median_ms,
+                d.timing.median_ms / e.timing.median_ms,
+                100.0 * (ds / es - 1.0),
+                if met { "met" } else { "NOT met" }
+            );
+        }
+    }
+}
+
 fn targets(out: &mut String, res: &Results) {
     quality_target(out, res);
+    embree_medium_target(out, res);
     let scene = "conference";
     let Some(ours) = paper_row(&res.rows, scene) else {
         let _ = writeln!(out, "Conference was not in this run: no target check.");
@@ -337,7 +387,8 @@ fn targets(out: &mut String, res: &Results) {
     if let Some(d) = default_row(&res.rows, scene) {
         let _ = writeln!(
             out,
-            "- The same with the default config (refine=2): **{:.2} Mtris/s** ({:.1} ms) — {}.",
+            "- The same with the default config ({}): **{:.2} Mtris/s** ({:.1} ms) — {}.",
+            d.builder,
             d.mtris_per_s(),
             d.timing.median_ms,
             if d.mtris_per_s() >= 6.0 {

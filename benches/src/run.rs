@@ -217,12 +217,22 @@ pub fn our_builders(plan: &Plan) -> Vec<Box<dyn Builder>> {
         v.push(Box::new(Ours::Binned(BuildConfig { bins, ..p })));
     }
     for leaf_size in [1, 2, 8] {
-        v.push(Box::new(Ours::Binned(BuildConfig { leaf_size, ..p })));
+        v.push(Box::new(Ours::Binned(p.with_leaf_size(leaf_size))));
     }
-    // Refinement rounds (the default config is the paper's plus two).
+    // Refinement rounds on the paper's leaves.
     for refine in 1..=sahbvh::kernels::rules::MAX_REFINE {
         v.push(Box::new(Ours::Binned(BuildConfig { refine, ..p })));
     }
+    // SAH leaves (max_leaf): without refinement, with the default's two rounds (the default
+    // config) and the quality preset.
+    let sah_leaves = BuildConfig {
+        leaf_size: 2,
+        max_leaf: 8,
+        ..p
+    };
+    v.push(Box::new(Ours::Binned(sah_leaves)));
+    v.push(Box::new(Ours::Binned(BuildConfig::default())));
+    v.push(Box::new(Ours::Binned(BuildConfig::quality())));
     let tiers: Vec<(u32, u32)> = if plan.all_tiers {
         [128, 256, 512]
             .iter()
@@ -250,6 +260,8 @@ pub fn our_builders(plan: &Plan) -> Vec<Box<dyn Builder>> {
     }
     v.push(one_thread(Ours::Binned(p)));
     v.push(Box::new(Ours::Sweep(p)));
+    // The full sweep with the default's leaf rule: the reference of its quality target.
+    v.push(Box::new(Ours::Sweep(BuildConfig::default())));
     v.push(Box::new(Ours::Lbvh(p)));
     v.push(Box::new(Ours::Hybrid(
         p,
