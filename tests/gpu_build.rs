@@ -116,17 +116,21 @@ fn refinement_rounds_give_the_cpu_tree() {
         let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
         let copies = vec![[0, 1, 2]; 1500];
         let mut scenes: Vec<(String, Soup, BuildConfig)> = Vec::new();
-        for (n, bins, refine, large, fan_in) in [
-            (3000, 16, 2, 1024, 2),
-            (3000, 4, 3, 600, 3),
-            (2000, 64, 1, 1024, 64),
-            (4000, 32, 3, 32768, 64),
+        for (n, bins, refine, within, large, fan_in) in [
+            (3000, 16, 2, 0, 1024, 2),
+            (3000, 16, 2, 5, 1024, 2),
+            (3000, 4, 3, 1, 600, 3),
+            (2000, 64, 1, 0, 1024, 64),
+            (4000, 32, 3, 3, 32768, 64),
         ] {
             scenes.push((
-                format!("soup of {n}, {bins} bins, {refine} rounds, large above {large}"),
+                format!(
+                    "soup of {n}, {bins} bins, {refine} rounds within 2^-{within}, large above {large}"
+                ),
                 soup(n, 53 + n as u64),
                 BuildConfig {
                     refine,
+                    refine_within: within,
                     ..config(bins, 4, large, fan_in)
                 },
             ));

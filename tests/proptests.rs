@@ -177,6 +177,8 @@ fn config() -> impl Strategy<Value = BuildConfig> {
                         0
                     },
                     refine_from: small_below + refine_from,
+                    // Every axis refined, or only those within 2^-w of the best.
+                    refine_within: [0, 1, 5, 16][(refine_from % 4) as usize],
                     ..BuildConfig::paper()
                 }
             },

@@ -197,8 +197,10 @@ pub struct LevelParams {
     pub max_leaf: u32,
     /// `K_T / K_I` as the leaf decision weighs it (`rules::traversal_weight`).
     pub traversal_weight: u32,
+    /// `BuildConfig::refine_within` (which axes stay in the refinement rounds).
+    pub refine_within: u32,
     /// Padding (a uniform's size is a multiple of 16 bytes).
-    pub _pad: [u32; 2],
+    pub _pad: u32,
 }
 const _: () = assert!(std::mem::size_of::<LevelParams>() == 160);
 
@@ -317,8 +319,8 @@ pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
             ("refine_from", "u32"),
             ("max_leaf", "u32"),
             ("traversal_weight", "u32"),
+            ("refine_within", "u32"),
             ("pad0", "u32"),
-            ("pad1", "u32"),
         ],
         rust_size: std::mem::size_of::<LevelParams>(),
     },

@@ -185,7 +185,10 @@ impl LevelExecutor for CpuExecutor<'_> {
             |t: usize| self.config.refine > 0 && records[t].count >= self.config.refine_from;
         let mut searches: Vec<rules::SplitSearch> = shared_tasks
             .iter()
-            .map(|&t| rules::SplitSearch::new(self.config.bins, refined(t)))
+            .map(|&t| {
+                rules::SplitSearch::new(self.config.bins, refined(t))
+                    .within(self.config.refine_within)
+            })
             .collect();
         let mut search_of = vec![u32::MAX; task_count];
         for (i, &t) in shared_tasks.iter().enumerate() {

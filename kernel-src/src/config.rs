@@ -42,6 +42,12 @@ pub struct BuildConfig {
     /// rounds: from 1024 instead of 256 costs at most 0.4% SAH (sibenik) and saves 4-10% of the
     /// CPU build time.
     pub refine_from: u32,
+    /// Refinement only on competitive axes: after a round, an axis whose best plane costs
+    /// more than `2^-refine_within` above the best plane so far leaves the later rounds
+    /// ([`crate::rules::SplitSearch::within`]); 0 refines every axis. `0..=16`; default 5
+    /// (3.1%), which on the shared scenes keeps the SAH of refining every axis and bins about
+    /// a third of the axes in the refinement rounds.
+    pub refine_within: u32,
     /// SAH cost of a traversal step (the paper's K_T; default 1): in reported costs and in
     /// the leaf decision (`max_leaf`).
     pub k_t: f32,
@@ -71,6 +77,7 @@ impl BuildConfig {
             reduction_fan_in: 64,
             refine: 0,
             refine_from: 1024,
+            refine_within: 0,
             k_t: 1.0,
             k_i: 1.0,
         }
@@ -78,7 +85,8 @@ impl BuildConfig {
 
     /// The default: the paper's parameters plus SAH leaves of 2 to 8 triangles
     /// ([`BuildConfig::max_leaf`]) and two refinement rounds for nodes of at least 1024
-    /// triangles ([`BuildConfig::refine`]). Measured on the shared scenes (SAH, `Bvh::stats`
+    /// triangles ([`BuildConfig::refine`]) on the axes within 3.1% of the best plane
+    /// ([`BuildConfig::refine_within`]). Measured on the shared scenes (SAH, `Bvh::stats`
     /// with K_T = K_I = 1): within 2.3% of the full sweep with the same leaf rule, 3-5% below
     /// the paper's leaves of 4 with the same rounds, for about 10-15% more CPU build time (see
     /// `benches/RESULTS.md`).
@@ -87,6 +95,7 @@ impl BuildConfig {
             leaf_size: 2,
             max_leaf: 8,
             refine: 2,
+            refine_within: 5,
             ..BuildConfig::paper()
         }
     }
@@ -109,6 +118,7 @@ impl BuildConfig {
             small_below: 128,
             refine: 3,
             refine_from: 128,
+            refine_within: 5,
             ..BuildConfig::paper()
         }
     }
@@ -199,6 +209,13 @@ impl BuildConfig {
                 ),
             );
         }
+        if self.refine_within > 16 {
+            return bad(
+                "refine_within",
+                self.refine_within.to_string(),
+                "0..=16".into(),
+            );
+        }
         if self.refine > 0 && !refinable_bins(self.bins) {
             return bad(
                 "bins",
@@ -253,6 +270,7 @@ impl BuildConfig {
                 "fan_in" | "reduction_fan_in" => c.reduction_fan_in = int()?,
                 "refine" => c.refine = int()?,
                 "refine_from" => c.refine_from = int()?,
+                "refine_within" => c.refine_within = int()?,
                 "kt" | "k_t" => c.k_t = float()?,
                 "ki" | "k_i" => c.k_i = float()?,
                 _ => return Err(ConfigError::Syntax(format!("unknown key `{k}`"))),
@@ -287,7 +305,7 @@ impl BuildConfig {
     /// The config as a string [`BuildConfig::parse`] reads back to the same value.
     pub fn to_config_string(&self) -> String {
         format!(
-            "bins={},leaf={},max_leaf={},small={},large={},group={},fan_in={},refine={},refine_from={},kt={},ki={}",
+            "bins={},leaf={},max_leaf={},small={},large={},group={},fan_in={},refine={},refine_from={},refine_within={},kt={},ki={}",
             self.bins,
             self.leaf_size,
             self.max_leaf,
@@ -297,6 +315,7 @@ impl BuildConfig {
             self.reduction_fan_in,
             self.refine,
             self.refine_from,
+            self.refine_within,
             self.k_t,
             self.k_i
         )

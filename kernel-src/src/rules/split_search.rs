@@ -101,6 +101,9 @@ pub struct SplitSearch {
     last_split: [u32; 3],
     /// Whether the node gets refinement rounds.
     refined: bool,
+    /// An axis whose best plane of a round costs more than the best so far by more than
+    /// `best >> within` leaves the search (0: every axis stays): see [`SplitSearch::within`].
+    within: u32,
 }
 
 impl SplitSearch {
@@ -115,7 +118,18 @@ impl SplitSearch {
             next: [Some(BinWindow::whole(bins)); 3],
             last_split: [0; 3],
             refined,
+            within: 0,
         }
+    }
+
+    /// The search with refinement only on competitive axes
+    /// (`BuildConfig::refine_within`): after each round an axis stays in the search only
+    /// while its best plane of that round costs at most `2^-within` more than the best plane
+    /// so far, in integers (`cost - best <= best >> within`); `within = 0` keeps every axis.
+    /// A plane refined within two bins rarely gains more than a few percent, so an axis
+    /// clearly behind cannot win and binning it again is wasted.
+    pub fn within(self, within: u32) -> SplitSearch {
+        SplitSearch { within, ..self }
     }
 
     /// The windows of the next (refinement) round, per axis.
@@ -160,12 +174,14 @@ impl SplitSearch {
         let b = self.bins as usize;
         let q = Quantizer::new(tri_bounds);
         let round = self.rounds;
+        let mut round_cost = [0u64; 3];
         for axis in 0..3 {
             let Some(window) = self.next[axis] else {
                 continue;
             };
             match axis_best(&bins[axis * b..(axis + 1) * b], &q, total) {
                 Some((cost, split, n_left)) => {
+                    round_cost[axis] = cost;
                     self.last_split[axis] = split;
                     if better(self.best.map(|c| (c.0, c.3)), cost, n_left, total) {
                         // Round 0: `k / B` correctly rounded, i.e. `bin_fractions(B)[k]` (for
@@ -184,6 +200,14 @@ impl SplitSearch {
                     };
                 }
                 None => self.next[axis] = None,
+            }
+        }
+        if let (Some(best), true) = (self.best, self.within > 0) {
+            let slack = best.0 >> self.within;
+            for (next, cost) in self.next.iter_mut().zip(round_cost) {
+                if next.is_some() && cost - best.0 > slack {
+                    *next = None;
+                }
             }
         }
         self.rounds += 1;

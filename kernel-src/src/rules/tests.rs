@@ -231,3 +231,37 @@ fn fallback_splits_on_highest_differing_bit() {
     assert!(index_bit_goes_left(0b0111, 3));
     assert!(!index_bit_goes_left(0b1000, 3));
 }
+
+proptest! {
+    /// `SplitSearch::within`: after round 0, exactly the axes whose best plane costs at most
+    /// `best >> w` above the best plane stay in the search (the best axis always does); with
+    /// `w = 0` every axis with a valid plane stays.
+    #[test]
+    fn refinement_keeps_exactly_the_competitive_axes(
+        seed in any::<u64>(),
+        fill in 0.2f64..1.0,
+        within in 0u32..=16,
+    ) {
+        let bins = 16usize;
+        let (all, node) = sample_bins(seed, bins, fill, 1.0);
+        prop_assume!(!node.is_empty());
+        let total: u32 = all[..bins].iter().map(|b| b.count).sum();
+        let mut search = SplitSearch::new(bins as u32, true).within(within);
+        search.add_round(&all, &node, total);
+        let q = Quantizer::new(&node);
+        let costs: Vec<Option<u64>> = (0..3)
+            .map(|a| best_on_axis(&all[a * bins..(a + 1) * bins], &q, total).map(|b| b.0))
+            .collect();
+        let Some(best) = costs.iter().flatten().min().copied() else {
+            prop_assert!(search.windows().iter().all(Option::is_none));
+            return Ok(());
+        };
+        for (a, cost) in costs.iter().enumerate() {
+            let keep = match cost {
+                None => false,
+                Some(c) => within == 0 || c - best <= best >> within,
+            };
+            prop_assert_eq!(search.windows()[a].is_some(), keep, "axis {}", a);
+        }
+    }
+}

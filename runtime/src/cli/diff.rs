@@ -465,7 +465,7 @@ fn rules_decision(
     let count = refs.len() as u32;
     let refined = config.refine > 0 && count >= config.refine_from;
     let fractions = rules::bin_fractions(config.bins);
-    let mut search = rules::SplitSearch::new(config.bins, refined);
+    let mut search = rules::SplitSearch::new(config.bins, refined).within(config.refine_within);
     let b = config.bins as usize;
     let mut index_bits = 0;
     for r in &refs {

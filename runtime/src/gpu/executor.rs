@@ -282,7 +282,8 @@ impl<'b> GpuExecutor<'b> {
             refine_from: self.refine_from,
             max_leaf: self.config.max_leaf,
             traversal_weight: traversal_weight(self.config.k_t, self.config.k_i),
-            _pad: [0; 2],
+            refine_within: self.config.refine_within,
+            _pad: 0,
         }
     }
 

@@ -108,6 +108,7 @@ pub fn decode_raw(data: &[u8]) -> RawInput {
         k_t: f32::from_bits(b.u32()),
         k_i: f32::from_bits(b.u32()),
         max_leaf: b.u8() as u32,
+        refine_within: b.u8() as u32,
     };
     let positions = (0..nv)
         .map(|_| {
@@ -221,6 +222,7 @@ fn decode_config(b: &mut Bytes) -> BuildConfig {
         2 + bin_pick % 63
     };
     let refine_from = small_below + b.u16() as u32 % 1024;
+    let refine_within = b.u8() as u32 % 17;
     let k_t = [0.0, 1.0, 0.5, 3.0][b.u8() as usize % 4];
     let k_i = [1.0, 0.25, 2.0, 1e-3][b.u8() as usize % 4];
     // Every field spelled out (no `..` base): a new field must be a compile error here.
@@ -234,6 +236,7 @@ fn decode_config(b: &mut Bytes) -> BuildConfig {
         reduction_fan_in,
         refine,
         refine_from,
+        refine_within,
         k_t,
         k_i,
     }
