@@ -24,7 +24,7 @@ use super::ray::{Hit, Ray};
 use rayon::prelude::*;
 use sahbvh_kernels::{Bvh, GpuNode, TriangleMesh};
 use std::cell::RefCell;
-use wide::{f32x4, CmpEq, CmpGe, CmpGt, CmpLe, CmpLt, CmpNe};
+use wide::{f32x4, CmpEq, CmpGe, CmpLe, CmpNe};
 
 /// Lanes of one SIMD block.
 const LANES: usize = 4;
@@ -322,8 +322,7 @@ impl<const K: usize> WideBvh<K> {
         if ray.is_skip() || self.nodes.is_empty() {
             return Hit::MISS;
         }
-        let pre = RayPre::new(ray);
-        let w = WidePre::new(&pre);
+        let w = WidePre::new(ray);
         let tmin = ray.tmin;
         let tmin_v = f32x4::splat(tmin);
         let mut best = Hit {
@@ -338,82 +337,145 @@ impl<const K: usize> WideBvh<K> {
         let mut sp = 0usize;
         loop {
             if cur.packs == 0 {
-                let node = &self.nodes[cur.child as usize];
+                // An empty lane's child word is past the end: reached only by a ray with
+                // non-finite components, which sees its `[+inf, -inf]` box as entered.
+                let Some(node) = self.nodes.get(cur.child as usize) else {
+                    match pop::<ANY>(stack, &mut sp, best.t) {
+                        Some(e) => {
+                            cur = e;
+                            continue;
+                        }
+                        None => return finish(best),
+                    }
+                };
                 // `best.t * SLAB_SLACK`: a box entered exactly at the current best distance may
                 // hold an equally distant triangle with a lower number.
                 let limit = f32x4::splat(best.t * SLAB_SLACK);
-                // Entered children go straight onto the stack; the nearest is then taken off.
-                let base = sp;
+                let mut near = [0f32; MAX_WIDTH];
+                let mut mask = 0u32;
                 for k in 0..K {
-                    let (near, mut mask) = w.slab(&node.bounds[k], tmin_v, limit);
-                    let near = near.to_array();
-                    while mask != 0 {
-                        let i = mask.trailing_zeros() as usize;
-                        mask &= mask - 1;
-                        // A non-finite ray can see an empty lane's box as entered.
-                        if node.child[k][i] != EMPTY {
-                            stack[sp] = Entry {
-                                child: node.child[k][i],
-                                packs: node.packs[k][i],
-                                dist: near[i],
-                            };
-                            sp += 1;
+                    let (n, m) = w.slab(&node.bounds[k], tmin_v, limit);
+                    near[k * LANES..k * LANES + LANES].copy_from_slice(n.as_array_ref());
+                    mask |= m << (k * LANES);
+                }
+                if mask == 0 {
+                    match pop::<ANY>(stack, &mut sp, best.t) {
+                        Some(e) => {
+                            cur = e;
+                            continue;
                         }
+                        None => return finish(best),
                     }
                 }
-                let n = sp - base;
-                if n > 0 {
-                    if !ANY && n > 1 {
-                        // Farthest first, so the nearest is visited now and the next nearest
-                        // pops first.
-                        let hits = &mut stack[base..sp];
-                        for i in 1..n {
-                            let mut j = i;
-                            while j > 0 && hits[j - 1].dist < hits[j].dist {
-                                hits.swap(j - 1, j);
-                                j -= 1;
-                            }
-                        }
-                    }
-                    sp -= 1;
-                    cur = stack[sp];
+                let lane = |i: usize| Entry {
+                    child: node.child[i / LANES][i % LANES],
+                    packs: node.packs[i / LANES][i % LANES],
+                    dist: near[i],
+                };
+                let first = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if mask == 0 {
+                    // One child entered, the common case below the top levels: no stack.
+                    cur = lane(first);
                     continue;
                 }
-            } else {
-                let first = cur.child as usize;
-                for pack in &self.packs[first..first + cur.packs as usize] {
-                    let (mut mask, t, u, v) = w.triangles(pack, tmin, best.t);
-                    while mask != 0 {
-                        let i = mask.trailing_zeros() as usize;
-                        mask &= mask - 1;
-                        let hit = Hit {
-                            t: t[i],
-                            triangle: pack.ids[i],
-                            u: u[i],
-                            v: v[i],
-                        };
-                        if ANY {
-                            return hit;
+                let second = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if mask == 0 {
+                    let (a, b) = (lane(first), lane(second));
+                    // Two children: the nearer now, the farther on the stack (any-hit rays
+                    // take them in lane order).
+                    let (now, later) = if ANY || a.dist <= b.dist {
+                        (a, b)
+                    } else {
+                        (b, a)
+                    };
+                    stack[sp] = later;
+                    sp += 1;
+                    cur = now;
+                    continue;
+                }
+                // Three or more: all onto the stack, the nearest is then taken off.
+                let base = sp;
+                stack[sp] = lane(first);
+                stack[sp + 1] = lane(second);
+                sp += 2;
+                while mask != 0 {
+                    let i = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    stack[sp] = lane(i);
+                    sp += 1;
+                }
+                if !ANY {
+                    // Farthest first, so the nearest is visited now and the next nearest
+                    // pops first.
+                    let hits = &mut stack[base..sp];
+                    for i in 1..hits.len() {
+                        let e = hits[i];
+                        let mut j = i;
+                        while j > 0 && hits[j - 1].dist < e.dist {
+                            hits[j] = hits[j - 1];
+                            j -= 1;
                         }
-                        if Hit::beats(hit.t, hit.triangle, &best) {
-                            best = hit;
-                        }
+                        hits[j] = e;
+                    }
+                }
+                sp -= 1;
+                cur = stack[sp];
+                continue;
+            }
+            let first = cur.child as usize;
+            for pack in &self.packs[first..first + cur.packs as usize] {
+                let Some((mut mask, t, u, v)) = w.triangles(pack, tmin, best.t) else {
+                    continue;
+                };
+                while mask != 0 {
+                    let i = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    let hit = Hit {
+                        t: t[i],
+                        triangle: pack.ids[i],
+                        u: u[i],
+                        v: v[i],
+                    };
+                    if ANY {
+                        return hit;
+                    }
+                    if Hit::beats(hit.t, hit.triangle, &best) {
+                        best = hit;
                     }
                 }
             }
-            // Pop the next box that may still hold a hit no farther than the best one.
-            loop {
-                if sp == 0 {
-                    return if best.is_hit() { best } else { Hit::MISS };
-                }
-                sp -= 1;
-                let e = stack[sp];
-                if e.dist <= best.t * SLAB_SLACK {
-                    cur = e;
-                    break;
-                }
+            match pop::<ANY>(stack, &mut sp, best.t) {
+                Some(e) => cur = e,
+                None => return finish(best),
             }
         }
+    }
+}
+
+/// The next box off the stack that may still hold a hit no farther than `best_t` (any-hit
+/// rays keep their interval, so every entry qualifies).
+#[inline(always)]
+fn pop<const ANY: bool>(stack: &[Entry], sp: &mut usize, best_t: f32) -> Option<Entry> {
+    let limit = best_t * SLAB_SLACK;
+    while *sp > 0 {
+        *sp -= 1;
+        let e = stack[*sp];
+        if ANY || e.dist <= limit {
+            return Some(e);
+        }
+    }
+    None
+}
+
+/// The result of a finished traversal.
+#[inline(always)]
+fn finish(best: Hit) -> Hit {
+    if best.is_hit() {
+        best
+    } else {
+        Hit::MISS
     }
 }
 
@@ -436,16 +498,23 @@ fn pack(ids: &[u32], mesh: &TriangleMesh) -> TriPack {
     }
 }
 
-/// [`RayPre`] splatted across the lanes.
+/// The per-ray constants of [`RayPre`], splatted across the lanes and computed straight from
+/// the ray (the same values: one IEEE division per component, the same axis rule).
 struct WidePre {
-    pre: RayPre,
+    /// The ray, for the scalar test of a lane on an edge.
+    ray: Ray,
     origin: [f32x4; 3],
     inv_dir: [f32x4; 3],
-    /// Per axis: the word of [`WideNode::bounds`] where the ray enters the slab.
-    entry: [usize; 3],
-    /// Per axis: the word where it leaves.
-    exit: [usize; 3],
+    /// Per axis: 1 when the direction's sign bit is set (the ray enters the slab at the upper
+    /// plane, word `3 + a` of [`WideNode::bounds`]), else 0. Kept as 0 or 1 so that the plane's
+    /// word is provably in range: no bounds check in the box test.
+    sign: [usize; 3],
+    /// The sheared space's axes (see [`RayPre::kx`]).
+    k: [usize; 3],
     shear: [f32x4; 3],
+    /// The origin in the sheared space's axis order (`kx`, `ky`, `kz`): the triangle test
+    /// reads these lanes in registers instead of indexing `origin`.
+    origin_k: [f32x4; 3],
 }
 
 /// `x > keep ? x : keep`, keeping `keep` when `x` is NaN (the scalar slab test's rule).
@@ -471,14 +540,35 @@ fn min_keep(x: f32x4, keep: f32x4) -> f32x4 {
 
 impl WidePre {
     #[inline(always)]
-    fn new(pre: &RayPre) -> WidePre {
+    fn new(ray: &Ray) -> WidePre {
+        let d = f32x4::new([ray.dir[0], ray.dir[1], ray.dir[2], 1.0]);
+        let inv = (f32x4::ONE / d).to_array();
+        let neg = d.move_mask();
+        let ad = d.abs().to_array();
+        // Largest component; ties go to the lower axis (`RayPre::new`'s rule).
+        let kz = if ad[0] >= ad[1] && ad[0] >= ad[2] {
+            0
+        } else if ad[1] >= ad[2] {
+            1
+        } else {
+            2
+        };
+        let mut kx = (kz + 1) % 3;
+        let mut ky = (kx + 1) % 3;
+        if ray.dir[kz] < 0.0 {
+            std::mem::swap(&mut kx, &mut ky);
+        }
+        let sz = 1.0 / ray.dir[kz];
+        let o = ray.origin;
         WidePre {
-            pre: *pre,
-            origin: pre.origin.map(f32x4::splat),
-            inv_dir: pre.inv_dir.map(f32x4::splat),
-            entry: std::array::from_fn(|a| if pre.entry_word[a] >= 4 { 3 + a } else { a }),
-            exit: std::array::from_fn(|a| if pre.exit_word[a] >= 4 { 3 + a } else { a }),
-            shear: pre.shear.map(f32x4::splat),
+            ray: *ray,
+            origin: o.map(f32x4::splat),
+            inv_dir: [inv[0], inv[1], inv[2]].map(f32x4::splat),
+            // The sign bit decides, so that `-0` counts as negative (`RayPre::entry_word`).
+            sign: std::array::from_fn(|a| (neg >> a & 1) as usize),
+            k: [kx, ky, kz],
+            shear: [ray.dir[kx] * sz, ray.dir[ky] * sz, sz].map(f32x4::splat),
+            origin_k: [o[kx], o[ky], o[kz]].map(f32x4::splat),
         }
     }
 
@@ -489,8 +579,9 @@ impl WidePre {
         let mut near = tmin;
         let mut far = limit;
         for a in 0..3 {
-            let t_lo = (b[self.entry[a]] - self.origin[a]) * self.inv_dir[a];
-            let t_hi = (b[self.exit[a]] - self.origin[a]) * self.inv_dir[a];
+            let s = self.sign[a] & 1;
+            let t_lo = (b[a + 3 * s] - self.origin[a]) * self.inv_dir[a];
+            let t_hi = (b[a + 3 - 3 * s] - self.origin[a]) * self.inv_dir[a];
             near = max_keep(t_lo, near);
             far = min_keep(t_hi, far);
         }
@@ -499,15 +590,15 @@ impl WidePre {
     }
 
     /// [`RayPre::triangle`] on the four lanes of `p`: the bit mask of hits in `[tmin, tmax]`
-    /// and their `t`, `u`, `v`. The same `f32` operations in the same order as the scalar
-    /// test; a lane with an edge function of exactly zero is redone by the scalar test (its
-    /// `f64` fallback).
+    /// and their `t`, `u`, `v`, or `None` when no lane can hit. The same `f32` operations in
+    /// the same order as the scalar test; a lane with an edge function of exactly zero is redone
+    /// by the scalar test (its `f64` fallback).
     #[inline(always)]
-    fn triangles(&self, p: &TriPack, tmin: f32, tmax: f32) -> (u32, [f32; 4], [f32; 4], [f32; 4]) {
-        let (kx, ky, kz) = (self.pre.kx, self.pre.ky, self.pre.kz);
+    fn triangles(&self, p: &TriPack, tmin: f32, tmax: f32) -> Option<PackHits> {
+        let [kx, ky, kz] = self.k;
         let [sx, sy, sz] = self.shear;
-        let o = self.origin;
-        let rel = |c: usize| [p.v[c][kx] - o[kx], p.v[c][ky] - o[ky], p.v[c][kz] - o[kz]];
+        let [ox, oy, oz] = self.origin_k;
+        let rel = |c: usize| [p.v[c][kx] - ox, p.v[c][ky] - oy, p.v[c][kz] - oz];
         let (a, b, c) = (rel(0), rel(1), rel(2));
         let ax = a[0] - sx * a[2];
         let ay = a[1] - sy * a[2];
@@ -520,8 +611,16 @@ impl WidePre {
         let ew = bx * ay - by * ax;
         let zero = f32x4::ZERO;
         let on_edge = (eu.cmp_eq(zero) | ev.cmp_eq(zero) | ew.cmp_eq(zero)).move_mask() as u32;
-        let neg = (eu.cmp_lt(zero) | ev.cmp_lt(zero) | ew.cmp_lt(zero)).move_mask() as u32;
-        let pos = (eu.cmp_gt(zero) | ev.cmp_gt(zero) | ew.cmp_gt(zero)).move_mask() as u32;
+        // The scalar test's sign rule ("not some negative and some positive") for lanes without
+        // NaN; a NaN lane fails it here, as it fails the scalar test's distance check.
+        let same_sign = ((eu.cmp_ge(zero) & ev.cmp_ge(zero) & ew.cmp_ge(zero))
+            | (eu.cmp_le(zero) & ev.cmp_le(zero) & ew.cmp_le(zero)))
+        .move_mask() as u32;
+        let inside = same_sign & !on_edge;
+        // Most packs a ray reaches miss on every lane: stop before the division.
+        if inside | on_edge == 0 {
+            return None;
+        }
         let det = eu + ev + ew;
         let az = sz * a[2];
         let bz = sz * b[2];
@@ -531,7 +630,7 @@ impl WidePre {
         let t = t_scaled * inv_det;
         let ok = (det.cmp_ne(zero) & t.cmp_ge(f32x4::splat(tmin)) & t.cmp_le(f32x4::splat(tmax)))
             .move_mask() as u32;
-        let mut mask = ok & !(neg & pos) & !on_edge;
+        let mut mask = ok & inside;
         let mut t = t.to_array();
         let mut u = (ev * inv_det).to_array();
         let mut v = (ew * inv_det).to_array();
@@ -539,14 +638,20 @@ impl WidePre {
         while redo != 0 {
             let i = redo.trailing_zeros() as usize;
             redo &= redo - 1;
-            if let Some((ti, ui, vi)) = self.pre.triangle(&p.triangle(i), tmin, tmax) {
+            // Rare (rays through shared edges and vertices): the scalar test from scratch.
+            let pre = RayPre::new(&self.ray);
+            if let Some((ti, ui, vi)) = pre.triangle(&p.triangle(i), tmin, tmax) {
                 mask |= 1 << i;
                 (t[i], u[i], v[i]) = (ti, ui, vi);
             }
         }
-        (mask, t, u, v)
+        Some((mask, t, u, v))
     }
 }
+
+/// What [`WidePre::triangles`] finds in a pack: the mask of the lanes hit, and per lane `t`,
+/// `u`, `v` (meaningful where the mask is set).
+type PackHits = (u32, [f32; LANES], [f32; LANES], [f32; LANES]);
 
 #[cfg(test)]
 mod tests {
@@ -580,8 +685,8 @@ mod tests {
             };
             let d = std::array::from_fn(|a| target[a] - o[a]);
             let pre = RayPre::new(&Ray::new(o, d));
-            let w = WidePre::new(&pre);
-            let (mask, t, u, v) = w.triangles(&p, 0.0, f32::INFINITY);
+            let w = WidePre::new(&Ray::new(o, d));
+            let (mask, t, u, v) = w.triangles(&p, 0.0, f32::INFINITY).unwrap_or_default();
             assert_eq!(mask & !0b111, 0, "a padding lane hit");
             for lane in 0..3 {
                 let scalar = pre.triangle(&mesh.triangle(lane as u32), 0.0, f32::INFINITY);
