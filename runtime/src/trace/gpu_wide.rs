@@ -12,8 +12,9 @@
 //! - an inner lane (`count == 0`) points at its wide node, a run of 2 to `width` lanes:
 //!   `child_or_first = first_lane << 3 | (lanes - 1)`.
 //!
-//! A wide node holds the lanes the CPU collapse ([`super::wide`]) chooses (the same rule,
-//! [`super::wide::open_lanes`]), so both backends traverse the same wide tree; the GPU's lanes
+//! A wide node holds the lanes the CPU collapse ([`super::wide`]) chooses when it keeps every
+//! binary leaf as a lane (the same rule, [`super::wide::open_lanes`]; the CPU's own tree also
+//! turns subtrees of up to two triangle packs into leaf lanes); the GPU's lanes
 //! are stored plainly, one node after the other, in the order of the binary nodes they collapse
 //! (which makes the layout depend only on the tree, and be identical on every run). There is at
 //! most one lane per binary node, so the wide tree fits a buffer of the binary tree's size.
@@ -207,9 +208,9 @@ mod tests {
             let lanes4 = wide_lanes(&bvh, 4).unwrap();
             let lanes8 = wide_lanes(&bvh, 8).unwrap();
             assert!(lanes4.len() <= bvh.nodes.len() && lanes8.len() < lanes4.len());
-            let mut w4 = Wide4::new();
+            let mut w4 = Wide4::unmerged();
             w4.collapse(&bvh, &mesh);
-            let mut w8 = Wide8::new();
+            let mut w8 = Wide8::unmerged();
             w8.collapse(&bvh, &mesh);
             assert_eq!(same_tree(&lanes4, &bvh, &w4, &lanes4[0], 0), leaves);
             assert_eq!(same_tree(&lanes8, &bvh, &w8, &lanes8[0], 0), leaves);
@@ -253,7 +254,7 @@ mod tests {
         let a = wide_lanes(&bvh, 8).unwrap();
         let b = wide_lanes(&renumbered, 8).unwrap();
         assert_eq!(a.len(), b.len());
-        let mut w8 = Wide8::new();
+        let mut w8 = Wide8::unmerged();
         w8.collapse(&bvh, &mesh);
         let leaves = bvh.nodes.iter().filter(|n| n.is_leaf()).count();
         assert_eq!(same_tree(&b, &renumbered, &w8, &b[0], 0), leaves);

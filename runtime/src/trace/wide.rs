@@ -5,17 +5,24 @@
 //!
 //! The binary tree stays the build's output (the thing both backends agree on bit for bit);
 //! the wide tree is derived from it after every build by [`WideBvh::collapse`], a measured step
-//! of its own. Every wide leaf is a leaf of the binary tree with the same triangles, so the
-//! closest hit (distance, triangle, barycentrics) is the one the binary traversal and the
-//! brute-force reference find: the triangle test is the same sequence of `f32` operations,
-//! lane by lane, and the tie rule is [`Hit::beats`].
+//! of its own. Every wide leaf lane is a leaf of the binary tree, or a binary subtree of at most
+//! eight triangles (two packs) under the subtree's box, so every triangle lies in the boxes
+//! above it and the closest hit (distance, triangle, barycentrics) is the one the binary
+//! traversal and the brute-force reference find: the triangle test is the same sequence of `f32`
+//! operations, lane by lane, and the tie rule is [`Hit::beats`].
 //!
 //! # Collapse
 //! A wide node starts from the two children of a binary inner node and, while it has fewer
 //! than `N` children, replaces the inner child of largest surface area by that child's two
 //! children (ties: the earlier child in canonical order). Under the surface area heuristic a
 //! child is entered in proportion to its area, so opening the largest child removes the most
-//! expected box tests per ray; leaves are never opened. Wide nodes are numbered depth first,
+//! expected box tests per ray; leaves are never opened. Nor, in the CPU tree, is a subtree of at
+//! most [`MERGE_MAX`] triangles: it becomes one leaf lane whose packs hold its leaves' triangles
+//! (left leaf first), as testing up to two packs costs about what the subtree's wide node and its
+//! leaves' packs would, and the lane it keeps in its parent is free for opening another node.
+//! On conference this halves the wide nodes. (The GPU's wide tree keeps the binary leaves as
+//! they are, [`open_lanes`]; [`WideBvh`] collapses that way in the tests that compare the two.)
+//! Wide nodes are numbered depth first,
 //! the children of a node next to each other, and leaf packs in the order their parents are
 //! numbered, so a traversal walks memory mostly forward.
 
@@ -31,6 +38,9 @@ const LANES: usize = 4;
 
 /// The widest node supported (two blocks of four lanes).
 pub(crate) const MAX_WIDTH: usize = 8;
+
+/// Subtrees of at most this many triangles become one leaf lane of the CPU tree (two packs).
+const MERGE_MAX: usize = 2 * LANES;
 
 /// The child word of an empty lane.
 const EMPTY: u32 = u32::MAX;
@@ -145,7 +155,7 @@ const NO_ENTRY: Entry = Entry {
 
 /// A wide BVH of `4 * K` children per node (`K = 1`: 4-wide, `K = 2`: 8-wide), collapsed from
 /// a canonical binary tree. Reuse one across frames: [`WideBvh::collapse`] refills its arrays.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct WideBvh<const K: usize> {
     nodes: Vec<WideNode<K>>,
     packs: Vec<TriPack>,
@@ -153,8 +163,19 @@ pub struct WideBvh<const K: usize> {
     stack_bound: usize,
     /// Work list of the collapse (binary node, wide node, wide depth), kept for its memory.
     work: Vec<(u32, u32, u32)>,
-    /// Per pack: its first slot in `prim_indices` and its triangle count.
-    pack_src: Vec<(u32, u32)>,
+    /// Per pack: its slots in `prim_indices` and how many there are.
+    pack_src: Vec<([u32; LANES], u32)>,
+    /// Per binary node: the triangles under it (kept for its memory).
+    subtree_tris: Vec<u32>,
+    /// Whether subtrees of at most [`LANES`] triangles become one leaf lane (the CPU tree);
+    /// off, the wide nodes are exactly the GPU layout's ([`open_lanes`]).
+    merge_small: bool,
+}
+
+impl<const K: usize> Default for WideBvh<K> {
+    fn default() -> WideBvh<K> {
+        WideBvh::new()
+    }
 }
 
 /// The 4-wide BVH.
@@ -173,9 +194,20 @@ fn half_area(n: &GpuNode) -> f32 {
 /// other node handed here is inner. Shared with the GPU collapse's host reference
 /// ([`super::gpu_wide::wide_lanes`]), so both trees have the same nodes.
 pub(crate) fn open_lanes(bin: &[GpuNode], b: u32, width: usize) -> ([u32; MAX_WIDTH], usize) {
+    open_lanes_until(bin, b, width, |c| bin[c as usize].is_leaf())
+}
+
+/// [`open_lanes`] with `closed(c)` telling which nodes stay lanes (are never opened): the leaves
+/// for the GPU's tree, also the small subtrees that the CPU tree turns into one pack.
+fn open_lanes_until(
+    bin: &[GpuNode],
+    b: u32,
+    width: usize,
+    closed: impl Fn(u32) -> bool,
+) -> ([u32; MAX_WIDTH], usize) {
     let mut lanes = [0u32; MAX_WIDTH];
     lanes[0] = b;
-    if bin[b as usize].is_leaf() {
+    if closed(b) {
         return (lanes, 1);
     }
     let l = bin[b as usize].child_or_first;
@@ -187,7 +219,7 @@ pub(crate) fn open_lanes(bin: &[GpuNode], b: u32, width: usize) -> ([u32; MAX_WI
         let mut open_area = f32::NEG_INFINITY;
         for (i, &c) in lanes[..len].iter().enumerate() {
             let n = &bin[c as usize];
-            if !n.is_leaf() && half_area(n) > open_area {
+            if !closed(c) && half_area(n) > open_area {
                 open = Some(i);
                 open_area = half_area(n);
             }
@@ -216,6 +248,18 @@ impl<const K: usize> WideBvh<K> {
             stack_bound: 0,
             work: Vec::new(),
             pack_src: Vec::new(),
+            subtree_tris: Vec::new(),
+            merge_small: true,
+        }
+    }
+
+    /// An empty wide tree whose collapse keeps every binary leaf as a lane of its own and opens
+    /// the very nodes the GPU collapse opens (for the tests that compare the two).
+    #[cfg(test)]
+    pub(crate) fn unmerged() -> WideBvh<K> {
+        WideBvh {
+            merge_small: false,
+            ..WideBvh::new()
         }
     }
 
@@ -247,12 +291,31 @@ impl<const K: usize> WideBvh<K> {
         if bin.is_empty() {
             return;
         }
+        // Triangles per subtree, children after parents in the canonical order.
+        self.subtree_tris.clear();
+        self.subtree_tris.resize(bin.len(), 0);
+        for i in (0..bin.len()).rev() {
+            let n = &bin[i];
+            self.subtree_tris[i] = if n.is_leaf() {
+                n.count
+            } else {
+                let l = n.child_or_first as usize;
+                self.subtree_tris[l].saturating_add(self.subtree_tris[l + 1])
+            };
+        }
+        let sub = &self.subtree_tris;
+        let merge = self.merge_small;
+        // A subtree of at most two packs' triangles costs two pack tests as a leaf lane, against
+        // a wide node's box tests and a pack or more per leaf entered as a subtree (and its lane
+        // in the parent is free for opening another node).
+        let closed =
+            |c: u32| bin[c as usize].is_leaf() || (merge && sub[c as usize] <= MERGE_MAX as u32);
         self.nodes.push(WideNode::EMPTY);
         self.work.push((0, 0, 1));
         let mut max_depth = 1;
         while let Some((b, w, depth)) = self.work.pop() {
             max_depth = max_depth.max(depth);
-            let (lanes, len) = open_lanes(bin, b, width);
+            let (lanes, len) = open_lanes_until(bin, b, width, closed);
             let mut node = NodeBuilder::<K>::new();
             let mut inner = [(0u32, 0u32); MAX_WIDTH];
             let mut inner_len = 0;
@@ -263,7 +326,37 @@ impl<const K: usize> WideBvh<K> {
                     let (first, count) = (n.child_or_first, n.count);
                     for start in (first..first + count).step_by(LANES) {
                         let len = (first + count - start).min(LANES as u32);
-                        self.pack_src.push((start, len));
+                        let slots = std::array::from_fn(|i| start + (i as u32).min(len - 1));
+                        self.pack_src.push((slots, len));
+                    }
+                    let packs = self.pack_src.len() as u32 - first_pack;
+                    node.set_lane(lane, n, first_pack, packs);
+                } else if closed(c) {
+                    // A small subtree: its leaves' triangles in at most two packs, under its
+                    // box, left leaf first.
+                    let mut slots = [0u32; MERGE_MAX];
+                    let mut len = 0usize;
+                    let mut todo = [0u32; MERGE_MAX];
+                    let mut top = 1;
+                    todo[0] = c;
+                    while top > 0 {
+                        top -= 1;
+                        let m = &bin[todo[top] as usize];
+                        if m.is_leaf() {
+                            for slot in m.child_or_first..m.child_or_first + m.count {
+                                slots[len] = slot;
+                                len += 1;
+                            }
+                        } else {
+                            todo[top] = m.child_or_first + 1;
+                            todo[top + 1] = m.child_or_first;
+                            top += 2;
+                        }
+                    }
+                    let first_pack = self.pack_src.len() as u32;
+                    for chunk in slots[..len].chunks(LANES) {
+                        let slots = std::array::from_fn(|i| chunk[i.min(chunk.len() - 1)]);
+                        self.pack_src.push((slots, chunk.len() as u32));
                     }
                     let packs = self.pack_src.len() as u32 - first_pack;
                     node.set_lane(lane, n, first_pack, packs);
@@ -288,7 +381,9 @@ impl<const K: usize> WideBvh<K> {
             self.pack_src
                 .par_iter()
                 .with_min_len(1024)
-                .map(|&(s, n)| pack(&prim[s as usize..(s + n) as usize], mesh)),
+                .map(|(slots, n)| {
+                    pack(slots[..*n as usize].iter().map(|&s| prim[s as usize]), mesh)
+                }),
         );
     }
 
@@ -480,10 +575,10 @@ fn finish(best: Hit) -> Hit {
 }
 
 /// A pack of the triangles `ids` (at most four), NaN-padded.
-fn pack(ids: &[u32], mesh: &TriangleMesh) -> TriPack {
+fn pack(ids: impl IntoIterator<Item = u32>, mesh: &TriangleMesh) -> TriPack {
     let mut v = [[[f32::NAN; LANES]; 3]; 3];
     let mut out_ids = [Hit::NO_TRIANGLE; LANES];
-    for (i, &t) in ids.iter().enumerate() {
+    for (i, t) in ids.into_iter().enumerate().take(LANES) {
         let tri = mesh.triangle(t);
         for c in 0..3 {
             for a in 0..3 {
@@ -670,7 +765,7 @@ mod tests {
         ];
         let triangles: Vec<[u32; 3]> = vec![[0, 1, 2], [1, 3, 2], [0, 4, 1]];
         let mesh = TriangleMesh::new(&positions, &triangles);
-        let p = pack(&[0, 1, 2], &mesh);
+        let p = pack([0, 1, 2], &mesh);
         let mut rng = sahbvh_kernels::rng::SeededRng::new(99);
         let mut rnd = || rng.unit_f32();
         let mut hits = 0;
@@ -740,5 +835,16 @@ mod tests {
             w4.nodes().len()
         );
         assert!(w8.nodes().len() < w4.nodes().len());
+        // Subtrees of up to two packs are leaf lanes: fewer nodes than the GPU's wide tree, and
+        // still every triangle once.
+        let mut u8 = Wide8::unmerged();
+        u8.collapse(&bvh, &mesh);
+        assert_eq!(ids(&u8), all);
+        assert!(
+            w8.nodes().len() < u8.nodes().len(),
+            "{} vs {}",
+            w8.nodes().len(),
+            u8.nodes().len()
+        );
     }
 }
