@@ -449,6 +449,12 @@ impl<const K: usize> WideBvh<K> {
                 let mut near = [0f32; MAX_WIDTH];
                 let mut mask = 0u32;
                 for k in 0..K {
+                    // Lanes are filled from the first: a block whose first lane is empty is
+                    // empty, and so are the ones after it (most 8-wide nodes near the leaves
+                    // have at most four lanes).
+                    if k > 0 && node.child[k][0] == EMPTY {
+                        break;
+                    }
                     let (n, m) = w.slab(&node.bounds[k], tmin_v, limit);
                     near[k * LANES..k * LANES + LANES].copy_from_slice(n.as_array_ref());
                     mask |= m << (k * LANES);
