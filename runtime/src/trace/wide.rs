@@ -5,17 +5,24 @@
 //!
 //! The binary tree stays the build's output (the thing both backends agree on bit for bit);
 //! the wide tree is derived from it after every build by [`WideBvh::collapse`], a measured step
-//! of its own. Every wide leaf is a leaf of the binary tree with the same triangles, so the
-//! closest hit (distance, triangle, barycentrics) is the one the binary traversal and the
-//! brute-force reference find: the triangle test is the same sequence of `f32` operations,
-//! lane by lane, and the tie rule is [`Hit::beats`].
+//! of its own. Every wide leaf lane is a leaf of the binary tree, or a binary subtree of at most
+//! eight triangles (two packs) under the subtree's box, so every triangle lies in the boxes
+//! above it and the closest hit (distance, triangle, barycentrics) is the one the binary
+//! traversal and the brute-force reference find: the triangle test is the same sequence of `f32`
+//! operations, lane by lane, and the tie rule is [`Hit::beats`].
 //!
 //! # Collapse
 //! A wide node starts from the two children of a binary inner node and, while it has fewer
 //! than `N` children, replaces the inner child of largest surface area by that child's two
 //! children (ties: the earlier child in canonical order). Under the surface area heuristic a
 //! child is entered in proportion to its area, so opening the largest child removes the most
-//! expected box tests per ray; leaves are never opened. Wide nodes are numbered depth first,
+//! expected box tests per ray; leaves are never opened. Nor, in the CPU tree, is a subtree of at
+//! most [`MERGE_MAX`] triangles: it becomes one leaf lane whose packs hold its leaves' triangles
+//! (left leaf first), as testing up to two packs costs about what the subtree's wide node and its
+//! leaves' packs would, and the lane it keeps in its parent is free for opening another node.
+//! On conference this halves the wide nodes. (The GPU's wide tree keeps the binary leaves as
+//! they are, [`open_lanes`]; [`WideBvh`] collapses that way in the tests that compare the two.)
+//! Wide nodes are numbered depth first,
 //! the children of a node next to each other, and leaf packs in the order their parents are
 //! numbered, so a traversal walks memory mostly forward.
 
@@ -24,13 +31,16 @@ use super::ray::{Hit, Ray};
 use rayon::prelude::*;
 use sahbvh_kernels::{Bvh, GpuNode, TriangleMesh};
 use std::cell::RefCell;
-use wide::{f32x4, CmpEq, CmpGe, CmpGt, CmpLe, CmpLt, CmpNe};
+use wide::{f32x4, CmpEq, CmpGe, CmpLe, CmpNe};
 
 /// Lanes of one SIMD block.
 const LANES: usize = 4;
 
 /// The widest node supported (two blocks of four lanes).
 pub(crate) const MAX_WIDTH: usize = 8;
+
+/// Subtrees of at most this many triangles become one leaf lane of the CPU tree (two packs).
+const MERGE_MAX: usize = 2 * LANES;
 
 /// The child word of an empty lane.
 const EMPTY: u32 = u32::MAX;
@@ -145,7 +155,7 @@ const NO_ENTRY: Entry = Entry {
 
 /// A wide BVH of `4 * K` children per node (`K = 1`: 4-wide, `K = 2`: 8-wide), collapsed from
 /// a canonical binary tree. Reuse one across frames: [`WideBvh::collapse`] refills its arrays.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct WideBvh<const K: usize> {
     nodes: Vec<WideNode<K>>,
     packs: Vec<TriPack>,
@@ -153,8 +163,19 @@ pub struct WideBvh<const K: usize> {
     stack_bound: usize,
     /// Work list of the collapse (binary node, wide node, wide depth), kept for its memory.
     work: Vec<(u32, u32, u32)>,
-    /// Per pack: its first slot in `prim_indices` and its triangle count.
-    pack_src: Vec<(u32, u32)>,
+    /// Per pack: its slots in `prim_indices` and how many there are.
+    pack_src: Vec<([u32; LANES], u32)>,
+    /// Per binary node: the triangles under it (kept for its memory).
+    subtree_tris: Vec<u32>,
+    /// Whether subtrees of at most [`LANES`] triangles become one leaf lane (the CPU tree);
+    /// off, the wide nodes are exactly the GPU layout's ([`open_lanes`]).
+    merge_small: bool,
+}
+
+impl<const K: usize> Default for WideBvh<K> {
+    fn default() -> WideBvh<K> {
+        WideBvh::new()
+    }
 }
 
 /// The 4-wide BVH.
@@ -173,9 +194,20 @@ fn half_area(n: &GpuNode) -> f32 {
 /// other node handed here is inner. Shared with the GPU collapse's host reference
 /// ([`super::gpu_wide::wide_lanes`]), so both trees have the same nodes.
 pub(crate) fn open_lanes(bin: &[GpuNode], b: u32, width: usize) -> ([u32; MAX_WIDTH], usize) {
+    open_lanes_until(bin, b, width, |c| bin[c as usize].is_leaf())
+}
+
+/// [`open_lanes`] with `closed(c)` telling which nodes stay lanes (are never opened): the leaves
+/// for the GPU's tree, also the small subtrees that the CPU tree turns into one pack.
+fn open_lanes_until(
+    bin: &[GpuNode],
+    b: u32,
+    width: usize,
+    closed: impl Fn(u32) -> bool,
+) -> ([u32; MAX_WIDTH], usize) {
     let mut lanes = [0u32; MAX_WIDTH];
     lanes[0] = b;
-    if bin[b as usize].is_leaf() {
+    if closed(b) {
         return (lanes, 1);
     }
     let l = bin[b as usize].child_or_first;
@@ -187,7 +219,7 @@ pub(crate) fn open_lanes(bin: &[GpuNode], b: u32, width: usize) -> ([u32; MAX_WI
         let mut open_area = f32::NEG_INFINITY;
         for (i, &c) in lanes[..len].iter().enumerate() {
             let n = &bin[c as usize];
-            if !n.is_leaf() && half_area(n) > open_area {
+            if !closed(c) && half_area(n) > open_area {
                 open = Some(i);
                 open_area = half_area(n);
             }
@@ -216,6 +248,18 @@ impl<const K: usize> WideBvh<K> {
             stack_bound: 0,
             work: Vec::new(),
             pack_src: Vec::new(),
+            subtree_tris: Vec::new(),
+            merge_small: true,
+        }
+    }
+
+    /// An empty wide tree whose collapse keeps every binary leaf as a lane of its own and opens
+    /// the very nodes the GPU collapse opens (for the tests that compare the two).
+    #[cfg(test)]
+    pub(crate) fn unmerged() -> WideBvh<K> {
+        WideBvh {
+            merge_small: false,
+            ..WideBvh::new()
         }
     }
 
@@ -247,12 +291,31 @@ impl<const K: usize> WideBvh<K> {
         if bin.is_empty() {
             return;
         }
+        // Triangles per subtree, children after parents in the canonical order.
+        self.subtree_tris.clear();
+        self.subtree_tris.resize(bin.len(), 0);
+        for i in (0..bin.len()).rev() {
+            let n = &bin[i];
+            self.subtree_tris[i] = if n.is_leaf() {
+                n.count
+            } else {
+                let l = n.child_or_first as usize;
+                self.subtree_tris[l].saturating_add(self.subtree_tris[l + 1])
+            };
+        }
+        let sub = &self.subtree_tris;
+        let merge = self.merge_small;
+        // A subtree of at most two packs' triangles costs two pack tests as a leaf lane, against
+        // a wide node's box tests and a pack or more per leaf entered as a subtree (and its lane
+        // in the parent is free for opening another node).
+        let closed =
+            |c: u32| bin[c as usize].is_leaf() || (merge && sub[c as usize] <= MERGE_MAX as u32);
         self.nodes.push(WideNode::EMPTY);
         self.work.push((0, 0, 1));
         let mut max_depth = 1;
         while let Some((b, w, depth)) = self.work.pop() {
             max_depth = max_depth.max(depth);
-            let (lanes, len) = open_lanes(bin, b, width);
+            let (lanes, len) = open_lanes_until(bin, b, width, closed);
             let mut node = NodeBuilder::<K>::new();
             let mut inner = [(0u32, 0u32); MAX_WIDTH];
             let mut inner_len = 0;
@@ -263,7 +326,37 @@ impl<const K: usize> WideBvh<K> {
                     let (first, count) = (n.child_or_first, n.count);
                     for start in (first..first + count).step_by(LANES) {
                         let len = (first + count - start).min(LANES as u32);
-                        self.pack_src.push((start, len));
+                        let slots = std::array::from_fn(|i| start + (i as u32).min(len - 1));
+                        self.pack_src.push((slots, len));
+                    }
+                    let packs = self.pack_src.len() as u32 - first_pack;
+                    node.set_lane(lane, n, first_pack, packs);
+                } else if closed(c) {
+                    // A small subtree: its leaves' triangles in at most two packs, under its
+                    // box, left leaf first.
+                    let mut slots = [0u32; MERGE_MAX];
+                    let mut len = 0usize;
+                    let mut todo = [0u32; MERGE_MAX];
+                    let mut top = 1;
+                    todo[0] = c;
+                    while top > 0 {
+                        top -= 1;
+                        let m = &bin[todo[top] as usize];
+                        if m.is_leaf() {
+                            for slot in m.child_or_first..m.child_or_first + m.count {
+                                slots[len] = slot;
+                                len += 1;
+                            }
+                        } else {
+                            todo[top] = m.child_or_first + 1;
+                            todo[top + 1] = m.child_or_first;
+                            top += 2;
+                        }
+                    }
+                    let first_pack = self.pack_src.len() as u32;
+                    for chunk in slots[..len].chunks(LANES) {
+                        let slots = std::array::from_fn(|i| chunk[i.min(chunk.len() - 1)]);
+                        self.pack_src.push((slots, chunk.len() as u32));
                     }
                     let packs = self.pack_src.len() as u32 - first_pack;
                     node.set_lane(lane, n, first_pack, packs);
@@ -288,7 +381,9 @@ impl<const K: usize> WideBvh<K> {
             self.pack_src
                 .par_iter()
                 .with_min_len(1024)
-                .map(|&(s, n)| pack(&prim[s as usize..(s + n) as usize], mesh)),
+                .map(|(slots, n)| {
+                    pack(slots[..*n as usize].iter().map(|&s| prim[s as usize]), mesh)
+                }),
         );
     }
 
@@ -322,8 +417,7 @@ impl<const K: usize> WideBvh<K> {
         if ray.is_skip() || self.nodes.is_empty() {
             return Hit::MISS;
         }
-        let pre = RayPre::new(ray);
-        let w = WidePre::new(&pre);
+        let w = WidePre::new(ray);
         let tmin = ray.tmin;
         let tmin_v = f32x4::splat(tmin);
         let mut best = Hit {
@@ -338,90 +432,159 @@ impl<const K: usize> WideBvh<K> {
         let mut sp = 0usize;
         loop {
             if cur.packs == 0 {
-                let node = &self.nodes[cur.child as usize];
+                // An empty lane's child word is past the end: reached only by a ray with
+                // non-finite components, which sees its `[+inf, -inf]` box as entered.
+                let Some(node) = self.nodes.get(cur.child as usize) else {
+                    match pop::<ANY>(stack, &mut sp, best.t) {
+                        Some(e) => {
+                            cur = e;
+                            continue;
+                        }
+                        None => return finish(best),
+                    }
+                };
                 // `best.t * SLAB_SLACK`: a box entered exactly at the current best distance may
                 // hold an equally distant triangle with a lower number.
                 let limit = f32x4::splat(best.t * SLAB_SLACK);
-                // Entered children go straight onto the stack; the nearest is then taken off.
-                let base = sp;
+                let mut near = [0f32; MAX_WIDTH];
+                let mut mask = 0u32;
                 for k in 0..K {
-                    let (near, mut mask) = w.slab(&node.bounds[k], tmin_v, limit);
-                    let near = near.to_array();
-                    while mask != 0 {
-                        let i = mask.trailing_zeros() as usize;
-                        mask &= mask - 1;
-                        // A non-finite ray can see an empty lane's box as entered.
-                        if node.child[k][i] != EMPTY {
-                            stack[sp] = Entry {
-                                child: node.child[k][i],
-                                packs: node.packs[k][i],
-                                dist: near[i],
-                            };
-                            sp += 1;
+                    // Lanes are filled from the first: a block whose first lane is empty is
+                    // empty, and so are the ones after it (most 8-wide nodes near the leaves
+                    // have at most four lanes).
+                    if k > 0 && node.child[k][0] == EMPTY {
+                        break;
+                    }
+                    let (n, m) = w.slab(&node.bounds[k], tmin_v, limit);
+                    near[k * LANES..k * LANES + LANES].copy_from_slice(n.as_array_ref());
+                    mask |= m << (k * LANES);
+                }
+                if mask == 0 {
+                    match pop::<ANY>(stack, &mut sp, best.t) {
+                        Some(e) => {
+                            cur = e;
+                            continue;
                         }
+                        None => return finish(best),
                     }
                 }
-                let n = sp - base;
-                if n > 0 {
-                    if !ANY && n > 1 {
-                        // Farthest first, so the nearest is visited now and the next nearest
-                        // pops first.
-                        let hits = &mut stack[base..sp];
-                        for i in 1..n {
-                            let mut j = i;
-                            while j > 0 && hits[j - 1].dist < hits[j].dist {
-                                hits.swap(j - 1, j);
-                                j -= 1;
-                            }
-                        }
-                    }
-                    sp -= 1;
-                    cur = stack[sp];
+                let lane = |i: usize| Entry {
+                    child: node.child[i / LANES][i % LANES],
+                    packs: node.packs[i / LANES][i % LANES],
+                    dist: near[i],
+                };
+                let first = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if mask == 0 {
+                    // One child entered, the common case below the top levels: no stack.
+                    cur = lane(first);
                     continue;
                 }
-            } else {
-                let first = cur.child as usize;
-                for pack in &self.packs[first..first + cur.packs as usize] {
-                    let (mut mask, t, u, v) = w.triangles(pack, tmin, best.t);
-                    while mask != 0 {
-                        let i = mask.trailing_zeros() as usize;
-                        mask &= mask - 1;
-                        let hit = Hit {
-                            t: t[i],
-                            triangle: pack.ids[i],
-                            u: u[i],
-                            v: v[i],
-                        };
-                        if ANY {
-                            return hit;
+                let second = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if mask == 0 {
+                    let (a, b) = (lane(first), lane(second));
+                    // Two children: the nearer now, the farther on the stack (any-hit rays
+                    // take them in lane order).
+                    let (now, later) = if ANY || a.dist <= b.dist {
+                        (a, b)
+                    } else {
+                        (b, a)
+                    };
+                    stack[sp] = later;
+                    sp += 1;
+                    cur = now;
+                    continue;
+                }
+                // Three or more: all onto the stack, the nearest is then taken off.
+                let base = sp;
+                stack[sp] = lane(first);
+                stack[sp + 1] = lane(second);
+                sp += 2;
+                while mask != 0 {
+                    let i = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    stack[sp] = lane(i);
+                    sp += 1;
+                }
+                if !ANY {
+                    // Farthest first, so the nearest is visited now and the next nearest
+                    // pops first.
+                    let hits = &mut stack[base..sp];
+                    for i in 1..hits.len() {
+                        let e = hits[i];
+                        let mut j = i;
+                        while j > 0 && hits[j - 1].dist < e.dist {
+                            hits[j] = hits[j - 1];
+                            j -= 1;
                         }
-                        if Hit::beats(hit.t, hit.triangle, &best) {
-                            best = hit;
-                        }
+                        hits[j] = e;
+                    }
+                }
+                sp -= 1;
+                cur = stack[sp];
+                continue;
+            }
+            let first = cur.child as usize;
+            for pack in &self.packs[first..first + cur.packs as usize] {
+                let Some((mut mask, t, u, v)) = w.triangles(pack, tmin, best.t) else {
+                    continue;
+                };
+                while mask != 0 {
+                    let i = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    let hit = Hit {
+                        t: t[i],
+                        triangle: pack.ids[i],
+                        u: u[i],
+                        v: v[i],
+                    };
+                    if ANY {
+                        return hit;
+                    }
+                    if Hit::beats(hit.t, hit.triangle, &best) {
+                        best = hit;
                     }
                 }
             }
-            // Pop the next box that may still hold a hit no farther than the best one.
-            loop {
-                if sp == 0 {
-                    return if best.is_hit() { best } else { Hit::MISS };
-                }
-                sp -= 1;
-                let e = stack[sp];
-                if e.dist <= best.t * SLAB_SLACK {
-                    cur = e;
-                    break;
-                }
+            match pop::<ANY>(stack, &mut sp, best.t) {
+                Some(e) => cur = e,
+                None => return finish(best),
             }
         }
     }
 }
 
+/// The next box off the stack that may still hold a hit no farther than `best_t` (any-hit
+/// rays keep their interval, so every entry qualifies).
+#[inline(always)]
+fn pop<const ANY: bool>(stack: &[Entry], sp: &mut usize, best_t: f32) -> Option<Entry> {
+    let limit = best_t * SLAB_SLACK;
+    while *sp > 0 {
+        *sp -= 1;
+        let e = stack[*sp];
+        if ANY || e.dist <= limit {
+            return Some(e);
+        }
+    }
+    None
+}
+
+/// The result of a finished traversal.
+#[inline(always)]
+fn finish(best: Hit) -> Hit {
+    if best.is_hit() {
+        best
+    } else {
+        Hit::MISS
+    }
+}
+
 /// A pack of the triangles `ids` (at most four), NaN-padded.
-fn pack(ids: &[u32], mesh: &TriangleMesh) -> TriPack {
+fn pack(ids: impl IntoIterator<Item = u32>, mesh: &TriangleMesh) -> TriPack {
     let mut v = [[[f32::NAN; LANES]; 3]; 3];
     let mut out_ids = [Hit::NO_TRIANGLE; LANES];
-    for (i, &t) in ids.iter().enumerate() {
+    for (i, t) in ids.into_iter().enumerate().take(LANES) {
         let tri = mesh.triangle(t);
         for c in 0..3 {
             for a in 0..3 {
@@ -436,16 +599,23 @@ fn pack(ids: &[u32], mesh: &TriangleMesh) -> TriPack {
     }
 }
 
-/// [`RayPre`] splatted across the lanes.
+/// The per-ray constants of [`RayPre`], splatted across the lanes and computed straight from
+/// the ray (the same values: one IEEE division per component, the same axis rule).
 struct WidePre {
-    pre: RayPre,
+    /// The ray, for the scalar test of a lane on an edge.
+    ray: Ray,
     origin: [f32x4; 3],
     inv_dir: [f32x4; 3],
-    /// Per axis: the word of [`WideNode::bounds`] where the ray enters the slab.
-    entry: [usize; 3],
-    /// Per axis: the word where it leaves.
-    exit: [usize; 3],
+    /// Per axis: 1 when the direction's sign bit is set (the ray enters the slab at the upper
+    /// plane, word `3 + a` of [`WideNode::bounds`]), else 0. Kept as 0 or 1 so that the plane's
+    /// word is provably in range: no bounds check in the box test.
+    sign: [usize; 3],
+    /// The sheared space's axes (see [`RayPre::kx`]).
+    k: [usize; 3],
     shear: [f32x4; 3],
+    /// The origin in the sheared space's axis order (`kx`, `ky`, `kz`): the triangle test
+    /// reads these lanes in registers instead of indexing `origin`.
+    origin_k: [f32x4; 3],
 }
 
 /// `x > keep ? x : keep`, keeping `keep` when `x` is NaN (the scalar slab test's rule).
@@ -471,14 +641,35 @@ fn min_keep(x: f32x4, keep: f32x4) -> f32x4 {
 
 impl WidePre {
     #[inline(always)]
-    fn new(pre: &RayPre) -> WidePre {
+    fn new(ray: &Ray) -> WidePre {
+        let d = f32x4::new([ray.dir[0], ray.dir[1], ray.dir[2], 1.0]);
+        let inv = (f32x4::ONE / d).to_array();
+        let neg = d.move_mask();
+        let ad = d.abs().to_array();
+        // Largest component; ties go to the lower axis (`RayPre::new`'s rule).
+        let kz = if ad[0] >= ad[1] && ad[0] >= ad[2] {
+            0
+        } else if ad[1] >= ad[2] {
+            1
+        } else {
+            2
+        };
+        let mut kx = (kz + 1) % 3;
+        let mut ky = (kx + 1) % 3;
+        if ray.dir[kz] < 0.0 {
+            std::mem::swap(&mut kx, &mut ky);
+        }
+        let sz = 1.0 / ray.dir[kz];
+        let o = ray.origin;
         WidePre {
-            pre: *pre,
-            origin: pre.origin.map(f32x4::splat),
-            inv_dir: pre.inv_dir.map(f32x4::splat),
-            entry: std::array::from_fn(|a| if pre.entry_word[a] >= 4 { 3 + a } else { a }),
-            exit: std::array::from_fn(|a| if pre.exit_word[a] >= 4 { 3 + a } else { a }),
-            shear: pre.shear.map(f32x4::splat),
+            ray: *ray,
+            origin: o.map(f32x4::splat),
+            inv_dir: [inv[0], inv[1], inv[2]].map(f32x4::splat),
+            // The sign bit decides, so that `-0` counts as negative (`RayPre::entry_word`).
+            sign: std::array::from_fn(|a| (neg >> a & 1) as usize),
+            k: [kx, ky, kz],
+            shear: [ray.dir[kx] * sz, ray.dir[ky] * sz, sz].map(f32x4::splat),
+            origin_k: [o[kx], o[ky], o[kz]].map(f32x4::splat),
         }
     }
 
@@ -489,8 +680,9 @@ impl WidePre {
         let mut near = tmin;
         let mut far = limit;
         for a in 0..3 {
-            let t_lo = (b[self.entry[a]] - self.origin[a]) * self.inv_dir[a];
-            let t_hi = (b[self.exit[a]] - self.origin[a]) * self.inv_dir[a];
+            let s = self.sign[a] & 1;
+            let t_lo = (b[a + 3 * s] - self.origin[a]) * self.inv_dir[a];
+            let t_hi = (b[a + 3 - 3 * s] - self.origin[a]) * self.inv_dir[a];
             near = max_keep(t_lo, near);
             far = min_keep(t_hi, far);
         }
@@ -499,15 +691,15 @@ impl WidePre {
     }
 
     /// [`RayPre::triangle`] on the four lanes of `p`: the bit mask of hits in `[tmin, tmax]`
-    /// and their `t`, `u`, `v`. The same `f32` operations in the same order as the scalar
-    /// test; a lane with an edge function of exactly zero is redone by the scalar test (its
-    /// `f64` fallback).
+    /// and their `t`, `u`, `v`, or `None` when no lane can hit. The same `f32` operations in
+    /// the same order as the scalar test; a lane with an edge function of exactly zero is redone
+    /// by the scalar test (its `f64` fallback).
     #[inline(always)]
-    fn triangles(&self, p: &TriPack, tmin: f32, tmax: f32) -> (u32, [f32; 4], [f32; 4], [f32; 4]) {
-        let (kx, ky, kz) = (self.pre.kx, self.pre.ky, self.pre.kz);
+    fn triangles(&self, p: &TriPack, tmin: f32, tmax: f32) -> Option<PackHits> {
+        let [kx, ky, kz] = self.k;
         let [sx, sy, sz] = self.shear;
-        let o = self.origin;
-        let rel = |c: usize| [p.v[c][kx] - o[kx], p.v[c][ky] - o[ky], p.v[c][kz] - o[kz]];
+        let [ox, oy, oz] = self.origin_k;
+        let rel = |c: usize| [p.v[c][kx] - ox, p.v[c][ky] - oy, p.v[c][kz] - oz];
         let (a, b, c) = (rel(0), rel(1), rel(2));
         let ax = a[0] - sx * a[2];
         let ay = a[1] - sy * a[2];
@@ -520,8 +712,16 @@ impl WidePre {
         let ew = bx * ay - by * ax;
         let zero = f32x4::ZERO;
         let on_edge = (eu.cmp_eq(zero) | ev.cmp_eq(zero) | ew.cmp_eq(zero)).move_mask() as u32;
-        let neg = (eu.cmp_lt(zero) | ev.cmp_lt(zero) | ew.cmp_lt(zero)).move_mask() as u32;
-        let pos = (eu.cmp_gt(zero) | ev.cmp_gt(zero) | ew.cmp_gt(zero)).move_mask() as u32;
+        // The scalar test's sign rule ("not some negative and some positive") for lanes without
+        // NaN; a NaN lane fails it here, as it fails the scalar test's distance check.
+        let same_sign = ((eu.cmp_ge(zero) & ev.cmp_ge(zero) & ew.cmp_ge(zero))
+            | (eu.cmp_le(zero) & ev.cmp_le(zero) & ew.cmp_le(zero)))
+        .move_mask() as u32;
+        let inside = same_sign & !on_edge;
+        // Most packs a ray reaches miss on every lane: stop before the division.
+        if inside | on_edge == 0 {
+            return None;
+        }
         let det = eu + ev + ew;
         let az = sz * a[2];
         let bz = sz * b[2];
@@ -531,7 +731,7 @@ impl WidePre {
         let t = t_scaled * inv_det;
         let ok = (det.cmp_ne(zero) & t.cmp_ge(f32x4::splat(tmin)) & t.cmp_le(f32x4::splat(tmax)))
             .move_mask() as u32;
-        let mut mask = ok & !(neg & pos) & !on_edge;
+        let mut mask = ok & inside;
         let mut t = t.to_array();
         let mut u = (ev * inv_det).to_array();
         let mut v = (ew * inv_det).to_array();
@@ -539,14 +739,20 @@ impl WidePre {
         while redo != 0 {
             let i = redo.trailing_zeros() as usize;
             redo &= redo - 1;
-            if let Some((ti, ui, vi)) = self.pre.triangle(&p.triangle(i), tmin, tmax) {
+            // Rare (rays through shared edges and vertices): the scalar test from scratch.
+            let pre = RayPre::new(&self.ray);
+            if let Some((ti, ui, vi)) = pre.triangle(&p.triangle(i), tmin, tmax) {
                 mask |= 1 << i;
                 (t[i], u[i], v[i]) = (ti, ui, vi);
             }
         }
-        (mask, t, u, v)
+        Some((mask, t, u, v))
     }
 }
+
+/// What [`WidePre::triangles`] finds in a pack: the mask of the lanes hit, and per lane `t`,
+/// `u`, `v` (meaningful where the mask is set).
+type PackHits = (u32, [f32; LANES], [f32; LANES], [f32; LANES]);
 
 #[cfg(test)]
 mod tests {
@@ -565,7 +771,7 @@ mod tests {
         ];
         let triangles: Vec<[u32; 3]> = vec![[0, 1, 2], [1, 3, 2], [0, 4, 1]];
         let mesh = TriangleMesh::new(&positions, &triangles);
-        let p = pack(&[0, 1, 2], &mesh);
+        let p = pack([0, 1, 2], &mesh);
         let mut rng = sahbvh_kernels::rng::SeededRng::new(99);
         let mut rnd = || rng.unit_f32();
         let mut hits = 0;
@@ -580,8 +786,8 @@ mod tests {
             };
             let d = std::array::from_fn(|a| target[a] - o[a]);
             let pre = RayPre::new(&Ray::new(o, d));
-            let w = WidePre::new(&pre);
-            let (mask, t, u, v) = w.triangles(&p, 0.0, f32::INFINITY);
+            let w = WidePre::new(&Ray::new(o, d));
+            let (mask, t, u, v) = w.triangles(&p, 0.0, f32::INFINITY).unwrap_or_default();
             assert_eq!(mask & !0b111, 0, "a padding lane hit");
             for lane in 0..3 {
                 let scalar = pre.triangle(&mesh.triangle(lane as u32), 0.0, f32::INFINITY);
@@ -635,5 +841,16 @@ mod tests {
             w4.nodes().len()
         );
         assert!(w8.nodes().len() < w4.nodes().len());
+        // Subtrees of up to two packs are leaf lanes: fewer nodes than the GPU's wide tree, and
+        // still every triangle once.
+        let mut u8 = Wide8::unmerged();
+        u8.collapse(&bvh, &mesh);
+        assert_eq!(ids(&u8), all);
+        assert!(
+            w8.nodes().len() < u8.nodes().len(),
+            "{} vs {}",
+            w8.nodes().len(),
+            u8.nodes().len()
+        );
     }
 }
