@@ -486,6 +486,45 @@ fn limits_are_reported_by_name_with_the_scene_size() {
     });
 }
 
+/// The GPU planner emits a level and plans the next in one kernel of 14 storage buffers: a
+/// device with WebGPU's default of 8 per stage fails naming the limit, before any pass runs,
+/// and host planning (whose kernels bind at most 8) still builds the CPU's tree on it.
+#[test]
+fn the_planner_s_storage_buffers_are_a_named_limit() {
+    with_gpu("the_planner_s_storage_buffers_are_a_named_limit", |gpu| {
+        let info = gpu.context().adapter_info().clone();
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+        let adapter = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+            .into_iter()
+            .find(|a| a.get_info().name == info.name)
+            .expect("the adapter is listed");
+        let limits = wgpu::Limits {
+            max_storage_buffers_per_shader_stage: 8,
+            ..adapter.limits()
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            required_limits: limits,
+            ..Default::default()
+        }))
+        .unwrap();
+        let mut eight = GpuBuilder::from_device(device, queue);
+        let (p, t) = soup(2000, 5);
+        let mesh = TriangleMesh::new(&p, &t);
+        let e = eight.build(&mesh, &BuildConfig::paper()).unwrap_err();
+        assert!(matches!(&e, sahbvh::Error::Gpu(g) if g.is_limit()), "{e}");
+        let text = e.to_string();
+        assert!(
+            text.contains("max_storage_buffers_per_shader_stage of 8")
+                && text.contains("kernel plan."),
+            "{text}"
+        );
+        eight.set_planning(sahbvh::gpu::Planning::Host);
+        eight.build(&mesh, &BuildConfig::paper()).unwrap();
+        let (cpu, _) = sahbvh_cpu::build(&mesh, &BuildConfig::paper()).unwrap();
+        assert_eq!(eight.read_back().unwrap(), cpu);
+    });
+}
+
 /// Buffers allocated for one config are reused for another whose bytes fit: the new build's
 /// plan (here more partial reductions, from fan-in 2 over smaller bin sets) must be bounded by
 /// its own needs, not by the counts of the build that allocated them.

@@ -31,8 +31,11 @@ pub enum Role {
     Nodes,
     /// The leaves' triangle numbers (`u32`).
     PrimIndices,
-    /// Per task ordinal (`LevelTask`).
+    /// Per task ordinal of the level (`LevelTask`).
     LevelTasks,
+    /// GPU planning: per task ordinal of the next level (`LevelTask`), written by the planner
+    /// while the level's own are still read (they ping-pong between levels).
+    NextLevelTasks,
     /// Work-group assignments (`GroupAssignment`): medium groups, large groups, large partials.
     Groups,
     /// Task ordinals per tier (`u32`): medium, large, small.
@@ -48,9 +51,6 @@ pub enum Role {
     Cursors,
     /// GPU planning: the next level's [`LevelParams`] (copied into `params` before it runs).
     NextParams,
-    /// GPU planning: per block of children, the [`PlanTotals`] of the block, then (in place)
-    /// the exclusive prefix over the blocks before it.
-    BlockTotals,
     /// GPU planning: the next level's [`LevelDispatches`] (indirect dispatch arguments).
     DispatchArgs,
     /// GPU planning: the schedule's [`PlanStats`], summed over the levels.
@@ -77,6 +77,7 @@ impl Role {
         Role::Nodes,
         Role::PrimIndices,
         Role::LevelTasks,
+        Role::NextLevelTasks,
         Role::Groups,
         Role::TaskList,
         Role::GroupBins,
@@ -84,7 +85,6 @@ impl Role {
         Role::Decisions,
         Role::Cursors,
         Role::NextParams,
-        Role::BlockTotals,
         Role::DispatchArgs,
         Role::Stats,
         Role::SmallRoots,
@@ -110,6 +110,7 @@ impl Role {
             Role::Nodes => "nodes",
             Role::PrimIndices => "prim_indices",
             Role::LevelTasks => "level_tasks",
+            Role::NextLevelTasks => "next_level_tasks",
             Role::Groups => "groups",
             Role::TaskList => "task_list",
             Role::GroupBins => "group_bins",
@@ -117,7 +118,7 @@ impl Role {
             Role::Decisions => "decisions",
             Role::Cursors => "cursors",
             Role::NextParams => "next_params",
-            Role::BlockTotals => "block_totals",
+
             Role::DispatchArgs => "dispatch_args",
             Role::Stats => "stats",
             Role::SmallRoots => "small_roots",
@@ -233,12 +234,15 @@ pub struct LevelDispatches {
     /// The small subtree kernels (`small`, `small_place`): one group per subtree once no
     /// level task is left, else none.
     pub small_subtrees: DispatchSize,
-    /// The planner's per-block passes over the level's children (`plan_scan` also emits them).
+    /// The planner's pass over the level's children, one work group per block of them (it also
+    /// emits them), and at least one: the planner of a level without tasks still writes the
+    /// zero sizes of the level after it.
     pub plan_blocks: DispatchSize,
 }
 const _: () = assert!(std::mem::size_of::<LevelDispatches>() == 84);
 
-/// Per block of a level's children: how many of each kind precede (or are in) it. 32 bytes.
+/// What some of a level's children contribute to the next level (the planner's prefix sums
+/// over the children). 32 bytes.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct PlanTotals {

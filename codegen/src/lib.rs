@@ -24,10 +24,10 @@
 //! | large | `bin`, `reduce` (partials), `split` (reducing the partials), `partition` |
 //!
 //! After every tier's passes, one `emit` over all the level's tasks (host planning), or the
-//! planner, whose `plan_scan` emits the level's children on the way (GPU planning).
+//! planner's `plan`, which emits the level's children on the way (GPU planning).
 //!
-//! Every tier also lists the once-per-build `prepare` and the GPU planner's `plan_scan`,
-//! `plan_offsets`, `plan_write` ([`stages_of`]): those do not depend on the tier, and a build
+//! Every tier also lists the once-per-build `prepare` and the GPU planner's `plan`
+//! ([`stages_of`]): those do not depend on the tier, and a build
 //! compiles them in the variant of its root's tier.
 
 pub mod interface;

@@ -24,17 +24,12 @@ pub enum Stage {
     /// partitioned, the block written to scratch.
     Small,
     /// Inner nodes, leaves and their sorted prim indices, all tasks of a level (host planning;
-    /// `plan_scan` does it with GPU planning).
+    /// `plan` does it with GPU planning).
     Emit,
-    /// GPU planning, pass 1: emits the level's children and, per block of them, the totals of
-    /// the next level's tasks, tiers, groups and partials.
-    PlanScan,
-    /// GPU planning, pass 2 (one work group): prefix over the blocks, the next level's
-    /// uniform, dispatch sizes and schedule statistics.
-    PlanOffsets,
-    /// GPU planning, pass 3: the next level's LevelTasks, task lists and group assignments,
-    /// and the small subtree roots among the level's children.
-    PlanWrite,
+    /// GPU planning, one pass per level: emits the level's children and writes the next
+    /// level's LevelTasks, task lists, group assignments, uniform, dispatch sizes and schedule
+    /// statistics, and the small subtree roots among the level's children.
+    Plan,
     /// One work group: the small subtrees' blocks' first nodes (a prefix sum of their sizes).
     SmallOffsets,
     /// The small subtrees' blocks copied into place, and their roots' nodes.
@@ -43,7 +38,7 @@ pub enum Stage {
 
 impl Stage {
     /// Every stage.
-    pub const ALL: [Stage; 12] = [
+    pub const ALL: [Stage; 10] = [
         Stage::Prepare,
         Stage::Bin,
         Stage::Reduce,
@@ -51,9 +46,7 @@ impl Stage {
         Stage::Partition,
         Stage::Small,
         Stage::Emit,
-        Stage::PlanScan,
-        Stage::PlanOffsets,
-        Stage::PlanWrite,
+        Stage::Plan,
         Stage::SmallOffsets,
         Stage::SmallPlace,
     ];
@@ -68,9 +61,7 @@ impl Stage {
             Stage::Partition => "partition",
             Stage::Small => "small",
             Stage::Emit => "emit",
-            Stage::PlanScan => "plan_scan",
-            Stage::PlanOffsets => "plan_offsets",
-            Stage::PlanWrite => "plan_write",
+            Stage::Plan => "plan",
             Stage::SmallOffsets => "small_offsets",
             Stage::SmallPlace => "small_place",
         }
@@ -129,7 +120,7 @@ pub fn level_passes(tier: Tier, refine: u32) -> Vec<(Stage, u32)> {
 }
 
 /// The GPU planner's stages, in dispatch order (after a level's tier stages).
-pub const PLAN_STAGES: [Stage; 3] = [Stage::PlanScan, Stage::PlanOffsets, Stage::PlanWrite];
+pub const PLAN_STAGES: [Stage; 1] = [Stage::Plan];
 
 /// The small subtrees' stages, in dispatch order, once after the levels: build every subtree
 /// (one work group each), place the blocks (one work group), copy them into place.

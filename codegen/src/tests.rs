@@ -119,8 +119,7 @@ fn rejects_stages_a_tier_does_not_have() {
     assert_eq!(
         e.to_string(),
         "variant reduce.medium.b16.w256: the medium tier has no `reduce` stage \
-         (its stages: prepare, bin, split, partition, emit, plan_scan, plan_offsets, \
-         plan_write)"
+         (its stages: prepare, bin, split, partition, emit, plan)"
     );
     assert!(render(&VariantKey::new(Stage::Bin, Tier::Small, 16)).is_err());
     assert!(render(&VariantKey::new(Stage::Emit, Tier::Small, 16)).is_err());
@@ -187,9 +186,7 @@ fn stages_per_tier_are_data() {
             Stage::Small,
             Stage::SmallOffsets,
             Stage::SmallPlace,
-            Stage::PlanScan,
-            Stage::PlanOffsets,
-            Stage::PlanWrite
+            Stage::Plan
         ]
     );
     for s in Stage::ALL {
@@ -273,13 +270,17 @@ fn default_workgroup_size_fits_lavapipe_workgroup_memory_for_every_bin_count() {
                     k.key,
                     k.workgroup_memory_bytes
                 );
+                // WebGPU's default is 8 storage buffers per stage. The GPU planner emits a level
+                // and plans the next in one pass and needs 14 (every native adapter has more;
+                // the runtime checks the device's limit).
+                let storage_limit = if stage == Stage::Plan { 14 } else { 8 };
                 assert!(
                     k.bindings
                         .iter()
                         .filter(|b| b.access != Access::Uniform)
                         .count()
-                        <= 8,
-                    "{}: more than 8 storage buffers",
+                        <= storage_limit,
+                    "{}: more than {storage_limit} storage buffers",
                     k.key
                 );
             }

@@ -2,7 +2,7 @@
 //! not the user's run. Rendering and validation live in the `sahbvh-codegen` crate.
 //!
 //! One template per build stage (`prepare`, `bin`, `reduce`, `split`,
-//! `partition`, `emit`, the GPU planner's `plan_scan`, `plan_offsets`, `plan_write`, and the
+//! `partition`, `emit`, the GPU planner's `plan`, and the
 //! small subtrees' `small`, `small_offsets`, `small_place`); tier, bin count and work-group size are template context,
 //! never copies. The `partials/` pieces (keys and u64 helpers, the binning rules, the bin
 //! ownership scheme, the split search, child bounds, the prefix sum) are included by the stages
@@ -79,16 +79,8 @@ pub const TEMPLATES: &[(&str, &str)] = &[
         include_str!("../templates/partials/plan_children.wgsl.tera"),
     ),
     (
-        "plan_scan.wgsl.tera",
-        include_str!("../templates/plan_scan.wgsl.tera"),
-    ),
-    (
-        "plan_offsets.wgsl.tera",
-        include_str!("../templates/plan_offsets.wgsl.tera"),
-    ),
-    (
-        "plan_write.wgsl.tera",
-        include_str!("../templates/plan_write.wgsl.tera"),
+        "plan.wgsl.tera",
+        include_str!("../templates/plan.wgsl.tera"),
     ),
     (
         "trace_module.wgsl.tera",

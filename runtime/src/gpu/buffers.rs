@@ -2,10 +2,7 @@
 //! not outgrow them.
 
 use super::GpuError;
-use sahbvh_codegen::interface::{
-    bin_set_size, LevelDispatches, LevelParams, PlanStats, PlanTotals, Role,
-};
-use sahbvh_codegen::WORKGROUP_SIZES;
+use sahbvh_codegen::interface::{bin_set_size, LevelDispatches, LevelParams, PlanStats, Role};
 use sahbvh_kernels::layout::{
     GpuNode, GroupAssignment, LevelTask, NodeRecord, PrimRef, SmallSubtree, SplitDecision,
 };
@@ -100,7 +97,8 @@ pub(crate) struct BuildBuffers {
     pub records: [wgpu::Buffer; 2],
     pub nodes: wgpu::Buffer,
     pub prim_indices: wgpu::Buffer,
-    pub level_tasks: wgpu::Buffer,
+    /// Level `L`'s tasks are `level_tasks[L % 2]`; its GPU planner writes the other.
+    pub level_tasks: [wgpu::Buffer; 2],
     pub groups: wgpu::Buffer,
     pub task_list: wgpu::Buffer,
     pub group_bins: wgpu::Buffer,
@@ -109,8 +107,6 @@ pub(crate) struct BuildBuffers {
     pub cursors: wgpu::Buffer,
     /// Mappable copy of the cursors (the level summary).
     pub cursors_readback: wgpu::Buffer,
-    /// GPU planning: per block of children, the planner's totals.
-    pub block_totals: wgpu::Buffer,
     /// GPU planning: the next level's uniform, copied into `params` before the level runs.
     pub next_params: wgpu::Buffer,
     /// The small subtrees' roots, in the order of their node numbers.
@@ -187,7 +183,7 @@ fn specs(cap: &Capacity) -> Vec<Spec> {
         Spec {
             name: "level_tasks",
             bytes: cap.tasks * size_of::<LevelTask>() as u64,
-            holds: format!("{} LevelTasks of 16 bytes", cap.tasks),
+            holds: format!("{} LevelTasks of 16 bytes (two such buffers)", cap.tasks),
             usage: STORAGE,
         },
         Spec {
@@ -223,16 +219,6 @@ fn specs(cap: &Capacity) -> Vec<Spec> {
                 size_of::<SplitDecision>()
             ),
             usage: STORAGE_OUT,
-        },
-        Spec {
-            name: "block_totals",
-            bytes: (2 * cap.tasks).div_ceil(WORKGROUP_SIZES[0] as u64)
-                * size_of::<PlanTotals>() as u64,
-            holds: format!(
-                "the GPU planner's totals of {} children in blocks",
-                2 * cap.tasks
-            ),
-            usage: STORAGE,
         },
         Spec {
             name: "cursors",
@@ -386,7 +372,7 @@ impl BuildBuffers {
             records: [by_name("records"), by_name("records")],
             nodes: by_name("nodes"),
             prim_indices: by_name("prim_indices"),
-            level_tasks: by_name("level_tasks"),
+            level_tasks: [by_name("level_tasks"), by_name("level_tasks")],
             groups: by_name("groups"),
             task_list: by_name("task_list"),
             group_bins: by_name("group_bins"),
@@ -394,7 +380,6 @@ impl BuildBuffers {
             decisions: by_name("decisions"),
             cursors: by_name("cursors"),
             cursors_readback: readback("cursors readback", bytes_of("cursors")),
-            block_totals: by_name("block_totals"),
             small_roots: by_name("small_roots"),
             subtree_sizes: by_name("subtree_sizes"),
             subtree_nodes: by_name("subtree_nodes"),
@@ -437,7 +422,6 @@ impl BuildBuffers {
             decisions,
             cursors,
             cursors_readback,
-            block_totals,
             next_params,
             small_roots,
             subtree_sizes,
@@ -454,7 +438,6 @@ impl BuildBuffers {
             indices,
             nodes,
             prim_indices,
-            level_tasks,
             groups,
             task_list,
             group_bins,
@@ -462,7 +445,6 @@ impl BuildBuffers {
             decisions,
             cursors,
             cursors_readback,
-            block_totals,
             next_params,
             small_roots,
             subtree_sizes,
@@ -471,7 +453,12 @@ impl BuildBuffers {
             stats_readback,
             decisions_readback,
         ];
-        all.extend(refs.iter().chain(records).chain(dispatch_args));
+        all.extend(
+            refs.iter()
+                .chain(records)
+                .chain(level_tasks)
+                .chain(dispatch_args),
+        );
         if let Some(t) = timestamps {
             all.extend([&t.resolve, &t.readback]);
         }
@@ -493,14 +480,13 @@ impl BuildBuffers {
             "records" => &self.records[0],
             "nodes" => &self.nodes,
             "prim_indices" => &self.prim_indices,
-            "level_tasks" => &self.level_tasks,
+            "level_tasks" => &self.level_tasks[0],
             "groups" => &self.groups,
             "task_list" => &self.task_list,
             "group_bins" => &self.group_bins,
             "partial_bins" => &self.partial_bins,
             "decisions" => &self.decisions,
             "cursors" => &self.cursors,
-            "block_totals" => &self.block_totals,
             "small_roots" => &self.small_roots,
             "subtree_sizes" => &self.subtree_sizes,
             "subtree_nodes" => &self.subtree_nodes,
@@ -521,7 +507,8 @@ impl BuildBuffers {
             Role::RecordsOut => &self.records[1 - parity],
             Role::Nodes => &self.nodes,
             Role::PrimIndices => &self.prim_indices,
-            Role::LevelTasks => &self.level_tasks,
+            Role::LevelTasks => &self.level_tasks[parity],
+            Role::NextLevelTasks => &self.level_tasks[1 - parity],
             Role::Groups => &self.groups,
             Role::TaskList => &self.task_list,
             Role::GroupBins => &self.group_bins,
@@ -529,7 +516,6 @@ impl BuildBuffers {
             Role::Decisions => &self.decisions,
             Role::Cursors => &self.cursors,
             Role::NextParams => &self.next_params,
-            Role::BlockTotals => &self.block_totals,
             // Written by the planner of level `parity` for the next level.
             Role::DispatchArgs => &self.dispatch_args[1 - parity],
             Role::Stats => &self.stats,

@@ -4,7 +4,7 @@
 //!   the host uploads the plan (LevelTasks, task lists, group assignments, the uniform),
 //!   records every tier's dispatches into one command buffer, and reads back only the cursors
 //!   (two `u32` per task: the children's counts);
-//! - GPU planning ([`GpuExecutor::run_gpu_planned`]): after each level three more kernels write
+//! - GPU planning ([`GpuExecutor::run_gpu_planned`]): after each level one more kernel writes
 //!   the next level's plan, uniform and dispatch sizes on the GPU, so the host records many
 //!   levels of indirect dispatches per submission ([`batch_levels`]) and reads back only the
 //!   schedule statistics after each.
@@ -150,7 +150,7 @@ fn timed(stage: Stage) -> TimedStage {
         Stage::Partition => TimedStage::Partition,
         Stage::Small | Stage::SmallOffsets | Stage::SmallPlace => TimedStage::SmallTier,
         Stage::Emit => TimedStage::Emission,
-        Stage::PlanScan | Stage::PlanOffsets | Stage::PlanWrite => TimedStage::Planning,
+        Stage::Plan => TimedStage::Planning,
     }
 }
 
@@ -366,8 +366,9 @@ impl<'b> GpuExecutor<'b> {
         let params = self.params(plan.level, plan.child_node_base, plan.task_count(), tiers);
         self.ctx.scoped("uploading a level plan", || {
             let q = self.ctx.queue();
+            // Level L reads level_tasks[L % 2] (the GPU planner of level L - 1 wrote it).
             q.write_buffer(
-                &self.buffers.level_tasks,
+                &self.buffers.level_tasks[(plan.level % 2) as usize],
                 0,
                 bytemuck::cast_slice(&plan.tasks),
             );
@@ -695,22 +696,20 @@ impl<'b> GpuExecutor<'b> {
                     }
                 }
                 let blocks = if l == 0 {
-                    Dispatch::Direct((2 * plan0.task_count()).div_ceil(self.workgroup_size))
+                    Dispatch::Direct(
+                        (2 * plan0.task_count())
+                            .div_ceil(self.workgroup_size)
+                            .max(1),
+                    )
                 } else {
                     Dispatch::Indirect(offset_of!(LevelDispatches, plan_blocks) as u64)
                 };
-                for (stage, dispatch) in [
-                    (Stage::PlanScan, blocks),
-                    (Stage::PlanOffsets, Dispatch::Direct(1)),
-                    (Stage::PlanWrite, blocks),
-                ] {
-                    passes.push(Pass {
-                        key: self.key(stage, plan_tier),
-                        stage: TimedStage::Planning,
-                        parity,
-                        dispatch,
-                    });
-                }
+                passes.push(Pass {
+                    key: self.key(Stage::Plan, plan_tier),
+                    stage: TimedStage::Planning,
+                    parity,
+                    dispatch: blocks,
+                });
                 self.encode(&mut encoder, &passes)?;
                 self.counters.levels += 1;
             }
@@ -941,7 +940,7 @@ impl LevelExecutor for GpuExecutor<'_> {
             passes.push(self.prepare_pass());
         }
         passes.extend(self.host_tier_passes(&tiers, parity));
-        // One emission for the tasks of every tier (GPU planning's plan_scan does it instead).
+        // One emission for the tasks of every tier (GPU planning's `plan` does it instead).
         passes.push(Pass {
             key: self.key(Stage::Emit, self.root_tier()),
             stage: TimedStage::Emission,
