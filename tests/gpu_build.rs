@@ -405,27 +405,34 @@ fn kernels_compile_lazily_per_variant() {
     });
 }
 
+/// A builder on a new device of `gpu`'s adapter whose limits are `limits` of the adapter's.
+fn builder_with_limits(
+    gpu: &GpuBuilder,
+    limits: impl FnOnce(wgpu::Limits) -> wgpu::Limits,
+) -> GpuBuilder {
+    let info = gpu.context().adapter_info().clone();
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+    let adapter = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+        .into_iter()
+        .find(|a| a.get_info().name == info.name)
+        .expect("the adapter is listed");
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        required_limits: limits(adapter.limits()),
+        ..Default::default()
+    }))
+    .unwrap();
+    GpuBuilder::from_device(device, queue)
+}
+
 #[test]
 fn limits_are_reported_by_name_with_the_scene_size() {
     with_gpu("limits_are_reported_by_name_with_the_scene_size", |gpu| {
         // A device with small limits, from the same adapter.
-        let info = gpu.context().adapter_info().clone();
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
-        let adapter = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
-            .into_iter()
-            .find(|a| a.get_info().name == info.name)
-            .expect("the adapter is listed");
-        let limits = wgpu::Limits {
+        let mut small = builder_with_limits(gpu, |limits| wgpu::Limits {
             max_storage_buffer_binding_size: 64 * 1024,
             max_compute_workgroup_storage_size: 16 * 1024,
-            ..adapter.limits()
-        };
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            required_limits: limits,
-            ..Default::default()
-        }))
-        .unwrap();
-        let mut small = GpuBuilder::from_device(device, queue);
+            ..limits
+        });
         // 3000 triangles need 96000 bytes of PrimRefs (and 108000 of positions): above 64 KiB.
         let (p, t) = soup(3000, 1);
         let e = small
@@ -492,22 +499,10 @@ fn limits_are_reported_by_name_with_the_scene_size() {
 #[test]
 fn the_planner_s_storage_buffers_are_a_named_limit() {
     with_gpu("the_planner_s_storage_buffers_are_a_named_limit", |gpu| {
-        let info = gpu.context().adapter_info().clone();
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
-        let adapter = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
-            .into_iter()
-            .find(|a| a.get_info().name == info.name)
-            .expect("the adapter is listed");
-        let limits = wgpu::Limits {
+        let mut eight = builder_with_limits(gpu, |limits| wgpu::Limits {
             max_storage_buffers_per_shader_stage: 8,
-            ..adapter.limits()
-        };
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            required_limits: limits,
-            ..Default::default()
-        }))
-        .unwrap();
-        let mut eight = GpuBuilder::from_device(device, queue);
+            ..limits
+        });
         let (p, t) = soup(2000, 5);
         let mesh = TriangleMesh::new(&p, &t);
         let e = eight.build(&mesh, &BuildConfig::paper()).unwrap_err();

@@ -11,14 +11,14 @@ use std::mem::size_of;
 
 /// Timestamp queries per level: at most one pass per stage of every tier, with the medium
 /// tier's bin and split passes and the large tier's bin, reduce and split passes repeated for up
-/// to `MAX_REFINE` = 3 refinement rounds (10 + 14), the prepare pass and the three planner
-/// passes (28; the small phase has 3), rounded up to a multiple of the resolve alignment; two
+/// to `MAX_REFINE` = 3 refinement rounds (10 + 14), the prepare pass and the planner's pass
+/// (26; the small phase has 3), rounded up to a multiple of the resolve alignment; two
 /// timestamps each.
 pub(crate) const MAX_PASSES_PER_LEVEL: u32 = 48;
 const _: () = assert!(
     (2 * (1 + sahbvh_kernels::rules::MAX_REFINE) + 2)
         + (3 * (1 + sahbvh_kernels::rules::MAX_REFINE) + 2)
-        + 4
+        + 2
         <= MAX_PASSES_PER_LEVEL
 );
 /// Levels whose timestamps one build keeps (resolved on the GPU, read back once at the end);

@@ -145,7 +145,7 @@ pub enum Planning {
     /// plan and reads the children's counts back (one round trip per level). For debugging: it
     /// can record every split decision ([`GpuBuilder::set_record_decisions`]).
     Host,
-    /// The GPU, the default: three planner kernels after each level write the next level's
+    /// The GPU, the default: one planner kernel after each level writes the next level's
     /// plan, uniform and indirect dispatch sizes, so the host records a batch of levels per
     /// submission (first every level that certainly has work, then as many again per batch)
     /// and reads back only the schedule statistics after each. Same plans, same tree.
