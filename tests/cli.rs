@@ -218,18 +218,19 @@ fn codegen_writes_the_refinement_round_variants() {
         .collect();
     for expected in [
         "bin.medium.b16.r1.wgsl",
-        "split.medium.b16.r1.wgsl",
+        "partition.medium.b16.r1.wgsl",
         "bin.medium.b12.wgsl",
+        "partition.medium.b12.wgsl",
     ] {
         assert!(
             names.iter().any(|n| n == expected),
             "{expected} missing: {names:?}"
         );
     }
-    // 12 bins cannot be refined; no stage but bin and split has rounds.
+    // 12 bins cannot be refined; no stage but bin and partition has rounds.
     assert!(!names
         .iter()
-        .any(|n| n.contains("b12.r") || n.contains("partition.medium.b16.r")));
+        .any(|n| n.contains("b12.r") || n.contains("emit.medium.b16.r")));
     assert!(!names.iter().any(|n| n.contains(".r2")), "{names:?}");
     let manifest = std::fs::read_to_string(dir.join("manifest.json")).unwrap();
     assert!(manifest.contains("\"round\": 1"), "{manifest}");

@@ -14,9 +14,10 @@ fn every_variant_renders_and_validates() {
         None,
         sahbvh_codegen::DEFAULT_WORKGROUP_SIZE,
     );
-    // Per bin count: small: prepare, the 3 subtree stages, the planner; medium: prepare, 3
-    // level stages, emit, the planner; large: the same with 4 level stages.
-    assert_eq!(keys.len(), 5 * (5 + 6 + 7));
+    // Per bin count: small: prepare, the 3 subtree stages, the planner; medium: prepare, the 2
+    // level stages, emit, the planner; large: prepare, emit, the planner (the medium tier's
+    // level kernels run its tasks).
+    assert_eq!(keys.len(), 5 * (5 + 5 + 3));
     for key in keys {
         if let Err(e) = render_kernel(&key) {
             panic!("{e}");
@@ -58,12 +59,12 @@ fn write_variants_writes_files_and_manifest() {
     let dir = std::env::temp_dir().join(format!("sahbvh-codegen-test-{}", std::process::id()));
     let keys = variants(&[8, 16], &[Tier::Medium], None, 256);
     let manifest = write_variants(&dir, &keys).unwrap();
-    // Per bin count: prepare, bin, split, partition, emit and the planner.
-    assert_eq!(manifest.variants.len(), 12);
+    // Per bin count: prepare, bin, partition, emit and the planner.
+    assert_eq!(manifest.variants.len(), 10);
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap();
     let entries = json["variants"].as_array().unwrap();
-    assert_eq!(entries.len(), 12);
+    assert_eq!(entries.len(), 10);
     for (entry, key) in entries.iter().zip(&keys) {
         let file = entry["file"].as_str().unwrap();
         assert_eq!(file, key.file_name());

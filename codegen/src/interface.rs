@@ -40,12 +40,10 @@ pub enum Role {
     Groups,
     /// Task ordinals per tier (`u32`): medium, large, small.
     TaskList,
-    /// Per-work-group bins (`BinSet`).
-    GroupBins,
-    /// Large-tier partial reductions (`BinSet`).
-    PartialBins,
-    /// Per task ordinal (`SplitDecision`).
-    Decisions,
+    /// Per binning round and task ordinal, the task's bins merged by its work groups with
+    /// atomics, and its `SplitDecision` after that round (`u32` words; see the `task_sets`
+    /// partial).
+    TaskBins,
     /// Two `u32` per task ordinal: references taken on the left and the right; after the level,
     /// the child counts (the level summary the host reads back).
     Cursors,
@@ -66,7 +64,7 @@ pub enum Role {
 
 impl Role {
     /// Every role, in binding order.
-    pub const ALL: [Role; 23] = [
+    pub const ALL: [Role; 21] = [
         Role::Params,
         Role::Positions,
         Role::Indices,
@@ -80,9 +78,7 @@ impl Role {
         Role::NextLevelTasks,
         Role::Groups,
         Role::TaskList,
-        Role::GroupBins,
-        Role::PartialBins,
-        Role::Decisions,
+        Role::TaskBins,
         Role::Cursors,
         Role::NextParams,
         Role::DispatchArgs,
@@ -113,9 +109,7 @@ impl Role {
             Role::NextLevelTasks => "next_level_tasks",
             Role::Groups => "groups",
             Role::TaskList => "task_list",
-            Role::GroupBins => "group_bins",
-            Role::PartialBins => "partial_bins",
-            Role::Decisions => "decisions",
+            Role::TaskBins => "task_bins",
             Role::Cursors => "cursors",
             Role::NextParams => "next_params",
 
@@ -200,8 +194,9 @@ pub struct LevelParams {
     pub traversal_weight: u32,
     /// `BuildConfig::refine_within` (which axes stay in the refinement rounds).
     pub refine_within: u32,
-    /// Padding (a uniform's size is a multiple of 16 bytes).
-    pub _pad: u32,
+    /// Binning rounds of a level task, `1 + BuildConfig::refine`: the per-task bin sets the
+    /// emission zeroes.
+    pub rounds: u32,
 }
 const _: () = assert!(std::mem::size_of::<LevelParams>() == 160);
 
@@ -217,20 +212,13 @@ pub struct DispatchSize {
     pub z: u32,
 }
 
-/// The dispatch sizes of one level, written by the GPU planner of the level before. 84 bytes.
+/// The dispatch sizes of one level, written by the GPU planner of the level before. 36 bytes.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct LevelDispatches {
-    /// Medium-tier binning and partition: one group per work group of the plan.
-    pub medium_groups: DispatchSize,
-    /// Medium-tier reduction and split: one group per task.
-    pub medium_tasks: DispatchSize,
-    /// Large-tier binning and partition.
-    pub large_groups: DispatchSize,
-    /// Large-tier partial reductions.
-    pub large_partials: DispatchSize,
-    /// Large-tier final reduction and split.
-    pub large_tasks: DispatchSize,
+    /// The level passes (`bin` of every round, `partition`): one group per work group of the
+    /// plan, the medium and the large tier's together.
+    pub level_groups: DispatchSize,
     /// The small subtree kernels (`small`, `small_place`): one group per subtree once no
     /// level task is left, else none.
     pub small_subtrees: DispatchSize,
@@ -239,7 +227,7 @@ pub struct LevelDispatches {
     /// zero sizes of the level after it.
     pub plan_blocks: DispatchSize,
 }
-const _: () = assert!(std::mem::size_of::<LevelDispatches>() == 84);
+const _: () = assert!(std::mem::size_of::<LevelDispatches>() == 36);
 
 /// What some of a level's children contribute to the next level (the planner's prefix sums
 /// over the children). 32 bytes.
@@ -324,7 +312,7 @@ pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
             ("max_leaf", "u32"),
             ("traversal_weight", "u32"),
             ("refine_within", "u32"),
-            ("pad0", "u32"),
+            ("rounds", "u32"),
         ],
         rust_size: std::mem::size_of::<LevelParams>(),
     },
@@ -336,11 +324,7 @@ pub const INTERFACE_STRUCTS: &[WgslStruct] = &[
     WgslStruct {
         name: "LevelDispatches",
         fields: &[
-            ("medium_groups", "DispatchSize"),
-            ("medium_tasks", "DispatchSize"),
-            ("large_groups", "DispatchSize"),
-            ("large_partials", "DispatchSize"),
-            ("large_tasks", "DispatchSize"),
+            ("level_groups", "DispatchSize"),
             ("small_subtrees", "DispatchSize"),
             ("plan_blocks", "DispatchSize"),
         ],
@@ -423,9 +407,10 @@ pub fn wgsl_interface_declarations() -> String {
     out.join("\n")
 }
 
-/// Bytes of one `BinSet` (the per-group, per-partial and per-node bins of the kernels):
-/// `3 * bins` [`Bin`](sahbvh_kernels::layout::Bin)s, then the `u32` index bits, padded to the
-/// 16-byte alignment of `Bin`. Checked against naga's layout of every bin count in the tests.
-pub fn bin_set_size(bins: u32) -> u32 {
-    3 * bins * std::mem::size_of::<sahbvh_kernels::layout::Bin>() as u32 + 16
+/// Bytes of one task's bin set of one round (`task_bins`, the `task_sets` partial): per
+/// `(axis, bin)` slot 8 `u32` (inverted low keys, count, high keys), then the index bits, three
+/// unused words and a `SplitDecision` (12 words). Checked against the kernels' `SET_WORDS` of
+/// every bin count in the tests.
+pub fn task_set_size(bins: u32) -> u32 {
+    4 * (3 * bins * 8 + 4 + 12)
 }

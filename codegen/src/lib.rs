@@ -20,10 +20,10 @@
 //! | tier | stages of a level, in dispatch order ([`level_stages`]) |
 //! |---|---|
 //! | small | none: after the levels, `small`, `small_offsets`, `small_place` ([`SMALL_STAGES`]) |
-//! | medium | `bin`, `split` (reducing the groups' bins), `partition` |
-//! | large | `bin`, `reduce` (partials), `split` (reducing the partials), `partition` |
+//! | medium | `bin` once per binning round (merging the groups' bins per task with atomics; a refinement round first runs the previous round's split search), `partition` (the last round's split search, then the partition) |
+//! | large | none of its own: its tasks run in the medium tier's kernels, in the same dispatches |
 //!
-//! After every tier's passes, one `emit` over all the level's tasks (host planning), or the
+//! After the level passes, one `emit` over all the level's tasks (host planning), or the
 //! planner's `plan`, which emits the level's children on the way (GPU planning).
 //!
 //! Every tier also lists the once-per-build `prepare` and the GPU planner's `plan`

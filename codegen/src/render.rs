@@ -81,6 +81,8 @@ struct TemplateContext {
     half_span: u32,
     bin_fractions: Vec<String>,
     round: u32,
+    search_round: u32,
+    search_round_scale: String,
     refinable: bool,
     half_bins: u32,
     round_scale: String,
@@ -97,6 +99,16 @@ pub(crate) fn f32_literal(x: f32) -> String {
 
 pub(crate) fn hex(x: u32) -> String {
     format!("0x{x:08x}")
+}
+
+/// The round of the split search a variant runs: a refined `bin` kernel's is the previous
+/// round (it reads that round's merged bins before binning its own), `partition`'s the last
+/// round, the small kernel's round 0.
+fn search_round(key: &VariantKey) -> u32 {
+    match key.stage {
+        Stage::Bin => key.round.saturating_sub(1),
+        _ => key.round,
+    }
 }
 
 impl TemplateContext {
@@ -141,6 +153,11 @@ impl TemplateContext {
                 .map(f32_literal)
                 .collect(),
             round: key.round,
+            search_round: search_round(key),
+            // The same for the split search's round.
+            search_round_scale: f32_literal(rules::pow2(
+                -(rules::BinWindow::shift_of_round(key.bins, search_round(key)) as i32),
+            )),
             refinable: rules::refinable_bins(key.bins),
             half_bins: key.bins / 2,
             // 2^-shift of the round's window fractions (exact; only read by refinable variants).

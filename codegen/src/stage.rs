@@ -1,6 +1,5 @@
 //! The build stages (one template each) and which run per tier and level.
 
-use crate::variant::VariantKey;
 use sahbvh_kernels::Tier;
 use serde::Serialize;
 use std::fmt;
@@ -11,14 +10,12 @@ use std::fmt;
 pub enum Stage {
     /// PrimRefs from positions and indices; the root record's bounds.
     Prepare,
-    /// Per-work-group bins (medium and large tiers).
+    /// Per-work-group bins merged into the task's set with atomics (medium and large tiers);
+    /// round 0 initialises the child records and cursors, a refinement round first runs the
+    /// previous round's split search in every work group.
     Bin,
-    /// Large tier: partial bin reductions of `reduction_fan_in` groups each.
-    Reduce,
-    /// The node's bin reduction (over its groups' bins, or a large node's partials) and the
-    /// SAH split search; initialises the child records and cursors.
-    Split,
-    /// Partition with one atomic per group per side; child bounds.
+    /// The last round's split search in every work group, then the partition with one atomic
+    /// per group per side; child bounds.
     Partition,
     /// A whole small subtree on-chip, one work group each: every node binned, split and
     /// partitioned, the block written to scratch.
@@ -38,11 +35,9 @@ pub enum Stage {
 
 impl Stage {
     /// Every stage.
-    pub const ALL: [Stage; 10] = [
+    pub const ALL: [Stage; 8] = [
         Stage::Prepare,
         Stage::Bin,
-        Stage::Reduce,
-        Stage::Split,
         Stage::Partition,
         Stage::Small,
         Stage::Emit,
@@ -56,8 +51,6 @@ impl Stage {
         match self {
             Stage::Prepare => "prepare",
             Stage::Bin => "bin",
-            Stage::Reduce => "reduce",
-            Stage::Split => "split",
             Stage::Partition => "partition",
             Stage::Small => "small",
             Stage::Emit => "emit",
@@ -83,39 +76,27 @@ impl fmt::Display for Stage {
     }
 }
 
-/// The stages one level runs for the tasks of `tier`, in dispatch order (none for the small
-/// tier: its nodes are subtree roots, built by the [`SMALL_STAGES`] after the levels).
+/// The stages one level runs for the tasks of `tier`, in dispatch order. The medium tier's
+/// kernels run the large tier's tasks too, in the same dispatches (the planner lists the large
+/// tier's work groups right after the medium tier's; every task, whatever its size, has one work
+/// group per `triangles_per_group` references and merges its bins with atomics), so the large
+/// tier has no variants of its own; the small tier has none either: its nodes are subtree
+/// roots, built by the [`SMALL_STAGES`] after the levels.
 pub fn level_stages(tier: Tier) -> &'static [Stage] {
     match tier {
-        Tier::Small => &[],
-        Tier::Medium => &[Stage::Bin, Stage::Split, Stage::Partition],
-        Tier::Large => &[Stage::Bin, Stage::Reduce, Stage::Split, Stage::Partition],
+        Tier::Small | Tier::Large => &[],
+        Tier::Medium => &[Stage::Bin, Stage::Partition],
     }
 }
 
-/// The passes of one level of `tier` with `refine` refinement rounds, in dispatch order:
-/// [`level_stages`], with the binning, reduction and split search of the medium and large
-/// tiers repeated once per round (`(stage, round)`).
-pub fn level_passes(tier: Tier, refine: u32) -> Vec<(Stage, u32)> {
-    let stages = level_stages(tier);
-    let split_at = stages
-        .iter()
-        .position(|s| *s == Stage::Split)
-        .map_or(0, |i| i + 1);
-    let mut out: Vec<(Stage, u32)> = stages[..split_at].iter().map(|s| (*s, 0)).collect();
-    if split_at > 0 {
-        for round in 1..=refine {
-            out.extend(stages[..split_at].iter().map(|s| {
-                let r = if VariantKey::has_rounds(*s, tier) {
-                    round
-                } else {
-                    0
-                };
-                (*s, r)
-            }));
-        }
-    }
-    out.extend(stages[split_at..].iter().map(|s| (*s, 0)));
+/// The passes of one level with `refine` refinement rounds, in dispatch order, as
+/// `(stage, round)`, for the medium and the large tier's tasks at once (the [`level_stages`]
+/// of the medium tier): `bin` once per binning round (`0..=refine`; round `r > 0` first runs
+/// round `r - 1`'s split search), then `partition` after the last round (it runs that round's
+/// search first).
+pub fn level_passes(refine: u32) -> Vec<(Stage, u32)> {
+    let mut out: Vec<(Stage, u32)> = (0..=refine).map(|r| (Stage::Bin, r)).collect();
+    out.push((Stage::Partition, refine));
     out
 }
 

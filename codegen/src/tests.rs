@@ -1,5 +1,4 @@
 use super::*;
-use interface::Role;
 use naga::proc::Layouter;
 use sahbvh_kernels::layout;
 use sahbvh_kernels::rules::{self, MAX_BINS, MIN_BINS};
@@ -54,11 +53,7 @@ fn interface_structs_match_rust_and_the_atomic_view_matches_node_record() {
     // Indirect dispatch offsets are taken from the Rust struct: they must be the WGSL ones.
     let (_, dispatches) = struct_layout(&module, &layouter, "LevelDispatches");
     let rust = [
-        std::mem::offset_of!(interface::LevelDispatches, medium_groups),
-        std::mem::offset_of!(interface::LevelDispatches, medium_tasks),
-        std::mem::offset_of!(interface::LevelDispatches, large_groups),
-        std::mem::offset_of!(interface::LevelDispatches, large_partials),
-        std::mem::offset_of!(interface::LevelDispatches, large_tasks),
+        std::mem::offset_of!(interface::LevelDispatches, level_groups),
         std::mem::offset_of!(interface::LevelDispatches, small_subtrees),
         std::mem::offset_of!(interface::LevelDispatches, plan_blocks),
     ];
@@ -115,11 +110,11 @@ fn rejects_bins_outside_the_range_with_the_variant_named() {
 
 #[test]
 fn rejects_stages_a_tier_does_not_have() {
-    let e = render(&VariantKey::new(Stage::Reduce, Tier::Medium, 16)).unwrap_err();
+    let e = render(&VariantKey::new(Stage::Bin, Tier::Large, 16)).unwrap_err();
     assert_eq!(
         e.to_string(),
-        "variant reduce.medium.b16.w256: the medium tier has no `reduce` stage \
-         (its stages: prepare, bin, split, partition, emit, plan)"
+        "variant bin.large.b16.w256: the large tier has no `bin` stage \
+         (its stages: prepare, emit, plan)"
     );
     assert!(render(&VariantKey::new(Stage::Bin, Tier::Small, 16)).is_err());
     assert!(render(&VariantKey::new(Stage::Emit, Tier::Small, 16)).is_err());
@@ -176,8 +171,12 @@ fn parse_errors_name_the_variant_and_the_line() {
 
 #[test]
 fn stages_per_tier_are_data() {
-    assert!(stages_of(Tier::Large).contains(&Stage::Reduce));
-    assert!(!stages_of(Tier::Medium).contains(&Stage::Reduce));
+    // The medium tier's level kernels run the large tier's tasks too.
+    assert_eq!(
+        stages_of(Tier::Large),
+        vec![Stage::Prepare, Stage::Emit, Stage::Plan]
+    );
+    assert_eq!(level_stages(Tier::Medium), &[Stage::Bin, Stage::Partition]);
     assert_eq!(level_stages(Tier::Small), &[]);
     assert_eq!(
         stages_of(Tier::Small),
@@ -271,9 +270,9 @@ fn default_workgroup_size_fits_lavapipe_workgroup_memory_for_every_bin_count() {
                     k.workgroup_memory_bytes
                 );
                 // WebGPU's default is 8 storage buffers per stage. The GPU planner emits a level
-                // and plans the next in one pass and needs 14 (every native adapter has more;
+                // and plans the next in one pass and needs 15 (every native adapter has more;
                 // the runtime checks the device's limit).
-                let storage_limit = if stage == Stage::Plan { 14 } else { 8 };
+                let storage_limit = if stage == Stage::Plan { 15 } else { 8 };
                 assert!(
                     k.bindings
                         .iter()
@@ -296,8 +295,9 @@ fn snapshots_of_the_default_variants() {
             insta::assert_snapshot!(key.file_name(), render(&key).unwrap());
         }
     }
-    // The refinement rounds differ from round 0 only in the window setup and the search.
-    for stage in [Stage::Bin, Stage::Split] {
+    // The refinement rounds differ from round 0 in the search before binning (`bin`), the
+    // window setup, and the search's round (`partition`).
+    for stage in [Stage::Bin, Stage::Partition] {
         let key = VariantKey {
             round: 1,
             ..VariantKey::new(stage, Tier::Medium, 16)
@@ -311,8 +311,8 @@ fn snapshots_of_the_default_variants() {
 #[test]
 fn refinement_round_variants_validate() {
     for bins in [4, 8, 16, 32, 64] {
-        for tier in [Tier::Medium, Tier::Large] {
-            for stage in [Stage::Bin, Stage::Split] {
+        for tier in [Tier::Medium] {
+            for stage in [Stage::Bin, Stage::Partition] {
                 for round in 1..=rules::MAX_REFINE {
                     let key = VariantKey {
                         round,
@@ -328,7 +328,7 @@ fn refinement_round_variants_validate() {
     for key in [
         VariantKey {
             round: 1,
-            ..VariantKey::new(Stage::Partition, Tier::Medium, 16)
+            ..VariantKey::new(Stage::Emit, Tier::Medium, 16)
         },
         VariantKey {
             round: 1,
@@ -351,45 +351,49 @@ fn refinement_round_variants_validate() {
     assert_eq!(
         VariantKey {
             round: 2,
-            ..VariantKey::new(Stage::Split, Tier::Large, 16)
+            ..VariantKey::new(Stage::Partition, Tier::Medium, 16)
         }
         .file_name(),
-        "split.large.b16.r2.wgsl"
+        "partition.medium.b16.r2.wgsl"
     );
     assert_eq!(
-        level_passes(Tier::Medium, 1),
-        vec![
-            (Stage::Bin, 0),
-            (Stage::Split, 0),
-            (Stage::Bin, 1),
-            (Stage::Split, 1),
-            (Stage::Partition, 0),
-        ]
+        level_passes(1),
+        vec![(Stage::Bin, 0), (Stage::Bin, 1), (Stage::Partition, 1)]
     );
     assert_eq!(
-        level_passes(Tier::Large, 1),
-        vec![
-            (Stage::Bin, 0),
-            (Stage::Reduce, 0),
-            (Stage::Split, 0),
-            (Stage::Bin, 1),
-            (Stage::Reduce, 0),
-            (Stage::Split, 1),
-            (Stage::Partition, 0),
-        ]
+        level_passes(0),
+        vec![(Stage::Bin, 0), (Stage::Partition, 0)]
     );
-    assert_eq!(level_passes(Tier::Small, 2), vec![]);
 }
 
 #[test]
-fn bin_set_size_matches_the_kernels() {
+fn task_set_size_matches_the_kernels() {
     for bins in MIN_BINS..=MAX_BINS {
-        let k = render_kernel(&VariantKey::new(Stage::Bin, Tier::Medium, bins)).unwrap();
-        let b = k
-            .bindings
-            .iter()
-            .find(|b| b.role == Role::GroupBins)
-            .unwrap();
-        assert_eq!(b.element_size, interface::bin_set_size(bins), "bins {bins}");
+        for (stage, round) in [(Stage::Bin, 0), (Stage::Partition, 0), (Stage::Emit, 0)] {
+            let key = VariantKey {
+                round,
+                ..VariantKey::new(stage, Tier::Medium, bins)
+            };
+            let wgsl = render(&key).unwrap();
+            // SET_WORDS = DECISION_WORD + 12, DECISION_WORD = SLOTS * 8 + 4.
+            assert!(
+                wgsl.contains(&format!("const SLOTS: u32 = {}u;", 3 * bins)),
+                "{key}"
+            );
+            assert!(
+                wgsl.contains("const SET_WORDS: u32 = DECISION_WORD + 12u;"),
+                "{key}"
+            );
+            assert!(
+                wgsl.contains("const DECISION_WORD: u32 = INDEX_BITS_WORD + 4u;"),
+                "{key}"
+            );
+            assert!(
+                wgsl.contains("const INDEX_BITS_WORD: u32 = SLOTS * SLOT_WORDS;"),
+                "{key}"
+            );
+            assert!(wgsl.contains("const SLOT_WORDS: u32 = 8u;"), "{key}");
+            assert_eq!(interface::task_set_size(bins), 4 * (3 * bins * 8 + 4 + 12));
+        }
     }
 }

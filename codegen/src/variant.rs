@@ -41,9 +41,10 @@ pub struct VariantKey {
     /// [`MIN_SMALL_CAPACITY`]`..=`[`SMALL_CAPACITY`]; its tasks must have fewer. Other stages
     /// ignore it and keep the default.
     pub small_capacity: u32,
-    /// Binning round of the `bin` and `split` stages of the medium and large tiers: 0, or a
-    /// refinement round `1..=MAX_REFINE` (`BuildConfig::refine`), which bins over the windows
-    /// the previous round's split search left in the task's `SplitDecision`. Other stages: 0.
+    /// Round of the `bin` and `partition` stages of the medium and large tiers: for `bin`, the
+    /// binning round, 0 or a refinement round `1..=MAX_REFINE` (`BuildConfig::refine`), which
+    /// runs the previous round's split search and bins over the windows it leaves; for
+    /// `partition`, the last round, whose split search it runs first. Other stages: 0.
     pub round: u32,
 }
 
@@ -62,7 +63,7 @@ impl VariantKey {
 
     /// True when `stage` of `tier` has refinement-round variants.
     pub fn has_rounds(stage: Stage, tier: Tier) -> bool {
-        matches!(stage, Stage::Bin | Stage::Split) && tier != Tier::Small
+        matches!(stage, Stage::Bin | Stage::Partition) && tier == Tier::Medium
     }
 
     /// File name of the rendered kernel: `bin.medium.b16.wgsl`, with `.w<N>` before the

@@ -1,7 +1,7 @@
 //! The WGSL tera templates, embedded at compile time so that a missing template fails the build,
 //! not the user's run. Rendering and validation live in the `sahbvh-codegen` crate.
 //!
-//! One template per build stage (`prepare`, `bin`, `reduce`, `split`,
+//! One template per build stage (`prepare`, `bin`,
 //! `partition`, `emit`, the GPU planner's `plan`, and the
 //! small subtrees' `small`, `small_offsets`, `small_place`); tier, bin count and work-group size are template context,
 //! never copies. The `partials/` pieces (keys and u64 helpers, the binning rules, the bin
@@ -43,14 +43,6 @@ pub const TEMPLATES: &[(&str, &str)] = &[
     ),
     ("bin.wgsl.tera", include_str!("../templates/bin.wgsl.tera")),
     (
-        "reduce.wgsl.tera",
-        include_str!("../templates/reduce.wgsl.tera"),
-    ),
-    (
-        "split.wgsl.tera",
-        include_str!("../templates/split.wgsl.tera"),
-    ),
-    (
         "partition.wgsl.tera",
         include_str!("../templates/partition.wgsl.tera"),
     ),
@@ -69,6 +61,10 @@ pub const TEMPLATES: &[(&str, &str)] = &[
     (
         "emit.wgsl.tera",
         include_str!("../templates/emit.wgsl.tera"),
+    ),
+    (
+        "partials/task_sets.wgsl.tera",
+        include_str!("../templates/partials/task_sets.wgsl.tera"),
     ),
     (
         "partials/emit_child.wgsl.tera",

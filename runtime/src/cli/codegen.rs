@@ -20,9 +20,9 @@ pub struct Args {
     /// comma-separated; every stage of each tier by default.
     #[arg(long, value_delimiter = ',')]
     pub stages: Vec<String>,
-    /// Also render the refinement-round variants (`.r1` ..) of the medium and large tiers' bin
-    /// and split stages for this many rounds (0..=3; the default config uses 2). Bin counts
-    /// that cannot be refined (not a power of two >= 4) get none.
+    /// Also render the refinement-round variants (`.r1` ..) of the level stages (`bin` of each
+    /// round, `partition` after the last) for this many rounds (0..=3; the default config uses
+    /// 2). Bin counts that cannot be refined (not a power of two >= 4) get none.
     #[arg(long, default_value_t = 2)]
     pub refine: u32,
     /// Invocations per work group (64, 128, 256, 512 or 1024).

@@ -2,9 +2,9 @@
 //! not outgrow them.
 
 use super::GpuError;
-use sahbvh_codegen::interface::{bin_set_size, LevelDispatches, LevelParams, PlanStats, Role};
+use sahbvh_codegen::interface::{task_set_size, LevelDispatches, LevelParams, PlanStats, Role};
 use sahbvh_kernels::layout::{
-    GpuNode, GroupAssignment, LevelTask, NodeRecord, PrimRef, SmallSubtree, SplitDecision,
+    GpuNode, GroupAssignment, LevelTask, NodeRecord, PrimRef, SmallSubtree,
 };
 use sahbvh_kernels::BuildConfig;
 use std::mem::size_of;
@@ -51,8 +51,10 @@ pub(crate) struct Capacity {
     pub groups: u64,
     /// Large-tier partial reductions in one level.
     pub partials: u64,
-    /// Bytes of one bin set (3 * bins bins and the index bits).
-    pub bin_set_bytes: u64,
+    /// Bytes of one task's bin set of one round (the bins, the index bits, the decision).
+    pub task_set_bytes: u64,
+    /// Binning rounds per level task: `1 + refine`.
+    pub rounds: u64,
 }
 
 impl Capacity {
@@ -71,7 +73,8 @@ impl Capacity {
             multi_group_tasks,
             groups,
             partials,
-            bin_set_bytes: bin_set_size(config.bins) as u64,
+            task_set_bytes: task_set_size(config.bins) as u64,
+            rounds: 1 + config.refine as u64,
         }
     }
 }
@@ -101,9 +104,9 @@ pub(crate) struct BuildBuffers {
     pub level_tasks: [wgpu::Buffer; 2],
     pub groups: wgpu::Buffer,
     pub task_list: wgpu::Buffer,
-    pub group_bins: wgpu::Buffer,
-    pub partial_bins: wgpu::Buffer,
-    pub decisions: wgpu::Buffer,
+    /// Per round and task, the bins its work groups merge and its decision (zeroed per level
+    /// by the emission; cleared at the start of every build).
+    pub task_bins: wgpu::Buffer,
     pub cursors: wgpu::Buffer,
     /// Mappable copy of the cursors (the level summary).
     pub cursors_readback: wgpu::Buffer,
@@ -123,7 +126,8 @@ pub(crate) struct BuildBuffers {
     /// Mappable copy of `stats`, followed by the root node (`ROOT_OFFSET`): the root's box
     /// comes back with every batch's statistics at no extra wait.
     pub stats_readback: wgpu::Buffer,
-    /// Mappable copy of the split decisions (only read when decisions are recorded).
+    /// Mappable copy of one round's task sets, holding the split decisions (only read when
+    /// decisions are recorded).
     pub decisions_readback: wgpu::Buffer,
     /// Timestamp queries, their resolve target and its mappable copy, when the device has them.
     pub timestamps: Option<Timestamps>,
@@ -198,26 +202,15 @@ fn specs(cap: &Capacity) -> Vec<Spec> {
             holds: format!("{} u32", cap.tasks),
             usage: STORAGE,
         },
+        // Medium and large tasks only: a level's task ordinals are below multi_group_tasks.
         Spec {
-            name: "group_bins",
-            bytes: cap.groups * cap.bin_set_bytes,
-            holds: format!("{} bin sets of {} bytes", cap.groups, cap.bin_set_bytes),
-            usage: STORAGE,
-        },
-        Spec {
-            name: "partial_bins",
-            bytes: cap.partials * cap.bin_set_bytes,
-            holds: format!("{} bin sets of {} bytes", cap.partials, cap.bin_set_bytes),
-            usage: STORAGE,
-        },
-        Spec {
-            name: "decisions",
-            bytes: cap.tasks * size_of::<SplitDecision>() as u64,
+            name: "task_bins",
+            bytes: cap.rounds * cap.multi_group_tasks * cap.task_set_bytes,
             holds: format!(
-                "{} SplitDecisions of {} bytes",
-                cap.tasks,
-                size_of::<SplitDecision>()
+                "{} rounds of {} task bin sets of {} bytes",
+                cap.rounds, cap.multi_group_tasks, cap.task_set_bytes
             ),
+            // Host planning copies the decisions out.
             usage: STORAGE_OUT,
         },
         Spec {
@@ -375,9 +368,7 @@ impl BuildBuffers {
             level_tasks: [by_name("level_tasks"), by_name("level_tasks")],
             groups: by_name("groups"),
             task_list: by_name("task_list"),
-            group_bins: by_name("group_bins"),
-            partial_bins: by_name("partial_bins"),
-            decisions: by_name("decisions"),
+            task_bins: by_name("task_bins"),
             cursors: by_name("cursors"),
             cursors_readback: readback("cursors readback", bytes_of("cursors")),
             small_roots: by_name("small_roots"),
@@ -396,7 +387,10 @@ impl BuildBuffers {
                 "plan stats readback",
                 ROOT_OFFSET + size_of::<GpuNode>() as u64,
             ),
-            decisions_readback: readback("decisions readback", bytes_of("decisions")),
+            decisions_readback: readback(
+                "decisions readback",
+                cap.multi_group_tasks * cap.task_set_bytes,
+            ),
             timestamps,
         })
     }
@@ -417,9 +411,7 @@ impl BuildBuffers {
             level_tasks,
             groups,
             task_list,
-            group_bins,
-            partial_bins,
-            decisions,
+            task_bins,
             cursors,
             cursors_readback,
             next_params,
@@ -440,9 +432,7 @@ impl BuildBuffers {
             prim_indices,
             groups,
             task_list,
-            group_bins,
-            partial_bins,
-            decisions,
+            task_bins,
             cursors,
             cursors_readback,
             next_params,
@@ -483,9 +473,7 @@ impl BuildBuffers {
             "level_tasks" => &self.level_tasks[0],
             "groups" => &self.groups,
             "task_list" => &self.task_list,
-            "group_bins" => &self.group_bins,
-            "partial_bins" => &self.partial_bins,
-            "decisions" => &self.decisions,
+            "task_bins" => &self.task_bins,
             "cursors" => &self.cursors,
             "small_roots" => &self.small_roots,
             "subtree_sizes" => &self.subtree_sizes,
@@ -511,9 +499,7 @@ impl BuildBuffers {
             Role::NextLevelTasks => &self.level_tasks[1 - parity],
             Role::Groups => &self.groups,
             Role::TaskList => &self.task_list,
-            Role::GroupBins => &self.group_bins,
-            Role::PartialBins => &self.partial_bins,
-            Role::Decisions => &self.decisions,
+            Role::TaskBins => &self.task_bins,
             Role::Cursors => &self.cursors,
             Role::NextParams => &self.next_params,
             // Written by the planner of level `parity` for the next level.

@@ -92,6 +92,10 @@ pub(crate) struct GpuExecutor<'b> {
     triangle_count: u32,
     /// The prepare pass is recorded by `begin` and submitted with level 0 (or by `finish`).
     prepare_pending: bool,
+    /// The task bin sets are cleared at the start of the build's first submission: every
+    /// level's emission zeroes the sets it used, but a build that stopped with an error may
+    /// have left some behind.
+    clear_task_bins: bool,
     /// When the host last took over from the GPU (for host planning time).
     host_since: Instant,
     /// What was measured.
@@ -145,8 +149,6 @@ fn timed(stage: Stage) -> TimedStage {
     match stage {
         Stage::Prepare => TimedStage::Prepare,
         Stage::Bin => TimedStage::Binning,
-        Stage::Reduce => TimedStage::Reduction,
-        Stage::Split => TimedStage::Split,
         Stage::Partition => TimedStage::Partition,
         Stage::Small | Stage::SmallOffsets | Stage::SmallPlace => TimedStage::SmallTier,
         Stage::Emit => TimedStage::Emission,
@@ -156,30 +158,6 @@ fn timed(stage: Stage) -> TimedStage {
 
 fn tier_index(tier: Tier) -> usize {
     Tier::ALL.iter().position(|t| *t == tier).expect("listed")
-}
-
-/// Work groups of `stage` for a tier's range of the level (what the GPU planner writes into
-/// [`LevelDispatches`] for the next level).
-fn dispatch_count(stage: Stage, tier: Tier, range: &TierRange) -> u32 {
-    match stage {
-        Stage::SmallOffsets => 1,
-        Stage::Bin | Stage::Partition => range.group_count,
-        Stage::Reduce if tier == Tier::Large => range.partial_count,
-        _ => range.task_count,
-    }
-}
-
-/// Where in [`LevelDispatches`] the GPU planner writes the size of `stage` of `tier`.
-fn dispatch_offset(stage: Stage, tier: Tier) -> u64 {
-    let offset = match (tier, stage) {
-        (Tier::Medium, Stage::Bin | Stage::Partition) => offset_of!(LevelDispatches, medium_groups),
-        (Tier::Medium, _) => offset_of!(LevelDispatches, medium_tasks),
-        (Tier::Large, Stage::Bin | Stage::Partition) => offset_of!(LevelDispatches, large_groups),
-        (Tier::Large, Stage::Reduce) => offset_of!(LevelDispatches, large_partials),
-        (Tier::Large, _) => offset_of!(LevelDispatches, large_tasks),
-        (Tier::Small, _) => offset_of!(LevelDispatches, small_subtrees),
-    };
-    offset as u64
 }
 
 impl<'b> GpuExecutor<'b> {
@@ -214,6 +192,7 @@ impl<'b> GpuExecutor<'b> {
             },
             triangle_count,
             prepare_pending: false,
+            clear_task_bins: true,
             host_since: Instant::now(),
             timings: StageTimings::new(source),
             counters: ScheduleCounters::default(),
@@ -283,7 +262,7 @@ impl<'b> GpuExecutor<'b> {
             max_leaf: self.config.max_leaf,
             traversal_weight: traversal_weight(self.config.k_t, self.config.k_i),
             refine_within: self.config.refine_within,
-            _pad: 0,
+            rounds: 1 + self.config.refine,
         }
     }
 
@@ -422,20 +401,19 @@ impl<'b> GpuExecutor<'b> {
         }
     }
 
-    /// The passes of the tiers present in a host-made plan.
+    /// The level passes of a host-made plan: the medium and the large tier's work groups in
+    /// one dispatch each (the large tier's follow the medium tier's in `groups`).
     fn host_tier_passes(&self, tiers: &[TierRange; 3], parity: usize) -> Vec<Pass> {
+        let groups = tiers[tier_index(Tier::Medium)].group_count
+            + tiers[tier_index(Tier::Large)].group_count;
         let mut passes = Vec::new();
-        for tier in [Tier::Large, Tier::Medium] {
-            let range = tiers[tier_index(tier)];
-            if range.task_count == 0 {
-                continue;
-            }
-            for (stage, round) in level_passes(tier, self.config.refine) {
+        if groups > 0 {
+            for (stage, round) in level_passes(self.config.refine) {
                 passes.push(Pass {
-                    key: self.round_key(stage, tier, round),
+                    key: self.round_key(stage, Tier::Medium, round),
                     stage: timed(stage),
                     parity,
-                    dispatch: Dispatch::Direct(dispatch_count(stage, tier, &range)),
+                    dispatch: Dispatch::Direct(groups),
                 });
             }
         }
@@ -534,6 +512,9 @@ impl<'b> GpuExecutor<'b> {
         if let Some((source, bytes)) = self.positions_from.take() {
             encoder.copy_buffer_to_buffer(source, 0, &self.buffers.positions, 0, bytes);
         }
+        if std::mem::take(&mut self.clear_task_bins) {
+            encoder.clear_buffer(&self.buffers.task_bins, 0, None);
+        }
         encoder
     }
 
@@ -572,15 +553,17 @@ impl<'b> GpuExecutor<'b> {
                 cursor_bytes,
             );
         }
+        // The final decisions sit in the sets of the last round (the task_sets partial).
+        let set_bytes = self.buffers.capacity.task_set_bytes;
         let decision_bytes = if self.decisions.is_some() {
-            tasks as u64 * 16
+            tasks as u64 * set_bytes
         } else {
             0
         };
         if decision_bytes > 0 {
             encoder.copy_buffer_to_buffer(
-                &self.buffers.decisions,
-                0,
+                &self.buffers.task_bins,
+                self.config.refine as u64 * decision_bytes,
                 &self.buffers.decisions_readback,
                 0,
                 decision_bytes,
@@ -596,12 +579,23 @@ impl<'b> GpuExecutor<'b> {
             cursor_bytes,
             "reading the level summary",
         )?;
-        self.last_decisions = read(
+        let sets: Vec<u32> = read(
             self.ctx,
             &self.buffers.decisions_readback,
             decision_bytes,
             "reading split decisions",
         )?;
+        // DECISION_WORD of the task_sets partial: after 8 words per slot and 4 more.
+        let decision_word = (3 * self.config.bins * 8 + 4) as usize;
+        let decision_words = std::mem::size_of::<SplitDecision>() / 4;
+        self.last_decisions = sets
+            .chunks_exact((set_bytes / 4) as usize)
+            .map(|set| {
+                bytemuck::pod_read_unaligned(bytemuck::cast_slice(
+                    &set[decision_word..decision_word + decision_words],
+                ))
+            })
+            .collect();
         self.resume_host(submitted);
         Ok(cursors.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
     }
@@ -681,16 +675,17 @@ impl<'b> GpuExecutor<'b> {
                         0,
                         std::mem::size_of::<LevelParams>() as u64,
                     );
-                    for tier in [Tier::Large, Tier::Medium]
-                        .into_iter()
-                        .filter(|t| *t <= max_tier)
-                    {
-                        for (stage, round) in level_passes(tier, self.config.refine) {
+                    if max_tier >= Tier::Medium {
+                        for (stage, round) in level_passes(self.config.refine) {
                             passes.push(Pass {
-                                key: self.round_key(stage, tier, round),
+                                key: self.round_key(stage, Tier::Medium, round),
                                 stage: timed(stage),
                                 parity,
-                                dispatch: Dispatch::Indirect(dispatch_offset(stage, tier)),
+                                dispatch: Dispatch::Indirect(offset_of!(
+                                    LevelDispatches,
+                                    level_groups
+                                )
+                                    as u64),
                             });
                         }
                     }
@@ -771,7 +766,7 @@ impl<'b> GpuExecutor<'b> {
         );
         let passes = self.small_passes((level % 2) as usize, |stage| match stage {
             Stage::SmallOffsets => Dispatch::Direct(1),
-            _ => Dispatch::Indirect(dispatch_offset(stage, Tier::Small)),
+            _ => Dispatch::Indirect(offset_of!(LevelDispatches, small_subtrees) as u64),
         });
         self.encode(encoder, &passes)
     }

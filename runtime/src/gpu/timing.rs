@@ -10,13 +10,10 @@ use serde::Serialize;
 pub enum TimedStage {
     /// PrimRefs and the root record.
     Prepare,
-    /// Per-group binning (medium and large tiers).
+    /// Per-group binning merged per task (medium and large tiers), with the previous round's
+    /// split search in a refinement round.
     Binning,
-    /// Bin reduction (medium; large partial and final).
-    Reduction,
-    /// SAH split search (medium and large).
-    Split,
-    /// Partition and child bounds (medium and large).
+    /// The last round's split search, the partition and child bounds (medium and large).
     Partition,
     /// The small tier's on-chip kernel.
     SmallTier,
@@ -28,11 +25,9 @@ pub enum TimedStage {
 
 impl TimedStage {
     /// Every timed GPU stage, in report order.
-    pub const ALL: [TimedStage; 8] = [
+    pub const ALL: [TimedStage; 6] = [
         TimedStage::Prepare,
         TimedStage::Binning,
-        TimedStage::Reduction,
-        TimedStage::Split,
         TimedStage::Partition,
         TimedStage::SmallTier,
         TimedStage::Emission,
@@ -44,8 +39,6 @@ impl TimedStage {
         match self {
             TimedStage::Prepare => "prepare",
             TimedStage::Binning => "binning",
-            TimedStage::Reduction => "reduction",
-            TimedStage::Split => "split",
             TimedStage::Partition => "partition",
             TimedStage::SmallTier => "small tier",
             TimedStage::Emission => "emission",
