@@ -493,7 +493,7 @@ fn limits_are_reported_by_name_with_the_scene_size() {
     });
 }
 
-/// The GPU planner emits a level and plans the next in one kernel of 15 storage buffers: a
+/// The GPU planner emits a level and plans the next in one kernel of 14 storage buffers: a
 /// device with WebGPU's default of 8 per stage fails naming the limit, before any pass runs,
 /// and host planning (whose kernels bind at most 8) still builds the CPU's tree on it.
 #[test]

@@ -36,10 +36,9 @@ pub enum Role {
     /// GPU planning: per task ordinal of the next level (`LevelTask`), written by the planner
     /// while the level's own are still read (they ping-pong between levels).
     NextLevelTasks,
-    /// Work-group assignments (`GroupAssignment`): medium groups, large groups, large partials.
+    /// Work-group assignments (`GroupAssignment`): the medium tier's groups, then the large
+    /// tier's.
     Groups,
-    /// Task ordinals per tier (`u32`): medium, large, small.
-    TaskList,
     /// Per binning round and task ordinal, the task's bins merged by its work groups with
     /// atomics, and its `SplitDecision` after that round (`u32` words; see the `task_sets`
     /// partial).
@@ -64,7 +63,7 @@ pub enum Role {
 
 impl Role {
     /// Every role, in binding order.
-    pub const ALL: [Role; 21] = [
+    pub const ALL: [Role; 20] = [
         Role::Params,
         Role::Positions,
         Role::Indices,
@@ -77,7 +76,6 @@ impl Role {
         Role::LevelTasks,
         Role::NextLevelTasks,
         Role::Groups,
-        Role::TaskList,
         Role::TaskBins,
         Role::Cursors,
         Role::NextParams,
@@ -108,7 +106,6 @@ impl Role {
             Role::LevelTasks => "level_tasks",
             Role::NextLevelTasks => "next_level_tasks",
             Role::Groups => "groups",
-            Role::TaskList => "task_list",
             Role::TaskBins => "task_bins",
             Role::Cursors => "cursors",
             Role::NextParams => "next_params",

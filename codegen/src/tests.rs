@@ -270,9 +270,9 @@ fn default_workgroup_size_fits_lavapipe_workgroup_memory_for_every_bin_count() {
                     k.workgroup_memory_bytes
                 );
                 // WebGPU's default is 8 storage buffers per stage. The GPU planner emits a level
-                // and plans the next in one pass and needs 15 (every native adapter has more;
+                // and plans the next in one pass and needs 14 (every native adapter has more;
                 // the runtime checks the device's limit).
-                let storage_limit = if stage == Stage::Plan { 15 } else { 8 };
+                let storage_limit = if stage == Stage::Plan { 14 } else { 8 };
                 assert!(
                     k.bindings
                         .iter()

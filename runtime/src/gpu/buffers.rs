@@ -103,7 +103,6 @@ pub(crate) struct BuildBuffers {
     /// Level `L`'s tasks are `level_tasks[L % 2]`; its GPU planner writes the other.
     pub level_tasks: [wgpu::Buffer; 2],
     pub groups: wgpu::Buffer,
-    pub task_list: wgpu::Buffer,
     /// Per round and task, the bins its work groups merge and its decision (zeroed per level
     /// by the emission; cleared at the start of every build).
     pub task_bins: wgpu::Buffer,
@@ -192,14 +191,8 @@ fn specs(cap: &Capacity) -> Vec<Spec> {
         },
         Spec {
             name: "groups",
-            bytes: (cap.groups + cap.partials) * size_of::<GroupAssignment>() as u64,
-            holds: format!("{} GroupAssignments of 8 bytes", cap.groups + cap.partials),
-            usage: STORAGE,
-        },
-        Spec {
-            name: "task_list",
-            bytes: cap.tasks * 4,
-            holds: format!("{} u32", cap.tasks),
+            bytes: cap.groups * size_of::<GroupAssignment>() as u64,
+            holds: format!("{} GroupAssignments of 8 bytes", cap.groups),
             usage: STORAGE,
         },
         // Medium and large tasks only: a level's task ordinals are below multi_group_tasks.
@@ -367,7 +360,6 @@ impl BuildBuffers {
             prim_indices: by_name("prim_indices"),
             level_tasks: [by_name("level_tasks"), by_name("level_tasks")],
             groups: by_name("groups"),
-            task_list: by_name("task_list"),
             task_bins: by_name("task_bins"),
             cursors: by_name("cursors"),
             cursors_readback: readback("cursors readback", bytes_of("cursors")),
@@ -410,7 +402,6 @@ impl BuildBuffers {
             prim_indices,
             level_tasks,
             groups,
-            task_list,
             task_bins,
             cursors,
             cursors_readback,
@@ -431,7 +422,6 @@ impl BuildBuffers {
             nodes,
             prim_indices,
             groups,
-            task_list,
             task_bins,
             cursors,
             cursors_readback,
@@ -472,7 +462,6 @@ impl BuildBuffers {
             "prim_indices" => &self.prim_indices,
             "level_tasks" => &self.level_tasks[0],
             "groups" => &self.groups,
-            "task_list" => &self.task_list,
             "task_bins" => &self.task_bins,
             "cursors" => &self.cursors,
             "small_roots" => &self.small_roots,
@@ -498,7 +487,6 @@ impl BuildBuffers {
             Role::LevelTasks => &self.level_tasks[parity],
             Role::NextLevelTasks => &self.level_tasks[1 - parity],
             Role::Groups => &self.groups,
-            Role::TaskList => &self.task_list,
             Role::TaskBins => &self.task_bins,
             Role::Cursors => &self.cursors,
             Role::NextParams => &self.next_params,

@@ -290,38 +290,28 @@ impl<'b> GpuExecutor<'b> {
         );
         let within = plan.task_count() as u64 <= cap.tasks
             && (m + l) as u64 <= cap.multi_group_tasks
-            && plan.total_groups as u64 <= cap.groups
-            && plan.total_partials as u64 <= cap.partials
-            && (mg + lg + lp) as u64 <= cap.groups + cap.partials;
+            && (mg + lg) as u64 <= cap.groups;
         if !within {
             return Err(GpuError::Internal(format!(
-                "level {} needs more room than its bounds allow: {} tasks ({} medium/large), {} groups, \
-                 {} partials; capacity {} tasks ({} medium/large), {} groups, {} partials",
+                "level {} needs more room than its bounds allow: {} tasks ({} medium/large), {} groups; \
+                 capacity {} tasks ({} medium/large), {} groups",
                 plan.level,
                 plan.task_count(),
                 m + l,
-                plan.total_groups,
-                plan.total_partials,
+                mg + lg,
                 cap.tasks,
                 cap.multi_group_tasks,
                 cap.groups,
-                cap.partials
             )));
         }
-        // Task list: medium, large; groups: medium, large, large partials.
-        let task_list: Vec<u32> = plan
-            .medium
-            .tasks
-            .iter()
-            .chain(&plan.large.tasks)
-            .copied()
-            .collect();
+        // Groups: the medium tier's, then the large tier's (the level kernels run both in one
+        // dispatch). The large tier's partial reductions are the CPU's: the GPU merges bins
+        // per task with atomics.
         let groups: Vec<GroupAssignment> = plan
             .medium
             .groups
             .iter()
             .chain(&plan.large.groups)
-            .chain(&plan.large_partials)
             .copied()
             .collect();
         let mut tiers = [TierRange::default(); 3];
@@ -351,9 +341,6 @@ impl<'b> GpuExecutor<'b> {
                 0,
                 bytemuck::cast_slice(&plan.tasks),
             );
-            if !task_list.is_empty() {
-                q.write_buffer(&self.buffers.task_list, 0, bytemuck::cast_slice(&task_list));
-            }
             if !groups.is_empty() {
                 q.write_buffer(&self.buffers.groups, 0, bytemuck::cast_slice(&groups));
             }
