@@ -521,8 +521,8 @@ fn the_planner_s_storage_buffers_are_a_named_limit() {
 }
 
 /// Buffers allocated for one config are reused for another whose bytes fit: the new build's
-/// plan (here more partial reductions, from fan-in 2 over smaller bin sets) must be bounded by
-/// its own needs, not by the counts of the build that allocated them.
+/// plan (here more tasks per level, over smaller bin sets) must be bounded by its own needs, not
+/// by the counts of the build that allocated them.
 #[test]
 fn reused_buffers_take_the_new_config_s_plan() {
     with_gpu("reused_buffers_take_the_new_config_s_plan", |shared| {
@@ -530,7 +530,7 @@ fn reused_buffers_take_the_new_config_s_plan() {
             shared.context().device().clone(),
             shared.context().queue().clone(),
         );
-        // 64 bins: bin sets 30 times the size of 2 bins', so one partial's bytes hold eight.
+        // 64 bins: task bin sets 24 times the size of 2 bins', so one set's bytes hold 24.
         let (p, t) = soup(10_000, 3);
         gpu.build(&TriangleMesh::new(&p, &t), &config(64, 4, 32768, 64))
             .unwrap();

@@ -1,5 +1,7 @@
-//! Step 2 of a level, kernel `reduce`: bin sets merged in group order (a large node's partial
-//! reductions; every node's own reduction runs in the split step, as the `split` kernel's).
+//! Step 2 of a level: bin sets merged in group order (a large node's partial reductions; every
+//! node's own reduction runs in the split step). On the GPU the `bin` kernel's work groups merge
+//! their bins into the task's set with atomics instead (the `task_sets` partial): keys merge by
+//! min/max and counts add, so both give the same bins bit for bit.
 
 use crate::bin::bin_merge;
 use sahbvh_kernels::Bin;

@@ -27,7 +27,9 @@ pub struct BuildConfig {
     /// Triangles binned by one work group (the paper: 512): a node of `n` triangles in the
     /// medium or large tier gets `ceil(n / triangles_per_group)` groups. `64..=4096`.
     pub triangles_per_group: u32,
-    /// Work groups whose bins one partial reduction of the large tier merges.
+    /// Work groups whose bins one partial reduction of the large tier merges (the CPU
+    /// executor's; the GPU merges every group's bins into its task's set with atomics, so the
+    /// value never changes the tree).
     pub reduction_fan_in: u32,
     /// Refinement rounds of the split search of nodes of at least `refine_from` triangles
     /// (the paper: 0; at most [`MAX_REFINE`]). Each round bins the node's references again, on every axis, over just

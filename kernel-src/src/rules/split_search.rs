@@ -1,6 +1,7 @@
 //! The split search: the best plane of a node over its binning rounds, axes and bins, the
-//! candidate order, and the index-bit fallback (template stage `split` and partial
-//! `split_search.wgsl.tera`).
+//! candidate order, and the index-bit fallback (the partial `split_search.wgsl.tera`, run by
+//! every work group of a task at the start of the GPU's refined `bin` and of `partition`, and
+//! per node by `small`).
 
 #[allow(unused_imports)]
 use super::*;

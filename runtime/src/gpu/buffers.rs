@@ -9,18 +9,11 @@ use sahbvh_kernels::layout::{
 use sahbvh_kernels::BuildConfig;
 use std::mem::size_of;
 
-/// Timestamp queries per level: at most one pass per stage of every tier, with the medium
-/// tier's bin and split passes and the large tier's bin, reduce and split passes repeated for up
-/// to `MAX_REFINE` = 3 refinement rounds (10 + 14), the prepare pass and the planner's pass
-/// (26; the small phase has 3), rounded up to a multiple of the resolve alignment; two
-/// timestamps each.
-pub(crate) const MAX_PASSES_PER_LEVEL: u32 = 48;
-const _: () = assert!(
-    (2 * (1 + sahbvh_kernels::rules::MAX_REFINE) + 2)
-        + (3 * (1 + sahbvh_kernels::rules::MAX_REFINE) + 2)
-        + 2
-        <= MAX_PASSES_PER_LEVEL
-);
+/// Timestamp queries per level: a `bin` pass per binning round (up to `1 + MAX_REFINE` = 4), the
+/// partition, the prepare pass and the planner's pass (7; the small phase has 3), with room to
+/// spare, a multiple of the resolve alignment; two timestamps each.
+pub(crate) const MAX_PASSES_PER_LEVEL: u32 = 16;
+const _: () = assert!((1 + sahbvh_kernels::rules::MAX_REFINE) + 3 <= MAX_PASSES_PER_LEVEL);
 /// Levels whose timestamps one build keeps (resolved on the GPU, read back once at the end);
 /// deeper levels run untimed. 256 bytes each: one level's queries, at the resolve alignment.
 pub(crate) const TIMED_LEVELS: u32 = 256;
@@ -49,8 +42,6 @@ pub(crate) struct Capacity {
     /// Work groups in one level: `ceil(n / triangles_per_group)` plus one per medium/large task
     /// (each task's last group may be partial).
     pub groups: u64,
-    /// Large-tier partial reductions in one level.
-    pub partials: u64,
     /// Bytes of one task's bin set of one round (the bins, the index bits, the decision).
     pub task_set_bytes: u64,
     /// Binning rounds per level task: `1 + refine`.
@@ -64,15 +55,12 @@ impl Capacity {
         let tasks = (n / (config.leaf_size as u64 + 1)).max(1);
         let multi_group_tasks = (n / config.small_below as u64).max(1);
         let groups = n.div_ceil(config.triangles_per_group as u64) + multi_group_tasks;
-        let large = n / (config.large_above as u64 + 1);
-        let partials = (groups.div_ceil(config.reduction_fan_in as u64) + large).max(1);
         Capacity {
             triangles: n.max(1),
             vertices: (vertices as u64).max(1),
             tasks,
             multi_group_tasks,
             groups,
-            partials,
             task_set_bytes: task_set_size(config.bins) as u64,
             rounds: 1 + config.refine as u64,
         }
@@ -237,6 +225,11 @@ fn specs(cap: &Capacity) -> Vec<Spec> {
     ]
 }
 
+/// Bytes of one round of task sets, the decisions a host-planned level reads back.
+fn decisions_readback_bytes(cap: &Capacity) -> u64 {
+    cap.multi_group_tasks * cap.task_set_bytes
+}
+
 const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE.union(wgpu::BufferUsages::COPY_DST);
 const STORAGE_OUT: wgpu::BufferUsages = STORAGE.union(wgpu::BufferUsages::COPY_SRC);
 
@@ -276,11 +269,7 @@ impl BuildBuffers {
         // Indirect dispatch sizes are capped to the device's limits on the GPU (no validation
         // pass checks them): no count of a level may need more than a full 2D grid.
         let grid = limits.max_compute_workgroups_per_dimension as u64;
-        let widest = cap
-            .groups
-            .max(cap.partials)
-            .max(cap.tasks)
-            .max(cap.triangles);
+        let widest = cap.groups.max(cap.tasks).max(cap.triangles);
         if widest > grid * grid {
             return Err(GpuError::Limit {
                 limit: "max_compute_workgroups_per_dimension",
@@ -379,10 +368,7 @@ impl BuildBuffers {
                 "plan stats readback",
                 ROOT_OFFSET + size_of::<GpuNode>() as u64,
             ),
-            decisions_readback: readback(
-                "decisions readback",
-                cap.multi_group_tasks * cap.task_set_bytes,
-            ),
+            decisions_readback: readback("decisions readback", decisions_readback_bytes(&cap)),
             timestamps,
         })
     }
@@ -450,6 +436,7 @@ impl BuildBuffers {
         specs(cap)
             .iter()
             .all(|s| s.bytes.max(16) <= self.by_name(s.name).size())
+            && decisions_readback_bytes(cap).max(16) <= self.decisions_readback.size()
     }
 
     fn by_name(&self, name: &str) -> &wgpu::Buffer {

@@ -48,29 +48,19 @@ pub(crate) fn certain_levels(triangles: u32, leaf_size: u32) -> u32 {
     levels
 }
 
-/// The level at which a GPU-planned submission that starts at `level` with `max_tier` the
-/// largest tier present stops recording: where that tier is expected to be gone.
+/// The level at which a GPU-planned submission that starts at `level` stops recording: where
+/// the level tasks are expected to be gone.
 ///
-/// A submission records every tier up to the largest present at its start (the host learns
-/// of a tier's end only from a read-back), so a large-tier pass recorded after the last large
-/// task is an empty dispatch; ending the batch where the tier ends trades such dispatches for
-/// one more wait. The estimate is 1.6 times the levels a balanced split needs to bring `n`
-/// triangles below the tier's lower bound (SAH trees of the shared scenes are 1.1 to 1.6
-/// times as deep as balanced ones); once it is passed, batches of at least `min_batch` levels
-/// follow (the caller doubles it every time), so a degenerate tree (a long line of triangles,
-/// one peeled off per level) takes a few more batches, never one per level and never a hang.
-pub(crate) fn batch_end(
-    level: u32,
-    max_tier: Tier,
-    n: u32,
-    config: &BuildConfig,
-    min_batch: u32,
-) -> u32 {
+/// The level passes are the same for every tier (the large tier's tasks run in the medium
+/// tier's dispatches), so a batch need not stop where one tier ends. The estimate is 1.6 times
+/// the levels a balanced split needs to bring `n` triangles below `small_below` (SAH trees of
+/// the shared scenes are 1.1 to 1.6 times as deep as balanced ones); once it is passed, batches
+/// of at least `min_batch` levels follow (the caller doubles it every time), so a degenerate
+/// tree (a long line of triangles, one peeled off per level) takes a few more batches, never
+/// one per level and never a hang.
+pub(crate) fn batch_end(level: u32, n: u32, config: &BuildConfig, min_batch: u32) -> u32 {
     // Level tasks are medium or large: the levels end where no node has small_below.
-    let below = match max_tier {
-        Tier::Large => config.large_above,
-        Tier::Medium | Tier::Small => config.small_below - 1,
-    };
+    let below = config.small_below - 1;
     let balanced = certain_levels(n, below.max(1));
     let expected = balanced + (3 * balanced).div_ceil(5);
     expected.max(level + min_batch)
@@ -638,9 +628,10 @@ impl<'b> GpuExecutor<'b> {
         let mut level = 0u32;
         let mut min_batch = LEVELS_PER_SUBMISSION;
         loop {
-            let end = batch_end(level, max_tier, n, &self.config, min_batch);
-            // A batch that should see the last medium task also records the small phase
-            // (empty dispatches if the levels turn out to go on).
+            let end = batch_end(level, n, &self.config, min_batch);
+            // A batch that starts without a large task also records the small phase (empty
+            // dispatches if the levels turn out to go on); one that starts with large tasks
+            // seldom sees the levels end, and when it does, one more submission runs it.
             let small_phase = max_tier == Tier::Medium;
             if end == level + min_batch {
                 min_batch = (2 * min_batch).min(MAX_LEVELS_PER_SUBMISSION);
