@@ -128,17 +128,22 @@ impl Role {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct TierRange {
-    /// First entry of the tier's work groups in [`Role::Groups`].
+    /// First entry of the tier's work groups in [`Role::Groups`] (the large tier's follow the
+    /// medium tier's: the level passes run both in one dispatch).
     pub group_offset: u32,
-    /// Work groups of the tier's binning and partition dispatches.
+    /// Work groups of the tier.
     pub group_count: u32,
-    /// First entry of the tier's task ordinals in [`Role::TaskList`].
+    /// Small tier: where the level's planner appends its subtree roots in
+    /// [`Role::SmallRoots`]. Medium and large tiers: the tier's first task in the order
+    /// `plan::plan_level` counts them (medium, then large; the task ordinals themselves follow
+    /// the children's order).
     pub task_offset: u32,
     /// Tasks of the tier.
     pub task_count: u32,
-    /// First entry of the tier's partial reductions in [`Role::Groups`] (large tier).
+    /// Large tier: the first of its partial reductions as `plan::plan_level` numbers them,
+    /// which only the CPU executor runs (the GPU merges bins per task with atomics).
     pub partial_offset: u32,
-    /// Partial reductions of the tier (large tier).
+    /// Large tier: its partial reductions (the CPU executor's).
     pub partial_count: u32,
     /// Padding (uniform arrays need a 16-byte stride).
     pub _pad: [u32; 2],
