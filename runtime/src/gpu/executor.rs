@@ -1,8 +1,8 @@
 //! The wgpu executor of the level schedule, in two modes:
 //!
 //! - host planning ([`LevelExecutor`], driven by the same `run_schedule` as the CPU): per level
-//!   the host uploads the plan (LevelTasks, task lists, group assignments, the uniform),
-//!   records every tier's dispatches into one command buffer, and reads back only the cursors
+//!   the host uploads the plan (LevelTasks, group assignments, the uniform), records the
+//!   level's dispatches into one command buffer, and reads back only the cursors
 //!   (two `u32` per task: the children's counts);
 //! - GPU planning ([`GpuExecutor::run_gpu_planned`]): after each level one more kernel writes
 //!   the next level's plan, uniform and dispatch sizes on the GPU, so the host records many
