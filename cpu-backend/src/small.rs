@@ -31,11 +31,12 @@ struct Built {
     prims: Vec<u32>,
 }
 
-/// Per-job scratch: the references being partitioned, a copy to partition from, the bins.
+/// Per-job scratch: the subtree's references in two buffers (a node's references are in one,
+/// at the node's place, and partitioned into the other at the same place, where its children
+/// find them: no copy to partition from), the bins.
 #[derive(Default)]
 struct Scratch {
-    work: Vec<PrimRef>,
-    copy: Vec<PrimRef>,
+    refs: [Vec<PrimRef>; 2],
     bins: Vec<Bin>,
 }
 
@@ -72,28 +73,37 @@ fn build_subtree(
 ) -> Result<Built, NoProgress> {
     let root = kept.subtree.record;
     let range = root.start as usize..(root.start + root.count) as usize;
-    scratch.work.clear();
-    scratch.work.extend_from_slice(&refs[range]);
+    for buffer in &mut scratch.refs {
+        buffer.clear();
+        buffer.extend_from_slice(&refs[range.clone()]);
+    }
     let stride = 3 * config.bins as usize;
     let weight = traversal_weight(config.k_t, config.k_i);
     let mut block: Vec<GpuNode> = Vec::with_capacity(2 * root.count as usize);
     let mut prims = vec![0u32; root.count as usize];
-    // Pending inner nodes in block order: the record and the block position (None: the root).
-    let mut queue: VecDeque<(NodeRecord, Option<usize>, u32)> = VecDeque::new();
-    queue.push_back((root, None, kept.depth));
-    while let Some((r, position, depth)) = queue.pop_front() {
+    // Pending inner nodes in block order: the record, the block position (None: the root), the
+    // depth and the buffer holding the node's references.
+    let mut queue: VecDeque<(NodeRecord, Option<usize>, u32, usize)> = VecDeque::new();
+    queue.push_back((root, None, kept.depth, 0));
+    while let Some((r, position, depth, buffer)) = queue.pop_front() {
         let local = (r.start - root.start) as usize;
         let n = r.count as usize;
-        let node_refs = &mut scratch.work[local..local + n];
+        let [a, b] = &mut scratch.refs;
+        let (from, to) = if buffer == 0 { (a, b) } else { (b, a) };
+        let node_refs = &from[local..local + n];
         let binner = Binner::whole(&r.centroid_bounds(), config.bins);
-        scratch.bins.clear();
-        scratch.bins.resize(stride, Bin::EMPTY);
-        bin_refs(&binner, Stream::cached(node_refs), &mut scratch.bins);
         let tri_bounds = r.tri_bounds();
-        let mut d = split_simd::choose_split(&scratch.bins, &tri_bounds, 0);
+        let search = if n < split_simd::SEARCH_OF_REFS_BELOW {
+            split_simd::search_of_refs(node_refs, &binner, &tri_bounds, config.bins)
+        } else {
+            scratch.bins.clear();
+            scratch.bins.resize(stride, Bin::EMPTY);
+            bin_refs(&binner, Stream::cached(node_refs), &mut scratch.bins);
+            split_simd::search_of_bins(&scratch.bins, &tri_bounds)
+        };
+        let mut d = search.decision(r.count, 0);
         if d.axis == SplitDecision::INDEX_BIT {
-            let bits = index_bits(node_refs, r.min_triangle);
-            d = split_simd::choose_split(&scratch.bins, &tri_bounds, bits);
+            d = search.decision(r.count, index_bits(node_refs, r.min_triangle));
         }
         if sah_leaf(r.count, config.max_leaf, &tri_bounds, &d, weight) {
             if let Some(p) = position {
@@ -103,11 +113,10 @@ fn build_subtree(
             write_leaf(&mut prims[local..local + n], node_refs);
             continue;
         }
-        scratch.copy.clear();
-        scratch.copy.extend_from_slice(node_refs);
+        let children_refs = &mut to[local..local + n];
         let n_left = partition_into(
-            Stream::cached(&scratch.copy),
-            node_refs,
+            Stream::cached(node_refs),
+            children_refs,
             SideTest::of(&r, &d),
         );
         if n_left == 0 || n_left == n {
@@ -119,7 +128,7 @@ fn build_subtree(
                 right: (n - n_left) as u32,
             });
         }
-        let (left, right) = node_refs.split_at(n_left);
+        let (left, right) = children_refs.split_at(n_left);
         let sides = [SideBounds::of(left), SideBounds::of(right)];
         let first_child = block.len();
         if let Some(p) = position {
@@ -131,11 +140,14 @@ fn build_subtree(
             if count as u32 <= config.leaf_size {
                 block.push(node_of(&sides[side], start, count as u32));
                 let at = local + offset;
-                write_leaf(&mut prims[at..at + count], &scratch.work[at..at + count]);
+                write_leaf(
+                    &mut prims[at..at + count],
+                    &children_refs[offset..offset + count],
+                );
             } else {
                 block.push(node_of(&sides[side], 0, 0));
                 let record = sides[side].record(0, start, count as u32);
-                queue.push_back((record, Some(first_child + side), depth + 1));
+                queue.push_back((record, Some(first_child + side), depth + 1, 1 - buffer));
             }
         }
     }

@@ -2,11 +2,11 @@
 //! integers, and the branch-free sweep over one axis; the same result as the definition,
 //! [`rules::best_on_axis`] (tested below on random bins).
 
+use crate::binner::Binner;
 use sahbvh_kernels::rules::{
-    self, better, split_cost_of_areas, AxisBest, Quantizer, SplitSearch, QUANT_FLUSH_BELOW,
-    QUANT_LEVELS,
+    self, split_cost_of_areas, AxisBest, Quantizer, SplitSearch, QUANT_FLUSH_BELOW, QUANT_LEVELS,
 };
-use sahbvh_kernels::{Aabb, Bin, SplitDecision};
+use sahbvh_kernels::{Aabb, Bin, PrimRef};
 use wide::{f32x4, CmpLt};
 
 /// [`rules::best_on_axis`], by the SIMD sweep; scratch on the stack, sized to the bin count.
@@ -20,13 +20,14 @@ pub(crate) fn best_on_axis(axis_bins: &[Bin], q: &Quantizer, total: u32) -> Opti
     }
 }
 
-/// [`rules::choose_split`] by the SIMD sweep.
-pub(crate) fn choose_split(bins: &[Bin], tri_bounds: &Aabb, index_bits: u32) -> SplitDecision {
+/// Round 0 of the split search of a node from its bins (`3 * B`, axis-major), by the SIMD
+/// sweep: what [`rules::choose_split`] decides from, before the index bits.
+pub(crate) fn search_of_bins(bins: &[Bin], tri_bounds: &Aabb) -> SplitSearch {
     let b = bins.len() / 3;
     let total: u32 = bins[..b].iter().map(|x| x.count).sum();
     let mut search = SplitSearch::new(b as u32, false);
     search.add_round_by(bins, tri_bounds, total, best_on_axis);
-    search.decision(total, index_bits)
+    search
 }
 
 /// [`best_on_axis`] with scratch for `N >= B` bins (only entries written here are read).
@@ -36,7 +37,7 @@ fn best_on_axis_with<const N: usize>(
     total: u32,
 ) -> Option<AxisBest> {
     let mut grid = [GridBox4::EMPTY; N];
-    let mut right_area = [0u32; N];
+    let mut counts = [0u32; N];
     // Planes between two consecutive non-empty bins `i < j` all split the same way and
     // cost the same; the lowest, `s = i`, wins the tie. So only the non-empty bins matter.
     // Branch-free compaction: which bins are empty is data, and mispredicted.
@@ -50,20 +51,34 @@ fn best_on_axis_with<const N: usize>(
     if n_used < 2 {
         return None;
     }
-    let used = &used[..n_used];
     // Each used bin is quantized once; the sweeps then merge grid boxes with integer
     // min/max. Quantizing is monotonic, so this equals quantizing the merged float boxes.
-    for (u, &i) in used.iter().enumerate() {
+    for (u, &i) in used[..n_used].iter().enumerate() {
         let bin = &axis_bins[i as usize];
         grid[u] = grid4(
             q,
             f32x4::from([bin.min[0], bin.min[1], bin.min[2], 0.0]),
             f32x4::from([bin.max[0], bin.max[1], bin.max[2], 0.0]),
         );
+        counts[u] = bin.count;
     }
+    Some(sweep::<N>(
+        &grid[..n_used],
+        &counts[..n_used],
+        &used[..n_used],
+        total,
+    ))
+}
+
+/// The best plane of one axis over its used bins (at least two), in bin order: `grid[u]` and
+/// `counts[u]` are the grid box and the count of bin `used[u]`.
+#[inline(always)]
+fn sweep<const N: usize>(grid: &[GridBox4], counts: &[u32], used: &[u8], total: u32) -> AxisBest {
+    let len = used.len();
     // Only the right side's area is needed later, so that is all that is kept.
+    let mut right_area = [0u32; N];
     let mut acc = GridBox4::EMPTY;
-    for u in (1..n_used).rev() {
+    for u in (1..len).rev() {
         acc.merge(&grid[u]);
         right_area[u - 1] = acc.half_area();
     }
@@ -72,16 +87,102 @@ fn best_on_axis_with<const N: usize>(
     let (mut best_cost, mut best_split, mut best_left) = (u64::MAX, 0u32, 0u32);
     let mut left = GridBox4::EMPTY;
     let mut n_left = 0u32;
-    for u in 0..n_used - 1 {
+    let imbalance = |l: u32| l.abs_diff(total - l);
+    for u in 0..len - 1 {
         left.merge(&grid[u]);
-        n_left += axis_bins[used[u] as usize].count;
+        n_left += counts[u];
         let cost = split_cost_of_areas(left.half_area(), n_left, right_area[u], total - n_left);
-        let wins = better(Some((best_cost, best_left)), cost, n_left, total);
-        best_cost = if wins { cost } else { best_cost };
-        best_split = if wins { used[u] as u32 } else { best_split };
-        best_left = if wins { n_left } else { best_left };
+        // `better` without its branches.
+        let wins =
+            (cost < best_cost) | ((cost == best_cost) & (imbalance(n_left) < imbalance(best_left)));
+        // Masks rather than selects, which the compiler turns into (mispredicted) branches.
+        let m = (wins as u64).wrapping_neg();
+        best_cost = (cost & m) | (best_cost & !m);
+        let m = m as u32;
+        best_split = (used[u] as u32 & m) | (best_split & !m);
+        best_left = (n_left & m) | (best_left & !m);
     }
-    Some((best_cost, best_split, best_left))
+    (best_cost, best_split, best_left)
+}
+
+/// Nodes of fewer references than this are searched from their references
+/// ([`search_of_refs`]) instead of from bins.
+pub(crate) const SEARCH_OF_REFS_BELOW: usize = 32;
+
+/// Round 0 of the split search of a node of fewer than [`SEARCH_OF_REFS_BELOW`] references
+/// (`refs`, binned by `binner` with `bins` bins per axis, `tri_bounds` their box), found without
+/// bins: every reference quantized once (its grid box serves all three axes), then per axis
+/// each reference merged into the used bin it falls in, placed by rank among the used bins,
+/// which gives the used bins' grid boxes and counts in bin order. The same search as binning them and [`choose_split`]'s: quantizing is
+/// monotonic, so the merged grid boxes of a bin's references are the grid box of the bin. A node
+/// of 4 references filled and swept 48 bins; it now merges 4 boxes into at most 4 per axis.
+pub(crate) fn search_of_refs(
+    refs: &[PrimRef],
+    binner: &Binner,
+    tri_bounds: &Aabb,
+    bins: u32,
+) -> SplitSearch {
+    // Scratch sized to the node: initialising it was a large part of the search.
+    match refs.len() {
+        0..=8 => search_of_refs_with::<8>(refs, binner, tri_bounds, bins),
+        9..=16 => search_of_refs_with::<16>(refs, binner, tri_bounds, bins),
+        _ => search_of_refs_with::<SEARCH_OF_REFS_BELOW>(refs, binner, tri_bounds, bins),
+    }
+}
+
+/// [`search_of_refs`] with scratch for fewer than `N` references.
+#[inline(always)]
+fn search_of_refs_with<const N: usize>(
+    refs: &[PrimRef],
+    binner: &Binner,
+    tri_bounds: &Aabb,
+    bins: u32,
+) -> SplitSearch {
+    let n = refs.len();
+    debug_assert!(n <= N);
+    let q = Quantizer::new(tri_bounds);
+    let mut grid = [GridBox4::EMPTY; N];
+    // Per axis: each reference's bin and the set of used bins.
+    let mut bin_of = [[0u8; N]; 3];
+    let mut occupied = [0u64; 3];
+    for (i, r) in refs.iter().enumerate() {
+        let k = binner.bins_of(Binner::centroid(r));
+        grid[i] = grid4(
+            &q,
+            f32x4::from([r.min[0], r.min[1], r.min[2], 0.0]),
+            f32x4::from([r.max[0], r.max[1], r.max[2], 0.0]),
+        );
+        for a in 0..3 {
+            bin_of[a][i] = k[a] as u8;
+            occupied[a] |= 1 << k[a];
+        }
+    }
+    let mut search = SplitSearch::new(bins, false);
+    search.add_round_with(n as u32, |axis| {
+        let occupied = occupied[axis];
+        let n_used = occupied.count_ones() as usize;
+        if n_used < 2 {
+            return None;
+        }
+        let mut bin_grid = [GridBox4::EMPTY; N];
+        let mut counts = [0u32; N];
+        let mut used = [0u8; N];
+        // A bin's place among the used bins is the number of used bins below it: no sort
+        // (an insertion sort of the bins was a third of the search, mispredicted).
+        for (i, &k) in bin_of[axis][..n].iter().enumerate() {
+            let u = (occupied & ((1u64 << k) - 1)).count_ones() as usize;
+            bin_grid[u].merge(&grid[i]);
+            counts[u] += 1;
+            used[u] = k;
+        }
+        Some(sweep::<N>(
+            &bin_grid[..n_used],
+            &counts[..n_used],
+            &used[..n_used],
+            n as u32,
+        ))
+    });
+    search
 }
 
 /// A box on the quantization grid in four lanes (x, y, z and lane 3 at 0), as floats holding
@@ -109,12 +210,15 @@ impl GridBox4 {
     /// [`QuantBox::half_area`] of the box (a box that was merged into at least once).
     #[inline(always)]
     fn half_area(&self) -> u32 {
-        // `hi >= lo` on every lane of a merged box, and lane 3 is 0 - 0.
+        // `hi >= lo` on every lane of a merged box, and lane 3 is 0 - 0; the sweeps also take
+        // the (unused) area of the empty box, hence the wrapping arithmetic.
         let d = (self.hi - self.lo)
             .fast_trunc_int()
             .to_array()
             .map(|x| x as u32);
-        d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+        d[0].wrapping_mul(d[1])
+            .wrapping_add(d[1].wrapping_mul(d[2]))
+            .wrapping_add(d[2].wrapping_mul(d[0]))
     }
 }
 
@@ -154,7 +258,35 @@ fn grid4(q: &Quantizer, min: f32x4, max: f32x4) -> GridBox4 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::bin::{bin_refs, index_bits, Stream};
+    use crate::partition::SideBounds;
     use proptest::prelude::*;
+    use sahbvh_kernels::rng::SeededRng;
+
+    /// `n` references of random boxes of extent up to `scale` (around the origin), a fraction
+    /// `coincident` of them copies of an earlier one, all flat in z when `flat` (equal centroids
+    /// and empty axes are what the search must get right).
+    fn sample_refs(seed: u64, n: usize, coincident: f64, flat: bool, scale: f32) -> Vec<PrimRef> {
+        let mut rng = SeededRng::new(seed);
+        let mut refs: Vec<PrimRef> = Vec::with_capacity(n);
+        for i in 0..n {
+            let b = if i > 0 && rng.unit_f64() < coincident {
+                refs[rng.below(i as u32) as usize].aabb()
+            } else {
+                let lo: [f32; 3] = std::array::from_fn(|a| {
+                    if flat && a == 2 {
+                        1.0
+                    } else {
+                        (rng.unit_f32() - 0.5) * scale
+                    }
+                });
+                let hi: [f32; 3] = std::array::from_fn(|a| lo[a] + rng.unit_f32() * scale * 0.3);
+                Aabb { min: lo, max: hi }
+            };
+            refs.push(PrimRef::new(1000 + 3 * i as u32, &b));
+        }
+        refs
+    }
 
     fn lo4(q: &Quantizer, x: [f32; 4]) -> [u32; 4] {
         let g = grid4(q, f32x4::from(x), f32x4::from(x));
@@ -193,13 +325,34 @@ mod tests {
         ) {
             let (all, node) = rules::sample_bins(seed, bins, fill, scale);
             prop_assume!(!node.is_empty());
-            prop_assert_eq!(choose_split(&all, &node, 5), rules::choose_split(&all, &node, 5));
-            let q = Quantizer::new(&node);
             let total: u32 = all[..bins].iter().map(|b| b.count).sum();
+            prop_assert_eq!(search_of_bins(&all, &node).decision(total, 5), rules::choose_split(&all, &node, 5));
+            let q = Quantizer::new(&node);
             for axis in 0..3 {
                 let axis_bins = &all[axis * bins..(axis + 1) * bins];
                 prop_assert_eq!(best_on_axis(axis_bins, &q, total), rules::best_on_axis(axis_bins, &q, total));
             }
+        }
+
+        #[test]
+        fn search_of_refs_equals_the_search_of_bins(
+            bins in prop_oneof![Just(2u32), Just(3), Just(8), Just(16), Just(17), Just(64)],
+            n in 1usize..SEARCH_OF_REFS_BELOW,
+            seed in any::<u64>(),
+            coincident in 0.0f64..1.0,
+            flat in any::<bool>(),
+            scale in prop_oneof![Just(1e-30f32), Just(1.0f32), Just(1e30f32)],
+        ) {
+            let refs = sample_refs(seed, n, coincident, flat, scale);
+            let record = SideBounds::of(&refs).record(0, 0, n as u32);
+            let (tri, binner) = (record.tri_bounds(), Binner::whole(&record.centroid_bounds(), bins));
+            let mut all = vec![Bin::EMPTY; 3 * bins as usize];
+            bin_refs(&binner, Stream::cached(&refs), &mut all);
+            let index = index_bits(&refs, record.min_triangle);
+            prop_assert_eq!(
+                search_of_refs(&refs, &binner, &tri, bins).decision(n as u32, index),
+                search_of_bins(&all, &tri).decision(n as u32, index)
+            );
         }
     }
 }

@@ -174,13 +174,28 @@ impl SplitSearch {
     ) {
         let b = self.bins as usize;
         let q = Quantizer::new(tri_bounds);
+        self.add_round_with(total, |axis| {
+            axis_best(&bins[axis * b..(axis + 1) * b], &q, total)
+        })
+    }
+
+    /// [`SplitSearch::add_round`] given each axis' [`best_on_axis`] by `axis_best(axis)`
+    /// (called only for axes in the search, in axis order), however it was found: the CPU
+    /// backend finds that of a node of a few references from the references themselves, without
+    /// bins. It must return what [`best_on_axis`] returns for the round's bins of that axis under
+    /// the node's [`Quantizer`].
+    pub fn add_round_with(
+        &mut self,
+        total: u32,
+        mut axis_best: impl FnMut(usize) -> Option<AxisBest>,
+    ) {
         let round = self.rounds;
         let mut round_cost = [0u64; 3];
         for axis in 0..3 {
             let Some(window) = self.next[axis] else {
                 continue;
             };
-            match axis_best(&bins[axis * b..(axis + 1) * b], &q, total) {
+            match axis_best(axis) {
                 Some((cost, split, n_left)) => {
                     round_cost[axis] = cost;
                     self.last_split[axis] = split;
