@@ -5,6 +5,7 @@
 use crate::binner::Binner;
 use crate::lanes::{max4, min4, min4_count};
 use sahbvh_kernels::{Bin, PrimRef};
+use wide::{f32x4, CmpGe, CmpLt};
 
 /// Branch-free [`sahbvh_kernels::layout::ordered_key`] for the hot loops.
 #[inline(always)]
@@ -147,22 +148,26 @@ pub(crate) fn bin_refs_windowed(
         return;
     }
     let b = out.len() / 3;
-    let origin = [0, 1, 2].map(|a| binner.origin(a));
+    // The window tests of the three axes in one SIMD compare, each lane the scalar
+    // `lo <= c - origin < hi`; an axis out of the search (and lane 3) has an empty window.
+    let bound = |pick: fn(&WindowedAxis) -> f32, empty: f32| {
+        f32x4::from(std::array::from_fn::<f32, 4, _>(|a| {
+            axes.get(a).copied().flatten().map_or(empty, |w| pick(&w))
+        }))
+    };
+    let lo = bound(|w| w.lo, f32::INFINITY);
+    let hi = bound(|w| w.hi, f32::NEG_INFINITY);
+    let origin = binner.origin4();
     refs.for_each(|r| {
         let cv = Binner::centroid(r);
-        let c = cv.to_array();
-        let min = [r.min[0], r.min[1], r.min[2], f32::INFINITY];
-        let max = [r.max[0], r.max[1], r.max[2], f32::NEG_INFINITY];
-        let inside: [bool; 3] = std::array::from_fn(|a| {
-            axes[a].is_some_and(|w| {
-                let d = c[a] - origin[a];
-                d >= w.lo && d < w.hi
-            })
-        });
-        if inside.iter().any(|&x| x) {
+        let d = cv - origin;
+        let inside = (d.cmp_ge(lo) & d.cmp_lt(hi)).move_mask();
+        if inside != 0 {
             let k = binner.bins_of(cv);
+            let (min, max) = Binner::corners(r);
+            let (min, max) = (min.to_array(), max.to_array());
             for a in 0..3 {
-                if inside[a] {
+                if inside & (1 << a) != 0 {
                     bin_add(&mut out[a * b + k[a] as usize], min, max);
                 }
             }

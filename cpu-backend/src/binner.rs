@@ -205,6 +205,11 @@ impl Binner {
         self.origin.to_array()[a]
     }
 
+    /// The origin on the three axes (lane 3: 0).
+    pub(crate) fn origin4(&self) -> f32x4 {
+        self.origin
+    }
+
     /// The quarter-space centroid of a reference, lane 3 zero (the products by 0.25 are exact,
     /// the sum one rounding: [`sahbvh_kernels::rules::centroid_quarter`]).
     #[inline(always)]
