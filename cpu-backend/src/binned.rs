@@ -385,9 +385,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                     }
                     let sides = jobs
                         .into_par_iter()
-                        .map_init(Vec::new, |scratch, (src, lw, rw)| {
-                            partition_apart(src, lw, rw, side, scratch)
-                        })
+                        .map(|(src, lw, rw)| partition_apart(src, lw, rw, side))
                         .reduce(
                             || [SideBounds::EMPTY; 2],
                             |mut a, b| {

@@ -103,29 +103,36 @@ pub(crate) fn partition_into(src: Stream, out: &mut [PrimRef], side: SideTest) -
 }
 
 /// [`partition_into`] into a left and a right window that are not adjacent (a work group of a
-/// shared node writes at its offsets in both children), through a contiguous scratch buffer,
-/// from which (still in L1) the bounds of both sides are taken.
+/// shared node writes at its offsets in both children), written in place: the left window from
+/// its start, the right one from its end backwards, the window picked by index (branch-free,
+/// as in [`partition_into`]); then the bounds of both sides, still in cache. (Through a
+/// contiguous scratch buffer copied to the windows, the copy was a sixth of the partition.)
 pub(crate) fn partition_apart(
     src: Stream,
     left: &mut [PrimRef],
     right: &mut [PrimRef],
     side: SideTest,
-    scratch: &mut Vec<PrimRef>,
 ) -> [SideBounds; 2] {
-    let n = src.refs.len();
-    if scratch.len() < n {
-        scratch.resize(n, bytemuck::Zeroable::zeroed());
-    }
-    let buf = &mut scratch[..n];
-    let n_left = partition_into(src, buf, side);
     assert!(
-        n_left == left.len() && n - n_left == right.len(),
+        src.refs.len() == left.len() + right.len(),
         "partition window mismatch"
     );
-    let (l, r) = buf.split_at(n_left);
-    left.copy_from_slice(l);
-    right.copy_from_slice(r);
-    [SideBounds::of(l), SideBounds::of(r)]
+    let (mut l, mut r) = (0usize, right.len());
+    let mut windows = [&mut *left, &mut *right];
+    src.for_each(|p| {
+        let goes_right = !side.goes_left(p) as usize;
+        // `r - 1` only taken while the right window has room.
+        let at = if goes_right == 0 {
+            l
+        } else {
+            r.wrapping_sub(1)
+        };
+        windows[goes_right][at] = *p;
+        l += 1 - goes_right;
+        r -= goes_right;
+    });
+    assert!(l == windows[0].len() && r == 0, "partition window mismatch");
+    [SideBounds::of(left), SideBounds::of(right)]
 }
 
 /// A split decision as the partition applies it: one compare per reference.
