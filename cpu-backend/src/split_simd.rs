@@ -106,23 +106,25 @@ fn sweep<const N: usize>(grid: &[GridBox4], counts: &[u32], used: &[u8], total: 
 }
 
 /// Nodes of fewer references than this are searched from their references
-/// ([`search_of_refs`]) instead of from bins.
+/// ([`search_of_refs`]) instead of from bins (on conference, 9, 17 and 32 cost about the same
+/// instructions; 32 mispredicts the fewest branches).
 pub(crate) const SEARCH_OF_REFS_BELOW: usize = 32;
 
 /// Round 0 of the split search of a node of fewer than [`SEARCH_OF_REFS_BELOW`] references
 /// (`refs`, binned by `binner` with `bins` bins per axis, `tri_bounds` their box), found without
 /// bins: every reference quantized once (its grid box serves all three axes), then per axis
 /// each reference merged into the used bin it falls in, placed by rank among the used bins,
-/// which gives the used bins' grid boxes and counts in bin order. The same search as binning them and [`choose_split`]'s: quantizing is
-/// monotonic, so the merged grid boxes of a bin's references are the grid box of the bin. A node
-/// of 4 references filled and swept 48 bins; it now merges 4 boxes into at most 4 per axis.
+/// which gives the used bins' grid boxes and counts in bin order. The same search as binning
+/// the references and [`search_of_bins`]: quantizing is monotonic, so the merged grid boxes of a
+/// bin's references are the grid box of the bin. A node of 4 references filled and swept 48 bins;
+/// it now merges 4 boxes into at most 4 per axis.
 pub(crate) fn search_of_refs(
     refs: &[PrimRef],
     binner: &Binner,
     tri_bounds: &Aabb,
     bins: u32,
 ) -> SplitSearch {
-    // Scratch sized to the node: initialising it was a large part of the search.
+    // Scratch sized to the node, as in `best_on_axis`.
     match refs.len() {
         0..=8 => search_of_refs_with::<8>(refs, binner, tri_bounds, bins),
         9..=16 => search_of_refs_with::<16>(refs, binner, tri_bounds, bins),
@@ -130,7 +132,7 @@ pub(crate) fn search_of_refs(
     }
 }
 
-/// [`search_of_refs`] with scratch for fewer than `N` references.
+/// [`search_of_refs`] with scratch for at most `N` references.
 #[inline(always)]
 fn search_of_refs_with<const N: usize>(
     refs: &[PrimRef],
@@ -168,7 +170,7 @@ fn search_of_refs_with<const N: usize>(
         let mut counts = [0u32; N];
         let mut used = [0u8; N];
         // A bin's place among the used bins is the number of used bins below it: no sort
-        // (an insertion sort of the bins was a third of the search, mispredicted).
+        // (an insertion sort by bin was about a third of the search, and mispredicted).
         for (i, &k) in bin_of[axis][..n].iter().enumerate() {
             let u = (occupied & ((1u64 << k) - 1)).count_ones() as usize;
             bin_grid[u].merge(&grid[i]);
@@ -207,18 +209,15 @@ impl GridBox4 {
         self.hi = self.hi.fast_max(o.hi);
     }
 
-    /// [`QuantBox::half_area`] of the box (a box that was merged into at least once).
+    /// [`rules::QuantBox::half_area`] of the box (a box that was merged into at least once).
     #[inline(always)]
     fn half_area(&self) -> u32 {
-        // `hi >= lo` on every lane of a merged box, and lane 3 is 0 - 0; the sweeps also take
-        // the (unused) area of the empty box, hence the wrapping arithmetic.
+        // `hi >= lo` on every lane of a merged box, and lane 3 is 0 - 0.
         let d = (self.hi - self.lo)
             .fast_trunc_int()
             .to_array()
             .map(|x| x as u32);
-        d[0].wrapping_mul(d[1])
-            .wrapping_add(d[1].wrapping_mul(d[2]))
-            .wrapping_add(d[2].wrapping_mul(d[0]))
+        d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
     }
 }
 
