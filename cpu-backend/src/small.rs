@@ -61,9 +61,11 @@ fn write_leaf(out: &mut [u32], refs: &[PrimRef]) {
 
 /// Builds the subtree of `root` (index `index` among the kept roots) from `refs`, the buffer
 /// holding its references: each node binned over its whole centroid extent and split by
-/// [`sahbvh_kernels::rules::choose_split`] exactly as a level would split it (small nodes get no refinement
-/// rounds: `refine_from >= small_below`) unless [`sahbvh_kernels::rules::sah_leaf`] keeps it a
-/// leaf, nodes numbered breadth-first in the block.
+/// [`sahbvh_kernels::rules::choose_split`] exactly as a level would split it (small nodes get no
+/// refinement rounds: `refine_from >= small_below`; a node of fewer than
+/// [`split_simd::SEARCH_OF_REFS_BELOW`] references is searched from its references, which gives
+/// the same decision) unless [`sahbvh_kernels::rules::sah_leaf`] keeps it a leaf, nodes numbered
+/// breadth-first in the block.
 fn build_subtree(
     kept: &KeptRoot,
     index: u32,
