@@ -106,7 +106,8 @@ pub(crate) fn partition_into(src: Stream, out: &mut [PrimRef], side: SideTest) -
 /// shared node writes at its offsets in both children), written in place: the left window from
 /// its start, the right one from its end backwards, the window picked by index (branch-free,
 /// as in [`partition_into`]); then the bounds of both sides, still in cache. (Through a
-/// contiguous scratch buffer copied to the windows, the copy was a sixth of the partition.)
+/// contiguous scratch buffer copied to the windows, the copies were about a fifth of its
+/// instructions.)
 pub(crate) fn partition_apart(
     src: Stream,
     left: &mut [PrimRef],
