@@ -414,5 +414,12 @@ pub fn wgsl_interface_declarations() -> String {
 /// unused words and a `SplitDecision` (12 words). Checked against the kernels' `SET_WORDS` of
 /// every bin count in the tests.
 pub fn task_set_size(bins: u32) -> u32 {
-    4 * (3 * bins * 8 + 4 + 12)
+    4 * (task_set_decision_word(bins) + 12)
+}
+
+/// The `u32` word of a task's bin set (see [`task_set_size`]) where its `SplitDecision` starts
+/// (the kernels' `DECISION_WORD`): after the slots' 8 words each, the index bits and three
+/// unused words.
+pub fn task_set_decision_word(bins: u32) -> u32 {
+    3 * bins * 8 + 4
 }

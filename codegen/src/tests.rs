@@ -394,6 +394,7 @@ fn task_set_size_matches_the_kernels() {
             );
             assert!(wgsl.contains("const SLOT_WORDS: u32 = 8u;"), "{key}");
             assert_eq!(interface::task_set_size(bins), 4 * (3 * bins * 8 + 4 + 12));
+            assert_eq!(interface::task_set_decision_word(bins), 3 * bins * 8 + 4);
         }
     }
 }

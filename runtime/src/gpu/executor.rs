@@ -19,7 +19,9 @@ use super::context::GpuContext;
 use super::kernels::KernelCache;
 use super::timing::{StageTimings, TimedStage, TimingSource};
 use super::GpuError;
-use sahbvh_codegen::interface::{LevelDispatches, LevelParams, PlanStats, TierRange};
+use sahbvh_codegen::interface::{
+    task_set_decision_word, LevelDispatches, LevelParams, PlanStats, TierRange,
+};
 use sahbvh_codegen::{level_passes, Stage, VariantKey, SMALL_CAPACITY, SMALL_STAGES};
 use sahbvh_kernels::layout::{GpuNode, GroupAssignment, NodeRecord, SmallSubtree, SplitDecision};
 use sahbvh_kernels::plan::{plan_level, LevelExecutor, LevelPlan, PendingTask};
@@ -562,8 +564,7 @@ impl<'b> GpuExecutor<'b> {
             decision_bytes,
             "reading split decisions",
         )?;
-        // DECISION_WORD of the task_sets partial: after 8 words per slot and 4 more.
-        let decision_word = (3 * self.config.bins * 8 + 4) as usize;
+        let decision_word = task_set_decision_word(self.config.bins) as usize;
         let decision_words = std::mem::size_of::<SplitDecision>() / 4;
         self.last_decisions = sets
             .chunks_exact((set_bytes / 4) as usize)
