@@ -106,9 +106,10 @@ fn soups_across_tiers_bins_and_leaf_sizes() {
     });
 }
 
-/// Refinement rounds (the default config has two) on both tiers that have them, with several
-/// partials per large task, bin counts from 4 to 64, and identical centroids (the index-bit
-/// fallback, whose decision later rounds must keep), on both planning modes.
+/// Refinement rounds (the default config has two) on both level tiers and in the small
+/// subtrees (nodes below `small_below` from `refine_from`), with several partials per large
+/// task, bin counts from 4 to 64, and identical centroids (the index-bit fallback, whose
+/// decision later rounds must keep), on both planning modes.
 #[test]
 fn refinement_rounds_give_the_cpu_tree() {
     use sahbvh::gpu::Planning;
@@ -116,25 +117,37 @@ fn refinement_rounds_give_the_cpu_tree() {
         let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
         let copies = vec![[0, 1, 2]; 1500];
         let mut scenes: Vec<(String, Soup, BuildConfig)> = Vec::new();
-        for (n, bins, refine, within, large, fan_in) in [
-            (3000, 16, 2, 0, 1024, 2),
-            (3000, 16, 2, 5, 1024, 2),
-            (3000, 4, 3, 1, 600, 3),
-            (2000, 64, 1, 0, 1024, 64),
-            (4000, 32, 3, 3, 32768, 64),
+        for (n, bins, refine, within, large, fan_in, from) in [
+            (3000, 16, 2, 0, 1024, 2, 1024),
+            (3000, 16, 2, 5, 1024, 2, 1024),
+            (3000, 4, 3, 1, 600, 3, 1024),
+            (2000, 64, 1, 0, 1024, 64, 1024),
+            (4000, 32, 3, 3, 32768, 64, 1024),
+            (3000, 16, 2, 5, 1024, 2, 100),
+            (2000, 8, 3, 0, 32768, 64, 5),
         ] {
             scenes.push((
                 format!(
-                    "soup of {n}, {bins} bins, {refine} rounds within 2^-{within}, large above {large}"
+                    "soup of {n}, {bins} bins, {refine} rounds within 2^-{within} from {from}, large above {large}"
                 ),
                 soup(n, 53 + n as u64),
                 BuildConfig {
                     refine,
                     refine_within: within,
+                    refine_from: from,
                     ..config(bins, 4, large, fan_in)
                 },
             ));
         }
+        scenes.push((
+            "1500 copies, default config refined from 8".into(),
+            (p.clone(), copies.clone()),
+            BuildConfig {
+                large_above: 512,
+                refine_from: 8,
+                ..BuildConfig::default()
+            },
+        ));
         scenes.push((
             "1500 copies, default config".into(),
             (p, copies),

@@ -176,7 +176,8 @@ fn config() -> impl Strategy<Value = BuildConfig> {
                     } else {
                         0
                     },
-                    refine_from: small_below + refine_from,
+                    // Below small_below too: the small subtrees refine their larger nodes.
+                    refine_from: 1 + refine_from % (small_below + 64),
                     // Every axis refined, or only those within 2^-w of the best.
                     refine_within: [0, 1, 5, 16][(refine_from % 4) as usize],
                     ..BuildConfig::paper()

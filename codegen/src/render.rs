@@ -85,6 +85,7 @@ struct TemplateContext {
     search_round_scale: String,
     refinable: bool,
     half_bins: u32,
+    bins_log2: u32,
     round_scale: String,
     structs: String,
     interface_structs: String,
@@ -160,6 +161,7 @@ impl TemplateContext {
             )),
             refinable: rules::refinable_bins(key.bins),
             half_bins: key.bins / 2,
+            bins_log2: key.bins.trailing_zeros(),
             // 2^-shift of the round's window fractions (exact; only read by refinable variants).
             round_scale: f32_literal(rules::pow2(
                 -(rules::BinWindow::shift_of_round(key.bins, key.round) as i32),

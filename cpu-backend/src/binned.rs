@@ -598,7 +598,8 @@ pub(crate) mod tests {
 
     /// The small subtrees change the numbering, never the tree: with every node split level
     /// by level (`small_below` at its least, leaf_size + 1) the numbering is breadth-first over
-    /// the whole tree, and the same tree renumbered breadth-first equals it.
+    /// the whole tree, and the same tree renumbered breadth-first equals it. Refinement rounds
+    /// from 64 triangles run in the small subtrees as in the levels.
     #[test]
     fn small_subtrees_give_the_tree_the_levels_give() {
         let (p, t) = soup(20_000, 3);
@@ -608,7 +609,12 @@ pub(crate) mod tests {
             max_leaf: 2,
             ..BuildConfig::default()
         };
-        for cfg in [BuildConfig::paper(), refined] {
+        let refined_small = BuildConfig {
+            refine_from: 64,
+            refine: 3,
+            ..refined
+        };
+        for cfg in [BuildConfig::paper(), refined, refined_small] {
             let levels = BuildConfig {
                 small_below: cfg.leaf_size + 1,
                 ..cfg

@@ -4,12 +4,12 @@
 //! `small` (one work group per subtree), `small_offsets` and `small_place`; the block layout is
 //! that of [`sahbvh_kernels::SmallSubtree`].
 
-use crate::bin::{bin_refs, index_bits, Stream};
+use crate::bin::{bin_refs, bin_refs_windowed, index_bits, Stream, WindowedAxis};
 use crate::binner::Binner;
 use crate::partition::{partition_into, SideBounds, SideTest};
 use crate::split_simd;
 use rayon::prelude::*;
-use sahbvh_kernels::rules::{sah_leaf, traversal_weight};
+use sahbvh_kernels::rules::{sah_leaf, traversal_weight, SplitSearch};
 use sahbvh_kernels::{
     Bin, BuildConfig, GpuNode, NoProgress, NodeRecord, PrimRef, SmallSubtree, SplitDecision,
 };
@@ -33,11 +33,53 @@ struct Built {
 
 /// Per-job scratch: the subtree's references in two buffers (a node's references are in one,
 /// at the node's place, and partitioned into the other at the same place, where its children
-/// find them: no copy to partition from), the bins.
+/// find them: no copy to partition from), the bins (a refined node's previous and current
+/// round).
 #[derive(Default)]
 struct Scratch {
     refs: [Vec<PrimRef>; 2],
     bins: Vec<Bin>,
+    round_bins: Vec<Bin>,
+}
+
+/// The split search of a node of at least `refine_from` references (`refs`, record `r`): round
+/// 0 over its whole centroid extent, then up to `config.refine` refinement rounds, each binning
+/// only the references inside the windows and taking the rest from the round before, as a level
+/// does ([`bin_refs_windowed`]).
+fn refined_search(
+    refs: &[PrimRef],
+    r: &NodeRecord,
+    config: &BuildConfig,
+    [round_bins, next_bins]: [&mut Vec<Bin>; 2],
+) -> SplitSearch {
+    let bins = config.bins;
+    let stride = 3 * bins as usize;
+    let cb = r.centroid_bounds();
+    let tri_bounds = r.tri_bounds();
+    let mut search = SplitSearch::new(bins, true).within(config.refine_within);
+    let mut binner = Binner::whole(&cb, bins);
+    round_bins.clear();
+    round_bins.resize(stride, Bin::EMPTY);
+    bin_refs(&binner, Stream::cached(refs), round_bins);
+    search.add_round_by(round_bins, &tri_bounds, r.count, split_simd::best_on_axis);
+    for _ in 0..config.refine {
+        let windows = search.windows();
+        if windows.iter().all(Option::is_none) {
+            break;
+        }
+        let splits = search.last_splits();
+        let next = Binner::windowed(&cb, &windows, bins);
+        let axes = std::array::from_fn(|a| {
+            windows[a].map(|_| WindowedAxis::new(&binner, a, splits[a], bins))
+        });
+        next_bins.clear();
+        next_bins.resize(stride, Bin::EMPTY);
+        bin_refs_windowed(&next, &axes, round_bins, Stream::cached(refs), next_bins);
+        search.add_round_by(next_bins, &tri_bounds, r.count, split_simd::best_on_axis);
+        std::mem::swap(round_bins, next_bins);
+        binner = next;
+    }
+    search
 }
 
 /// The box of a side as the node stores it (the bounds' floats: keys round-trip to them).
@@ -60,12 +102,12 @@ fn write_leaf(out: &mut [u32], refs: &[PrimRef]) {
 }
 
 /// Builds the subtree of `root` (index `index` among the kept roots) from `refs`, the buffer
-/// holding its references: each node binned over its whole centroid extent and split by
-/// [`sahbvh_kernels::rules::choose_split`] exactly as a level would split it (small nodes get no
-/// refinement rounds: `refine_from >= small_below`; a node of fewer than
-/// [`split_simd::SEARCH_OF_REFS_BELOW`] references is searched from its references, which gives
-/// the same decision) unless [`sahbvh_kernels::rules::sah_leaf`] keeps it a leaf, nodes numbered
-/// breadth-first in the block.
+/// holding its references: each node binned over its whole centroid extent (and, from
+/// `refine_from` references, over the refinement rounds' windows: [`refined_search`]) and split
+/// exactly as a level would split it (a node of fewer than
+/// [`split_simd::SEARCH_OF_REFS_BELOW`] references and no rounds is searched from its
+/// references, which gives the same decision) unless [`sahbvh_kernels::rules::sah_leaf`] keeps
+/// it a leaf, nodes numbered breadth-first in the block.
 fn build_subtree(
     kept: &KeptRoot,
     index: u32,
@@ -93,11 +135,15 @@ fn build_subtree(
         let [a, b] = &mut scratch.refs;
         let (from, to) = if buffer == 0 { (a, b) } else { (b, a) };
         let node_refs = &from[local..local + n];
-        let binner = Binner::whole(&r.centroid_bounds(), config.bins);
         let tri_bounds = r.tri_bounds();
-        let search = if n < split_simd::SEARCH_OF_REFS_BELOW {
+        let search = if config.refine > 0 && r.count >= config.refine_from {
+            let bins = [&mut scratch.bins, &mut scratch.round_bins];
+            refined_search(node_refs, &r, config, bins)
+        } else if n < split_simd::SEARCH_OF_REFS_BELOW {
+            let binner = Binner::whole(&r.centroid_bounds(), config.bins);
             split_simd::search_of_refs(node_refs, &binner, &tri_bounds, config.bins)
         } else {
+            let binner = Binner::whole(&r.centroid_bounds(), config.bins);
             scratch.bins.clear();
             scratch.bins.resize(stride, Bin::EMPTY);
             bin_refs(&binner, Stream::cached(node_refs), &mut scratch.bins);

@@ -38,9 +38,10 @@ pub struct BuildConfig {
     /// planes to `1 / (B * (B/2)^2)` of the centroid extent (1/1024 with 16 bins) where it
     /// matters, at the price of binning those nodes three times. Needs a power-of-two `bins`.
     pub refine: u32,
-    /// Nodes with at least this many triangles get the refinement rounds (default 1024; at
-    /// least `small_below`: the small kernel has none). Unlike the tier thresholds it changes
-    /// the tree; the tier a node runs in never does. Measured on the shared scenes with two
+    /// Nodes with at least this many triangles get the refinement rounds (default 1024), in
+    /// whichever tier they run: a level's or a small subtree's (the small kernel runs a node's
+    /// rounds on its staged references). Unlike the tier thresholds it changes the tree; the
+    /// tier a node runs in never does. Measured on the shared scenes with two
     /// rounds: from 1024 instead of 256 costs at most 0.4% SAH (sibenik) and saves 4-10% of the
     /// CPU build time.
     pub refine_from: u32,
@@ -199,16 +200,6 @@ impl BuildConfig {
                 "refine",
                 self.refine.to_string(),
                 format!("0..={MAX_REFINE}"),
-            );
-        }
-        if self.refine_from < self.small_below {
-            return bad(
-                "refine_from",
-                self.refine_from.to_string(),
-                format!(
-                    ">= small_below ({}): small nodes have no refinement",
-                    self.small_below
-                ),
             );
         }
         if self.refine_within > 16 {

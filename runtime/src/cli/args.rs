@@ -14,8 +14,8 @@ pub struct ConfigArgs {
     /// `leaf`; like `leaf=N`, it keeps the config's leaf rule: see `max_leaf`).
     #[arg(long)]
     pub leaf_size: Option<u32>,
-    /// Refinement rounds of the split search of medium and large nodes, 0..=3 (overrides
-    /// --config; the default config has 2, the paper 0).
+    /// Refinement rounds of the split search of nodes of at least `refine_from` triangles,
+    /// 0..=3 (overrides --config; the default config has 2, the paper 0).
     #[arg(long)]
     pub refine: Option<u32>,
     /// Build parameters: a preset (default, paper, fast, quality) and/or key=value pairs on top

@@ -221,7 +221,8 @@ fn decode_config(b: &mut Bytes) -> BuildConfig {
     } else {
         2 + bin_pick % 63
     };
-    let refine_from = small_below + b.u16() as u32 % 1024;
+    // Below small_below too: the small subtrees run the rounds of their larger nodes.
+    let refine_from = 1 + b.u16() as u32 % 1536;
     let refine_within = b.u8() as u32 % 17;
     let k_t = [0.0, 1.0, 0.5, 3.0][b.u8() as usize % 4];
     let k_i = [1.0, 0.25, 2.0, 1e-3][b.u8() as usize % 4];
