@@ -250,7 +250,7 @@ fn config_strings_name_what_is_wrong() {
         }
     );
     assert_eq!(
-        BuildConfig::parse("refine=0,max_leaf=4,leaf=4,refine_within=0").unwrap(),
+        BuildConfig::parse("refine=0,refine_from=1024,max_leaf=4,leaf=4,refine_within=0").unwrap(),
         BuildConfig::paper()
     );
     assert_eq!(

@@ -129,6 +129,9 @@ impl Builder for Ours {
                 if c.refine != d.refine {
                     parts.push(format!("refine={}", c.refine));
                 }
+                if c.refine > 0 {
+                    parts.push(format!("refine_from={}", c.refine_from));
+                }
                 if c.small_below != d.small_below || c.large_above != d.large_above {
                     parts.push(format!("small={}", c.small_below));
                     parts.push(format!(

@@ -224,7 +224,8 @@ pub fn our_builders(plan: &Plan) -> Vec<Box<dyn Builder>> {
         v.push(Box::new(Ours::Binned(BuildConfig { refine, ..p })));
     }
     // SAH leaves (max_leaf): without refinement, with the default's two rounds (the default
-    // config) and the quality preset.
+    // config; and from 1024 triangles, the refinement's build-time trade) and the quality
+    // preset.
     let sah_leaves = BuildConfig {
         leaf_size: 2,
         max_leaf: 8,
@@ -232,6 +233,10 @@ pub fn our_builders(plan: &Plan) -> Vec<Box<dyn Builder>> {
     };
     v.push(Box::new(Ours::Binned(sah_leaves)));
     v.push(Box::new(Ours::Binned(BuildConfig::default())));
+    v.push(Box::new(Ours::Binned(BuildConfig {
+        refine_from: 1024,
+        ..BuildConfig::default()
+    })));
     v.push(Box::new(Ours::Binned(BuildConfig::quality())));
     let tiers: Vec<(u32, u32)> = if plan.all_tiers {
         [128, 256, 512]

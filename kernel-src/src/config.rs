@@ -38,12 +38,13 @@ pub struct BuildConfig {
     /// planes to `1 / (B * (B/2)^2)` of the centroid extent (1/1024 with 16 bins) where it
     /// matters, at the price of binning those nodes three times. Needs a power-of-two `bins`.
     pub refine: u32,
-    /// Nodes with at least this many triangles get the refinement rounds (default 1024), in
-    /// whichever tier they run: a level's or a small subtree's (the small kernel runs a node's
-    /// rounds on its staged references). Unlike the tier thresholds it changes the tree; the
-    /// tier a node runs in never does. Measured on the shared scenes with two
-    /// rounds: from 1024 instead of 256 costs at most 0.4% SAH (sibenik) and saves 4-10% of the
-    /// CPU build time.
+    /// Nodes with at least this many triangles get the refinement rounds (default 160; 1024 in
+    /// the `paper` preset, which has no rounds), in whichever tier they run: a level's or a
+    /// small subtree's (the small kernel runs a node's rounds on its staged references).
+    /// Unlike the tier thresholds it changes the tree; the tier a node runs in never does.
+    /// Measured on the shared scenes with two rounds: from 160 instead of 1024 lowers the SAH
+    /// by 0.1-1.1% (sponza the most: 66.60 to 65.84) for about 5% more CPU build work
+    /// (conference: 2.08G to 2.19G instructions on one thread).
     pub refine_from: u32,
     /// Refinement only on competitive axes: after a round, an axis whose best plane costs
     /// more than `2^-refine_within` above the best plane so far leaves the later rounds
@@ -87,17 +88,18 @@ impl BuildConfig {
     }
 
     /// The default: the paper's parameters plus SAH leaves of 2 to 8 triangles
-    /// ([`BuildConfig::max_leaf`]) and two refinement rounds for nodes of at least 1024
-    /// triangles ([`BuildConfig::refine`]) on the axes within 3.1% of the best plane
-    /// ([`BuildConfig::refine_within`]). Measured on the shared scenes (SAH, `Bvh::stats`
-    /// with K_T = K_I = 1): within 2.3% of the full sweep with the same leaf rule, 3-5% below
-    /// the paper's leaves of 4 with the same rounds, for about 10-15% more CPU build time (see
+    /// ([`BuildConfig::max_leaf`]) and two refinement rounds for nodes of at least 160
+    /// triangles ([`BuildConfig::refine`], [`BuildConfig::refine_from`]) on the axes within 3.1%
+    /// of the best plane ([`BuildConfig::refine_within`]). Measured on the shared scenes (SAH,
+    /// `Bvh::stats` with K_T = K_I = 1): within 2.1% of the full sweep with the same leaf rule
+    /// and below the SAH of Embree's medium-quality builder on every one (see
     /// `benches/RESULTS.md`).
     pub const fn standard() -> BuildConfig {
         BuildConfig {
             leaf_size: 2,
             max_leaf: 8,
             refine: 2,
+            refine_from: 160,
             refine_within: 5,
             ..BuildConfig::paper()
         }
