@@ -114,13 +114,11 @@ impl BuildConfig {
     }
 
     /// Slower build, better tree: the default's SAH leaves, three refinement rounds for every
-    /// node of at least 128 triangles (the small tier starting there, since small nodes get no
-    /// rounds).
+    /// node of at least 128 triangles (in the small subtrees too, so the paper's tiers stay).
     pub const fn quality() -> BuildConfig {
         BuildConfig {
             leaf_size: 2,
             max_leaf: 8,
-            small_below: 128,
             refine: 3,
             refine_from: 128,
             refine_within: 5,
