@@ -166,10 +166,11 @@ pub fn markdown(res: &Results, args: &Args) -> String {
         out,
         "- build timing: {} warm-up + {} measured runs per entry (slow ones: full sweep, obvhs slow_build, \
          Embree high: {}), median and min–max; peak heap: the most live heap bytes above the start during one \
-         build, result included (a counting wrapper of Rust's global allocator; Embree allocates outside it: –)",
+         build, result included (a counting wrapper of Rust's global allocator; Embree allocates outside it: –).          Rows run one after another, minutes apart, and this machine's speed drifts between them; so after each          scene's rows our default config and Embree medium are built once more in alternation ({} pairs,          the order swapped every pair), and the targets judge \"faster\" by the median of the pairs' ratios",
         res.plan.repeats.warmup,
         res.plan.repeats.measured,
-        res.plan.sweep_repeats.measured
+        res.plan.sweep_repeats.measured,
+        2 * res.plan.repeats.measured + 1
     );
     let _ = writeln!(
         out,
@@ -316,14 +317,15 @@ fn quality_target(out: &mut String, res: &Results) {
 }
 
 /// The default and the quality preset against Embree's medium-quality builder: on conference
-/// faster at no worse SAH; on bunny, sponza and sibenik no worse SAH.
+/// faster at no worse SAH; on bunny, sponza and sibenik no worse SAH. "Faster" is judged on the
+/// alternating runs where they exist (the default's), else on the rows' medians.
 fn embree_medium_target(out: &mut String, res: &Results) {
     let quality = Ours::Binned(BuildConfig::quality()).name();
     for scene in ["conference", "bunny", "sponza", "sibenik"] {
         let embree = res
             .rows
             .iter()
-            .find(|r| r.scene == scene && r.builder == "embree rtcBuildBVH medium");
+            .find(|r| r.scene == scene && r.builder == crate::run::EMBREE_MEDIUM);
         let quality_row = res
             .rows
             .iter()
@@ -338,7 +340,21 @@ fn embree_medium_target(out: &mut String, res: &Results) {
             let (Some(ds), Some(es)) = (d.sah(), e.sah()) else {
                 continue;
             };
-            let faster = d.timing.median_ms < e.timing.median_ms;
+            let paired = res
+                .paired
+                .iter()
+                .find(|p| p.scene == scene && p.a == d.builder && p.b == e.builder)
+                .map(|p| p.paired);
+            let faster = match paired {
+                Some(p) => p.median_ratio < 1.0,
+                None => d.timing.median_ms < e.timing.median_ms,
+            };
+            let alternating = paired.map_or(String::new(), |p| {
+                format!(
+                    "; alternating, {} pairs: {:.1} vs {:.1} ms, median ratio {:.3}x ({:.2}–{:.2}x)",
+                    p.pairs, p.a_median_ms, p.b_median_ms, p.median_ratio, p.min_ratio, p.max_ratio
+                )
+            });
             let (goal, met) = if scene == "conference" {
                 ("faster at no worse SAH", faster && ds <= es)
             } else {
@@ -347,7 +363,7 @@ fn embree_medium_target(out: &mut String, res: &Results) {
             let _ = writeln!(
                 out,
                 "- {label} ({}) vs Embree medium on {scene}, {goal}: ours {:.1} ms, SAH {ds:.2} vs Embree \
-                 {:.1} ms, SAH {es:.2} ({:.2}x its time, SAH {:+.2}%) — {}.",
+                 {:.1} ms, SAH {es:.2} ({:.2}x its time, SAH {:+.2}%{alternating}) — {}.",
                 d.builder,
                 d.timing.median_ms,
                 e.timing.median_ms,

@@ -5,7 +5,7 @@ use crate::ours::Ours;
 use crate::peers;
 use crate::rays::{Ray, RaySets};
 use crate::scenes::{self, BenchScene};
-use crate::timing::{measure, Repeats, Timing};
+use crate::timing::{measure, measure_paired, Paired, Repeats, Timing};
 use crate::Args;
 use rayon::prelude::*;
 use sahbvh_kernels::{BuildConfig, TreeStats};
@@ -168,7 +168,26 @@ pub struct Results {
     pub gpu: Vec<crate::gpu::GpuRow>,
     /// The GPU adapter used, or why there are no GPU rows.
     pub gpu_adapter: String,
+    /// Per scene, our default config's build against Embree's medium builder, timed in
+    /// alternation.
+    pub paired: Vec<PairedRow>,
 }
+
+/// Two builders' build times on one scene, measured in alternation ([`measure_paired`]).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct PairedRow {
+    /// Scene name.
+    pub scene: String,
+    /// The first builder (the ratio's numerator).
+    pub a: String,
+    /// The second builder.
+    pub b: String,
+    /// The timings and their ratio.
+    pub paired: Paired,
+}
+
+/// The label of Embree's medium-quality builder's rows.
+pub const EMBREE_MEDIUM: &str = "embree rtcBuildBVH medium";
 
 /// A builder run inside a one-thread rayon pool (the single-thread figure of our builder).
 struct OneThread {
@@ -403,6 +422,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         .build()
         .map_err(|e| e.to_string())?;
     let mut rows = Vec::new();
+    let mut paired = Vec::new();
     let mut gpu_rows = Vec::new();
     let mut adapter = crate::gpu::open();
     let gpu_adapter = match &adapter {
@@ -496,6 +516,31 @@ pub fn run(args: &Args) -> Result<(), String> {
                 trace,
             });
         }
+        // The default against Embree medium once more, in alternation: the rows above ran
+        // minutes apart, and this machine's speed drifts by more than their difference.
+        let default = builders.iter().find(|b| b.is_default());
+        let embree = builders.iter().find(|b| b.name() == EMBREE_MEDIUM);
+        if let (Some(a), Some(b)) = (default, embree) {
+            let (ia, ib) = (a.prepare(&scene), b.prepare(&scene));
+            let p = measure_paired(
+                2 * plan.repeats.measured + 1,
+                || a.build(ia.as_ref()),
+                || b.build(ib.as_ref()),
+            );
+            eprintln!(
+                "  {} / {}, alternating: {:.3}x ({} pairs)",
+                a.name(),
+                b.name(),
+                p.median_ratio,
+                p.pairs
+            );
+            paired.push(PairedRow {
+                scene: scene.name.clone(),
+                a: a.name(),
+                b: b.name(),
+                paired: p,
+            });
+        }
     }
     let scaling = if args.no_scaling {
         Vec::new()
@@ -511,6 +556,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         load_before,
         gpu: gpu_rows,
         gpu_adapter,
+        paired,
     };
     if let Some(path) = &args.json {
         let json = serde_json::to_string_pretty(&json_rows(&results.rows))

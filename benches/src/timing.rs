@@ -50,6 +50,67 @@ pub fn measure<R>(repeats: Repeats, mut f: impl FnMut() -> R) -> (Timing, R) {
     (timing, last.expect("at least one run"))
 }
 
+/// Two operations timed in alternation, for a ratio that the machine's drifting load moves
+/// less than it moves two timings taken apart.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct Paired {
+    /// Pairs measured.
+    pub pairs: usize,
+    /// Median over the pairs of `time(a) / time(b)`.
+    pub median_ratio: f64,
+    /// Smallest and largest pair ratio.
+    pub min_ratio: f64,
+    /// See `min_ratio`.
+    pub max_ratio: f64,
+    /// Median time of `a` and of `b` over the pairs, in milliseconds.
+    pub a_median_ms: f64,
+    /// See `a_median_ms`.
+    pub b_median_ms: f64,
+}
+
+/// Runs `a` and `b` once each unmeasured, then `pairs` times each, alternating which goes
+/// first (a b, b a, ...), and compares the two runs of every pair.
+pub fn measure_paired<RA, RB>(
+    pairs: usize,
+    mut a: impl FnMut() -> RA,
+    mut b: impl FnMut() -> RB,
+) -> Paired {
+    // The result is dropped after the clock stops, as in `measure`.
+    fn time<R>(f: &mut impl FnMut() -> R) -> f64 {
+        let t = Instant::now();
+        let r = std::hint::black_box(f());
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        drop(r);
+        ms
+    }
+    time(&mut a);
+    time(&mut b);
+    let (mut ta, mut tb, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..pairs.max(1) {
+        let (x, y) = if i % 2 == 0 {
+            let x = time(&mut a);
+            (x, time(&mut b))
+        } else {
+            let y = time(&mut b);
+            (time(&mut a), y)
+        };
+        ta.push(x);
+        tb.push(y);
+        ratios.push(x / y);
+    }
+    for v in [&mut ta, &mut tb, &mut ratios] {
+        v.sort_by(f64::total_cmp);
+    }
+    Paired {
+        pairs: ratios.len(),
+        median_ratio: median(&ratios),
+        min_ratio: ratios[0],
+        max_ratio: ratios[ratios.len() - 1],
+        a_median_ms: median(&ta),
+        b_median_ms: median(&tb),
+    }
+}
+
 /// Median of sorted values (mean of the middle two for an even count).
 pub fn median(sorted: &[f64]) -> f64 {
     let n = sorted.len();
@@ -68,6 +129,25 @@ mod tests {
     fn median_of_odd_and_even() {
         assert_eq!(median(&[1.0, 2.0, 9.0]), 2.0);
         assert_eq!(median(&[1.0, 2.0, 4.0, 9.0]), 3.0);
+    }
+
+    #[test]
+    fn paired_runs_alternate_and_compare() {
+        let log = std::cell::RefCell::new(String::new());
+        let run = |name: char, ms: u64| {
+            let log = &log;
+            move || {
+                log.borrow_mut().push(name);
+                std::thread::sleep(std::time::Duration::from_millis(ms));
+            }
+        };
+        let p = measure_paired(4, run('a', 2), run('b', 1));
+        // One unmeasured run each, then the pairs with the order swapped every pair.
+        assert_eq!(log.borrow().as_str(), "ababbaabba");
+        assert_eq!(p.pairs, 4);
+        assert!(p.min_ratio <= p.median_ratio && p.median_ratio <= p.max_ratio);
+        // A sleep lasts at least as long as asked.
+        assert!(p.a_median_ms >= 2.0 && p.b_median_ms >= 1.0, "{p:?}");
     }
 
     #[test]
