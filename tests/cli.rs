@@ -249,17 +249,24 @@ fn tune_ranks_bins_and_refinement_and_names_what_it_skips() {
         "8,12",
         "--refine",
         "0,2",
+        "--refine-from",
+        "64,1K",
         "--repeats",
         "1",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
-    // 8 bins with 0 and 2 rounds, 12 bins with 0; 12 bins cannot be refined: named, skipped.
-    let rows = out
+    // 8 bins with 0 and 2 rounds, 12 bins with 0, each refined from 64 and from 1024; 12
+    // bins cannot be refined: named, skipped.
+    let rows: Vec<&str> = out
         .lines()
         .filter(|l| l.starts_with("| ") && !l.starts_with("| rank"))
-        .count();
-    assert_eq!(rows, 3, "{out}");
+        .collect();
+    assert_eq!(rows.len(), 6, "{out}");
+    // The `refine from` column holds both values.
+    for from in ["| 64 |", "| 1024 |"] {
+        assert!(rows.iter().any(|r| r.contains(from)), "{out}");
+    }
     assert!(
         stderr(&o).contains("skipping bins=12,") && stderr(&o).contains("refine=2"),
         "{}",

@@ -4,6 +4,7 @@
 //! ```text
 //! sahbvh tune conference.obj.gz --bins 4,8,16,32 --refine 0,2 --medium 128,256,512 --large 8K,32K,128K
 //! sahbvh tune conference.obj.gz --bins 16 --leaf 1,2,4 --max-leaf 4,8,16
+//! sahbvh tune sponza.obj.gz --bins 16 --refine 1,2 --refine-from 128,160,256,1K
 //! ```
 //!
 //! `--medium` is where the medium tier starts (`small_below`), `--large` where the large tier
@@ -54,6 +55,10 @@ pub struct Args {
     /// refined are skipped, and named, for rounds above 0).
     #[arg(long, value_delimiter = ',', default_value = "0,2")]
     pub refine: Vec<String>,
+    /// Smallest nodes that get the refinement rounds (`refine_from`), values to try. Absent:
+    /// the base config's.
+    #[arg(long, value_delimiter = ',')]
+    pub refine_from: Vec<String>,
     /// Where the medium tier starts (`small_below`), values to try.
     #[arg(long, value_delimiter = ',', default_value = "256")]
     pub medium: Vec<String>,
@@ -127,6 +132,14 @@ fn counts(flag: &str, values: &[String]) -> Result<Vec<u32>, String> {
         .collect()
 }
 
+/// The values of a flag that may be absent: `[None]` (the base config's value) when it is.
+fn optional_counts(flag: &str, values: &[String]) -> Result<Vec<Option<u32>>, String> {
+    if values.is_empty() {
+        return Ok(vec![None]);
+    }
+    Ok(counts(flag, values)?.into_iter().map(Some).collect())
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
@@ -142,15 +155,9 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let base = BuildConfig::parse(&a.config)?;
     let bins = counts("bins", &a.bins)?;
     let leaves = counts("leaf", &a.leaf)?;
-    let max_leaves: Vec<Option<u32>> = if a.max_leaf.is_empty() {
-        vec![None]
-    } else {
-        counts("max-leaf", &a.max_leaf)?
-            .into_iter()
-            .map(Some)
-            .collect()
-    };
+    let max_leaves = optional_counts("max-leaf", &a.max_leaf)?;
     let refines = counts("refine", &a.refine)?;
+    let refine_froms = optional_counts("refine-from", &a.refine_from)?;
     let mediums = counts("medium", &a.medium)?;
     let larges = counts("large", &a.large)?;
     let scene = Scene::load(&a.scene)?;
@@ -164,22 +171,25 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let mut combos = Vec::new();
     for &b in &bins {
         for &r in &refines {
-            for &l in &leaves {
-                for &x in &max_leaves {
-                    for &m in &mediums {
-                        for &g in &larges {
-                            let with_leaf = base.with_leaf_size(l);
-                            let c = BuildConfig {
-                                bins: b,
-                                refine: r,
-                                max_leaf: x.unwrap_or(with_leaf.max_leaf),
-                                small_below: m,
-                                large_above: g,
-                                ..with_leaf
-                            };
-                            match c.validate() {
-                                Ok(()) => combos.push(c),
-                                Err(e) => eprintln!("skipping {}: {e}", c.to_config_string()),
+            for &f in &refine_froms {
+                for &l in &leaves {
+                    for &x in &max_leaves {
+                        for &m in &mediums {
+                            for &g in &larges {
+                                let with_leaf = base.with_leaf_size(l);
+                                let c = BuildConfig {
+                                    bins: b,
+                                    refine: r,
+                                    refine_from: f.unwrap_or(base.refine_from),
+                                    max_leaf: x.unwrap_or(with_leaf.max_leaf),
+                                    small_below: m,
+                                    large_above: g,
+                                    ..with_leaf
+                                };
+                                match c.validate() {
+                                    Ok(()) => combos.push(c),
+                                    Err(e) => eprintln!("skipping {}: {e}", c.to_config_string()),
+                                }
                             }
                         }
                     }
@@ -208,9 +218,10 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
     let mut trials = Vec::with_capacity(combos.len());
     for config in combos {
         bar.set_message(format!(
-            "bins={} refine={} leaf={} max_leaf={} medium={} large={}",
+            "bins={} refine={} refine_from={} leaf={} max_leaf={} medium={} large={}",
             config.bins,
             config.refine,
+            config.refine_from,
             config.leaf_size,
             config.max_leaf,
             config.small_below,
@@ -256,16 +267,17 @@ pub fn run(a: Args) -> Result<ExitCode, Box<dyn std::error::Error>> {
         }
     );
     let frame = a.objective == Objective::Frame;
-    print!("| rank | bins | refine | leaf | max leaf | medium from | large from | build ms | Mtris/s | SAH | SAH vs best |");
+    print!("| rank | bins | refine | refine from | leaf | max leaf | medium from | large from | build ms | Mtris/s | SAH | SAH vs best |");
     println!("{}", if frame { " trace ms | frame ms |" } else { "" });
-    print!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    print!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     println!("{}", if frame { "---:|---:|" } else { "" });
     for (i, t) in trials.iter().enumerate() {
         print!(
-            "| {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.3} | {:+.1}% |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.3} | {:+.1}% |",
             i + 1,
             t.config.bins,
             t.config.refine,
+            t.config.refine_from,
             t.config.leaf_size,
             t.config.max_leaf,
             t.config.small_below,
