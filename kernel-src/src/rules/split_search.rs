@@ -280,7 +280,7 @@ pub fn index_bit_fallback(index_bits: u32) -> SplitDecision {
 }
 
 /// Chooses the split of a node from its reduced bins, in one round and without refinement (as
-/// for a small node: the decision leaves every axis out of the search).
+/// for a node below `refine_from`: the decision leaves every axis out of the search).
 ///
 /// `bins` holds `3 * B` bins, axis-major (`bins[axis * B + bin]`); `tri_bounds` is the node's
 /// triangle box (the quantization grid); `index_bits` is the OR over the node's triangles of
