@@ -166,7 +166,10 @@ pub fn markdown(res: &Results, args: &Args) -> String {
         out,
         "- build timing: {} warm-up + {} measured runs per entry (slow ones: full sweep, obvhs slow_build, \
          Embree high: {}), median and min–max; peak heap: the most live heap bytes above the start during one \
-         build, result included (a counting wrapper of Rust's global allocator; Embree allocates outside it: –).          Rows run one after another, minutes apart, and this machine's speed drifts between them; so after each          scene's rows our default config and Embree medium are built once more in alternation ({} pairs,          the order swapped every pair), and the targets judge \"faster\" by the median of the pairs' ratios",
+         build, result included (a counting wrapper of Rust's global allocator; Embree allocates outside it: –). \
+         Rows run one after another, minutes apart, and this machine's speed drifts between them; so after each \
+         scene's rows our default config and Embree medium are built once more in alternation ({} pairs, \
+         the order swapped every pair), and the targets judge \"faster\" by the median of the pairs' ratios",
         res.plan.repeats.warmup,
         res.plan.repeats.measured,
         res.plan.sweep_repeats.measured,
