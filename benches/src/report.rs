@@ -188,8 +188,13 @@ pub fn markdown(res: &Results, args: &Args) -> String {
          centre), one shadow ray per primary hit towards a point light below the top centre, as many random rays \
          (origin uniform in the box, direction uniform); each library's own traversal; `bvh` and `parry3d` \
          intersect triangles with the bench's one Möller–Trumbore, obvhs and Embree with their own. Frame ms = \
-         build + primary and shadow rays of a 1024x768 frame at the all-thread rates.",
-        res.plan.image.0, res.plan.image.1
+         build + primary and shadow rays of a 1024x768 frame at the all-thread rates. As for the builds, after \
+         each scene's rows our tracer over the default tree and Embree's scene trace every ray set once more \
+         in alternation ({} pairs per set, all threads), and the tracing target reads the median of the pairs' \
+         speed ratios.",
+        res.plan.image.0,
+        res.plan.image.1,
+        2 * res.plan.repeats.measured + 1
     );
     let _ = writeln!(
         out,
@@ -382,8 +387,12 @@ fn targets(out: &mut String, res: &Results) {
     quality_target(out, res);
     embree_medium_target(out, res);
     let scene = "conference";
+    embree_scene_tracing_target(out, res, scene);
     let Some(ours) = paper_row(&res.rows, scene) else {
-        let _ = writeln!(out, "Conference was not in this run: no target check.");
+        let _ = writeln!(
+            out,
+            "Conference was not in this run: no build-speed target check."
+        );
         return;
     };
     let best_ours = res
@@ -470,6 +479,124 @@ fn targets(out: &mut String, res: &Results) {
         );
     }
     tracing_target(out, res, scene, ours);
+}
+
+/// The wide-BVH tracing targets on `scene`: our default tree traced at >= 0.8x Embree's scene
+/// on every ray kind (judged on the alternating runs where they exist, else on the rows), faster
+/// than every traced Rust peer on every kind, and a frame (build, tracer setup, 1024x768 primary
+/// and shadow rays) shorter than Embree's scene's.
+fn embree_scene_tracing_target(out: &mut String, res: &Results, scene: &str) {
+    let Some(d) = default_row(&res.rows, scene) else {
+        return;
+    };
+    let Some(dt) = d.trace else {
+        return;
+    };
+    let embree = res
+        .rows
+        .iter()
+        .find(|r| r.scene == scene && r.builder == crate::run::EMBREE_SCENE);
+    let paired = res
+        .paired_trace
+        .iter()
+        .find(|p| p.scene == scene && p.a == d.builder);
+    let kinds = |t: &crate::run::TraceRow| [t.primary[0], t.shadow[0], t.random[0]];
+    let names = ["primary", "shadow", "random"];
+    if let Some(e) = embree {
+        if let Some(et) = e.trace {
+            let rows: Vec<f64> = kinds(&dt)
+                .iter()
+                .zip(kinds(&et))
+                .map(|(a, b)| a / b)
+                .collect();
+            let (ratios, how) = match paired {
+                Some(p) => {
+                    let ps = [p.primary, p.shadow, p.random];
+                    let detail: Vec<String> = names
+                        .iter()
+                        .zip(ps)
+                        .map(|(n, q)| {
+                            format!(
+                                "{n} **{:.2}x** ({:.2}–{:.2}x)",
+                                1.0 / q.median_ratio,
+                                1.0 / q.max_ratio,
+                                1.0 / q.min_ratio
+                            )
+                        })
+                        .collect();
+                    (
+                        ps.map(|q| 1.0 / q.median_ratio).to_vec(),
+                        format!(
+                            "alternating, {} pairs, median speed ratio: {}",
+                            p.primary.pairs,
+                            detail.join(", ")
+                        ),
+                    )
+                }
+                None => (rows.clone(), "rows only".to_string()),
+            };
+            let met = ratios.iter().all(|&r| r >= 0.8);
+            let row_detail: Vec<String> = names
+                .iter()
+                .zip(&rows)
+                .map(|(n, r)| format!("{n} {r:.2}x"))
+                .collect();
+            let _ = writeln!(
+                out,
+                "- Tracing target on {scene}, default tree ({}, {}) >= 0.8x Embree's scene on every ray kind, all threads: \
+                 {how} (the rows: {}) — {}.",
+                d.builder,
+                d.trace_bvh.map_or("-".into(), |l| l.to_string()),
+                row_detail.join(", "),
+                if met { "met" } else { "NOT met" }
+            );
+            let _ = writeln!(
+                out,
+                "- Frame target on {scene} (build + tracer setup + 1024x768 primary and shadow rays at the rows' rates), \
+                 below Embree's scene: ours {:.1} ms (build {:.1} + setup {:.1}) vs Embree {:.1} ms (build {:.1}) — {}.",
+                dt.frame_ms,
+                d.timing.median_ms,
+                dt.setup_ms,
+                et.frame_ms,
+                e.timing.median_ms,
+                if dt.frame_ms < et.frame_ms { "met" } else { "NOT met" }
+            );
+        }
+    }
+    let peers: Vec<&Row> = res
+        .rows
+        .iter()
+        .filter(|r| {
+            r.scene == scene && matches!(r.family, Family::Obvhs | Family::BvhRs | Family::Parry)
+        })
+        .filter(|r| r.trace.is_some())
+        .collect();
+    if peers.is_empty() {
+        return;
+    }
+    let mut slower = Vec::new();
+    for p in &peers {
+        let pt = kinds(&p.trace.expect("filtered"));
+        for (i, (ours, theirs)) in kinds(&dt).iter().zip(pt).enumerate() {
+            if *ours <= theirs {
+                slower.push(format!(
+                    "{} {} {theirs:.2} vs ours {ours:.2}",
+                    p.builder, names[i]
+                ));
+            }
+        }
+    }
+    let _ = writeln!(
+        out,
+        "- Tracing target on {scene}, default tree faster than every traced Rust peer ({} rows) on every ray kind, \
+         all threads: {}.",
+        peers.len(),
+        if slower.is_empty() {
+            "met".to_string()
+        } else {
+            format!("NOT met ({})", slower.join("; "))
+        }
+    );
 }
 
 /// Our tracer against each Rust peer whose tree is in our quality class (SAH within 10% of

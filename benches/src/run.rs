@@ -171,7 +171,32 @@ pub struct Results {
     /// Per scene, our default config's build against Embree's medium builder, timed in
     /// alternation.
     pub paired: Vec<PairedRow>,
+    /// Per scene, our tracer over the default config's tree against Embree's scene, traced in
+    /// alternation.
+    pub paired_trace: Vec<PairedTraceRow>,
 }
+
+/// Two tracers on one scene's ray sets, all threads, each set traced in alternation
+/// ([`measure_paired`]); the ratios are of times, so `1 / median_ratio` is `a`'s speed over
+/// `b`'s.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct PairedTraceRow {
+    /// Scene name.
+    pub scene: String,
+    /// The first tracer's row label (the ratio's numerator).
+    pub a: String,
+    /// The second tracer's row label.
+    pub b: String,
+    /// Primary rays.
+    pub primary: Paired,
+    /// Shadow rays.
+    pub shadow: Paired,
+    /// Random rays.
+    pub random: Paired,
+}
+
+/// The label of Embree's scene rows (its own BVH and traversal).
+pub const EMBREE_SCENE: &str = "embree scene (BVH4/8, medium)";
 
 /// Two builders' build times on one scene, measured in alternation ([`measure_paired`]).
 #[derive(Clone, Debug, serde::Serialize)]
@@ -388,6 +413,49 @@ fn run_builder(
     (timing, b.heap_counted().then_some(peak), built)
 }
 
+/// Builds with `a` and `b` once (untimed) and traces each ray set on all threads with one and
+/// the other in turn, `pairs` times; `None` when either has no tracer.
+fn trace_paired(
+    a: &dyn Builder,
+    b: &dyn Builder,
+    scene: &BenchScene,
+    sets: &RaySets,
+    pairs: usize,
+) -> Option<PairedTraceRow> {
+    // The inputs outlive the trees: Embree's scene shares their buffers.
+    let (ia, ib) = (a.prepare(scene), b.prepare(scene));
+    let (built_a, built_b) = (a.build(ia.as_ref()), b.build(ib.as_ref()));
+    let (ta, tb) = (built_a.tracer(scene)?, built_b.tracer(scene)?);
+    let count = |rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)| {
+        rays.par_iter().with_min_len(256).filter(|r| f(r)).count()
+    };
+    let closest_a = |r: &Ray| ta.closest(r).is_some();
+    let closest_b = |r: &Ray| tb.closest(r).is_some();
+    let occluded_a = |r: &Ray| ta.occluded(r);
+    let occluded_b = |r: &Ray| tb.occluded(r);
+    let row = PairedTraceRow {
+        scene: scene.name.clone(),
+        a: a.name(),
+        b: b.name(),
+        primary: measure_paired(
+            pairs,
+            || count(&sets.primary, &closest_a),
+            || count(&sets.primary, &closest_b),
+        ),
+        shadow: measure_paired(
+            pairs,
+            || count(&sets.shadow, &occluded_a),
+            || count(&sets.shadow, &occluded_b),
+        ),
+        random: measure_paired(
+            pairs,
+            || count(&sets.random, &closest_a),
+            || count(&sets.random, &closest_b),
+        ),
+    };
+    Some(row)
+}
+
 /// A built tree together with input buffers it borrows (Embree's shared geometry buffers).
 struct KeepAlive {
     built: Box<dyn Built>,
@@ -423,6 +491,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     let mut rows = Vec::new();
     let mut paired = Vec::new();
+    let mut paired_trace = Vec::new();
     let mut gpu_rows = Vec::new();
     let mut adapter = crate::gpu::open();
     let gpu_adapter = match &adapter {
@@ -541,6 +610,23 @@ pub fn run(args: &Args) -> Result<(), String> {
                 paired: p,
             });
         }
+        // The same for tracing: our default tree and Embree's scene, every ray set traced by
+        // one and the other in turn.
+        let embree_scene = builders.iter().find(|b| b.name() == EMBREE_SCENE);
+        if let (Some(a), Some(b)) = (default, embree_scene) {
+            let pairs = 2 * plan.repeats.measured + 1;
+            if let Some(row) = trace_paired(a.as_ref(), b.as_ref(), &scene, &sets, pairs) {
+                eprintln!(
+                    "  {} / {}, tracing alternating: primary {:.3}x, shadow {:.3}x, random {:.3}x its speed ({pairs} pairs)",
+                    row.a,
+                    row.b,
+                    1.0 / row.primary.median_ratio,
+                    1.0 / row.shadow.median_ratio,
+                    1.0 / row.random.median_ratio,
+                );
+                paired_trace.push(row);
+            }
+        }
     }
     let scaling = if args.no_scaling {
         Vec::new()
@@ -557,6 +643,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         gpu: gpu_rows,
         gpu_adapter,
         paired,
+        paired_trace,
     };
     if let Some(path) = &args.json {
         let json = serde_json::to_string_pretty(&json_rows(&results.rows))

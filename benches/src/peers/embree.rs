@@ -544,7 +544,7 @@ mod imp {
 
     impl Builder for EmbreeScene {
         fn name(&self) -> String {
-            "embree scene (BVH4/8, medium)".into()
+            crate::run::EMBREE_SCENE.into()
         }
         fn family(&self) -> Family {
             Family::Embree
