@@ -147,35 +147,38 @@ mod tests {
         (positions, triangles)
     }
 
-    /// The lanes under GPU lane `lane` match the CPU wide node `w`'s lanes, box for box and
-    /// triangle for triangle.
+    /// The lanes under GPU lane `lane` match the lanes of the CPU wide node that the child word
+    /// `w` names, box for box and triangle for triangle.
     fn same_tree<const K: usize>(
         gpu: &[GpuNode],
         bvh: &Bvh,
         cpu: &WideBvh<K>,
         lane: &GpuNode,
-        w: usize,
+        w: u32,
     ) -> usize {
         let first = (lane.child_or_first >> WIDE_LANE_BITS) as usize;
         let len = (lane.child_or_first & 7) as usize + 1;
-        let node = &cpu.nodes()[w];
+        let node = cpu.node(w).expect("an inner lane's word names a node");
+        // As many blocks as the lanes need, no more.
+        assert_eq!(node.len(), len.div_ceil(4), "blocks of CPU node {w}");
         let mut checked = 0;
-        for i in 0..4 * K {
+        for i in 0..4 * node.len() {
             let (k, l) = (i / 4, i % 4);
             if i >= len {
-                assert_eq!(node.child[k][l], u32::MAX, "CPU node {w} has more lanes");
+                assert_eq!(node[k].child[l], u32::MAX, "CPU node {w} has more lanes");
                 continue;
             }
             let g = &gpu[first + i];
-            let b = &node.bounds[k];
-            let cpu_box: [u32; 6] = std::array::from_fn(|a| b[a].as_array_ref()[l].to_bits());
+            let (lo, hi) = node[k].lane_box(l);
+            let cpu_box: [u32; 6] =
+                std::array::from_fn(|a| if a < 3 { lo[a] } else { hi[a - 3] }.to_bits());
             let gpu_box: [u32; 6] =
                 std::array::from_fn(|a| if a < 3 { g.min[a] } else { g.max[a - 3] }.to_bits());
             assert_eq!(gpu_box, cpu_box, "lane {i} of CPU node {w}");
             if g.count > 0 {
-                let packs = node.packs[k][l] as usize;
+                let packs = node[k].packs[l] as usize;
                 assert!(packs > 0, "lane {i} of CPU node {w} is not a leaf");
-                let first_pack = node.child[k][l] as usize;
+                let first_pack = node[k].child[l] as usize;
                 let cpu_ids: Vec<u32> = cpu.packs()[first_pack..first_pack + packs]
                     .iter()
                     .flat_map(|p| p.ids)
@@ -185,8 +188,8 @@ mod tests {
                 assert_eq!(cpu_ids, bvh.prim_indices[s..s + g.count as usize]);
                 checked += 1;
             } else {
-                assert_eq!(node.packs[k][l], 0, "lane {i} of CPU node {w} is a leaf");
-                checked += same_tree(gpu, bvh, cpu, g, node.child[k][l] as usize);
+                assert_eq!(node[k].packs[l], 0, "lane {i} of CPU node {w} is a leaf");
+                checked += same_tree(gpu, bvh, cpu, g, node[k].child[l]);
             }
         }
         checked
@@ -209,8 +212,8 @@ mod tests {
             w4.collapse(&bvh, &mesh);
             let mut w8 = Wide8::unmerged();
             w8.collapse(&bvh, &mesh);
-            assert_eq!(same_tree(&lanes4, &bvh, &w4, &lanes4[0], 0), leaves);
-            assert_eq!(same_tree(&lanes8, &bvh, &w8, &lanes8[0], 0), leaves);
+            assert_eq!(same_tree(&lanes4, &bvh, &w4, &lanes4[0], w4.root()), leaves);
+            assert_eq!(same_tree(&lanes8, &bvh, &w8, &lanes8[0], w8.root()), leaves);
         }
     }
 
@@ -254,7 +257,7 @@ mod tests {
         let mut w8 = Wide8::unmerged();
         w8.collapse(&bvh, &mesh);
         let leaves = bvh.nodes.iter().filter(|n| n.is_leaf()).count();
-        assert_eq!(same_tree(&b, &renumbered, &w8, &b[0], 0), leaves);
+        assert_eq!(same_tree(&b, &renumbered, &w8, &b[0], w8.root()), leaves);
     }
 
     #[test]

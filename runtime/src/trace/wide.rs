@@ -50,32 +50,48 @@ thread_local! {
     static STACK: RefCell<Vec<Entry>> = const { RefCell::new(Vec::new()) };
 }
 
-/// A node of `4 * K` children: their boxes lane by lane, then what each child is.
+/// Four lanes of a wide node: their boxes lane by lane, then what each child is, in 128 bytes
+/// (two cache lines). A wide node of at most four children is one block, one of five to eight
+/// (the 8-wide tree) two consecutive blocks: most 8-wide nodes near the leaves have at most four
+/// children, and a ray visiting one reads two cache lines instead of four.
 ///
-/// `bounds[k]` holds lanes `4k..4k+4`: words 0..3 are the lower corners' x, y, z, words 3..6
-/// the upper corners'. An empty lane has the box `[+inf, -inf]`, which no ray enters.
+/// `bounds` words 0..3 are the lower corners' x, y, z, words 3..6 the upper corners'. An empty
+/// lane has the box `[+inf, -inf]`, which no ray enters.
 #[repr(C, align(128))]
 #[derive(Clone, Copy, Debug)]
-pub struct WideNode<const K: usize> {
+pub struct NodeBlock {
     /// Child boxes, a SIMD register per coordinate.
-    pub bounds: [[f32x4; 6]; K],
-    /// Inner child: its wide node index. Leaf child: its first [`TriPack`]. Empty: `u32::MAX`.
-    pub child: [[u32; LANES]; K],
+    pub bounds: [f32x4; 6],
+    /// Inner child: its wide node, as [`WideBvh::node`] reads it (first block, and
+    /// [`TWO_BLOCKS`] when it has two). Leaf child: its first [`TriPack`]. Empty: `u32::MAX`.
+    pub child: [u32; LANES],
     /// Leaf child: how many packs it has (at least 1). Inner or empty child: 0.
-    pub packs: [[u32; LANES]; K],
+    pub packs: [u32; LANES],
 }
 
-impl<const K: usize> WideNode<K> {
-    /// A node whose lanes are all empty.
-    const EMPTY: WideNode<K> = {
+const _: () = assert!(std::mem::size_of::<NodeBlock>() == 128);
+
+/// The bit of an inner child word that says its wide node has two blocks (five to eight
+/// lanes); the other bits are the index of its first block.
+pub const TWO_BLOCKS: u32 = 1 << 31;
+
+impl NodeBlock {
+    /// A block whose lanes are all empty.
+    const EMPTY: NodeBlock = {
         let inf = f32x4::new([f32::INFINITY; LANES]);
         let ninf = f32x4::new([f32::NEG_INFINITY; LANES]);
-        WideNode {
-            bounds: [[inf, inf, inf, ninf, ninf, ninf]; K],
-            child: [[EMPTY; LANES]; K],
-            packs: [[0; LANES]; K],
+        NodeBlock {
+            bounds: [inf, inf, inf, ninf, ninf, ninf],
+            child: [EMPTY; LANES],
+            packs: [0; LANES],
         }
     };
+
+    /// The box of lane `i`: lower and upper corner.
+    pub fn lane_box(&self, i: usize) -> ([f32; 3], [f32; 3]) {
+        let word = |p: usize| self.bounds[p].as_array_ref()[i];
+        ([word(0), word(1), word(2)], [word(3), word(4), word(5)])
+    }
 }
 
 /// A wide node being filled, in plain arrays (lanes are written one at a time).
@@ -111,13 +127,30 @@ impl<const K: usize> NodeBuilder<K> {
         self.packs[k][i] = packs;
     }
 
-    fn finish(&self) -> WideNode<K> {
-        WideNode {
-            bounds: self.bounds.map(|b| b.map(f32x4::from)),
-            child: self.child,
-            packs: self.packs,
+    /// Block `k` of the node.
+    fn block(&self, k: usize) -> NodeBlock {
+        NodeBlock {
+            bounds: self.bounds[k].map(f32x4::from),
+            child: self.child[k],
+            packs: self.packs[k],
         }
     }
+}
+
+/// Blocks of a wide node of `lanes` children.
+fn blocks_for(lanes: usize) -> usize {
+    lanes.div_ceil(LANES)
+}
+
+/// Appends the empty blocks of a wide node of `lanes` children; returns its child word.
+fn reserve(blocks: &mut Vec<NodeBlock>, lanes: usize) -> u32 {
+    let first = blocks.len() as u32;
+    let n = blocks_for(lanes);
+    // Every wide node opens a binary inner node, and one of two blocks at least four: fewer
+    // blocks than the binary tree's `u32`-numbered nodes have inner nodes, below 2^31.
+    debug_assert!(first as usize + n < TWO_BLOCKS as usize);
+    blocks.extend(std::iter::repeat_n(NodeBlock::EMPTY, n));
+    first | if n > 1 { TWO_BLOCKS } else { 0 }
 }
 
 /// Up to four triangles of one leaf, coordinate by coordinate: `v[corner][axis]` holds that
@@ -157,12 +190,18 @@ const NO_ENTRY: Entry = Entry {
 /// a canonical binary tree. Reuse one across frames: [`WideBvh::collapse`] refills its arrays.
 #[derive(Clone, Debug)]
 pub struct WideBvh<const K: usize> {
-    nodes: Vec<WideNode<K>>,
+    /// The wide nodes' blocks, the root's first.
+    blocks: Vec<NodeBlock>,
+    /// The root's child word (block 0, and whether it has two blocks).
+    root: u32,
+    /// How many wide nodes the blocks hold.
+    node_count: usize,
     packs: Vec<TriPack>,
     /// Most stack entries a traversal can hold: `(width - 1)` per level plus one.
     stack_bound: usize,
-    /// Work list of the collapse (binary node, wide node, wide depth), kept for its memory.
-    work: Vec<(u32, u32, u32)>,
+    /// Work list of the collapse (lanes chosen for a wide node, how many, its first block, wide
+    /// depth), kept for its memory.
+    work: Vec<([u32; MAX_WIDTH], usize, u32, u32)>,
     /// Per pack: its slots in `prim_indices` and how many there are.
     pack_src: Vec<([u32; LANES], u32)>,
     /// Per binary node: the triangles under it (kept for its memory).
@@ -243,7 +282,9 @@ impl<const K: usize> WideBvh<K> {
     /// An empty wide tree (traces nothing until [`WideBvh::collapse`]).
     pub fn new() -> WideBvh<K> {
         WideBvh {
-            nodes: Vec::new(),
+            blocks: Vec::new(),
+            root: EMPTY,
+            node_count: 0,
             packs: Vec::new(),
             stack_bound: 0,
             work: Vec::new(),
@@ -268,9 +309,27 @@ impl<const K: usize> WideBvh<K> {
         Self::WIDTH
     }
 
-    /// The wide nodes (node 0 is the root).
-    pub fn nodes(&self) -> &[WideNode<K>] {
-        &self.nodes
+    /// The blocks of the wide nodes, the root's first.
+    pub fn blocks(&self) -> &[NodeBlock] {
+        &self.blocks
+    }
+
+    /// How many wide nodes there are.
+    pub fn node_count(&self) -> usize {
+        self.node_count
+    }
+
+    /// The root's child word (`u32::MAX` when the tree is empty), for [`WideBvh::node`].
+    pub fn root(&self) -> u32 {
+        self.root
+    }
+
+    /// The blocks of the wide node named by an inner child word (one or two), or `None` for a
+    /// word naming no node (an empty lane's).
+    pub fn node(&self, child: u32) -> Option<&[NodeBlock]> {
+        let first = (child & !TWO_BLOCKS) as usize;
+        let blocks = 1 + (child >> 31) as usize;
+        self.blocks.get(first..first + blocks)
     }
 
     /// The triangle packs, leaf by leaf.
@@ -282,7 +341,9 @@ impl<const K: usize> WideBvh<K> {
     /// reusing the arrays' memory.
     pub fn collapse(&mut self, bvh: &Bvh, mesh: &TriangleMesh) {
         let width = Self::WIDTH;
-        self.nodes.clear();
+        self.blocks.clear();
+        self.root = EMPTY;
+        self.node_count = 0;
         self.packs.clear();
         self.work.clear();
         self.pack_src.clear();
@@ -310,14 +371,15 @@ impl<const K: usize> WideBvh<K> {
         // in the parent is free for opening another node).
         let closed =
             |c: u32| bin[c as usize].is_leaf() || (merge && sub[c as usize] <= MERGE_MAX as u32);
-        self.nodes.push(WideNode::EMPTY);
-        self.work.push((0, 0, 1));
+        let (lanes, len) = open_lanes_until(bin, 0, width, closed);
+        self.root = reserve(&mut self.blocks, len);
+        self.node_count = 1;
+        self.work.push((lanes, len, 0, 1));
         let mut max_depth = 1;
-        while let Some((b, w, depth)) = self.work.pop() {
+        while let Some((lanes, len, w, depth)) = self.work.pop() {
             max_depth = max_depth.max(depth);
-            let (lanes, len) = open_lanes_until(bin, b, width, closed);
             let mut node = NodeBuilder::<K>::new();
-            let mut inner = [(0u32, 0u32); MAX_WIDTH];
+            let mut inner = [([0u32; MAX_WIDTH], 0usize, 0u32); MAX_WIDTH];
             let mut inner_len = 0;
             for (lane, &c) in lanes[..len].iter().enumerate() {
                 let n = &bin[c as usize];
@@ -361,17 +423,21 @@ impl<const K: usize> WideBvh<K> {
                     let packs = self.pack_src.len() as u32 - first_pack;
                     node.set_lane(lane, n, first_pack, packs);
                 } else {
-                    let idx = self.nodes.len() as u32;
-                    self.nodes.push(WideNode::EMPTY);
-                    node.set_lane(lane, n, idx, 0);
-                    inner[inner_len] = (c, idx);
+                    // The child's lanes now, so that its block count is in this node's word.
+                    let (child_lanes, child_len) = open_lanes_until(bin, c, width, closed);
+                    let word = reserve(&mut self.blocks, child_len);
+                    self.node_count += 1;
+                    node.set_lane(lane, n, word, 0);
+                    inner[inner_len] = (child_lanes, child_len, word & !TWO_BLOCKS);
                     inner_len += 1;
                 }
             }
-            self.nodes[w as usize] = node.finish();
+            for k in 0..blocks_for(len) {
+                self.blocks[w as usize + k] = node.block(k);
+            }
             // Reversed, so that the first child's subtree is numbered next.
-            for &(c, idx) in inner[..inner_len].iter().rev() {
-                self.work.push((c, idx, depth + 1));
+            for &(child_lanes, child_len, first) in inner[..inner_len].iter().rev() {
+                self.work.push((child_lanes, child_len, first, depth + 1));
             }
         }
         self.stack_bound = (width - 1) * max_depth as usize + 1;
@@ -414,7 +480,7 @@ impl<const K: usize> WideBvh<K> {
     /// The traversal loop; `ANY` stops at the first hit in the interval.
     #[inline(always)]
     fn traverse<const ANY: bool>(&self, ray: &Ray, stack: &mut [Entry]) -> Hit {
-        if ray.is_skip() || self.nodes.is_empty() {
+        if ray.is_skip() || self.blocks.is_empty() {
             return Hit::MISS;
         }
         let w = WidePre::new(ray);
@@ -425,16 +491,16 @@ impl<const K: usize> WideBvh<K> {
             ..Hit::MISS
         };
         let mut cur = Entry {
-            child: 0,
+            child: self.root,
             packs: 0,
             dist: tmin,
         };
         let mut sp = 0usize;
         loop {
             if cur.packs == 0 {
-                // An empty lane's child word is past the end: reached only by a ray with
+                // An empty lane's child word names no node: reached only by a ray with
                 // non-finite components, which sees its `[+inf, -inf]` box as entered.
-                let Some(node) = self.nodes.get(cur.child as usize) else {
+                let Some(node) = self.node(cur.child) else {
                     match pop::<ANY>(stack, &mut sp, best.t) {
                         Some(e) => {
                             cur = e;
@@ -448,14 +514,8 @@ impl<const K: usize> WideBvh<K> {
                 let limit = f32x4::splat(best.t * SLAB_SLACK);
                 let mut near = [0f32; MAX_WIDTH];
                 let mut mask = 0u32;
-                for k in 0..K {
-                    // Lanes are filled from the first: a block whose first lane is empty is
-                    // empty, and so are the ones after it (most 8-wide nodes near the leaves
-                    // have at most four lanes).
-                    if k > 0 && node.child[k][0] == EMPTY {
-                        break;
-                    }
-                    let (n, m) = w.slab(&node.bounds[k], tmin_v, limit);
+                for (k, block) in node.iter().enumerate() {
+                    let (n, m) = w.slab(&block.bounds, tmin_v, limit);
                     near[k * LANES..k * LANES + LANES].copy_from_slice(n.as_array_ref());
                     mask |= m << (k * LANES);
                 }
@@ -469,8 +529,8 @@ impl<const K: usize> WideBvh<K> {
                     }
                 }
                 let lane = |i: usize| Entry {
-                    child: node.child[i / LANES][i % LANES],
-                    packs: node.packs[i / LANES][i % LANES],
+                    child: node[i / LANES].child[i % LANES],
+                    packs: node[i / LANES].packs[i % LANES],
                     dist: near[i],
                 };
                 let first = mask.trailing_zeros() as usize;
@@ -601,13 +661,13 @@ fn pack(ids: impl IntoIterator<Item = u32>, mesh: &TriangleMesh) -> TriPack {
 
 /// The per-ray constants of [`RayPre`], splatted across the lanes and computed straight from
 /// the ray (the same values: one IEEE division per component, the same axis rule).
-struct WidePre {
+struct WidePre<'a> {
     /// The ray, for the scalar test of a lane on an edge.
-    ray: Ray,
+    ray: &'a Ray,
     origin: [f32x4; 3],
     inv_dir: [f32x4; 3],
     /// Per axis: 1 when the direction's sign bit is set (the ray enters the slab at the upper
-    /// plane, word `3 + a` of [`WideNode::bounds`]), else 0. Kept as 0 or 1 so that the plane's
+    /// plane, word `3 + a` of [`NodeBlock::bounds`]), else 0. Kept as 0 or 1 so that the plane's
     /// word is provably in range: no bounds check in the box test.
     sign: [usize; 3],
     /// The sheared space's axes (see [`RayPre::kx`]).
@@ -639,14 +699,16 @@ fn min_keep(x: f32x4, keep: f32x4) -> f32x4 {
     }
 }
 
-impl WidePre {
+impl WidePre<'_> {
     #[inline(always)]
-    fn new(ray: &Ray) -> WidePre {
+    fn new(ray: &Ray) -> WidePre<'_> {
         let d = f32x4::new([ray.dir[0], ray.dir[1], ray.dir[2], 1.0]);
+        // One IEEE division per lane: each lane is the scalar `1.0 / d[a]`.
         let inv = (f32x4::ONE / d).to_array();
         let neg = d.move_mask();
         let ad = d.abs().to_array();
-        // Largest component; ties go to the lower axis (`RayPre::new`'s rule).
+        // Largest component; ties go to the lower axis (`RayPre::new`'s rule). (Selects, not
+        // branches, in the compiled code: incoherent rays would mispredict branches.)
         let kz = if ad[0] >= ad[1] && ad[0] >= ad[2] {
             0
         } else if ad[1] >= ad[2] {
@@ -654,22 +716,28 @@ impl WidePre {
         } else {
             2
         };
-        let mut kx = (kz + 1) % 3;
-        let mut ky = (kx + 1) % 3;
-        if ray.dir[kz] < 0.0 {
-            std::mem::swap(&mut kx, &mut ky);
-        }
-        let sz = 1.0 / ray.dir[kz];
+        let next = if kz == 2 { 0 } else { kz + 1 };
+        let after = if kz == 0 { 2 } else { kz - 1 };
+        let negative = ray.dir[kz] < 0.0;
+        let kx = if negative { after } else { next };
+        let ky = if negative { next } else { after };
+        // The lane of the division above: the scalar `1.0 / ray.dir[kz]`, bit for bit.
+        let sz = inv[kz];
         let o = ray.origin;
+        let splat = f32x4::splat;
         WidePre {
-            ray: *ray,
-            origin: o.map(f32x4::splat),
-            inv_dir: [inv[0], inv[1], inv[2]].map(f32x4::splat),
+            ray,
+            origin: [splat(o[0]), splat(o[1]), splat(o[2])],
+            inv_dir: [splat(inv[0]), splat(inv[1]), splat(inv[2])],
             // The sign bit decides, so that `-0` counts as negative (`RayPre::entry_word`).
-            sign: std::array::from_fn(|a| (neg >> a & 1) as usize),
+            sign: [
+                (neg & 1) as usize,
+                (neg >> 1 & 1) as usize,
+                (neg >> 2 & 1) as usize,
+            ],
             k: [kx, ky, kz],
-            shear: [ray.dir[kx] * sz, ray.dir[ky] * sz, sz].map(f32x4::splat),
-            origin_k: [o[kx], o[ky], o[kz]].map(f32x4::splat),
+            shear: [splat(ray.dir[kx] * sz), splat(ray.dir[ky] * sz), splat(sz)],
+            origin_k: [splat(o[kx]), splat(o[ky]), splat(o[kz])],
         }
     }
 
@@ -740,7 +808,7 @@ impl WidePre {
             let i = redo.trailing_zeros() as usize;
             redo &= redo - 1;
             // Rare (rays through shared edges and vertices): the scalar test from scratch.
-            let pre = RayPre::new(&self.ray);
+            let pre = RayPre::new(self.ray);
             if let Some((ti, ui, vi)) = pre.triangle(&p.triangle(i), tmin, tmax) {
                 mask |= 1 << i;
                 (t[i], u[i], v[i]) = (ti, ui, vi);
@@ -785,8 +853,9 @@ mod tests {
                 [rnd() * 1.5 - 0.25, rnd() * 1.5 - 0.25, rnd() * 0.2 - 0.1]
             };
             let d = std::array::from_fn(|a| target[a] - o[a]);
-            let pre = RayPre::new(&Ray::new(o, d));
-            let w = WidePre::new(&Ray::new(o, d));
+            let ray = Ray::new(o, d);
+            let pre = RayPre::new(&ray);
+            let w = WidePre::new(&ray);
             let (mask, t, u, v) = w.triangles(&p, 0.0, f32::INFINITY).unwrap_or_default();
             assert_eq!(mask & !0b111, 0, "a padding lane hit");
             for lane in 0..3 {
@@ -836,21 +905,21 @@ mod tests {
         // Full nodes: far fewer wide nodes than binary inner nodes.
         let inner = bvh.nodes.iter().filter(|n| !n.is_leaf()).count();
         assert!(
-            w4.nodes().len() * 2 < inner,
+            w4.node_count() * 2 < inner,
             "{} vs {inner}",
-            w4.nodes().len()
+            w4.node_count()
         );
-        assert!(w8.nodes().len() < w4.nodes().len());
+        assert!(w8.node_count() < w4.node_count());
         // Subtrees of up to two packs are leaf lanes: fewer nodes than the GPU's wide tree, and
         // still every triangle once.
         let mut u8 = Wide8::unmerged();
         u8.collapse(&bvh, &mesh);
         assert_eq!(ids(&u8), all);
         assert!(
-            w8.nodes().len() < u8.nodes().len(),
+            w8.node_count() < u8.node_count(),
             "{} vs {}",
-            w8.nodes().len(),
-            u8.nodes().len()
+            w8.node_count(),
+            u8.node_count()
         );
     }
 }
