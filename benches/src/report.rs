@@ -284,6 +284,12 @@ fn ratios(out: &mut String, res: &Results, scene: &str) {
     out.push('\n');
 }
 
+/// The row labelled `builder` on `scene`.
+fn named_row<'a>(rows: &'a [Row], scene: &str, builder: &str) -> Option<&'a Row> {
+    rows.iter()
+        .find(|r| r.scene == scene && r.builder == builder)
+}
+
 /// The row of the default config on `scene` (all threads, default trace layout).
 fn default_row<'a>(rows: &'a [Row], scene: &str) -> Option<&'a Row> {
     rows.iter().find(|r| r.scene == scene && r.is_default)
@@ -330,10 +336,7 @@ fn quality_target(out: &mut String, res: &Results) {
 fn embree_medium_target(out: &mut String, res: &Results) {
     let quality = Ours::Binned(BuildConfig::quality()).name();
     for scene in ["conference", "bunny", "sponza", "sibenik"] {
-        let embree = res
-            .rows
-            .iter()
-            .find(|r| r.scene == scene && r.builder == crate::run::EMBREE_MEDIUM);
+        let embree = named_row(&res.rows, scene, crate::run::EMBREE_MEDIUM);
         let quality_row = res
             .rows
             .iter()
@@ -492,10 +495,7 @@ fn embree_scene_tracing_target(out: &mut String, res: &Results, scene: &str) {
     let Some(dt) = d.trace else {
         return;
     };
-    let embree = res
-        .rows
-        .iter()
-        .find(|r| r.scene == scene && r.builder == crate::run::EMBREE_SCENE);
+    let embree = named_row(&res.rows, scene, crate::run::EMBREE_SCENE);
     let paired = res
         .paired_trace
         .iter()
