@@ -191,7 +191,8 @@ pub fn markdown(res: &Results, args: &Args) -> String {
          build + primary and shadow rays of a 1024x768 frame at the all-thread rates. As for the builds, after \
          each scene's rows our tracer over the default tree and Embree's scene trace every ray set once more \
          in alternation ({} pairs per set, all threads), and the tracing target reads the median of the pairs' \
-         speed ratios.",
+         speed ratios; whole frames (build, tracer setup, 1024x768 primary and shadow rays) are timed the \
+         same way for the frame target.",
         res.plan.image.0,
         res.plan.image.1,
         2 * res.plan.repeats.measured + 1
@@ -550,16 +551,38 @@ fn embree_scene_tracing_target(out: &mut String, res: &Results, scene: &str) {
                 row_detail.join(", "),
                 if met { "met" } else { "NOT met" }
             );
+            let frame = res
+                .paired_frame
+                .iter()
+                .find(|p| p.scene == scene && p.a == d.builder)
+                .map(|p| p.paired);
+            let (faster, how) = match frame {
+                Some(p) => (
+                    p.median_ratio < 1.0,
+                    format!(
+                        "{} frames each in alternation: ours {:.1} ms vs Embree {:.1} ms, median ratio {:.3}x \
+                         ({:.2}–{:.2}x)",
+                        p.pairs, p.a_median_ms, p.b_median_ms, p.median_ratio, p.min_ratio, p.max_ratio
+                    ),
+                ),
+                None => (
+                    dt.frame_ms < et.frame_ms,
+                    "rows only".to_string(),
+                ),
+            };
             let _ = writeln!(
                 out,
-                "- Frame target on {scene} (build + tracer setup + 1024x768 primary and shadow rays at the rows' rates), \
-                 below Embree's scene: ours {:.1} ms (build {:.1} + setup {:.1}) vs Embree {:.1} ms (build {:.1}) — {}.",
+                "- Frame target on {scene} (build + tracer setup + {}x{} primary and shadow rays, all threads), \
+                 below Embree's scene: {how} (the rows, at their rates: ours {:.1} ms (build {:.1} + setup {:.1}) \
+                 vs Embree {:.1} ms (build {:.1})) — {}.",
+                crate::run::FRAME.0,
+                crate::run::FRAME.1,
                 dt.frame_ms,
                 d.timing.median_ms,
                 dt.setup_ms,
                 et.frame_ms,
                 e.timing.median_ms,
-                if dt.frame_ms < et.frame_ms { "met" } else { "NOT met" }
+                if faster { "met" } else { "NOT met" }
             );
         }
     }

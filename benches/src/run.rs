@@ -174,7 +174,13 @@ pub struct Results {
     /// Per scene, our tracer over the default config's tree against Embree's scene, traced in
     /// alternation.
     pub paired_trace: Vec<PairedTraceRow>,
+    /// Per scene, a whole frame (build, tracer setup, [`FRAME`] primary and shadow rays) with
+    /// our default config against Embree's scene, timed in alternation.
+    pub paired_frame: Vec<PairedRow>,
 }
+
+/// The image of the frame target: one primary ray per pixel, one shadow ray per primary hit.
+pub const FRAME: (u32, u32) = (1024, 768);
 
 /// Two tracers on one scene's ray sets, all threads, each set traced in alternation
 /// ([`measure_paired`]); the ratios are of times, so `1 / median_ratio` is `a`'s speed over
@@ -456,6 +462,32 @@ fn trace_paired(
     Some(row)
 }
 
+/// Times whole frames with `a` and `b` in turn, `pairs` times: the build, the tracer's setup
+/// (our collapse), and the primary and shadow rays of `sets` on all threads.
+fn frame_paired(
+    a: &dyn Builder,
+    b: &dyn Builder,
+    scene: &BenchScene,
+    sets: &RaySets,
+    pairs: usize,
+) -> Paired {
+    // The inputs outlive the trees: Embree's scene shares their buffers.
+    let (ia, ib) = (a.prepare(scene), b.prepare(scene));
+    let frame = |builder: &dyn Builder, input: &(dyn std::any::Any + Send + Sync)| {
+        let built = builder.build(input);
+        if let Some(t) = built.tracer(scene) {
+            let count = |rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)| {
+                rays.par_iter().with_min_len(256).filter(|r| f(r)).count()
+            };
+            std::hint::black_box(count(&sets.primary, &|r| t.closest(r).is_some()));
+            std::hint::black_box(count(&sets.shadow, &|r| t.occluded(r)));
+        }
+        // Freeing the tree is left out of the frame, as a frame loop keeps its memory.
+        built
+    };
+    measure_paired(pairs, || frame(a, ia.as_ref()), || frame(b, ib.as_ref()))
+}
+
 /// A built tree together with input buffers it borrows (Embree's shared geometry buffers).
 struct KeepAlive {
     built: Box<dyn Built>,
@@ -492,6 +524,7 @@ pub fn run(args: &Args) -> Result<(), String> {
     let mut rows = Vec::new();
     let mut paired = Vec::new();
     let mut paired_trace = Vec::new();
+    let mut paired_frame = Vec::new();
     let mut gpu_rows = Vec::new();
     let mut adapter = crate::gpu::open();
     let gpu_adapter = match &adapter {
@@ -535,6 +568,11 @@ pub fn run(args: &Args) -> Result<(), String> {
         let reference =
             crate::ours::OurTracer(sahbvh::trace::CpuTracer::new(&reference, &scene.mesh()));
         let sets = RaySets::new(&bounds, plan.image, &reference);
+        // The frames timed in alternation are the frame of the target, 1024x768.
+        let default = builders.iter().find(|b| b.is_default());
+        let embree_scene = builders.iter().find(|b| b.name() == EMBREE_SCENE);
+        let frame_sets = (default.is_some() && embree_scene.is_some())
+            .then(|| RaySets::new(&bounds, FRAME, &reference));
         drop(reference);
         for b in &builders {
             let t0 = Instant::now();
@@ -587,7 +625,6 @@ pub fn run(args: &Args) -> Result<(), String> {
         }
         // The default against Embree medium once more, in alternation: the rows above ran
         // minutes apart, and this machine's speed drifts by more than their difference.
-        let default = builders.iter().find(|b| b.is_default());
         let embree = builders.iter().find(|b| b.name() == EMBREE_MEDIUM);
         if let (Some(a), Some(b)) = (default, embree) {
             let (ia, ib) = (a.prepare(&scene), b.prepare(&scene));
@@ -611,10 +648,24 @@ pub fn run(args: &Args) -> Result<(), String> {
             });
         }
         // The same for tracing: our default tree and Embree's scene, every ray set traced by
-        // one and the other in turn.
-        let embree_scene = builders.iter().find(|b| b.name() == EMBREE_SCENE);
-        if let (Some(a), Some(b)) = (default, embree_scene) {
+        // one and the other in turn; then whole frames, build to shadow rays.
+        if let (Some(a), Some(b), Some(frame_sets)) = (default, embree_scene, &frame_sets) {
             let pairs = 2 * plan.repeats.measured + 1;
+            let p = frame_paired(a.as_ref(), b.as_ref(), &scene, frame_sets, pairs);
+            eprintln!(
+                "  {} / {}, frames alternating: {:.1} vs {:.1} ms, {:.3}x ({pairs} pairs)",
+                a.name(),
+                b.name(),
+                p.a_median_ms,
+                p.b_median_ms,
+                p.median_ratio,
+            );
+            paired_frame.push(PairedRow {
+                scene: scene.name.clone(),
+                a: a.name(),
+                b: b.name(),
+                paired: p,
+            });
             if let Some(row) = trace_paired(a.as_ref(), b.as_ref(), &scene, &sets, pairs) {
                 eprintln!(
                     "  {} / {}, tracing alternating: primary {:.3}x, shadow {:.3}x, random {:.3}x its speed ({pairs} pairs)",
@@ -644,6 +695,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         gpu_adapter,
         paired,
         paired_trace,
+        paired_frame,
     };
     if let Some(path) = &args.json {
         let json = serde_json::to_string_pretty(&json_rows(&results.rows))
