@@ -146,8 +146,9 @@ fn blocks_for(lanes: usize) -> usize {
 fn reserve(blocks: &mut Vec<NodeBlock>, lanes: usize) -> u32 {
     let first = blocks.len() as u32;
     let n = blocks_for(lanes);
-    // Every wide node opens a binary inner node, and one of two blocks at least four: fewer
-    // blocks than the binary tree's `u32`-numbered nodes have inner nodes, below 2^31.
+    // A node of `L >= 2` lanes opens `L - 1` binary inner nodes and takes at most that many
+    // blocks, so the blocks number at most the binary tree's inner nodes plus one (a leaf
+    // root): below 2^31 for a tree numbered in `u32`.
     debug_assert!(first as usize + n < TWO_BLOCKS as usize);
     blocks.extend(std::iter::repeat_n(NodeBlock::EMPTY, n));
     first | if n > 1 { TWO_BLOCKS } else { 0 }
@@ -707,8 +708,7 @@ impl WidePre<'_> {
         let inv = (f32x4::ONE / d).to_array();
         let neg = d.move_mask();
         let ad = d.abs().to_array();
-        // Largest component; ties go to the lower axis (`RayPre::new`'s rule). (Selects, not
-        // branches, in the compiled code: incoherent rays would mispredict branches.)
+        // Largest component; ties go to the lower axis (`RayPre::new`'s rule).
         let kz = if ad[0] >= ad[1] && ad[0] >= ad[2] {
             0
         } else if ad[1] >= ad[2] {
