@@ -353,10 +353,19 @@ fn rays_per_s(rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)) -> f64 {
             warmup: 1,
             measured: 3,
         },
-        || rays.par_iter().with_min_len(256).filter(|r| f(r)).count(),
+        || count_rays(rays, f),
     );
     rays.len() as f64 / t.median_ms / 1e3
 }
+
+/// How many of `rays` `f` holds for, the rays traced on all threads of the current pool.
+fn count_rays(rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)) -> usize {
+    rays.par_iter().with_min_len(256).filter(|r| f(r)).count()
+}
+
+/// The inputs of two builders, prepared once (untimed); they outlive every tree built from
+/// them, as Embree's scene shares their buffers.
+type Inputs = [Box<dyn std::any::Any + Send + Sync>; 2];
 
 /// Traces the three sets with `tracer` on all threads and on one.
 fn trace(
@@ -422,19 +431,14 @@ fn run_builder(
 /// Builds with `a` and `b` once (untimed) and traces each ray set on all threads with one and
 /// the other in turn, `pairs` times; `None` when either has no tracer.
 fn trace_paired(
-    a: &dyn Builder,
-    b: &dyn Builder,
+    [a, b]: [&dyn Builder; 2],
+    [ia, ib]: &Inputs,
     scene: &BenchScene,
     sets: &RaySets,
     pairs: usize,
 ) -> Option<PairedTraceRow> {
-    // The inputs outlive the trees: Embree's scene shares their buffers.
-    let (ia, ib) = (a.prepare(scene), b.prepare(scene));
     let (built_a, built_b) = (a.build(ia.as_ref()), b.build(ib.as_ref()));
     let (ta, tb) = (built_a.tracer(scene)?, built_b.tracer(scene)?);
-    let count = |rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)| {
-        rays.par_iter().with_min_len(256).filter(|r| f(r)).count()
-    };
     let closest_a = |r: &Ray| ta.closest(r).is_some();
     let closest_b = |r: &Ray| tb.closest(r).is_some();
     let occluded_a = |r: &Ray| ta.occluded(r);
@@ -445,18 +449,18 @@ fn trace_paired(
         b: b.name(),
         primary: measure_paired(
             pairs,
-            || count(&sets.primary, &closest_a),
-            || count(&sets.primary, &closest_b),
+            || count_rays(&sets.primary, &closest_a),
+            || count_rays(&sets.primary, &closest_b),
         ),
         shadow: measure_paired(
             pairs,
-            || count(&sets.shadow, &occluded_a),
-            || count(&sets.shadow, &occluded_b),
+            || count_rays(&sets.shadow, &occluded_a),
+            || count_rays(&sets.shadow, &occluded_b),
         ),
         random: measure_paired(
             pairs,
-            || count(&sets.random, &closest_a),
-            || count(&sets.random, &closest_b),
+            || count_rays(&sets.random, &closest_a),
+            || count_rays(&sets.random, &closest_b),
         ),
     };
     Some(row)
@@ -465,22 +469,17 @@ fn trace_paired(
 /// Times whole frames with `a` and `b` in turn, `pairs` times: the build, the tracer's setup
 /// (our collapse), and the primary and shadow rays of `sets` on all threads.
 fn frame_paired(
-    a: &dyn Builder,
-    b: &dyn Builder,
+    [a, b]: [&dyn Builder; 2],
+    [ia, ib]: &Inputs,
     scene: &BenchScene,
     sets: &RaySets,
     pairs: usize,
 ) -> Paired {
-    // The inputs outlive the trees: Embree's scene shares their buffers.
-    let (ia, ib) = (a.prepare(scene), b.prepare(scene));
     let frame = |builder: &dyn Builder, input: &(dyn std::any::Any + Send + Sync)| {
         let built = builder.build(input);
         if let Some(t) = built.tracer(scene) {
-            let count = |rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)| {
-                rays.par_iter().with_min_len(256).filter(|r| f(r)).count()
-            };
-            std::hint::black_box(count(&sets.primary, &|r| t.closest(r).is_some()));
-            std::hint::black_box(count(&sets.shadow, &|r| t.occluded(r)));
+            std::hint::black_box(count_rays(&sets.primary, &|r| t.closest(r).is_some()));
+            std::hint::black_box(count_rays(&sets.shadow, &|r| t.occluded(r)));
         }
         // Freeing the tree is left out of the frame, as a frame loop keeps its memory.
         built
@@ -651,7 +650,9 @@ pub fn run(args: &Args) -> Result<(), String> {
         // one and the other in turn; then whole frames, build to shadow rays.
         if let (Some(a), Some(b), Some(frame_sets)) = (default, embree_scene, &frame_sets) {
             let pairs = 2 * plan.repeats.measured + 1;
-            let p = frame_paired(a.as_ref(), b.as_ref(), &scene, frame_sets, pairs);
+            let builders = [a.as_ref(), b.as_ref()];
+            let inputs = builders.map(|b| b.prepare(&scene));
+            let p = frame_paired(builders, &inputs, &scene, frame_sets, pairs);
             eprintln!(
                 "  {} / {}, frames alternating: {:.1} vs {:.1} ms, {:.3}x ({pairs} pairs)",
                 a.name(),
@@ -666,7 +667,7 @@ pub fn run(args: &Args) -> Result<(), String> {
                 b: b.name(),
                 paired: p,
             });
-            if let Some(row) = trace_paired(a.as_ref(), b.as_ref(), &scene, &sets, pairs) {
+            if let Some(row) = trace_paired(builders, &inputs, &scene, &sets, pairs) {
                 eprintln!(
                     "  {} / {}, tracing alternating: primary {:.3}x, shadow {:.3}x, random {:.3}x its speed ({pairs} pairs)",
                     row.a,
