@@ -173,7 +173,7 @@ pub fn markdown(res: &Results, args: &Args) -> String {
         res.plan.repeats.warmup,
         res.plan.repeats.measured,
         res.plan.sweep_repeats.measured,
-        2 * res.plan.repeats.measured + 1
+        res.plan.pairs()
     );
     let _ = writeln!(
         out,
@@ -195,7 +195,7 @@ pub fn markdown(res: &Results, args: &Args) -> String {
          same way for the frame target.",
         res.plan.image.0,
         res.plan.image.1,
-        2 * res.plan.repeats.measured + 1
+        res.plan.pairs()
     );
     let _ = writeln!(
         out,

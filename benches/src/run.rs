@@ -33,6 +33,12 @@ pub struct Plan {
 }
 
 impl Plan {
+    /// Pairs of the alternating measurements (builds, traces, frames against Embree): as many
+    /// as the measured runs of a row on each side, and one more so that the median is a pair.
+    pub fn pairs(&self) -> usize {
+        2 * self.repeats.measured + 1
+    }
+
     /// The `--quick` or `--full` plan.
     pub fn from_args(a: &Args) -> Plan {
         if a.full {
@@ -628,7 +634,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         if let (Some(a), Some(b)) = (default, embree) {
             let (ia, ib) = (a.prepare(&scene), b.prepare(&scene));
             let p = measure_paired(
-                2 * plan.repeats.measured + 1,
+                plan.pairs(),
                 || a.build(ia.as_ref()),
                 || b.build(ib.as_ref()),
             );
@@ -649,7 +655,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         // The same for tracing: our default tree and Embree's scene, every ray set traced by
         // one and the other in turn; then whole frames, build to shadow rays.
         if let (Some(a), Some(b), Some(frame_sets)) = (default, embree_scene, &frame_sets) {
-            let pairs = 2 * plan.repeats.measured + 1;
+            let pairs = plan.pairs();
             let builders = [a.as_ref(), b.as_ref()];
             let inputs = builders.map(|b| b.prepare(&scene));
             let p = frame_paired(builders, &inputs, &scene, frame_sets, pairs);
