@@ -22,9 +22,11 @@
 //! leaves' packs would, and the lane it keeps in its parent is free for opening another node.
 //! On conference this halves the wide nodes. (The GPU's wide tree keeps the binary leaves as
 //! they are, [`open_lanes`]; [`WideBvh`] collapses that way in the tests that compare the two.)
-//! Wide nodes are numbered depth first,
-//! the children of a node next to each other, and leaf packs in the order their parents are
-//! numbered, so a traversal walks memory mostly forward.
+//! Wide nodes are numbered depth first, the children of a node next to each other, and leaf
+//! packs in the order their parents are numbered, so a traversal walks memory mostly forward.
+//! The wide nodes under each binary subtree of at most [`SEGMENT_TRIANGLES`] triangles are a
+//! segment, collapsed on its own (in parallel with the others) and stored as one run of blocks
+//! and packs behind the top of the tree: the same wide nodes in another order.
 
 use super::intersect::{RayPre, SLAB_SLACK};
 use super::ray::{Hit, Ray};
@@ -187,6 +189,69 @@ const NO_ENTRY: Entry = Entry {
     dist: 0.0,
 };
 
+/// A pack's slots in `prim_indices` (the last one repeated past its end) and how many it has.
+type PackSource = ([u32; LANES], u32);
+
+/// Binary subtrees of at most this many triangles are collapsed apart, in parallel, each as a
+/// segment of consecutive blocks (on conference some two hundred of them); the wide nodes above
+/// them are filled first, on one thread. A constant, so that the layout is the same on every
+/// machine.
+const SEGMENT_TRIANGLES: u32 = 4096;
+
+/// A wide node whose blocks are reserved and whose lanes are chosen, waiting to be filled.
+#[derive(Clone, Copy, Debug)]
+struct Pending {
+    /// Its lanes (binary nodes) and how many.
+    lanes: [u32; MAX_WIDTH],
+    len: usize,
+    /// Its first block.
+    block: u32,
+    /// Its depth in the wide tree, the root's 1.
+    depth: u32,
+}
+
+/// What filling a wide node and the nodes below it made.
+#[derive(Clone, Copy, Debug, Default)]
+struct Filled {
+    /// Wide nodes reserved below it.
+    nodes: usize,
+    /// The deepest of them (or its own depth).
+    max_depth: u32,
+}
+
+/// One subtree's share of the collapse, numbered from 0: its root's blocks, the blocks below
+/// it, its packs' sources.
+#[derive(Clone, Debug, Default)]
+struct Segment {
+    blocks: Vec<NodeBlock>,
+    pack_src: Vec<PackSource>,
+    work: Vec<Pending>,
+    filled: Filled,
+}
+
+/// How a segment's blocks move behind the top: local blocks from `local_first` on (those
+/// below its root) to `block` on, its packs to `pack` on.
+struct Shift {
+    local_first: u32,
+    block: u32,
+    pack: u32,
+}
+
+impl Shift {
+    fn apply(&self, b: &NodeBlock) -> NodeBlock {
+        let mut b = *b;
+        for i in 0..LANES {
+            let w = b.child[i];
+            if b.packs[i] > 0 {
+                b.child[i] = w + self.pack;
+            } else if w != EMPTY {
+                b.child[i] = ((w & !TWO_BLOCKS) - self.local_first + self.block) | (w & TWO_BLOCKS);
+            }
+        }
+        b
+    }
+}
+
 /// A wide BVH of `4 * K` children per node (`K = 1`: 4-wide, `K = 2`: 8-wide), collapsed from
 /// a canonical binary tree. Reuse one across frames: [`WideBvh::collapse`] refills its arrays.
 #[derive(Clone, Debug)]
@@ -200,16 +265,22 @@ pub struct WideBvh<const K: usize> {
     packs: Vec<TriPack>,
     /// Most stack entries a traversal can hold: `(width - 1)` per level plus one.
     stack_bound: usize,
-    /// Work list of the collapse (lanes chosen for a wide node, how many, its first block, wide
-    /// depth), kept for its memory.
-    work: Vec<([u32; MAX_WIDTH], usize, u32, u32)>,
+    /// Work list of the collapse's top, kept for its memory.
+    work: Vec<Pending>,
     /// Per pack: its slots in `prim_indices` and how many there are.
-    pack_src: Vec<([u32; LANES], u32)>,
+    pack_src: Vec<PackSource>,
+    /// The wide roots of the subtrees left to segments, in the order they were met.
+    deferred: Vec<Pending>,
+    /// The segments' scratch, kept for its memory.
+    segments: Vec<Segment>,
     /// Per binary node: the triangles under it (kept for its memory).
     subtree_tris: Vec<u32>,
     /// Whether subtrees of at most [`LANES`] triangles become one leaf lane (the CPU tree);
     /// off, the wide nodes are exactly the GPU layout's ([`open_lanes`]).
     merge_small: bool,
+    /// Subtrees of at most this many triangles are collapsed as segments
+    /// ([`SEGMENT_TRIANGLES`]; `u32::MAX` in a test: all on one thread, one depth-first order).
+    segment_triangles: u32,
 }
 
 impl<const K: usize> Default for WideBvh<K> {
@@ -250,25 +321,39 @@ fn open_lanes_until(
     if closed(b) {
         return (lanes, 1);
     }
+    // The measure of each lane, computed once: `-inf` for a lane never opened (no node's
+    // half area is below 0, and a NaN one is never opened either, as before).
+    let measure = |c: u32| {
+        if closed(c) {
+            f32::NEG_INFINITY
+        } else {
+            half_area(&bin[c as usize])
+        }
+    };
     let l = bin[b as usize].child_or_first;
     lanes[0] = l;
     lanes[1] = l + 1;
+    let mut area = [f32::NEG_INFINITY; MAX_WIDTH];
+    area[0] = measure(l);
+    area[1] = measure(l + 1);
     let mut len = 2;
     while len < width {
         let mut open = None;
         let mut open_area = f32::NEG_INFINITY;
-        for (i, &c) in lanes[..len].iter().enumerate() {
-            let n = &bin[c as usize];
-            if !closed(c) && half_area(n) > open_area {
+        for (i, &a) in area[..len].iter().enumerate() {
+            if a > open_area {
                 open = Some(i);
-                open_area = half_area(n);
+                open_area = a;
             }
         }
         let Some(i) = open else { break };
         let l = bin[lanes[i] as usize].child_or_first;
         lanes.copy_within(i + 1..len, i + 2);
+        area.copy_within(i + 1..len, i + 2);
         lanes[i] = l;
         lanes[i + 1] = l + 1;
+        area[i] = measure(l);
+        area[i + 1] = measure(l + 1);
         len += 1;
     }
     (lanes, len)
@@ -290,8 +375,11 @@ impl<const K: usize> WideBvh<K> {
             stack_bound: 0,
             work: Vec::new(),
             pack_src: Vec::new(),
+            deferred: Vec::new(),
+            segments: Vec::new(),
             subtree_tris: Vec::new(),
             merge_small: true,
+            segment_triangles: SEGMENT_TRIANGLES,
         }
     }
 
@@ -301,6 +389,16 @@ impl<const K: usize> WideBvh<K> {
     pub(crate) fn unmerged() -> WideBvh<K> {
         WideBvh {
             merge_small: false,
+            ..WideBvh::new()
+        }
+    }
+
+    /// An empty wide tree collapsed on one thread, depth first throughout (for the test that
+    /// compares it with the segmented collapse).
+    #[cfg(test)]
+    fn unsegmented() -> WideBvh<K> {
+        WideBvh {
+            segment_triangles: u32::MAX,
             ..WideBvh::new()
         }
     }
@@ -367,6 +465,7 @@ impl<const K: usize> WideBvh<K> {
         }
         let sub = &self.subtree_tris;
         let merge = self.merge_small;
+        let segment_triangles = self.segment_triangles;
         // A subtree of at most two packs' triangles costs two pack tests as a leaf lane, against
         // a wide node's box tests and a pack or more per leaf entered as a subtree (and its lane
         // in the parent is free for opening another node).
@@ -374,25 +473,124 @@ impl<const K: usize> WideBvh<K> {
             |c: u32| bin[c as usize].is_leaf() || (merge && sub[c as usize] <= MERGE_MAX as u32);
         let (lanes, len) = open_lanes_until(bin, 0, width, closed);
         self.root = reserve(&mut self.blocks, len);
-        self.node_count = 1;
-        self.work.push((lanes, len, 0, 1));
-        let mut max_depth = 1;
-        while let Some((lanes, len, w, depth)) = self.work.pop() {
-            max_depth = max_depth.max(depth);
+        let root = Pending {
+            lanes,
+            len,
+            block: 0,
+            depth: 1,
+        };
+        // The top of the tree here; the wide nodes under a node of at most `SEGMENT_TRIANGLES`
+        // triangles are left to a segment of their own (their wide root's blocks are reserved
+        // here, in its parent's run of children).
+        let mut deferred = std::mem::take(&mut self.deferred);
+        deferred.clear();
+        let top = Self::fill(
+            bin,
+            &closed,
+            root,
+            &mut self.blocks,
+            &mut self.pack_src,
+            &mut self.work,
+            &mut |p: &Pending, c: u32| {
+                let defer = sub[c as usize] <= segment_triangles;
+                if defer {
+                    deferred.push(*p);
+                }
+                defer
+            },
+        );
+        self.node_count = 1 + top.nodes;
+        let mut max_depth = top.max_depth;
+        // The segments in parallel, each numbered from 0 (its root's blocks first) ...
+        if self.segments.len() < deferred.len() {
+            self.segments.resize_with(deferred.len(), Segment::default);
+        }
+        let segments = &mut self.segments[..deferred.len()];
+        segments
+            .par_iter_mut()
+            .zip(&deferred)
+            .for_each(|(seg, &p)| {
+                seg.blocks.clear();
+                seg.pack_src.clear();
+                seg.work.clear();
+                reserve(&mut seg.blocks, p.len);
+                seg.filled = Self::fill(
+                    bin,
+                    &closed,
+                    Pending { block: 0, ..p },
+                    &mut seg.blocks,
+                    &mut seg.pack_src,
+                    &mut seg.work,
+                    &mut |_: &Pending, _: u32| false,
+                );
+            });
+        // ... then moved behind the top in order: the root's blocks into the slot its parent
+        // reserved, the rest appended, child words and pack numbers shifted on the way.
+        for (seg, p) in segments.iter().zip(&deferred) {
+            let root_blocks = blocks_for(p.len);
+            let shift = Shift {
+                local_first: root_blocks as u32,
+                block: self.blocks.len() as u32,
+                pack: self.pack_src.len() as u32,
+            };
+            for (k, b) in seg.blocks[..root_blocks].iter().enumerate() {
+                self.blocks[p.block as usize + k] = shift.apply(b);
+            }
+            self.blocks
+                .extend(seg.blocks[root_blocks..].iter().map(|b| shift.apply(b)));
+            self.pack_src.extend_from_slice(&seg.pack_src);
+            self.node_count += seg.filled.nodes;
+            max_depth = max_depth.max(seg.filled.max_depth);
+        }
+        self.deferred = deferred;
+        self.stack_bound = (width - 1) * max_depth as usize + 1;
+        // The triangles' gather is the bulk of the collapse: in parallel, pack by pack.
+        let prim = &bvh.prim_indices;
+        self.packs.par_extend(
+            self.pack_src
+                .par_iter()
+                .with_min_len(1024)
+                .map(|(slots, n)| {
+                    pack(slots[..*n as usize].iter().map(|&s| prim[s as usize]), mesh)
+                }),
+        );
+    }
+
+    /// Fills the wide node `start` (its blocks already reserved in `blocks`) and, depth first,
+    /// the wide nodes below it, reserving each node's children's blocks next to each other when
+    /// the node is filled; an inner child for which `defer` says true has its blocks reserved
+    /// but is not filled here.
+    fn fill(
+        bin: &[GpuNode],
+        closed: &impl Fn(u32) -> bool,
+        start: Pending,
+        blocks: &mut Vec<NodeBlock>,
+        pack_src: &mut Vec<PackSource>,
+        work: &mut Vec<Pending>,
+        defer: &mut impl FnMut(&Pending, u32) -> bool,
+    ) -> Filled {
+        let width = Self::WIDTH;
+        let mut filled = Filled {
+            nodes: 0,
+            max_depth: start.depth,
+        };
+        work.push(start);
+        while let Some(p) = work.pop() {
+            filled.max_depth = filled.max_depth.max(p.depth);
             let mut node = NodeBuilder::<K>::new();
-            let mut inner = [([0u32; MAX_WIDTH], 0usize, 0u32); MAX_WIDTH];
+            let mut inner = [p; MAX_WIDTH];
             let mut inner_len = 0;
-            for (lane, &c) in lanes[..len].iter().enumerate() {
+            for (lane, &c) in p.lanes[..p.len].iter().enumerate() {
                 let n = &bin[c as usize];
                 if n.is_leaf() {
-                    let first_pack = self.pack_src.len() as u32;
+                    let first_pack = pack_src.len() as u32;
                     let (first, count) = (n.child_or_first, n.count);
                     for start in (first..first + count).step_by(LANES) {
                         let len = (first + count - start).min(LANES as u32);
                         let slots = std::array::from_fn(|i| start + (i as u32).min(len - 1));
-                        self.pack_src.push((slots, len));
+                        pack_src.push((slots, len));
                     }
-                    let packs = self.pack_src.len() as u32 - first_pack;
+                    let packs = pack_src.len() as u32 - first_pack;
                     node.set_lane(lane, n, first_pack, packs);
                 } else if closed(c) {
                     // A small subtree: its leaves' triangles in at most two packs, under its
@@ -416,42 +614,38 @@ impl<const K: usize> WideBvh<K> {
                             top += 2;
                         }
                     }
-                    let first_pack = self.pack_src.len() as u32;
+                    let first_pack = pack_src.len() as u32;
                     for chunk in slots[..len].chunks(LANES) {
                         let slots = std::array::from_fn(|i| chunk[i.min(chunk.len() - 1)]);
-                        self.pack_src.push((slots, chunk.len() as u32));
+                        pack_src.push((slots, chunk.len() as u32));
                     }
-                    let packs = self.pack_src.len() as u32 - first_pack;
+                    let packs = pack_src.len() as u32 - first_pack;
                     node.set_lane(lane, n, first_pack, packs);
                 } else {
                     // The child's lanes now, so that its block count is in this node's word.
-                    let (child_lanes, child_len) = open_lanes_until(bin, c, width, closed);
-                    let word = reserve(&mut self.blocks, child_len);
-                    self.node_count += 1;
+                    let (lanes, len) = open_lanes_until(bin, c, width, closed);
+                    let word = reserve(blocks, len);
+                    filled.nodes += 1;
                     node.set_lane(lane, n, word, 0);
-                    inner[inner_len] = (child_lanes, child_len, word & !TWO_BLOCKS);
-                    inner_len += 1;
+                    let child = Pending {
+                        lanes,
+                        len,
+                        block: word & !TWO_BLOCKS,
+                        depth: p.depth + 1,
+                    };
+                    if !defer(&child, c) {
+                        inner[inner_len] = child;
+                        inner_len += 1;
+                    }
                 }
             }
-            for k in 0..blocks_for(len) {
-                self.blocks[w as usize + k] = node.block(k);
+            for k in 0..blocks_for(p.len) {
+                blocks[p.block as usize + k] = node.block(k);
             }
             // Reversed, so that the first child's subtree is numbered next.
-            for &(child_lanes, child_len, first) in inner[..inner_len].iter().rev() {
-                self.work.push((child_lanes, child_len, first, depth + 1));
-            }
+            work.extend(inner[..inner_len].iter().rev());
         }
-        self.stack_bound = (width - 1) * max_depth as usize + 1;
-        // The triangles' gather is the bulk of the collapse: in parallel, pack by pack.
-        let prim = &bvh.prim_indices;
-        self.packs.par_extend(
-            self.pack_src
-                .par_iter()
-                .with_min_len(1024)
-                .map(|(slots, n)| {
-                    pack(slots[..*n as usize].iter().map(|&s| prim[s as usize]), mesh)
-                }),
-        );
+        filled
     }
 
     /// The closest hit of `ray` in `[tmin, tmax]` (ties: lower triangle number, see
@@ -921,5 +1115,71 @@ mod tests {
             w8.node_count(),
             u8.node_count()
         );
+    }
+
+    /// The wide node under `word` of `a` and of `b`, lane for lane (boxes, block counts, the
+    /// triangles of leaf lanes, the nodes below): equal whatever their numbering. Returns the
+    /// leaf lanes seen.
+    fn same_structure<const K: usize>(a: &WideBvh<K>, wa: u32, b: &WideBvh<K>, wb: u32) -> usize {
+        let (na, nb) = (a.node(wa).expect("a node"), b.node(wb).expect("a node"));
+        assert_eq!(na.len(), nb.len(), "blocks of node {wa} / {wb}");
+        let mut leaves = 0;
+        for (x, y) in na.iter().zip(nb) {
+            for l in 0..LANES {
+                let bits = |n: &NodeBlock| {
+                    let (lo, hi) = n.lane_box(l);
+                    [lo, hi].map(|c| c.map(f32::to_bits))
+                };
+                assert_eq!(bits(x), bits(y), "lane {l} of node {wa} / {wb}");
+                assert_eq!(x.packs[l], y.packs[l]);
+                if x.packs[l] > 0 {
+                    let ids = |w: &WideBvh<K>, n: &NodeBlock| {
+                        let first = n.child[l] as usize;
+                        w.packs()[first..first + n.packs[l] as usize]
+                            .iter()
+                            .map(|p| p.ids)
+                            .collect::<Vec<_>>()
+                    };
+                    assert_eq!(ids(a, x), ids(b, y));
+                    leaves += 1;
+                } else if x.child[l] != EMPTY {
+                    assert_eq!(x.child[l] & TWO_BLOCKS, y.child[l] & TWO_BLOCKS);
+                    leaves += same_structure(a, x.child[l], b, y.child[l]);
+                } else {
+                    assert_eq!(y.child[l], EMPTY);
+                }
+            }
+        }
+        leaves
+    }
+
+    /// A tree large enough for many segments collapses to the very wide tree of the
+    /// one-thread, depth-first collapse, and keeps its arrays' sizes when collapsed again.
+    #[test]
+    fn segmented_collapse_is_the_depth_first_one() {
+        let scene = crate::procedural::soup(40_000, 3);
+        let mesh = scene.mesh();
+        let (bvh, _) =
+            sahbvh_cpu::build(&mesh, &sahbvh_kernels::BuildConfig::default()).expect("build");
+        fn check<const K: usize>(bvh: &Bvh, mesh: &TriangleMesh) {
+            let mut one = WideBvh::<K>::unsegmented();
+            one.collapse(bvh, mesh);
+            let mut seg = WideBvh::<K>::new();
+            seg.collapse(bvh, mesh);
+            assert!(seg.deferred.len() > 4, "{} segments", seg.deferred.len());
+            assert_eq!(seg.node_count(), one.node_count());
+            assert_eq!(seg.blocks().len(), one.blocks().len());
+            assert_eq!(seg.packs().len(), one.packs().len());
+            assert_eq!(seg.stack_bound, one.stack_bound);
+            let leaves = same_structure(&seg, seg.root(), &one, one.root());
+            assert!(leaves > 1000, "{leaves} leaf lanes");
+            // Again over the kept arrays: the same tree.
+            let blocks = seg.blocks().len();
+            seg.collapse(bvh, mesh);
+            assert_eq!(seg.blocks().len(), blocks);
+            same_structure(&seg, seg.root(), &one, one.root());
+        }
+        check::<1>(&bvh, &mesh);
+        check::<2>(&bvh, &mesh);
     }
 }
