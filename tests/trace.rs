@@ -65,6 +65,34 @@ fn rays_for(scene: &Scene, n: usize, seed: u64) -> Vec<Ray> {
     rays
 }
 
+/// Runs of rays that share an origin, as a camera's do, which the wide layouts trace in
+/// packets: per run, 24 rays from one point towards a random triangle, aimed at its vertices,
+/// at points on its edges and around it (so runs also break where a direction's sign flips).
+fn camera_runs(scene: &Scene, runs: usize, seed: u64) -> Vec<Ray> {
+    let b = scene.mesh().bounds();
+    let mut g = Lcg(seed);
+    let ext: Vec<f32> = (0..3).map(|a| b.max[a] - b.min[a]).collect();
+    let mut rays = Vec::with_capacity(24 * runs);
+    for _ in 0..runs {
+        let o: [f32; 3] =
+            std::array::from_fn(|a| g.range(b.min[a] - 0.3 * ext[a], b.max[a] + 0.3 * ext[a]));
+        let t = (g.unit() * scene.triangles.len() as f32) as usize % scene.triangles.len();
+        let v = scene.triangles[t].map(|k| scene.positions[k as usize]);
+        for j in 0..24 {
+            let p: [f32; 3] = match j % 3 {
+                0 => v[j / 3 % 3],
+                1 => {
+                    let s = g.unit();
+                    std::array::from_fn(|a| v[0][a] + s * (v[1][a] - v[0][a]))
+                }
+                _ => std::array::from_fn(|a| v[0][a] + g.range(-0.05, 0.05) * ext[a]),
+            };
+            rays.push(Ray::new(o, std::array::from_fn(|a| p[a] - o[a])));
+        }
+    }
+    rays
+}
+
 /// Checks the CPU tracer over every layout (binary, 4- and 8-wide) against brute force on
 /// `rays`, with the paper's leaves of 4 and with leaves of 8 (two triangle packs per leaf);
 /// returns how many rays hit.
@@ -120,7 +148,8 @@ fn check_layout(scene: &Scene, rays: &[Ray], config: &BuildConfig, layout: Trace
 #[test]
 fn cpu_tracer_matches_brute_force_on_fixtures() {
     for (scene, seed) in [(fixtures::cornell_box(), 1), (fixtures::sphere_field(3), 2)] {
-        let rays = rays_for(&scene, 6000, seed);
+        let mut rays = rays_for(&scene, 6000, seed);
+        rays.extend(camera_runs(&scene, 100, seed));
         let hits = check_against_brute_force(&scene, &rays);
         // The check is only worth something when rays do hit.
         assert!(
@@ -151,7 +180,8 @@ fn cpu_tracer_matches_brute_force_on_a_random_soup() {
         scene.triangles.push([3 * t, 3 * t + 1, 3 * t + 2]);
         scene.material_of.push(0);
     }
-    let rays = rays_for(&scene, 4000, 3);
+    let mut rays = rays_for(&scene, 4000, 3);
+    rays.extend(camera_runs(&scene, 100, 4));
     assert!(check_against_brute_force(&scene, &rays) > 1000);
 }
 
@@ -181,7 +211,8 @@ fn ties_and_degenerate_scenes() {
         .extend([[0.5, 0.0, 0.5], [0.5, 0.0, 0.5], [0.6, 0.0, 0.6]]);
     scene.triangles.push([8, 9, 10]);
     scene.material_of = vec![0; scene.triangles.len()];
-    let rays = rays_for(&scene, 3000, 4);
+    let mut rays = rays_for(&scene, 3000, 4);
+    rays.extend(camera_runs(&scene, 60, 5));
     assert!(check_against_brute_force(&scene, &rays) > 100);
     // Straight down onto the doubled quad: the lower-numbered copy wins.
     let mesh = scene.mesh();

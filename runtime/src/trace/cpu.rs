@@ -207,6 +207,28 @@ impl CpuTracer {
         }
     }
 
+    /// The closest hit of each ray of `rays` into `hits`, on the calling thread: the hits of
+    /// [`CpuTracer::closest_hit`], bit for bit. With a wide layout, runs of rays that share
+    /// their origin (a camera's, in image order) are traced in packets
+    /// ([`super::wide::WideBvh::closest_hits`]), 1.2-1.5x as fast as one by one on
+    /// conference's primary rays. [`RayTracer::closest_hits`] spreads a batch over rayon's
+    /// threads in runs of this.
+    ///
+    /// # Panics
+    /// When `hits` is not as long as `rays`.
+    pub fn closest_hits_in_order(&self, rays: &[Ray], hits: &mut [Hit]) {
+        assert_eq!(rays.len(), hits.len(), "one hit per ray");
+        match self.layout {
+            TraceBvh::Binary => {
+                for (r, h) in rays.iter().zip(hits) {
+                    *h = self.closest_hit(r);
+                }
+            }
+            TraceBvh::Wide4 => self.wide.0.closest_hits(rays, hits),
+            TraceBvh::Wide8 => self.wide.1.closest_hits(rays, hits),
+        }
+    }
+
     /// True when any triangle meets `ray` in `[tmin, tmax]` (shadow rays); false for skip rays.
     pub fn any_hit(&self, ray: &Ray) -> bool {
         match self.layout {
@@ -330,11 +352,7 @@ impl RayTracer for CpuTracer {
         let me = &*self;
         rays.par_chunks(RAYS_PER_JOB)
             .zip(hits.par_chunks_mut(RAYS_PER_JOB))
-            .for_each(|(rs, hs)| {
-                for (r, h) in rs.iter().zip(hs) {
-                    *h = me.closest_hit(r);
-                }
-            });
+            .for_each(|(rs, hs)| me.closest_hits_in_order(rs, hs));
         Ok(())
     }
 

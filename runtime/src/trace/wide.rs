@@ -654,6 +654,170 @@ impl<const K: usize> WideBvh<K> {
         self.with_stack(|stack| self.traverse::<false>(ray, stack))
     }
 
+    /// The closest hit of each ray of `rays` into `hits`, as [`WideBvh::closest_hit`] finds it
+    /// (bit for bit). Runs of consecutive rays that share their origin, their `tmin` and the
+    /// signs of their direction (a pinhole camera's rays in image order), at most
+    /// [`PACKET_RAYS`] of them, are traced as one packet: the packet walks the inner nodes once,
+    /// culled by an interval test that bounds every ray's own slab test, and each ray tests the
+    /// leaves the packet reaches with its own slab and triangle tests. Other rays are traced
+    /// one by one.
+    ///
+    /// # Panics
+    /// When `hits` is not as long as `rays`.
+    pub fn closest_hits(&self, rays: &[Ray], hits: &mut [Hit]) {
+        assert_eq!(rays.len(), hits.len(), "one hit per ray");
+        PACKET_STACK.with_borrow_mut(|stack| {
+            let mut i = 0;
+            while i < rays.len() {
+                let n = packet_run(&rays[i..]);
+                if n >= MIN_PACKET_RAYS
+                    && !self.blocks.is_empty()
+                    && self.trace_packet(&rays[i..i + n], &mut hits[i..i + n], stack)
+                {
+                    i += n;
+                } else {
+                    hits[i] = self.closest_hit(&rays[i]);
+                    i += 1;
+                }
+            }
+        });
+    }
+
+    /// The packet traversal of [`WideBvh::closest_hits`] (`rays` pass [`packet_run`]); false,
+    /// tracing nothing, when a ray's reciprocal direction is not finite (a component so small
+    /// that `1 / d` overflows).
+    fn trace_packet(&self, rays: &[Ray], hits: &mut [Hit], stack: &mut Vec<(u32, f32)>) -> bool {
+        let n = rays.len();
+        debug_assert!((1..=PACKET_RAYS).contains(&n));
+        let pre: [WidePre; PACKET_RAYS] =
+            std::array::from_fn(|i| WidePre::new(&rays[i.min(n - 1)]));
+        let finite = pre[..n].iter().all(|p| {
+            let inv = p.inv_dir.map(|v| v.as_array_ref()[0]);
+            inv.iter().all(|x| x.is_finite())
+        });
+        if !finite {
+            return false;
+        }
+        let mut best: [Hit; PACKET_RAYS] = std::array::from_fn(|i| Hit {
+            t: rays[i.min(n - 1)].tmax,
+            ..Hit::MISS
+        });
+        let ia = PacketPre::new(&pre[..n]);
+        let tmin = rays[0].tmin;
+        let tmin_v = f32x4::splat(tmin);
+        let limit_of = |best: &[Hit; PACKET_RAYS]| {
+            best[..n].iter().fold(f32::NEG_INFINITY, |m, h| m.max(h.t)) * SLAB_SLACK
+        };
+        let mut limit = limit_of(&best);
+        stack.clear();
+        let mut cur = self.root;
+        loop {
+            if let Some(node) = self.node(cur) {
+                let limit_v = f32x4::splat(limit);
+                let mut near = [0f32; MAX_WIDTH];
+                let mut inner = 0u32;
+                let mut touched_leaves = false;
+                for (k, block) in node.iter().enumerate() {
+                    let (d, m) = ia.slab(&block.bounds, tmin_v, limit_v);
+                    if m == 0 {
+                        continue;
+                    }
+                    near[k * LANES..k * LANES + LANES].copy_from_slice(d.as_array_ref());
+                    let leaf_lanes = (block.packs[0] != 0) as u32
+                        | ((block.packs[1] != 0) as u32) << 1
+                        | ((block.packs[2] != 0) as u32) << 2
+                        | ((block.packs[3] != 0) as u32) << 3;
+                    inner |= (m & !leaf_lanes) << (k * LANES);
+                    let leaves = m & leaf_lanes;
+                    if leaves == 0 {
+                        continue;
+                    }
+                    touched_leaves = true;
+                    // Each ray's own slab test of the leaf lanes, then, pack by pack, the
+                    // triangle tests of the rays that enter the pack's lane (the pack's corners
+                    // relative to the shared origin made once).
+                    let mut entered = [0u32; PACKET_RAYS];
+                    let mut any = 0;
+                    for i in 0..n {
+                        let limit_i = f32x4::splat(best[i].t * SLAB_SLACK);
+                        entered[i] = pre[i].slab(&block.bounds, tmin_v, limit_i).1 & leaves;
+                        any |= entered[i];
+                    }
+                    while any != 0 {
+                        let lane = any.trailing_zeros() as usize;
+                        any &= any - 1;
+                        let first = block.child[lane] as usize;
+                        let count = block.packs[lane] as usize;
+                        for pack in &self.packs[first..first + count] {
+                            let rel = pre[0].relative(pack);
+                            for i in 0..n {
+                                if entered[i] & (1 << lane) == 0 {
+                                    continue;
+                                }
+                                let b = &mut best[i];
+                                let Some((mut mask, t, u, v)) =
+                                    pre[i].triangles_from(pack, &rel, tmin, b.t)
+                                else {
+                                    continue;
+                                };
+                                while mask != 0 {
+                                    let j = mask.trailing_zeros() as usize;
+                                    mask &= mask - 1;
+                                    if Hit::beats(t[j], pack.ids[j], b) {
+                                        *b = Hit {
+                                            t: t[j],
+                                            triangle: pack.ids[j],
+                                            u: u[j],
+                                            v: v[j],
+                                        };
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+                if touched_leaves {
+                    limit = limit_of(&best);
+                }
+                // Inner children: the farthest pushed first, so the nearest is visited next.
+                let base = stack.len();
+                while inner != 0 {
+                    let lane = inner.trailing_zeros() as usize;
+                    inner &= inner - 1;
+                    if near[lane] <= limit {
+                        stack.push((node[lane / LANES].child[lane % LANES], near[lane]));
+                    }
+                }
+                let entered = &mut stack[base..];
+                for a in 1..entered.len() {
+                    let e = entered[a];
+                    let mut j = a;
+                    while j > 0 && entered[j - 1].1 < e.1 {
+                        entered[j] = entered[j - 1];
+                        j -= 1;
+                    }
+                    entered[j] = e;
+                }
+            }
+            // The next node the packet may still find a closer hit in.
+            let mut next = None;
+            while let Some((child, dist)) = stack.pop() {
+                if dist <= limit {
+                    next = Some(child);
+                    break;
+                }
+            }
+            match next {
+                Some(c) => cur = c,
+                None => break,
+            }
+        }
+        for (h, b) in hits.iter_mut().zip(&best) {
+            *h = finish(*b);
+        }
+        true
+    }
+
     /// True when any triangle meets `ray` in `[tmin, tmax]`; false for skip rays.
     pub fn any_hit(&self, ray: &Ray) -> bool {
         self.with_stack(|stack| self.traverse::<true>(ray, stack))
@@ -835,6 +999,110 @@ fn finish(best: Hit) -> Hit {
     }
 }
 
+/// Most rays in one packet of [`WideBvh::closest_hits`].
+pub const PACKET_RAYS: usize = 16;
+
+/// Fewer compatible rays than this are traced one by one.
+const MIN_PACKET_RAYS: usize = 4;
+
+thread_local! {
+    /// The packet traversal's stack of the thread (inner child word, packet entry distance).
+    static PACKET_STACK: RefCell<Vec<(u32, f32)>> = const { RefCell::new(Vec::new()) };
+}
+
+/// How many of the first rays of `rays` (at most [`PACKET_RAYS`]) can be one packet: they share
+/// the first ray's origin, `tmin`, direction signs and largest direction component (so one
+/// axis order of the triangle test), and each has a finite origin and finite
+/// nonzero direction components (so that every slab distance is a number, never NaN, once the
+/// packet has checked that the reciprocals are finite too). 0 when the first ray itself cannot.
+fn packet_run(rays: &[Ray]) -> usize {
+    let Some(r0) = rays.first() else { return 0 };
+    let fits = |r: &Ray| {
+        !r.is_skip()
+            && r.origin.iter().all(|x| x.is_finite())
+            && r.dir.iter().all(|&d| d.is_finite() && d != 0.0)
+    };
+    if !fits(r0) {
+        return 0;
+    }
+    let signs = |r: &Ray| r.dir.map(|d| d.is_sign_negative());
+    let same = |r: &Ray| {
+        r.origin.map(f32::to_bits) == r0.origin.map(f32::to_bits)
+            && r.tmin.to_bits() == r0.tmin.to_bits()
+            && signs(r) == signs(r0)
+            && major_axis(r.dir) == major_axis(r0.dir)
+            && fits(r)
+    };
+    1 + rays[1..rays.len().min(PACKET_RAYS)]
+        .iter()
+        .take_while(|r| same(r))
+        .count()
+}
+
+/// The direction's largest component, ties to the lower axis: the sheared space's `kz`
+/// ([`WidePre::new`]'s rule), which with the signs fixes its whole axis order.
+fn major_axis(d: [f32; 3]) -> usize {
+    let ad = d.map(f32::abs);
+    if ad[0] >= ad[1] && ad[0] >= ad[2] {
+        0
+    } else if ad[1] >= ad[2] {
+        1
+    } else {
+        2
+    }
+}
+
+/// A packet's interval form of the slab test: the shared origin and, per axis, the least and
+/// the greatest reciprocal direction of its rays.
+struct PacketPre {
+    origin: [f32x4; 3],
+    inv_lo: [f32x4; 3],
+    inv_hi: [f32x4; 3],
+    sign: [usize; 3],
+}
+
+impl PacketPre {
+    fn new(pre: &[WidePre]) -> PacketPre {
+        let inv = |p: &WidePre, a: usize| p.inv_dir[a].as_array_ref()[0];
+        let range = |a: usize| {
+            pre.iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
+                    (lo.min(inv(p, a)), hi.max(inv(p, a)))
+                })
+        };
+        let r = [range(0), range(1), range(2)];
+        PacketPre {
+            origin: pre[0].origin,
+            inv_lo: r.map(|(lo, _)| f32x4::splat(lo)),
+            inv_hi: r.map(|(_, hi)| f32x4::splat(hi)),
+            sign: pre[0].sign,
+        }
+    }
+
+    /// Per lane a lower bound of every ray's entry distance (what [`WidePre::slab`] gives it),
+    /// and the lanes that some ray of the packet may enter within `[tmin, limit]`, `limit` being
+    /// at least every ray's own limit. With the origin shared, `(plane - origin) * inv` is
+    /// monotonic in `inv` (rounding keeps the order), so its extremes over the rays are at the
+    /// least and the greatest `inv`: each axis' interval holds every ray's distance exactly, and
+    /// a lane no ray can enter is never kept by a ray's own test either.
+    #[inline(always)]
+    fn slab(&self, b: &[f32x4; 6], tmin: f32x4, limit: f32x4) -> (f32x4, u32) {
+        let mut near = tmin;
+        let mut far = limit;
+        for a in 0..3 {
+            let s = self.sign[a] & 1;
+            let d_lo = b[a + 3 * s] - self.origin[a];
+            let d_hi = b[a + 3 - 3 * s] - self.origin[a];
+            let t_lo = (d_lo * self.inv_lo[a]).fast_min(d_lo * self.inv_hi[a]);
+            let t_hi = (d_hi * self.inv_lo[a]).fast_max(d_hi * self.inv_hi[a]);
+            near = max_keep(t_lo, near);
+            far = min_keep(t_hi, far);
+        }
+        let slack = f32x4::splat(SLAB_SLACK);
+        (near, near.cmp_le(far * slack).move_mask() as u32)
+    }
+}
+
 /// A pack of the triangles `ids` (at most four), NaN-padded.
 fn pack(ids: impl IntoIterator<Item = u32>, mesh: &TriangleMesh) -> TriPack {
     let mut v = [[[f32::NAN; LANES]; 3]; 3];
@@ -958,11 +1226,29 @@ impl WidePre<'_> {
     /// by the scalar test (its `f64` fallback).
     #[inline(always)]
     fn triangles(&self, p: &TriPack, tmin: f32, tmax: f32) -> Option<PackHits> {
+        self.triangles_from(p, &self.relative(p), tmin, tmax)
+    }
+
+    /// The corners of `p` relative to the origin, in the sheared space's axis order: the first
+    /// step of [`WidePre::triangles`], the same for every ray of one origin and axis order.
+    #[inline(always)]
+    fn relative(&self, p: &TriPack) -> [[f32x4; 3]; 3] {
         let [kx, ky, kz] = self.k;
-        let [sx, sy, sz] = self.shear;
         let [ox, oy, oz] = self.origin_k;
-        let rel = |c: usize| [p.v[c][kx] - ox, p.v[c][ky] - oy, p.v[c][kz] - oz];
-        let (a, b, c) = (rel(0), rel(1), rel(2));
+        std::array::from_fn(|c| [p.v[c][kx] - ox, p.v[c][ky] - oy, p.v[c][kz] - oz])
+    }
+
+    /// [`WidePre::triangles`] from the pack's corners made [`WidePre::relative`] (by this ray
+    /// or by one with the same origin and axis order).
+    #[inline(always)]
+    fn triangles_from(
+        &self,
+        p: &TriPack,
+        [a, b, c]: &[[f32x4; 3]; 3],
+        tmin: f32,
+        tmax: f32,
+    ) -> Option<PackHits> {
+        let [sx, sy, sz] = self.shear;
         let ax = a[0] - sx * a[2];
         let ay = a[1] - sy * a[2];
         let bx = b[0] - sx * b[2];
@@ -1181,5 +1467,95 @@ mod tests {
         }
         check::<1>(&bvh, &mesh);
         check::<2>(&bvh, &mesh);
+    }
+
+    /// A packet is a run of rays with one origin, one `tmin` and one sign per axis, each with
+    /// finite reciprocal directions; anything else ends it (or, first, makes it empty).
+    #[test]
+    fn packet_runs_end_where_rays_differ() {
+        let o = [0.5, 0.25, -1.0];
+        let camera: Vec<Ray> = (0..40)
+            .map(|i| Ray::new(o, [0.1 + 0.01 * i as f32, -0.2, 1.0]))
+            .collect();
+        assert_eq!(packet_run(&camera), PACKET_RAYS);
+        assert_eq!(packet_run(&camera[..5]), 5);
+        assert_eq!(packet_run(&[]), 0);
+        let with = |i: usize, r: Ray| {
+            let mut v = camera.clone();
+            v[i] = r;
+            packet_run(&v)
+        };
+        assert_eq!(with(3, Ray::new(o, [-0.1, -0.2, 1.0])), 3, "a sign flips");
+        assert_eq!(with(3, Ray::new(o, [-0.0, -0.2, 1.0])), 3, "negative zero");
+        assert_eq!(with(0, Ray::new(o, [0.0, -0.2, 1.0])), 0, "zero component");
+        assert_eq!(
+            with(4, Ray::new([0.5, 0.25, -0.5], [0.1, -0.2, 1.0])),
+            4,
+            "origin"
+        );
+        let mut later = camera[6];
+        later.tmin = 0.5;
+        assert_eq!(with(6, later), 6, "tmin");
+        let mut skip = camera[0];
+        skip.tmax = f32::NAN;
+        assert_eq!(with(0, skip), 0, "skip ray");
+        assert_eq!(
+            with(0, Ray::new([f32::INFINITY, 0.0, 0.0], [0.1, -0.2, 1.0])),
+            0
+        );
+    }
+
+    /// Camera rays traced in packets find the hits of the one-ray traversal, bit for bit
+    /// (distance, triangle, barycentrics), from inside and outside the scene, on both widths.
+    #[test]
+    fn packets_find_the_hits_of_single_rays() {
+        let scene = crate::procedural::soup(20_000, 11);
+        let mesh = scene.mesh();
+        let (bvh, _) =
+            sahbvh_cpu::build(&mesh, &sahbvh_kernels::BuildConfig::default()).expect("build");
+        let mut w4 = Wide4::new();
+        w4.collapse(&bvh, &mesh);
+        let mut w8 = Wide8::new();
+        w8.collapse(&bvh, &mesh);
+        let (w, h) = (64, 48);
+        let mut hit = 0;
+        for eye in [[0.5, 0.5, 0.5], [1.6, 1.3, -0.7], [-0.2, 0.9, 0.4]] {
+            let rays: Vec<Ray> = (0..w * h)
+                .map(|i| {
+                    let (x, y) = ((i % w) as f32 / w as f32, (i / w) as f32 / h as f32);
+                    let target = [x, y, 0.5 + 0.3 * (x - y)];
+                    Ray::new(eye, std::array::from_fn(|a| target[a] - eye[a]))
+                })
+                .collect();
+            let bits = |h: &Hit| [h.t.to_bits(), h.triangle, h.u.to_bits(), h.v.to_bits()];
+            let mut packed = vec![Hit::MISS; rays.len()];
+            w8.closest_hits(&rays, &mut packed);
+            for (r, p) in rays.iter().zip(&packed) {
+                assert_eq!(bits(p), bits(&w8.closest_hit(r)), "wide8, {r:?}");
+                hit += p.is_hit() as usize;
+            }
+            w4.closest_hits(&rays, &mut packed);
+            for (r, p) in rays.iter().zip(&packed) {
+                assert_eq!(bits(p), bits(&w4.closest_hit(r)), "wide4, {r:?}");
+            }
+        }
+        assert!(hit > w * h, "{hit} hits");
+        // A run whose rays share everything, one with a component whose reciprocal overflows:
+        // traced one by one, the same hits.
+        let eye = [0.5, 0.5, -0.5];
+        let mut rays: Vec<Ray> = (0..24)
+            .map(|i| Ray::new(eye, [0.01 * i as f32 + 0.001, 0.02, 1.0]))
+            .collect();
+        rays[2].dir[0] = 1e-39;
+        assert_eq!(packet_run(&rays), PACKET_RAYS);
+        let mut packed = vec![Hit::MISS; rays.len()];
+        w8.closest_hits(&rays, &mut packed);
+        for (r, p) in rays.iter().zip(&packed) {
+            let want = w8.closest_hit(r);
+            assert_eq!(
+                (p.t.to_bits(), p.triangle),
+                (want.t.to_bits(), want.triangle)
+            );
+        }
     }
 }
