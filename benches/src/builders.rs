@@ -106,12 +106,21 @@ pub trait Built: Send + Sync {
     }
 }
 
+/// Rays handed to [`Tracer::closest_coherent`] at a time.
+pub const COHERENT_RUN: usize = 256;
+
 /// Ray queries through a library's own traversal.
 pub trait Tracer: Sync {
     /// Distance to the closest hit within `ray.tmax`, if any.
     fn closest(&self, ray: &Ray) -> Option<f32>;
     /// Whether anything is hit within `ray.tmax` (shadow rays; may stop at the first hit).
     fn occluded(&self, ray: &Ray) -> bool;
+    /// How many of `rays` (at most [`COHERENT_RUN`] of a camera's rays, in image order) hit
+    /// something, traced the way the library traces coherent rays best: by default one by one;
+    /// overridden where a library has a packet interface (ours, Embree's).
+    fn closest_coherent(&self, rays: &[Ray]) -> usize {
+        rays.iter().filter(|r| self.closest(r).is_some()).count()
+    }
 }
 
 impl<T: Tracer + ?Sized> Tracer for &T {
@@ -120,5 +129,8 @@ impl<T: Tracer + ?Sized> Tracer for &T {
     }
     fn occluded(&self, ray: &Ray) -> bool {
         (**self).occluded(ray)
+    }
+    fn closest_coherent(&self, rays: &[Ray]) -> usize {
+        (**self).closest_coherent(rays)
     }
 }

@@ -1,10 +1,10 @@
 //! Our builders as benchmark entries: the binned builder in every configuration, the
 //! full-sweep reference, the LBVH and the hybrid.
 
-use crate::builders::{Builder, Built, Family, Tracer};
+use crate::builders::{Builder, Built, Family, Tracer, COHERENT_RUN};
 use crate::rays::Ray;
 use crate::scenes::BenchScene;
-use sahbvh::trace::{CpuTracer, Ray as TraceRay, TraceBvh};
+use sahbvh::trace::{CpuTracer, Hit, Ray as TraceRay, TraceBvh};
 use sahbvh_kernels::{BuildConfig, Bvh, TriangleMesh};
 use std::any::Any;
 
@@ -57,6 +57,21 @@ impl Tracer for OurTracer {
     }
     fn occluded(&self, r: &Ray) -> bool {
         self.0.any_hit(&TraceRay::segment(r.origin, r.dir, r.tmax))
+    }
+    /// In packets where the layout is wide (`CpuTracer::closest_hits_in_order`).
+    fn closest_coherent(&self, rays: &[Ray]) -> usize {
+        let n = rays.len().min(COHERENT_RUN);
+        let mut ours = [TraceRay::new([0.0; 3], [0.0; 3]); COHERENT_RUN];
+        for (o, r) in ours.iter_mut().zip(&rays[..n]) {
+            *o = TraceRay::segment(r.origin, r.dir, r.tmax);
+        }
+        let mut hits = [Hit::MISS; COHERENT_RUN];
+        self.0.closest_hits_in_order(&ours[..n], &mut hits[..n]);
+        let rest = rays[n..]
+            .iter()
+            .filter(|r| self.closest(r).is_some())
+            .count();
+        hits[..n].iter().filter(|h| h.is_hit()).count() + rest
     }
 }
 

@@ -187,7 +187,11 @@ pub fn markdown(res: &Results, args: &Args) -> String {
         "- tracing: {}x{} primary rays (pinhole, 60° fov, eye inside the box near an upper corner, looking at the \
          centre), one shadow ray per primary hit towards a point light below the top centre, as many random rays \
          (origin uniform in the box, direction uniform); each library's own traversal; `bvh` and `parry3d` \
-         intersect triangles with the bench's one Möller–Trumbore, obvhs and Embree with their own. Frame ms = \
+         intersect triangles with the bench's one Möller–Trumbore, obvhs and Embree with their own. Primary \
+         rays are handed to each tracer in runs of 256 in image order, which it traces as it traces coherent \
+         rays best: ours in packets of 16 (`CpuTracer::closest_hits_in_order`), Embree's scene with \
+         `rtcIntersect8`/`16` and the coherent-rays hint, obvhs, `bvh` and `parry3d` one by one (no packet \
+         interface); shadow and random rays one by one. Frame ms = \
          build + primary and shadow rays of a 1024x768 frame at the all-thread rates. As for the builds, after \
          each scene's rows our tracer over the default tree and Embree's scene trace every ray set once more \
          in alternation ({} pairs per set, all threads), and the tracing target reads the median of the pairs' \
@@ -525,12 +529,16 @@ fn embree_scene_tracing_target(out: &mut String, res: &Results, scene: &str) {
                             )
                         })
                         .collect();
+                    let single = p.primary_single;
                     (
                         ps.map(|q| 1.0 / q.median_ratio).to_vec(),
                         format!(
-                            "alternating, {} pairs, median speed ratio: {}",
+                            "alternating, {} pairs, median speed ratio: {}; primary rays handed over one by one (ours `closest_hit`, Embree `rtcIntersect1`): {:.2}x ({:.2}–{:.2}x)",
                             p.primary.pairs,
-                            detail.join(", ")
+                            detail.join(", "),
+                            1.0 / single.median_ratio,
+                            1.0 / single.max_ratio,
+                            1.0 / single.min_ratio
                         ),
                     )
                 }

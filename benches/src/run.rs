@@ -1,6 +1,6 @@
 //! The benchmark run: which builders on which scenes, how often, and what is recorded.
 
-use crate::builders::{Builder, Built, Family, Tracer};
+use crate::builders::{Builder, Built, Family, Tracer, COHERENT_RUN};
 use crate::ours::Ours;
 use crate::peers;
 use crate::rays::{Ray, RaySets};
@@ -199,8 +199,11 @@ pub struct PairedTraceRow {
     pub a: String,
     /// The second tracer's row label.
     pub b: String,
-    /// Primary rays.
+    /// Primary rays, handed over in runs of a camera's rays (each library's packets where it has
+    /// them: [`Tracer::closest_coherent`]).
     pub primary: Paired,
+    /// Primary rays handed over one by one ([`Tracer::closest`]).
+    pub primary_single: Paired,
     /// Shadow rays.
     pub shadow: Paired,
     /// Random rays.
@@ -369,6 +372,29 @@ fn count_rays(rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)) -> usize {
     rays.par_iter().with_min_len(256).filter(|r| f(r)).count()
 }
 
+/// How many of a camera's `rays` hit, handed to `tracer` in runs of [`COHERENT_RUN`] in image
+/// order ([`Tracer::closest_coherent`]) on all threads of the current pool.
+fn count_coherent(rays: &[Ray], tracer: &dyn Tracer) -> usize {
+    rays.par_chunks(COHERENT_RUN)
+        .map(|run| tracer.closest_coherent(run))
+        .sum()
+}
+
+/// Mrays/s of [`count_coherent`] over `rays`, measured as [`rays_per_s`] measures.
+fn coherent_rays_per_s(rays: &[Ray], tracer: &dyn Tracer) -> f64 {
+    if rays.is_empty() {
+        return 0.0;
+    }
+    let (t, _) = measure(
+        Repeats {
+            warmup: 1,
+            measured: 3,
+        },
+        || count_coherent(rays, tracer),
+    );
+    rays.len() as f64 / t.median_ms / 1e3
+}
+
 /// The inputs of two builders, prepared once (untimed); they outlive every tree built from
 /// them, as Embree's scene shares their buffers.
 type Inputs = [Box<dyn std::any::Any + Send + Sync>; 2];
@@ -386,14 +412,13 @@ fn trace(
     let both = |rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)| {
         [rays_per_s(rays, f), one.install(|| rays_per_s(rays, f))]
     };
-    let primary = both(&sets.primary, &closest);
+    let primary = [
+        coherent_rays_per_s(&sets.primary, tracer),
+        one.install(|| coherent_rays_per_s(&sets.primary, tracer)),
+    ];
     let shadow = both(&sets.shadow, &occluded);
     let random = both(&sets.random, &closest);
-    let primary_hits = sets
-        .primary
-        .par_iter()
-        .filter(|r| tracer.closest(r).is_some())
-        .count();
+    let primary_hits = count_coherent(&sets.primary, tracer);
     // A 1024x768 frame: one primary ray per pixel and one shadow ray per primary hit, at the
     // measured hit rate.
     let pixels = 1024.0 * 768.0;
@@ -455,6 +480,11 @@ fn trace_paired(
         b: b.name(),
         primary: measure_paired(
             pairs,
+            || count_coherent(&sets.primary, ta.as_ref()),
+            || count_coherent(&sets.primary, tb.as_ref()),
+        ),
+        primary_single: measure_paired(
+            pairs,
             || count_rays(&sets.primary, &closest_a),
             || count_rays(&sets.primary, &closest_b),
         ),
@@ -484,7 +514,7 @@ fn frame_paired(
     let frame = |builder: &dyn Builder, input: &(dyn std::any::Any + Send + Sync)| {
         let built = builder.build(input);
         if let Some(t) = built.tracer(scene) {
-            std::hint::black_box(count_rays(&sets.primary, &|r| t.closest(r).is_some()));
+            std::hint::black_box(count_coherent(&sets.primary, t.as_ref()));
             std::hint::black_box(count_rays(&sets.shadow, &|r| t.occluded(r)));
         }
         // Freeing the tree is left out of the frame, as a frame loop keeps its memory.
@@ -675,10 +705,11 @@ pub fn run(args: &Args) -> Result<(), String> {
             });
             if let Some(row) = trace_paired(builders, &inputs, &scene, &sets, pairs) {
                 eprintln!(
-                    "  {} / {}, tracing alternating: primary {:.3}x, shadow {:.3}x, random {:.3}x its speed ({pairs} pairs)",
+                    "  {} / {}, tracing alternating: primary {:.3}x (one by one {:.3}x), shadow {:.3}x, random {:.3}x its speed ({pairs} pairs)",
                     row.a,
                     row.b,
                     1.0 / row.primary.median_ratio,
+                    1.0 / row.primary_single.median_ratio,
                     1.0 / row.shadow.median_ratio,
                     1.0 / row.random.median_ratio,
                 );

@@ -144,6 +144,35 @@ mod imp {
         inst_id: [u32; 1],
     }
 
+    /// `RTCRayHit8`/`RTCRayHit16` (`rtcore_ray.h`): a ray packet and its hits, lane by lane;
+    /// aligned to 64 bytes, what the 16-ray calls need (8 need 32).
+    #[repr(C, align(64))]
+    struct RtcRayHitN<const N: usize> {
+        org: [[f32; N]; 3],
+        tnear: [f32; N],
+        dir: [[f32; N]; 3],
+        time: [f32; N],
+        tfar: [f32; N],
+        mask: [u32; N],
+        id: [u32; N],
+        flags: [u32; N],
+        ng: [[f32; N]; 3],
+        u: [f32; N],
+        v: [f32; N],
+        prim_id: [u32; N],
+        geom_id: [u32; N],
+        inst_id: [[u32; N]; 1],
+    }
+
+    /// A packet's valid mask: -1 for an active ray, 0 for an inactive one.
+    #[repr(C, align(64))]
+    struct ValidN<const N: usize>([i32; N]);
+
+    /// `RTC_INTERSECT_CONTEXT_FLAG_COHERENT`: the rays of a call are coherent.
+    const CONTEXT_COHERENT: u32 = 1;
+    /// `RTC_DEVICE_PROPERTY_NATIVE_RAY16_SUPPORTED`.
+    const PROPERTY_NATIVE_RAY16: u32 = 34;
+
     const QUALITY_LOW: u32 = 0;
     const QUALITY_MEDIUM: u32 = 1;
     const QUALITY_HIGH: u32 = 2;
@@ -181,6 +210,19 @@ mod imp {
         fn rtcCommitScene(scene: *mut c_void);
         fn rtcIntersect1(scene: *mut c_void, ctx: *mut IntersectContext, rayhit: *mut RtcRayHit);
         fn rtcOccluded1(scene: *mut c_void, ctx: *mut IntersectContext, ray: *mut RtcRay);
+        fn rtcIntersect8(
+            valid: *const ValidN<8>,
+            scene: *mut c_void,
+            ctx: *mut IntersectContext,
+            rayhit: *mut RtcRayHitN<8>,
+        );
+        fn rtcIntersect16(
+            valid: *const ValidN<16>,
+            scene: *mut c_void,
+            ctx: *mut IntersectContext,
+            rayhit: *mut RtcRayHitN<16>,
+        );
+        fn rtcGetDeviceProperty(device: Device, property: u32) -> isize;
     }
 
     /// The one device of the run (Embree's thread pool uses every core).
@@ -664,6 +706,79 @@ mod imp {
             // SAFETY: as above.
             unsafe { rtcOccluded1(self.scene, &mut ctx, &mut ray) };
             ray.tfar == f32::NEG_INFINITY
+        }
+        /// In packets (`rtcIntersect16` where the CPU has 16-wide SIMD, else `rtcIntersect8`)
+        /// with the coherent-rays hint, Embree's interface for primary rays.
+        fn closest_coherent(&self, rays: &[Ray]) -> usize {
+            static NATIVE16: OnceLock<bool> = OnceLock::new();
+            // SAFETY: a valid device; the property is a plain query.
+            let native16 = *NATIVE16.get_or_init(
+                || unsafe { rtcGetDeviceProperty(device(), PROPERTY_NATIVE_RAY16) } > 0,
+            );
+            if native16 {
+                rays.chunks(16).map(|c| self.packet::<16>(c)).sum()
+            } else {
+                rays.chunks(8).map(|c| self.packet::<8>(c)).sum()
+            }
+        }
+    }
+
+    impl SceneTree {
+        /// Traces up to `N` rays (8 or 16) as one packet; returns how many hit.
+        fn packet<const N: usize>(&self, rays: &[Ray]) -> usize {
+            debug_assert!(rays.len() <= N);
+            let mut rh = RtcRayHitN::<N> {
+                org: [[0.0; N]; 3],
+                tnear: [0.0; N],
+                dir: [[0.0; N]; 3],
+                time: [0.0; N],
+                tfar: [0.0; N],
+                mask: [u32::MAX; N],
+                id: [0; N],
+                flags: [0; N],
+                ng: [[0.0; N]; 3],
+                u: [0.0; N],
+                v: [0.0; N],
+                prim_id: [INVALID_ID; N],
+                geom_id: [INVALID_ID; N],
+                inst_id: [[INVALID_ID; N]],
+            };
+            let mut valid = ValidN([0i32; N]);
+            for (i, r) in rays.iter().enumerate() {
+                for a in 0..3 {
+                    rh.org[a][i] = r.origin[a];
+                    rh.dir[a][i] = r.dir[a];
+                }
+                rh.tfar[i] = r.tmax;
+                valid.0[i] = -1;
+            }
+            let mut ctx = IntersectContext {
+                flags: CONTEXT_COHERENT,
+                ..context()
+            };
+            // SAFETY: committed scene; the packet and mask are 64-byte aligned and laid out as
+            // rtcore_ray.h's RTCRayHit8/16; N is 8 or 16 as the call expects.
+            unsafe {
+                if N == 16 {
+                    rtcIntersect16(
+                        &valid as *const ValidN<N> as *const ValidN<16>,
+                        self.scene,
+                        &mut ctx,
+                        &mut rh as *mut RtcRayHitN<N> as *mut RtcRayHitN<16>,
+                    )
+                } else {
+                    rtcIntersect8(
+                        &valid as *const ValidN<N> as *const ValidN<8>,
+                        self.scene,
+                        &mut ctx,
+                        &mut rh as *mut RtcRayHitN<N> as *mut RtcRayHitN<8>,
+                    )
+                }
+            };
+            rh.geom_id[..rays.len()]
+                .iter()
+                .filter(|&&g| g != INVALID_ID)
+                .count()
         }
     }
 }
