@@ -705,6 +705,19 @@ impl<const K: usize> WideBvh<K> {
         let ia = PacketPre::new(&pre[..n]);
         let tmin = rays[0].tmin;
         let tmin_v = f32x4::splat(tmin);
+        let slack = f32x4::splat(SLAB_SLACK);
+        let origin = rays[0].origin;
+        // The rays' reciprocal directions four rays to a register (the last ray repeated to
+        // fill the last group; its lanes past `n` are masked off).
+        let groups = n.div_ceil(LANES);
+        let inv4: [[f32x4; 3]; PACKET_RAYS / LANES] = std::array::from_fn(|g| {
+            std::array::from_fn(|a| {
+                f32x4::from(std::array::from_fn::<f32, LANES, _>(|j| {
+                    pre[(LANES * g + j).min(n - 1)].inv_dir[a].as_array_ref()[0]
+                }))
+            })
+        });
+        let all_rays = (1u32 << n) - 1;
         let limit_of = |best: &[Hit; PACKET_RAYS]| {
             best[..n].iter().fold(f32::NEG_INFINITY, |m, h| m.max(h.t)) * SLAB_SLACK
         };
@@ -733,15 +746,42 @@ impl<const K: usize> WideBvh<K> {
                         continue;
                     }
                     touched_leaves = true;
-                    // Each ray's own slab test of the leaf lanes, then, pack by pack, the
-                    // triangle tests of the rays that enter the pack's lane (the pack's corners
-                    // relative to the shared origin made once).
-                    let mut entered = [0u32; PACKET_RAYS];
-                    let mut any = 0;
-                    for i in 0..n {
-                        let limit_i = f32x4::splat(best[i].t * SLAB_SLACK);
-                        entered[i] = pre[i].slab(&block.bounds, tmin_v, limit_i).1 & leaves;
-                        any |= entered[i];
+                    // Each ray's own slab test of each leaf lane, four rays per SIMD test (the
+                    // lane's planes less the shared origin, times each ray's reciprocal: the
+                    // very operations of `WidePre::slab`), then, pack by pack, the triangle
+                    // tests of the rays that enter the pack's lane (the pack's corners relative
+                    // to the shared origin made once).
+                    let mut rays_in = [0u32; LANES];
+                    let mut any = 0u32;
+                    let mut lanes = leaves;
+                    while lanes != 0 {
+                        let lane = lanes.trailing_zeros() as usize;
+                        lanes &= lanes - 1;
+                        let plane = |w: usize| block.bounds[w].as_array_ref()[lane];
+                        let rel: [[f32x4; 2]; 3] = std::array::from_fn(|a| {
+                            let s = ia.sign[a] & 1;
+                            [
+                                f32x4::splat(plane(a + 3 * s) - origin[a]),
+                                f32x4::splat(plane(a + 3 - 3 * s) - origin[a]),
+                            ]
+                        });
+                        let mut m = 0u32;
+                        for (g, inv) in inv4[..groups].iter().enumerate() {
+                            let limit4 = f32x4::from(std::array::from_fn::<f32, LANES, _>(|j| {
+                                best[(LANES * g + j).min(n - 1)].t
+                            })) * slack;
+                            let mut near = tmin_v;
+                            let mut far = limit4;
+                            for a in 0..3 {
+                                near = max_keep(rel[a][0] * inv[a], near);
+                                far = min_keep(rel[a][1] * inv[a], far);
+                            }
+                            m |= (near.cmp_le(far * slack).move_mask() as u32) << (LANES * g);
+                        }
+                        rays_in[lane] = m & all_rays;
+                        if rays_in[lane] != 0 {
+                            any |= 1 << lane;
+                        }
                     }
                     while any != 0 {
                         let lane = any.trailing_zeros() as usize;
@@ -750,10 +790,10 @@ impl<const K: usize> WideBvh<K> {
                         let count = block.packs[lane] as usize;
                         for pack in &self.packs[first..first + count] {
                             let rel = pre[0].relative(pack);
-                            for i in 0..n {
-                                if entered[i] & (1 << lane) == 0 {
-                                    continue;
-                                }
+                            let mut who = rays_in[lane];
+                            while who != 0 {
+                                let i = who.trailing_zeros() as usize;
+                                who &= who - 1;
                                 let b = &mut best[i];
                                 let Some((mut mask, t, u, v)) =
                                     pre[i].triangles_from(pack, &rel, tmin, b.t)
