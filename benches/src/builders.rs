@@ -121,6 +121,12 @@ pub trait Tracer: Sync {
     fn closest_coherent(&self, rays: &[Ray]) -> usize {
         rays.iter().filter(|r| self.closest(r).is_some()).count()
     }
+    /// How many of `rays` (at most [`COHERENT_RUN`] shadow rays of a camera's hits towards one
+    /// light, in image order) are occluded, traced the way the library traces such rays best:
+    /// by default one by one.
+    fn occluded_coherent(&self, rays: &[Ray]) -> usize {
+        rays.iter().filter(|r| self.occluded(r)).count()
+    }
 }
 
 impl<T: Tracer + ?Sized> Tracer for &T {
@@ -132,5 +138,8 @@ impl<T: Tracer + ?Sized> Tracer for &T {
     }
     fn closest_coherent(&self, rays: &[Ray]) -> usize {
         (**self).closest_coherent(rays)
+    }
+    fn occluded_coherent(&self, rays: &[Ray]) -> usize {
+        (**self).occluded_coherent(rays)
     }
 }

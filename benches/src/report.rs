@@ -191,7 +191,9 @@ pub fn markdown(res: &Results, args: &Args) -> String {
          rays are handed to each tracer in runs of 256 in image order, which it traces as it traces coherent \
          rays best: ours in packets of 16 (`CpuTracer::closest_hits_in_order`), Embree's scene with \
          `rtcIntersect8`/`16` and the coherent-rays hint, obvhs, `bvh` and `parry3d` one by one (no packet \
-         interface); shadow and random rays one by one. Frame ms = \
+         interface); shadow rays likewise, Embree's with `rtcOccluded8`/`16`, ours one by one (our shadow \
+         packets were slower: docs/performance.md), the Rust peers one by one; random rays one by one. \
+         Frame ms = \
          build + primary and shadow rays of a 1024x768 frame at the all-thread rates. As for the builds, after \
          each scene's rows our tracer over the default tree and Embree's scene trace every ray set once more \
          in alternation ({} pairs per set, all threads), and the tracing target reads the median of the pairs' \
@@ -529,16 +531,24 @@ fn embree_scene_tracing_target(out: &mut String, res: &Results, scene: &str) {
                             )
                         })
                         .collect();
-                    let single = p.primary_single;
+                    let speed = |q: crate::timing::Paired| {
+                        format!(
+                            "{:.2}x ({:.2}–{:.2}x)",
+                            1.0 / q.median_ratio,
+                            1.0 / q.max_ratio,
+                            1.0 / q.min_ratio
+                        )
+                    };
                     (
                         ps.map(|q| 1.0 / q.median_ratio).to_vec(),
                         format!(
-                            "alternating, {} pairs, median speed ratio: {}; primary rays handed over one by one (ours `closest_hit`, Embree `rtcIntersect1`): {:.2}x ({:.2}–{:.2}x)",
+                            "alternating, {} pairs, median speed ratio, each tracer's best interface for the \
+                             kind: {}; both handed the rays one by one (ours `closest_hit`/`any_hit`, Embree \
+                             `rtcIntersect1`/`rtcOccluded1`): primary {}, shadow {}",
                             p.primary.pairs,
                             detail.join(", "),
-                            1.0 / single.median_ratio,
-                            1.0 / single.max_ratio,
-                            1.0 / single.min_ratio
+                            speed(p.primary_single),
+                            speed(p.shadow_single),
                         ),
                     )
                 }

@@ -204,8 +204,10 @@ pub struct PairedTraceRow {
     pub primary: Paired,
     /// Primary rays handed over one by one ([`Tracer::closest`]).
     pub primary_single: Paired,
-    /// Shadow rays.
+    /// Shadow rays, handed over in runs ([`Tracer::occluded_coherent`]).
     pub shadow: Paired,
+    /// Shadow rays handed over one by one ([`Tracer::occluded`]).
+    pub shadow_single: Paired,
     /// Random rays.
     pub random: Paired,
 }
@@ -351,10 +353,10 @@ pub fn peer_builders() -> Vec<Box<dyn Builder>> {
     v
 }
 
-/// Mrays/s of `f` over `rays` on the current rayon pool: one untimed pass (caches, pool
-/// start-up), then the median of three.
-fn rays_per_s(rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)) -> f64 {
-    if rays.is_empty() {
+/// Mrays/s of `trace`, which traces `n` rays on the current rayon pool: one untimed pass
+/// (caches, pool start-up), then the median of three.
+fn traced_per_s(n: usize, trace: &dyn Fn() -> usize) -> f64 {
+    if n == 0 {
         return 0.0;
     }
     let (t, _) = measure(
@@ -362,9 +364,9 @@ fn rays_per_s(rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)) -> f64 {
             warmup: 1,
             measured: 3,
         },
-        || count_rays(rays, f),
+        trace,
     );
-    rays.len() as f64 / t.median_ms / 1e3
+    n as f64 / t.median_ms / 1e3
 }
 
 /// How many of `rays` `f` holds for, the rays traced on all threads of the current pool.
@@ -380,19 +382,12 @@ fn count_coherent(rays: &[Ray], tracer: &dyn Tracer) -> usize {
         .sum()
 }
 
-/// Mrays/s of [`count_coherent`] over `rays`, measured as [`rays_per_s`] measures.
-fn coherent_rays_per_s(rays: &[Ray], tracer: &dyn Tracer) -> f64 {
-    if rays.is_empty() {
-        return 0.0;
-    }
-    let (t, _) = measure(
-        Repeats {
-            warmup: 1,
-            measured: 3,
-        },
-        || count_coherent(rays, tracer),
-    );
-    rays.len() as f64 / t.median_ms / 1e3
+/// How many of the shadow rays `rays` are occluded, handed to `tracer` in runs of
+/// [`COHERENT_RUN`] in image order ([`Tracer::occluded_coherent`]) on all threads.
+fn count_coherent_occluded(rays: &[Ray], tracer: &dyn Tracer) -> usize {
+    rays.par_chunks(COHERENT_RUN)
+        .map(|run| tracer.occluded_coherent(run))
+        .sum()
 }
 
 /// The inputs of two builders, prepared once (untimed); they outlive every tree built from
@@ -407,17 +402,21 @@ fn trace(
     setup_ms: f64,
     one: &rayon::ThreadPool,
 ) -> TraceRow {
-    let closest = |r: &Ray| tracer.closest(r).is_some();
-    let occluded = |r: &Ray| tracer.occluded(r);
-    let both = |rays: &[Ray], f: &(dyn Fn(&Ray) -> bool + Sync)| {
-        [rays_per_s(rays, f), one.install(|| rays_per_s(rays, f))]
+    // All threads, then one.
+    let both = |n: usize, trace: &(dyn Fn() -> usize + Sync)| {
+        [
+            traced_per_s(n, trace),
+            one.install(|| traced_per_s(n, trace)),
+        ]
     };
-    let primary = [
-        coherent_rays_per_s(&sets.primary, tracer),
-        one.install(|| coherent_rays_per_s(&sets.primary, tracer)),
-    ];
-    let shadow = both(&sets.shadow, &occluded);
-    let random = both(&sets.random, &closest);
+    let closest = |r: &Ray| tracer.closest(r).is_some();
+    let primary = both(sets.primary.len(), &|| {
+        count_coherent(&sets.primary, tracer)
+    });
+    let shadow = both(sets.shadow.len(), &|| {
+        count_coherent_occluded(&sets.shadow, tracer)
+    });
+    let random = both(sets.random.len(), &|| count_rays(&sets.random, &closest));
     let primary_hits = count_coherent(&sets.primary, tracer);
     // A 1024x768 frame: one primary ray per pixel and one shadow ray per primary hit, at the
     // measured hit rate.
@@ -490,6 +489,11 @@ fn trace_paired(
         ),
         shadow: measure_paired(
             pairs,
+            || count_coherent_occluded(&sets.shadow, ta.as_ref()),
+            || count_coherent_occluded(&sets.shadow, tb.as_ref()),
+        ),
+        shadow_single: measure_paired(
+            pairs,
             || count_rays(&sets.shadow, &occluded_a),
             || count_rays(&sets.shadow, &occluded_b),
         ),
@@ -515,7 +519,7 @@ fn frame_paired(
         let built = builder.build(input);
         if let Some(t) = built.tracer(scene) {
             std::hint::black_box(count_coherent(&sets.primary, t.as_ref()));
-            std::hint::black_box(count_rays(&sets.shadow, &|r| t.occluded(r)));
+            std::hint::black_box(count_coherent_occluded(&sets.shadow, t.as_ref()));
         }
         // Freeing the tree is left out of the frame, as a frame loop keeps its memory.
         built
@@ -705,12 +709,13 @@ pub fn run(args: &Args) -> Result<(), String> {
             });
             if let Some(row) = trace_paired(builders, &inputs, &scene, &sets, pairs) {
                 eprintln!(
-                    "  {} / {}, tracing alternating: primary {:.3}x (one by one {:.3}x), shadow {:.3}x, random {:.3}x its speed ({pairs} pairs)",
+                    "  {} / {}, tracing alternating: primary {:.3}x (one by one {:.3}x), shadow {:.3}x (one by one {:.3}x), random {:.3}x its speed ({pairs} pairs)",
                     row.a,
                     row.b,
                     1.0 / row.primary.median_ratio,
                     1.0 / row.primary_single.median_ratio,
                     1.0 / row.shadow.median_ratio,
+                    1.0 / row.shadow_single.median_ratio,
                     1.0 / row.random.median_ratio,
                 );
                 paired_trace.push(row);

@@ -222,6 +222,18 @@ mod imp {
             ctx: *mut IntersectContext,
             rayhit: *mut RtcRayHitN<16>,
         );
+        fn rtcOccluded8(
+            valid: *const ValidN<8>,
+            scene: *mut c_void,
+            ctx: *mut IntersectContext,
+            ray: *mut RtcRayHitN<8>,
+        );
+        fn rtcOccluded16(
+            valid: *const ValidN<16>,
+            scene: *mut c_void,
+            ctx: *mut IntersectContext,
+            ray: *mut RtcRayHitN<16>,
+        );
         fn rtcGetDeviceProperty(device: Device, property: u32) -> isize;
     }
 
@@ -710,22 +722,34 @@ mod imp {
         /// In packets (`rtcIntersect16` where the CPU has 16-wide SIMD, else `rtcIntersect8`)
         /// with the coherent-rays hint, Embree's interface for primary rays.
         fn closest_coherent(&self, rays: &[Ray]) -> usize {
-            static NATIVE16: OnceLock<bool> = OnceLock::new();
-            // SAFETY: a valid device; the property is a plain query.
-            let native16 = *NATIVE16.get_or_init(
-                || unsafe { rtcGetDeviceProperty(device(), PROPERTY_NATIVE_RAY16) } > 0,
-            );
-            if native16 {
-                rays.chunks(16).map(|c| self.packet::<16>(c)).sum()
+            if native16() {
+                rays.chunks(16).map(|c| self.packet::<16>(c, false)).sum()
             } else {
-                rays.chunks(8).map(|c| self.packet::<8>(c)).sum()
+                rays.chunks(8).map(|c| self.packet::<8>(c, false)).sum()
+            }
+        }
+        /// In packets too (`rtcOccluded16`/`8`, the coherent-rays hint).
+        fn occluded_coherent(&self, rays: &[Ray]) -> usize {
+            if native16() {
+                rays.chunks(16).map(|c| self.packet::<16>(c, true)).sum()
+            } else {
+                rays.chunks(8).map(|c| self.packet::<8>(c, true)).sum()
             }
         }
     }
 
+    /// Whether the CPU has Embree's native 16-ray packets (AVX-512); else 8 (AVX2) are native.
+    fn native16() -> bool {
+        static NATIVE16: OnceLock<bool> = OnceLock::new();
+        // SAFETY: a valid device; the property is a plain query.
+        *NATIVE16
+            .get_or_init(|| unsafe { rtcGetDeviceProperty(device(), PROPERTY_NATIVE_RAY16) } > 0)
+    }
+
     impl SceneTree {
-        /// Traces up to `N` rays (8 or 16) as one packet; returns how many hit.
-        fn packet<const N: usize>(&self, rays: &[Ray]) -> usize {
+        /// Traces up to `N` rays (8 or 16) as one packet, closest hits or (`occlusion`) any hits;
+        /// returns how many hit.
+        fn packet<const N: usize>(&self, rays: &[Ray], occlusion: bool) -> usize {
             debug_assert!(rays.len() <= N);
             let mut rh = RtcRayHitN::<N> {
                 org: [[0.0; N]; 3],
@@ -758,6 +782,30 @@ mod imp {
             };
             // SAFETY: committed scene; the packet and mask are 64-byte aligned and laid out as
             // rtcore_ray.h's RTCRayHit8/16; N is 8 or 16 as the call expects.
+            if occlusion {
+                // SAFETY: as below; the occlusion calls read and write the ray part only.
+                unsafe {
+                    if N == 16 {
+                        rtcOccluded16(
+                            &valid as *const ValidN<N> as *const ValidN<16>,
+                            self.scene,
+                            &mut ctx,
+                            &mut rh as *mut RtcRayHitN<N> as *mut RtcRayHitN<16>,
+                        )
+                    } else {
+                        rtcOccluded8(
+                            &valid as *const ValidN<N> as *const ValidN<8>,
+                            self.scene,
+                            &mut ctx,
+                            &mut rh as *mut RtcRayHitN<N> as *mut RtcRayHitN<8>,
+                        )
+                    }
+                };
+                return rh.tfar[..rays.len()]
+                    .iter()
+                    .filter(|&&t| t == f32::NEG_INFINITY)
+                    .count();
+            }
             unsafe {
                 if N == 16 {
                     rtcIntersect16(
