@@ -418,6 +418,14 @@ fn trace(
     });
     let random = both(sets.random.len(), &|| count_rays(&sets.random, &closest));
     let primary_hits = count_coherent(&sets.primary, tracer);
+    // The runs and the one-ray calls should see the same scene.
+    let one_by_one = count_rays(&sets.primary, &closest);
+    if one_by_one != primary_hits {
+        eprintln!(
+            "  note: {primary_hits} primary hits in runs, {one_by_one} one by one ({} rays)",
+            sets.primary.len()
+        );
+    }
     // A 1024x768 frame: one primary ray per pixel and one shadow ray per primary hit, at the
     // measured hit rate.
     let pixels = 1024.0 * 768.0;

@@ -210,29 +210,26 @@ mod imp {
         fn rtcCommitScene(scene: *mut c_void);
         fn rtcIntersect1(scene: *mut c_void, ctx: *mut IntersectContext, rayhit: *mut RtcRayHit);
         fn rtcOccluded1(scene: *mut c_void, ctx: *mut IntersectContext, ray: *mut RtcRay);
+        // The packet calls, with untyped packet pointers so that one signature serves the four
+        // (`const int* valid, RTCScene, RTCIntersectContext*, RTCRayHit8/16*` or `RTCRay8/16*`).
         fn rtcIntersect8(
-            valid: *const ValidN<8>,
-            scene: *mut c_void,
-            ctx: *mut IntersectContext,
-            rayhit: *mut RtcRayHitN<8>,
+            v: *const c_void,
+            s: *mut c_void,
+            c: *mut IntersectContext,
+            r: *mut c_void,
         );
         fn rtcIntersect16(
-            valid: *const ValidN<16>,
-            scene: *mut c_void,
-            ctx: *mut IntersectContext,
-            rayhit: *mut RtcRayHitN<16>,
+            v: *const c_void,
+            s: *mut c_void,
+            c: *mut IntersectContext,
+            r: *mut c_void,
         );
-        fn rtcOccluded8(
-            valid: *const ValidN<8>,
-            scene: *mut c_void,
-            ctx: *mut IntersectContext,
-            ray: *mut RtcRayHitN<8>,
-        );
+        fn rtcOccluded8(v: *const c_void, s: *mut c_void, c: *mut IntersectContext, r: *mut c_void);
         fn rtcOccluded16(
-            valid: *const ValidN<16>,
-            scene: *mut c_void,
-            ctx: *mut IntersectContext,
-            ray: *mut RtcRayHitN<16>,
+            v: *const c_void,
+            s: *mut c_void,
+            c: *mut IntersectContext,
+            r: *mut c_void,
         );
         fn rtcGetDeviceProperty(device: Device, property: u32) -> isize;
     }
@@ -750,7 +747,7 @@ mod imp {
         /// Traces up to `N` rays (8 or 16) as one packet, closest hits or (`occlusion`) any hits;
         /// returns how many hit.
         fn packet<const N: usize>(&self, rays: &[Ray], occlusion: bool) -> usize {
-            debug_assert!(rays.len() <= N);
+            debug_assert!(rays.len() <= N && (N == 8 || N == 16));
             let mut rh = RtcRayHitN::<N> {
                 org: [[0.0; N]; 3],
                 tnear: [0.0; N],
@@ -780,49 +777,34 @@ mod imp {
                 flags: CONTEXT_COHERENT,
                 ..context()
             };
-            // SAFETY: committed scene; the packet and mask are 64-byte aligned and laid out as
-            // rtcore_ray.h's RTCRayHit8/16; N is 8 or 16 as the call expects.
+            let call: unsafe extern "C" fn(
+                *const c_void,
+                *mut c_void,
+                *mut IntersectContext,
+                *mut c_void,
+            ) = match (N, occlusion) {
+                (16, false) => rtcIntersect16,
+                (16, true) => rtcOccluded16,
+                (_, false) => rtcIntersect8,
+                (_, true) => rtcOccluded8,
+            };
+            // SAFETY: committed scene; the packet and the mask are 64-byte aligned and laid out as
+            // rtcore_ray.h's RTCRayHit8/16 (whose ray part the occlusion calls read and write);
+            // N is 8 or 16 as the call picked expects.
+            unsafe {
+                call(
+                    &valid as *const ValidN<N> as *const c_void,
+                    self.scene,
+                    &mut ctx,
+                    &mut rh as *mut RtcRayHitN<N> as *mut c_void,
+                )
+            };
             if occlusion {
-                // SAFETY: as below; the occlusion calls read and write the ray part only.
-                unsafe {
-                    if N == 16 {
-                        rtcOccluded16(
-                            &valid as *const ValidN<N> as *const ValidN<16>,
-                            self.scene,
-                            &mut ctx,
-                            &mut rh as *mut RtcRayHitN<N> as *mut RtcRayHitN<16>,
-                        )
-                    } else {
-                        rtcOccluded8(
-                            &valid as *const ValidN<N> as *const ValidN<8>,
-                            self.scene,
-                            &mut ctx,
-                            &mut rh as *mut RtcRayHitN<N> as *mut RtcRayHitN<8>,
-                        )
-                    }
-                };
                 return rh.tfar[..rays.len()]
                     .iter()
                     .filter(|&&t| t == f32::NEG_INFINITY)
                     .count();
             }
-            unsafe {
-                if N == 16 {
-                    rtcIntersect16(
-                        &valid as *const ValidN<N> as *const ValidN<16>,
-                        self.scene,
-                        &mut ctx,
-                        &mut rh as *mut RtcRayHitN<N> as *mut RtcRayHitN<16>,
-                    )
-                } else {
-                    rtcIntersect8(
-                        &valid as *const ValidN<N> as *const ValidN<8>,
-                        self.scene,
-                        &mut ctx,
-                        &mut rh as *mut RtcRayHitN<N> as *mut RtcRayHitN<8>,
-                    )
-                }
-            };
             rh.geom_id[..rays.len()]
                 .iter()
                 .filter(|&&g| g != INVALID_ID)
