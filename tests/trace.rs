@@ -93,6 +93,36 @@ fn camera_runs(scene: &Scene, runs: usize, seed: u64) -> Vec<Ray> {
     rays
 }
 
+/// Runs of shadow-like rays, which the wide layouts trace in any-hit packets where the CPU has
+/// AVX: per run, 24 segments from points of a random triangle (its vertices, its edges, its
+/// inside) and around it to one point in or near the box.
+fn shadow_runs(scene: &Scene, runs: usize, seed: u64) -> Vec<Ray> {
+    let b = scene.mesh().bounds();
+    let mut g = Lcg(seed);
+    let ext: Vec<f32> = (0..3).map(|a| b.max[a] - b.min[a]).collect();
+    let mut rays = Vec::with_capacity(24 * runs);
+    for _ in 0..runs {
+        let light: [f32; 3] =
+            std::array::from_fn(|a| g.range(b.min[a] - 0.2 * ext[a], b.max[a] + 0.2 * ext[a]));
+        let t = (g.unit() * scene.triangles.len() as f32) as usize % scene.triangles.len();
+        let v = scene.triangles[t].map(|k| scene.positions[k as usize]);
+        for j in 0..24 {
+            let (s, r) = (g.unit(), g.unit());
+            let p: [f32; 3] = match j % 4 {
+                0 => v[j / 4 % 3],
+                1 => std::array::from_fn(|a| v[0][a] + s * (v[2][a] - v[0][a])),
+                2 => std::array::from_fn(|a| {
+                    v[0][a] + s * (v[1][a] - v[0][a]) + (1.0 - s) * r * (v[2][a] - v[0][a])
+                }),
+                _ => std::array::from_fn(|a| v[1][a] + g.range(-0.05, 0.05) * ext[a]),
+            };
+            let d = std::array::from_fn(|a| light[a] - p[a]);
+            rays.push(Ray::segment(p, d, if j % 2 == 0 { 1.0 } else { 0.999 }));
+        }
+    }
+    rays
+}
+
 /// Checks the CPU tracer over every layout (binary, 4- and 8-wide) against brute force on
 /// `rays`, with the paper's leaves of 4 and with leaves of 8 (two triangle packs per leaf);
 /// returns how many rays hit.
@@ -150,6 +180,7 @@ fn cpu_tracer_matches_brute_force_on_fixtures() {
     for (scene, seed) in [(fixtures::cornell_box(), 1), (fixtures::sphere_field(3), 2)] {
         let mut rays = rays_for(&scene, 6000, seed);
         rays.extend(camera_runs(&scene, 100, seed));
+        rays.extend(shadow_runs(&scene, 100, seed));
         let hits = check_against_brute_force(&scene, &rays);
         // The check is only worth something when rays do hit.
         assert!(
@@ -182,6 +213,7 @@ fn cpu_tracer_matches_brute_force_on_a_random_soup() {
     }
     let mut rays = rays_for(&scene, 4000, 3);
     rays.extend(camera_runs(&scene, 100, 4));
+    rays.extend(shadow_runs(&scene, 100, 5));
     assert!(check_against_brute_force(&scene, &rays) > 1000);
 }
 
@@ -213,6 +245,7 @@ fn ties_and_degenerate_scenes() {
     scene.material_of = vec![0; scene.triangles.len()];
     let mut rays = rays_for(&scene, 3000, 4);
     rays.extend(camera_runs(&scene, 60, 5));
+    rays.extend(shadow_runs(&scene, 60, 6));
     assert!(check_against_brute_force(&scene, &rays) > 100);
     // Straight down onto the doubled quad: the lower-numbered copy wins.
     let mesh = scene.mesh();

@@ -73,6 +73,19 @@ impl Tracer for OurTracer {
             .count();
         hits[..n].iter().filter(|h| h.is_hit()).count() + rest
     }
+    /// In packets of eight where the layout is wide and the CPU has AVX
+    /// (`CpuTracer::any_hits_in_order`).
+    fn occluded_coherent(&self, rays: &[Ray]) -> usize {
+        let n = rays.len().min(COHERENT_RUN);
+        let mut ours = [TraceRay::new([0.0; 3], [0.0; 3]); COHERENT_RUN];
+        for (o, r) in ours.iter_mut().zip(&rays[..n]) {
+            *o = TraceRay::segment(r.origin, r.dir, r.tmax);
+        }
+        let mut occluded = [false; COHERENT_RUN];
+        self.0.any_hits_in_order(&ours[..n], &mut occluded[..n]);
+        let rest = rays[n..].iter().filter(|r| self.occluded(r)).count();
+        occluded[..n].iter().filter(|&&o| o).count() + rest
+    }
 }
 
 /// One of our builders whose tree is traced through another layout than the default: the

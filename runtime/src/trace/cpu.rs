@@ -229,6 +229,27 @@ impl CpuTracer {
         }
     }
 
+    /// Whether each ray of `rays` meets a triangle in its interval, into `occluded`, on the
+    /// calling thread: [`CpuTracer::any_hit`]'s answers. With a wide layout on a CPU with AVX,
+    /// runs of rays with the same direction signs (shadow rays towards one light, in image
+    /// order) are traced in packets of eight ([`super::wide::WideBvh::any_hits`]).
+    /// [`RayTracer::occluded`] spreads a batch over rayon's threads in runs of this.
+    ///
+    /// # Panics
+    /// When `occluded` is not as long as `rays`.
+    pub fn any_hits_in_order(&self, rays: &[Ray], occluded: &mut [bool]) {
+        assert_eq!(rays.len(), occluded.len(), "one answer per ray");
+        match self.layout {
+            TraceBvh::Binary => {
+                for (r, o) in rays.iter().zip(occluded) {
+                    *o = self.any_hit(r);
+                }
+            }
+            TraceBvh::Wide4 => self.wide.0.any_hits(rays, occluded),
+            TraceBvh::Wide8 => self.wide.1.any_hits(rays, occluded),
+        }
+    }
+
     /// True when any triangle meets `ray` in `[tmin, tmax]` (shadow rays); false for skip rays.
     pub fn any_hit(&self, ray: &Ray) -> bool {
         match self.layout {
@@ -361,11 +382,7 @@ impl RayTracer for CpuTracer {
         let me = &*self;
         rays.par_chunks(RAYS_PER_JOB)
             .zip(occluded.par_chunks_mut(RAYS_PER_JOB))
-            .for_each(|(rs, os)| {
-                for (r, o) in rs.iter().zip(os) {
-                    *o = me.any_hit(r);
-                }
-            });
+            .for_each(|(rs, os)| me.any_hits_in_order(rs, os));
         Ok(())
     }
 

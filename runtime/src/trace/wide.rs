@@ -858,6 +858,45 @@ impl<const K: usize> WideBvh<K> {
         true
     }
 
+    /// Whether each ray of `rays` meets a triangle in its interval, into `occluded`: the answers
+    /// of [`WideBvh::any_hit`]. On an x86-64 CPU with AVX (detected at run time), runs of up to
+    /// eight consecutive rays with the same direction signs (shadow rays from a camera's hits
+    /// towards one light, in image order) are traced as one packet, eight rays per SIMD box test:
+    /// each ray enters exactly the boxes its own test enters, and tests their triangles until its
+    /// first hit. Other rays, and every ray elsewhere, are traced one by one.
+    ///
+    /// # Panics
+    /// When `occluded` is not as long as `rays`.
+    pub fn any_hits(&self, rays: &[Ray], occluded: &mut [bool]) {
+        assert_eq!(rays.len(), occluded.len(), "one answer per ray");
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") && !self.blocks.is_empty() {
+            OCCLUSION_STACK.with_borrow_mut(|stack| {
+                let mut i = 0;
+                while i < rays.len() {
+                    let n = any_packet_run(&rays[i..], eight::RAYS);
+                    #[allow(unsafe_code)]
+                    // SAFETY: `occlusion_packet` only needs AVX, which the CPU has (checked
+                    // above).
+                    let traced = n >= MIN_PACKET_RAYS
+                        && unsafe {
+                            self.occlusion_packet(&rays[i..i + n], &mut occluded[i..i + n], stack)
+                        };
+                    if traced {
+                        i += n;
+                    } else {
+                        occluded[i] = self.any_hit(&rays[i]);
+                        i += 1;
+                    }
+                }
+            });
+            return;
+        }
+        for (r, o) in rays.iter().zip(occluded) {
+            *o = self.any_hit(r);
+        }
+    }
+
     /// True when any triangle meets `ray` in `[tmin, tmax]`; false for skip rays.
     pub fn any_hit(&self, ray: &Ray) -> bool {
         self.with_stack(|stack| self.traverse::<true>(ray, stack))
@@ -1077,6 +1116,156 @@ fn packet_run(rays: &[Ray]) -> usize {
         .iter()
         .take_while(|r| same(r))
         .count()
+}
+
+/// How many of the first rays of `rays` (at most `max`) can be one any-hit packet: they share
+/// the first ray's direction signs, and each has a finite origin and finite nonzero direction
+/// components (origins and intervals may differ). 0 when the first ray itself cannot.
+#[cfg(target_arch = "x86_64")]
+fn any_packet_run(rays: &[Ray], max: usize) -> usize {
+    let Some(r0) = rays.first() else { return 0 };
+    let fits = |r: &Ray| {
+        !r.is_skip()
+            && r.origin.iter().all(|x| x.is_finite())
+            && r.dir.iter().all(|&d| d.is_finite() && d != 0.0)
+    };
+    if !fits(r0) {
+        return 0;
+    }
+    let signs = |r: &Ray| r.dir.map(|d| d.is_sign_negative());
+    1 + rays[1..rays.len().min(max)]
+        .iter()
+        .take_while(|r| signs(r) == signs(r0) && fits(r))
+        .count()
+}
+
+#[cfg(target_arch = "x86_64")]
+thread_local! {
+    /// The any-hit packets' stack of the thread: an inner child word and the rays entering it.
+    static OCCLUSION_STACK: RefCell<Vec<(u32, u32)>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Any-hit packets of eight rays, one AVX register per ray quantity.
+#[cfg(target_arch = "x86_64")]
+mod eight {
+    use super::*;
+    use std::arch::x86_64::*;
+
+    /// Rays per any-hit packet.
+    pub(super) const RAYS: usize = 8;
+
+    /// A register of the eight rays' `f(i)` (ray `i` of the packet).
+    #[target_feature(enable = "avx")]
+    fn lanes(f: impl Fn(usize) -> f32) -> __m256 {
+        _mm256_setr_ps(f(0), f(1), f(2), f(3), f(4), f(5), f(6), f(7))
+    }
+
+    impl<const K: usize> WideBvh<K> {
+        /// The packet traversal of [`WideBvh::any_hits`] (`rays` pass [`any_packet_run`], at
+        /// most [`RAYS`]); false, tracing nothing, when a ray's reciprocal direction is not
+        /// finite. Every box is tested for each ray still without a hit that entered its
+        /// parent, by the operations of [`WidePre::slab`] (the box's planes less the ray's
+        /// origin, times its reciprocal; the same NaN rule and slack), one ray per lane: each
+        /// ray enters the very boxes it enters alone, and tests their triangles alone.
+        #[target_feature(enable = "avx")]
+        pub(super) fn occlusion_packet(
+            &self,
+            rays: &[Ray],
+            occluded: &mut [bool],
+            stack: &mut Vec<(u32, u32)>,
+        ) -> bool {
+            let n = rays.len();
+            debug_assert!((1..=RAYS).contains(&n));
+            let pre: [WidePre; RAYS] = std::array::from_fn(|i| WidePre::new(&rays[i.min(n - 1)]));
+            let inv = |i: usize, a: usize| pre[i.min(n - 1)].inv_dir[a].as_array_ref()[0];
+            if !(0..n).all(|i| (0..3).all(|a| inv(i, a).is_finite())) {
+                return false;
+            }
+            let ray = |i: usize| &rays[i.min(n - 1)];
+            let org: [__m256; 3] = std::array::from_fn(|a| lanes(|i| ray(i).origin[a]));
+            let inv8: [__m256; 3] = std::array::from_fn(|a| lanes(|i| inv(i, a)));
+            let tmin8 = lanes(|i| ray(i).tmin);
+            let slack = _mm256_set1_ps(SLAB_SLACK);
+            let limit8 = _mm256_mul_ps(lanes(|i| ray(i).tmax), slack);
+            let sign = pre[0].sign;
+            // The rays still without a hit.
+            let mut open: u32 = (1 << n) - 1;
+            stack.clear();
+            let mut cur = (self.root, open);
+            'walk: loop {
+                let (word, entered) = cur;
+                if let (Some(node), true) = (self.node(word), entered & open != 0) {
+                    let mut inner = [(0u32, 0u32); MAX_WIDTH];
+                    let mut inner_len = 0;
+                    for block in node {
+                        for lane in 0..LANES {
+                            let child = block.child[lane];
+                            if child == EMPTY {
+                                continue;
+                            }
+                            let plane =
+                                |w: usize| _mm256_set1_ps(block.bounds[w].as_array_ref()[lane]);
+                            let mut near = tmin8;
+                            let mut far = limit8;
+                            for a in 0..3 {
+                                let s = sign[a] & 1;
+                                let t_lo =
+                                    _mm256_mul_ps(_mm256_sub_ps(plane(a + 3 * s), org[a]), inv8[a]);
+                                let t_hi = _mm256_mul_ps(
+                                    _mm256_sub_ps(plane(a + 3 - 3 * s), org[a]),
+                                    inv8[a],
+                                );
+                                // MAXPS/MINPS keep the second operand when either is NaN, as
+                                // `max_keep` and `min_keep` do.
+                                near = _mm256_max_ps(t_lo, near);
+                                far = _mm256_min_ps(t_hi, far);
+                            }
+                            let inside =
+                                _mm256_cmp_ps::<_CMP_LE_OQ>(near, _mm256_mul_ps(far, slack));
+                            let m = _mm256_movemask_ps(inside) as u32 & entered & open;
+                            if m == 0 {
+                                continue;
+                            }
+                            let packs = block.packs[lane];
+                            if packs == 0 {
+                                inner[inner_len] = (child, m);
+                                inner_len += 1;
+                                continue;
+                            }
+                            let mut who = m;
+                            while who != 0 {
+                                let i = who.trailing_zeros() as usize;
+                                who &= who - 1;
+                                let r = &rays[i];
+                                for pack in &self.packs[child as usize..(child + packs) as usize] {
+                                    if pre[i]
+                                        .triangles(pack, r.tmin, r.tmax)
+                                        .is_some_and(|h| h.0 != 0)
+                                    {
+                                        open &= !(1 << i);
+                                        break;
+                                    }
+                                }
+                            }
+                            if open == 0 {
+                                break 'walk;
+                            }
+                        }
+                    }
+                    // In lane order, as one by one: the first lane pops first.
+                    stack.extend(inner[..inner_len].iter().rev());
+                }
+                match stack.pop() {
+                    Some(e) => cur = e,
+                    None => break,
+                }
+            }
+            for (i, o) in occluded.iter_mut().enumerate() {
+                *o = open & (1 << i) == 0;
+            }
+            true
+        }
+    }
 }
 
 /// The direction's largest component, ties to the lower axis: the sheared space's `kz`
@@ -1546,7 +1735,8 @@ mod tests {
     }
 
     /// Camera rays traced in packets find the hits of the one-ray traversal, bit for bit
-    /// (distance, triangle, barycentrics), from inside and outside the scene, on both widths.
+    /// (distance, triangle, barycentrics), from inside and outside the scene, on both widths;
+    /// shadow rays from those hits are occluded in packets exactly when one by one.
     #[test]
     fn packets_find_the_hits_of_single_rays() {
         let scene = crate::procedural::soup(20_000, 11);
@@ -1577,6 +1767,32 @@ mod tests {
             w4.closest_hits(&rays, &mut packed);
             for (r, p) in rays.iter().zip(&packed) {
                 assert_eq!(bits(p), bits(&w4.closest_hit(r)), "wide4, {r:?}");
+            }
+            // Shadow rays from the hits towards a light (any-hit packets where there is AVX).
+            let light = [0.3, 1.2, 0.6];
+            let shadow: Vec<Ray> = rays
+                .iter()
+                .zip(&packed)
+                .filter(|(_, p)| p.is_hit())
+                .map(|(r, p)| {
+                    let q = r.at(p.t * 0.9999);
+                    Ray::segment(q, std::array::from_fn(|a| light[a] - q[a]), 0.999)
+                })
+                .collect();
+            let mut occluded = vec![false; shadow.len()];
+            w8.any_hits(&shadow, &mut occluded);
+            let blocked = occluded.iter().filter(|&&o| o).count();
+            assert!(
+                blocked > 0 && blocked < shadow.len(),
+                "{blocked} of {}",
+                shadow.len()
+            );
+            for (r, &o) in shadow.iter().zip(&occluded) {
+                assert_eq!(o, w8.any_hit(r), "wide8 shadow {r:?}");
+            }
+            w4.any_hits(&shadow, &mut occluded);
+            for (r, &o) in shadow.iter().zip(&occluded) {
+                assert_eq!(o, w4.any_hit(r), "wide4 shadow {r:?}");
             }
         }
         assert!(hit > w * h, "{hit} hits");
