@@ -191,9 +191,9 @@ pub fn markdown(res: &Results, args: &Args) -> String {
          rays are handed to each tracer in runs of 256 in image order, which it traces as it traces coherent \
          rays best: ours in packets of 16 (`CpuTracer::closest_hits_in_order`), Embree's scene with \
          `rtcIntersect8`/`16` and the coherent-rays hint, obvhs, `bvh` and `parry3d` one by one (no packet \
-         interface); shadow rays likewise, Embree's with `rtcOccluded8`/`16`, ours one by one (our shadow \
-         packets were slower: docs/performance.md), the Rust peers one by one; random rays one by one. \
-         Frame ms = \
+         interface); shadow rays likewise, Embree's with `rtcOccluded8`/`16`, ours in packets of eight \
+         where the CPU has AVX (`CpuTracer::any_hits_in_order`), the Rust peers one by one; random \
+         rays one by one. Frame ms = \
          build + primary and shadow rays of a 1024x768 frame at the all-thread rates. As for the builds, after \
          each scene's rows our tracer over the default tree and Embree's scene trace every ray set once more \
          in alternation ({} pairs per set, all threads), and the tracing target reads the median of the pairs' \
