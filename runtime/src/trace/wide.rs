@@ -1089,40 +1089,29 @@ thread_local! {
     static PACKET_STACK: RefCell<Vec<(u32, f32)>> = const { RefCell::new(Vec::new()) };
 }
 
-/// How many of the first rays of `rays` (at most [`PACKET_RAYS`]) can be one packet: they share
-/// the first ray's origin, `tmin`, direction signs and largest direction component (so one
-/// axis order of the triangle test), and each has a finite origin and finite
-/// nonzero direction components (so that every slab distance is a number, never NaN, once the
-/// packet has checked that the reciprocals are finite too). 0 when the first ray itself cannot.
+/// How many of the first rays of `rays` (at most [`PACKET_RAYS`]) can be one packet of closest
+/// hits: they share the first ray's origin, `tmin`, direction signs and largest direction
+/// component (so one axis order of the triangle test), and each fits a packet ([`run_of`]).
 fn packet_run(rays: &[Ray]) -> usize {
-    let Some(r0) = rays.first() else { return 0 };
-    let fits = |r: &Ray| {
-        !r.is_skip()
-            && r.origin.iter().all(|x| x.is_finite())
-            && r.dir.iter().all(|&d| d.is_finite() && d != 0.0)
-    };
-    if !fits(r0) {
-        return 0;
-    }
-    let signs = |r: &Ray| r.dir.map(|d| d.is_sign_negative());
-    let same = |r: &Ray| {
+    run_of(rays, PACKET_RAYS, |r, r0| {
         r.origin.map(f32::to_bits) == r0.origin.map(f32::to_bits)
             && r.tmin.to_bits() == r0.tmin.to_bits()
-            && signs(r) == signs(r0)
             && major_axis(r.dir) == major_axis(r0.dir)
-            && fits(r)
-    };
-    1 + rays[1..rays.len().min(PACKET_RAYS)]
-        .iter()
-        .take_while(|r| same(r))
-        .count()
+    })
 }
 
 /// How many of the first rays of `rays` (at most `max`) can be one any-hit packet: they share
-/// the first ray's direction signs, and each has a finite origin and finite nonzero direction
-/// components (origins and intervals may differ). 0 when the first ray itself cannot.
+/// the first ray's direction signs (origins and intervals may differ), each fitting a packet.
 #[cfg(target_arch = "x86_64")]
 fn any_packet_run(rays: &[Ray], max: usize) -> usize {
+    run_of(rays, max, |_, _| true)
+}
+
+/// How many of the first rays of `rays` (at most `max`) have the first ray's direction signs,
+/// are `alike` it, and fit a packet: a finite origin and finite nonzero direction components (so
+/// that every slab distance is a number, never NaN, once the packet has checked that the
+/// reciprocals are finite too). 0 when the first ray itself does not fit.
+fn run_of(rays: &[Ray], max: usize, alike: impl Fn(&Ray, &Ray) -> bool) -> usize {
     let Some(r0) = rays.first() else { return 0 };
     let fits = |r: &Ray| {
         !r.is_skip()
@@ -1135,7 +1124,7 @@ fn any_packet_run(rays: &[Ray], max: usize) -> usize {
     let signs = |r: &Ray| r.dir.map(|d| d.is_sign_negative());
     1 + rays[1..rays.len().min(max)]
         .iter()
-        .take_while(|r| signs(r) == signs(r0) && fits(r))
+        .take_while(|r| signs(r) == signs(r0) && alike(r, r0) && fits(r))
         .count()
 }
 
