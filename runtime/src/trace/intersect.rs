@@ -18,6 +18,25 @@ const GAMMA3: f32 = 3.0 * (f32::EPSILON * 0.5) / (1.0 - 3.0 * (f32::EPSILON * 0.
 /// rounds a little past an equally distant hit is still entered, which keeps ties exact.
 pub const SLAB_SLACK: f32 = 1.0 + 2.0 * GAMMA3;
 
+/// The axis of a direction's largest component, ties to the lower axis: the sheared space's
+/// `kz` of the watertight test (the WGSL kernel uses the same rule).
+#[inline(always)]
+pub(crate) fn major_axis(d: [f32; 3]) -> usize {
+    largest(d.map(f32::abs))
+}
+
+/// [`major_axis`] of the direction whose components' magnitudes are `ad`.
+#[inline(always)]
+pub(crate) fn largest(ad: [f32; 3]) -> usize {
+    if ad[0] >= ad[1] && ad[0] >= ad[2] {
+        0
+    } else if ad[1] >= ad[2] {
+        1
+    } else {
+        2
+    }
+}
+
 /// What the slab test and the triangle test precompute once per ray.
 #[derive(Clone, Copy, Debug)]
 pub struct RayPre {
@@ -53,15 +72,7 @@ impl RayPre {
         ];
         let entry_word = std::array::from_fn(|a| if neg[a] { 4 + a } else { a });
         let exit_word = std::array::from_fn(|a| if neg[a] { a } else { 4 + a });
-        let ad = [d[0].abs(), d[1].abs(), d[2].abs()];
-        // Largest component; ties go to the lower axis (the WGSL kernel uses the same rule).
-        let kz = if ad[0] >= ad[1] && ad[0] >= ad[2] {
-            0
-        } else if ad[1] >= ad[2] {
-            1
-        } else {
-            2
-        };
+        let kz = major_axis(d);
         let mut kx = (kz + 1) % 3;
         let mut ky = (kx + 1) % 3;
         if d[kz] < 0.0 {

@@ -28,7 +28,7 @@
 //! segment, collapsed on its own (in parallel with the others) and stored as one run of blocks
 //! and packs behind the top of the tree: the same wide nodes in another order.
 
-use super::intersect::{RayPre, SLAB_SLACK};
+use super::intersect::{largest, major_axis, RayPre, SLAB_SLACK};
 use super::ray::{Hit, Ray};
 use rayon::prelude::*;
 use sahbvh_kernels::{Bvh, GpuNode, TriangleMesh};
@@ -691,11 +691,7 @@ impl<const K: usize> WideBvh<K> {
         debug_assert!((1..=PACKET_RAYS).contains(&n));
         let pre: [WidePre; PACKET_RAYS] =
             std::array::from_fn(|i| WidePre::new(&rays[i.min(n - 1)]));
-        let finite = pre[..n].iter().all(|p| {
-            let inv = p.inv_dir.map(|v| v.as_array_ref()[0]);
-            inv.iter().all(|x| x.is_finite())
-        });
-        if !finite {
+        if !pre[..n].iter().all(WidePre::finite_reciprocals) {
             return false;
         }
         let mut best: [Hit; PACKET_RAYS] = std::array::from_fn(|i| Hit {
@@ -1166,10 +1162,10 @@ mod eight {
             let n = rays.len();
             debug_assert!((1..=RAYS).contains(&n));
             let pre: [WidePre; RAYS] = std::array::from_fn(|i| WidePre::new(&rays[i.min(n - 1)]));
-            let inv = |i: usize, a: usize| pre[i.min(n - 1)].inv_dir[a].as_array_ref()[0];
-            if !(0..n).all(|i| (0..3).all(|a| inv(i, a).is_finite())) {
+            if !pre[..n].iter().all(WidePre::finite_reciprocals) {
                 return false;
             }
+            let inv = |i: usize, a: usize| pre[i.min(n - 1)].inv_dir[a].as_array_ref()[0];
             let ray = |i: usize| &rays[i.min(n - 1)];
             let org: [__m256; 3] = std::array::from_fn(|a| lanes(|i| ray(i).origin[a]));
             let inv8: [__m256; 3] = std::array::from_fn(|a| lanes(|i| inv(i, a)));
@@ -1254,19 +1250,6 @@ mod eight {
             }
             true
         }
-    }
-}
-
-/// The direction's largest component, ties to the lower axis: the sheared space's `kz`
-/// ([`WidePre::new`]'s rule), which with the signs fixes its whole axis order.
-fn major_axis(d: [f32; 3]) -> usize {
-    let ad = d.map(f32::abs);
-    if ad[0] >= ad[1] && ad[0] >= ad[2] {
-        0
-    } else if ad[1] >= ad[2] {
-        1
-    } else {
-        2
     }
 }
 
@@ -1387,15 +1370,10 @@ impl WidePre<'_> {
         // One IEEE division per lane: each lane is the scalar `1.0 / d[a]`.
         let inv = (f32x4::ONE / d).to_array();
         let neg = d.move_mask();
+        // The magnitudes from the register already loaded: `major_axis` on the ray's array
+        // (three scalar `abs`) made conference's traversal about 7% slower.
         let ad = d.abs().to_array();
-        // Largest component; ties go to the lower axis (`RayPre::new`'s rule).
-        let kz = if ad[0] >= ad[1] && ad[0] >= ad[2] {
-            0
-        } else if ad[1] >= ad[2] {
-            1
-        } else {
-            2
-        };
+        let kz = largest([ad[0], ad[1], ad[2]]);
         let next = if kz == 2 { 0 } else { kz + 1 };
         let after = if kz == 0 { 2 } else { kz - 1 };
         let negative = ray.dir[kz] < 0.0;
@@ -1419,6 +1397,12 @@ impl WidePre<'_> {
             shear: [splat(ray.dir[kx] * sz), splat(ray.dir[ky] * sz), splat(sz)],
             origin_k: [splat(o[kx]), splat(o[ky]), splat(o[kz])],
         }
+    }
+
+    /// Whether every reciprocal direction component is finite: what a packet needs, so that its
+    /// slab distances are numbers (a component so small that `1 / d` overflows fails).
+    fn finite_reciprocals(&self) -> bool {
+        self.inv_dir.iter().all(|v| v.as_array_ref()[0].is_finite())
     }
 
     /// The slab test of [`RayPre::slab_words`] on four boxes at once: entry distances and the
