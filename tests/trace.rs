@@ -262,6 +262,47 @@ fn ties_and_degenerate_scenes() {
 }
 
 #[test]
+fn coincident_stacks_tie_in_packets() {
+    // Twenty copies of one quad: no split separates them, so they fill several leaves of one
+    // box, and a packet of camera rays meets ties across leaves and packs (the lowest number
+    // wins, as for one ray alone); shadow runs end exactly on the quad, at the end of their
+    // interval, or just before it.
+    let mut scene = Scene {
+        name: "stack".into(),
+        ..Scene::default()
+    };
+    for copy in 0..20u32 {
+        scene.positions.extend([
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 0.0, 1.0],
+            [0.0, 0.0, 1.0],
+        ]);
+        let b = 4 * copy;
+        scene
+            .triangles
+            .extend([[b, b + 1, b + 2], [b, b + 2, b + 3]]);
+    }
+    scene.material_of = vec![0; scene.triangles.len()];
+    let mut rays = shadow_runs(&scene, 40, 8);
+    for run in 0..12 {
+        // A camera above the quad (its runs share the origin), aimed at points of the quad.
+        let o = [0.1 * run as f32, 0.5 + 0.1 * run as f32, 0.3];
+        rays.extend((0..16).map(|j| {
+            let p = [0.03 + 0.06 * j as f32, 0.0, 0.2 + 0.05 * run as f32];
+            Ray::new(o, std::array::from_fn(|a| p[a] - o[a]))
+        }));
+    }
+    for (i, end) in [1.0f32, 1.0 - 1e-6, 1.0 + 1e-6].into_iter().enumerate() {
+        rays.extend((0..16).map(|j| {
+            let o = [0.05 + 0.055 * j as f32, 1.0, 0.1 + 0.2 * i as f32];
+            Ray::segment(o, [0.01 * j as f32, -1.0, 0.02], end)
+        }));
+    }
+    assert!(check_against_brute_force(&scene, &rays) > 200);
+}
+
+#[test]
 fn closed_mesh_does_not_leak() {
     // Rays from inside a closed sphere, aimed at its vertices and edges, must all hit it.
     let scene = fixtures::sphere_field(1);

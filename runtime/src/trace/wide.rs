@@ -666,13 +666,30 @@ impl<const K: usize> WideBvh<K> {
     /// When `hits` is not as long as `rays`.
     pub fn closest_hits(&self, rays: &[Ray], hits: &mut [Hit]) {
         assert_eq!(rays.len(), hits.len(), "one hit per ray");
+        #[cfg(target_arch = "x86_64")]
+        let avx = std::arch::is_x86_feature_detected!("avx");
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx = false;
         PACKET_STACK.with_borrow_mut(|stack| {
             let mut i = 0;
             while i < rays.len() {
                 let n = packet_run(&rays[i..]);
+                let (r, h) = (&rays[i..i + n], &mut hits[i..i + n]);
                 if n >= MIN_PACKET_RAYS
                     && !self.blocks.is_empty()
-                    && self.trace_packet(&rays[i..i + n], &mut hits[i..i + n], stack)
+                    && if avx {
+                        #[cfg(target_arch = "x86_64")]
+                        #[allow(unsafe_code)]
+                        // SAFETY: `closest_packet` only needs AVX, which the CPU has (checked
+                        // above).
+                        unsafe {
+                            self.closest_packet(r, h, stack)
+                        }
+                        #[cfg(not(target_arch = "x86_64"))]
+                        unreachable!()
+                    } else {
+                        self.trace_packet(r, h, stack)
+                    }
                 {
                     i += n;
                 } else {
@@ -685,8 +702,26 @@ impl<const K: usize> WideBvh<K> {
 
     /// The packet traversal of [`WideBvh::closest_hits`] (`rays` pass [`packet_run`]); false,
     /// tracing nothing, when a ray's reciprocal direction is not finite (a component so small
-    /// that `1 / d` overflows).
+    /// that `1 / d` overflows). Each ray tests the triangles of the leaves it enters with its
+    /// own test, four triangles at a time.
     fn trace_packet(&self, rays: &[Ray], hits: &mut [Hit], stack: &mut Vec<(u32, f32)>) -> bool {
+        self.trace_packet_with(rays, hits, stack, |pre, pack, rel, who, best| {
+            pack_rays(pre, pack, rel, who, best)
+        })
+    }
+
+    /// [`WideBvh::trace_packet`] with the triangle tests of a pack done by `leaf(pre, pack,
+    /// rel, who, best)`: the rays of the bit mask `who` (their constants `pre`, their closest
+    /// hits so far `best`) against `pack`, whose corners relative to the shared origin, in the
+    /// triangle test's axis order, are `rel`; it leaves in `best` what [`pack_rays`] would.
+    #[inline(always)]
+    fn trace_packet_with(
+        &self,
+        rays: &[Ray],
+        hits: &mut [Hit],
+        stack: &mut Vec<(u32, f32)>,
+        mut leaf: impl FnMut(&[WidePre; PACKET_RAYS], &TriPack, &Corners, u32, &mut [Hit; PACKET_RAYS]),
+    ) -> bool {
         let n = rays.len();
         debug_assert!((1..=PACKET_RAYS).contains(&n));
         let pre: [WidePre; PACKET_RAYS] =
@@ -785,30 +820,7 @@ impl<const K: usize> WideBvh<K> {
                         let first = block.child[lane] as usize;
                         let count = block.packs[lane] as usize;
                         for pack in &self.packs[first..first + count] {
-                            let rel = pre[0].relative(pack);
-                            let mut who = rays_in[lane];
-                            while who != 0 {
-                                let i = who.trailing_zeros() as usize;
-                                who &= who - 1;
-                                let b = &mut best[i];
-                                let Some((mut mask, t, u, v)) =
-                                    pre[i].triangles_from(pack, &rel, tmin, b.t)
-                                else {
-                                    continue;
-                                };
-                                while mask != 0 {
-                                    let j = mask.trailing_zeros() as usize;
-                                    mask &= mask - 1;
-                                    if Hit::beats(t[j], pack.ids[j], b) {
-                                        *b = Hit {
-                                            t: t[j],
-                                            triangle: pack.ids[j],
-                                            u: u[j],
-                                            v: v[j],
-                                        };
-                                    }
-                                }
-                            }
+                            leaf(&pre, pack, &pre[0].relative(pack), rays_in[lane], &mut best);
                         }
                     }
                 }
@@ -856,10 +868,12 @@ impl<const K: usize> WideBvh<K> {
 
     /// Whether each ray of `rays` meets a triangle in its interval, into `occluded`: the answers
     /// of [`WideBvh::any_hit`]. On an x86-64 CPU with AVX (detected at run time), runs of up to
-    /// eight consecutive rays with the same direction signs (shadow rays from a camera's hits
-    /// towards one light, in image order) are traced as one packet, eight rays per SIMD box test:
-    /// each ray enters exactly the boxes its own test enters, and tests their triangles until its
-    /// first hit. Other rays, and every ray elsewhere, are traced one by one.
+    /// eight consecutive rays with the same direction signs and largest direction component
+    /// (shadow rays from a camera's hits towards one light, in image order) are traced as one
+    /// packet, eight rays per SIMD box test: each ray enters exactly the boxes its own test
+    /// enters, and tests their triangles until its first hit (where several rays reach a leaf,
+    /// one triangle against eight rays per SIMD test, by the operations of its own test). Other
+    /// rays, and every ray elsewhere, are traced one by one.
     ///
     /// # Panics
     /// When `occluded` is not as long as `rays`.
@@ -1097,10 +1111,11 @@ fn packet_run(rays: &[Ray]) -> usize {
 }
 
 /// How many of the first rays of `rays` (at most `max`) can be one any-hit packet: they share
-/// the first ray's direction signs (origins and intervals may differ), each fitting a packet.
+/// the first ray's direction signs and largest direction component (so the watertight test's
+/// axes; origins and intervals may differ), each fitting a packet.
 #[cfg(target_arch = "x86_64")]
 fn any_packet_run(rays: &[Ray], max: usize) -> usize {
-    run_of(rays, max, |_, _| true)
+    run_of(rays, max, |r, r0| major_axis(r.dir) == major_axis(r0.dir))
 }
 
 /// How many of the first rays of `rays` (at most `max`) have the first ray's direction signs,
@@ -1130,7 +1145,9 @@ thread_local! {
     static OCCLUSION_STACK: RefCell<Vec<(u32, u32)>> = const { RefCell::new(Vec::new()) };
 }
 
-/// Any-hit packets of eight rays, one AVX register per ray quantity.
+/// The packets' AVX code, one register per quantity of eight rays: the any-hit packets, and the
+/// triangle test of one triangle against eight rays that both kinds of packet use where enough
+/// of their rays reach a leaf.
 #[cfg(target_arch = "x86_64")]
 mod eight {
     use super::*;
@@ -1145,7 +1162,187 @@ mod eight {
         _mm256_setr_ps(f(0), f(1), f(2), f(3), f(4), f(5), f(6), f(7))
     }
 
+    /// Rays of a leaf lane from which on the triangles are tested one triangle against eight
+    /// rays ([`Rays::triangle`]) rather than one ray against a pack of four
+    /// ([`WidePre::triangles`]): with fewer rays, the four triangles of a pack cost more
+    /// tests than the rays do.
+    pub(super) const RAY_PARALLEL_MIN: u32 = 4;
+
+    /// What the watertight test needs of eight rays that share the sheared space's axes, one
+    /// AVX lane per ray: the values of their [`WidePre`]s.
+    pub(super) struct Rays {
+        k: [usize; 3],
+        origin_k: [__m256; 3],
+        shear: [__m256; 3],
+        tmin: __m256,
+    }
+
+    /// What [`Rays::triangle`] finds: the rays that hit the triangle strictly inside within
+    /// their intervals, the rays on one of its edges (an edge function of exactly zero, to be
+    /// redone by the scalar test), and per ray `t`, `u`, `v`.
+    pub(super) type RayHits = (u32, u32, __m256, __m256, __m256);
+
+    impl Rays {
+        /// The rays of `pre` (lanes past `n` repeat the last ray), which share their axes `k`.
+        #[target_feature(enable = "avx")]
+        pub(super) fn new(pre: &[WidePre], n: usize) -> Rays {
+            let p = |i: usize| &pre[i.min(n - 1)];
+            debug_assert!(pre[..n].iter().all(|w| w.k == pre[0].k));
+            Rays {
+                k: pre[0].k,
+                origin_k: std::array::from_fn(|a| lanes(|i| p(i).origin_k[a].as_array_ref()[0])),
+                shear: std::array::from_fn(|a| lanes(|i| p(i).shear[a].as_array_ref()[0])),
+                tmin: lanes(|i| p(i).ray.tmin),
+            }
+        }
+
+        /// The corners of triangle `j` of `pack` relative to each ray's origin, in the
+        /// triangle test's axis order (per ray what [`WidePre::relative`] gives).
+        #[target_feature(enable = "avx")]
+        #[inline]
+        pub(super) fn corners(&self, pack: &TriPack, j: usize) -> [[__m256; 3]; 3] {
+            std::array::from_fn(|c| {
+                std::array::from_fn(|a| {
+                    let w = pack.v[c][self.k[a]].as_array_ref()[j];
+                    _mm256_sub_ps(_mm256_set1_ps(w), self.origin_k[a])
+                })
+            })
+        }
+
+        /// The corners of triangle `j` from the corners `rel` of its pack relative to the
+        /// rays' shared origin.
+        #[target_feature(enable = "avx")]
+        #[inline]
+        pub(super) fn shared_corners(rel: &Corners, j: usize) -> [[__m256; 3]; 3] {
+            rel.map(|c| c.map(|w| _mm256_set1_ps(w.as_array_ref()[j])))
+        }
+
+        /// The triangle of corners `[a, b, c]` ([`Rays::corners`]) against the eight rays,
+        /// each with its interval's end in `tmax`: per ray the `f32` operations of
+        /// [`WidePre::triangles_from`] on the triangle's lane, in the same order; `None` when no
+        /// ray hits it or meets an edge.
+        #[target_feature(enable = "avx")]
+        #[inline]
+        pub(super) fn triangle(
+            &self,
+            [a, b, c]: [[__m256; 3]; 3],
+            tmax: __m256,
+        ) -> Option<RayHits> {
+            let [sx, sy, sz] = self.shear;
+            let (mul, sub, add) = (_mm256_mul_ps, _mm256_sub_ps, _mm256_add_ps);
+            let ax = sub(a[0], mul(sx, a[2]));
+            let ay = sub(a[1], mul(sy, a[2]));
+            let bx = sub(b[0], mul(sx, b[2]));
+            let by = sub(b[1], mul(sy, b[2]));
+            let cx = sub(c[0], mul(sx, c[2]));
+            let cy = sub(c[1], mul(sy, c[2]));
+            let eu = sub(mul(cx, by), mul(cy, bx));
+            let ev = sub(mul(ax, cy), mul(ay, cx));
+            let ew = sub(mul(bx, ay), mul(by, ax));
+            let zero = _mm256_setzero_ps();
+            let eq = |x| _mm256_cmp_ps::<_CMP_EQ_OQ>(x, zero);
+            let ge = |x| _mm256_cmp_ps::<_CMP_GE_OQ>(x, zero);
+            let le = |x| _mm256_cmp_ps::<_CMP_LE_OQ>(x, zero);
+            let (and, or) = (_mm256_and_ps, _mm256_or_ps);
+            let on_edge = _mm256_movemask_ps(or(or(eq(eu), eq(ev)), eq(ew))) as u32;
+            let same_sign = _mm256_movemask_ps(or(
+                and(and(ge(eu), ge(ev)), ge(ew)),
+                and(and(le(eu), le(ev)), le(ew)),
+            )) as u32;
+            let inside = same_sign & !on_edge;
+            if inside | on_edge == 0 {
+                return None;
+            }
+            let det = add(add(eu, ev), ew);
+            let az = mul(sz, a[2]);
+            let bz = mul(sz, b[2]);
+            let cz = mul(sz, c[2]);
+            let t_scaled = add(add(mul(eu, az), mul(ev, bz)), mul(ew, cz));
+            let inv_det = _mm256_div_ps(_mm256_set1_ps(1.0), det);
+            let t = mul(t_scaled, inv_det);
+            let ok = _mm256_movemask_ps(and(
+                and(
+                    _mm256_cmp_ps::<_CMP_NEQ_UQ>(det, zero),
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(t, self.tmin),
+                ),
+                _mm256_cmp_ps::<_CMP_LE_OQ>(t, tmax),
+            )) as u32;
+            Some((ok & inside, on_edge, t, mul(ev, inv_det), mul(ew, inv_det)))
+        }
+    }
+
     impl<const K: usize> WideBvh<K> {
+        /// [`WideBvh::trace_packet`] on AVX: where at least [`RAY_PARALLEL_MIN`] of a group of
+        /// eight rays reach a pack, each of its triangles is tested against the group at once
+        /// ([`Rays::triangle`], the same operations per ray), else ray by ray as there.
+        #[target_feature(enable = "avx")]
+        pub(super) fn closest_packet(
+            &self,
+            rays: &[Ray],
+            hits: &mut [Hit],
+            stack: &mut Vec<(u32, f32)>,
+        ) -> bool {
+            let n = rays.len();
+            let mut groups: [Option<Rays>; PACKET_RAYS / RAYS] = [None, None];
+            self.trace_packet_with(rays, hits, stack, |pre, pack, rel, who, best| {
+                for (g, group) in groups.iter_mut().enumerate() {
+                    let base = g * RAYS;
+                    let sub = who >> base & 0xff;
+                    if sub.count_ones() < RAY_PARALLEL_MIN {
+                        pack_rays(pre, pack, rel, sub << base, best);
+                        continue;
+                    }
+                    let tri = group.get_or_insert_with(|| Rays::new(&pre[base..], n - base));
+                    let tmax = lanes(|i| best[base + i].t);
+                    for j in 0..LANES {
+                        if pack.ids[j] == Hit::NO_TRIANGLE {
+                            break;
+                        }
+                        let Some((hit, edge, t, u, v)) =
+                            tri.triangle(Rays::shared_corners(rel, j), tmax)
+                        else {
+                            continue;
+                        };
+                        let (mut hit, mut redo) = (hit & sub, edge & sub);
+                        if hit != 0 {
+                            let tuv: [[f32; RAYS]; 3] = [t, u, v].map(bytemuck::cast);
+                            while hit != 0 {
+                                let i = hit.trailing_zeros() as usize;
+                                hit &= hit - 1;
+                                let b = &mut best[base + i];
+                                if Hit::beats(tuv[0][i], pack.ids[j], b) {
+                                    *b = Hit {
+                                        t: tuv[0][i],
+                                        triangle: pack.ids[j],
+                                        u: tuv[1][i],
+                                        v: tuv[2][i],
+                                    };
+                                }
+                            }
+                        }
+                        while redo != 0 {
+                            let i = redo.trailing_zeros() as usize;
+                            redo &= redo - 1;
+                            let b = &mut best[base + i];
+                            let r = pre[base + i].ray;
+                            if let Some((t, u, v)) =
+                                RayPre::new(r).triangle(&pack.triangle(j), r.tmin, b.t)
+                            {
+                                if Hit::beats(t, pack.ids[j], b) {
+                                    *b = Hit {
+                                        t,
+                                        triangle: pack.ids[j],
+                                        u,
+                                        v,
+                                    };
+                                }
+                            }
+                        }
+                    }
+                }
+            })
+        }
+
         /// The packet traversal of [`WideBvh::any_hits`] (`rays` pass [`any_packet_run`], at
         /// most [`RAYS`]); false, tracing nothing, when a ray's reciprocal direction is not
         /// finite. Every box is tested for each ray still without a hit that entered its
@@ -1173,6 +1370,8 @@ mod eight {
             let slack = _mm256_set1_ps(SLAB_SLACK);
             let limit8 = _mm256_mul_ps(lanes(|i| ray(i).tmax), slack);
             let sign = pre[0].sign;
+            let tri = Rays::new(&pre, n);
+            let tmax8 = lanes(|i| ray(i).tmax);
             // The rays still without a hit.
             let mut open: u32 = (1 << n) - 1;
             stack.clear();
@@ -1180,14 +1379,13 @@ mod eight {
             'walk: loop {
                 let (word, entered) = cur;
                 if let (Some(node), true) = (self.node(word), entered & open != 0) {
-                    let mut inner = [(0u32, 0u32); MAX_WIDTH];
-                    let mut inner_len = 0;
-                    for block in node {
+                    // First every lane's box test, branch-free: which rays enter it. An empty
+                    // lane's box `[+inf, -inf]` gives infinite distances (a packet's origins
+                    // and reciprocals are finite), and no ray enters it.
+                    let mut rays_in = [0u32; MAX_WIDTH];
+                    let mut lanes_in = 0u32;
+                    for (k, block) in node.iter().enumerate() {
                         for lane in 0..LANES {
-                            let child = block.child[lane];
-                            if child == EMPTY {
-                                continue;
-                            }
                             let plane =
                                 |w: usize| _mm256_set1_ps(block.bounds[w].as_array_ref()[lane]);
                             let mut near = tmin8;
@@ -1207,34 +1405,76 @@ mod eight {
                             }
                             let inside =
                                 _mm256_cmp_ps::<_CMP_LE_OQ>(near, _mm256_mul_ps(far, slack));
-                            let m = _mm256_movemask_ps(inside) as u32 & entered & open;
-                            if m == 0 {
-                                continue;
-                            }
-                            let packs = block.packs[lane];
-                            if packs == 0 {
-                                inner[inner_len] = (child, m);
-                                inner_len += 1;
-                                continue;
-                            }
-                            let mut who = m;
-                            while who != 0 {
-                                let i = who.trailing_zeros() as usize;
-                                who &= who - 1;
-                                let r = &rays[i];
-                                for pack in &self.packs[child as usize..(child + packs) as usize] {
-                                    if pre[i]
-                                        .triangles(pack, r.tmin, r.tmax)
-                                        .is_some_and(|h| h.0 != 0)
-                                    {
-                                        open &= !(1 << i);
+                            let m = _mm256_movemask_ps(inside) as u32 & entered;
+                            rays_in[k * LANES + lane] = m;
+                            lanes_in |= ((m != 0) as u32) << (k * LANES + lane);
+                        }
+                    }
+                    let mut inner = [(0u32, 0u32); MAX_WIDTH];
+                    let mut inner_len = 0;
+                    while lanes_in != 0 {
+                        let lane = lanes_in.trailing_zeros() as usize;
+                        lanes_in &= lanes_in - 1;
+                        let m = rays_in[lane] & open;
+                        let block = &node[lane / LANES];
+                        let (child, packs) = (block.child[lane % LANES], block.packs[lane % LANES]);
+                        if packs == 0 {
+                            inner[inner_len] = (child, m);
+                            inner_len += 1;
+                            continue;
+                        }
+                        let leaf = &self.packs[child as usize..(child + packs) as usize];
+                        if m.count_ones() >= RAY_PARALLEL_MIN {
+                            'packs: for pack in leaf {
+                                for j in 0..LANES {
+                                    let live = m & open;
+                                    if live == 0 {
+                                        break 'packs;
+                                    }
+                                    if pack.ids[j] == Hit::NO_TRIANGLE {
                                         break;
+                                    }
+                                    let corners = tri.corners(pack, j);
+                                    let Some((hit, edge, ..)) = tri.triangle(corners, tmax8) else {
+                                        continue;
+                                    };
+                                    open &= !(hit & live);
+                                    let mut redo = edge & live;
+                                    while redo != 0 {
+                                        let i = redo.trailing_zeros() as usize;
+                                        redo &= redo - 1;
+                                        let r = &rays[i];
+                                        if RayPre::new(r)
+                                            .triangle(&pack.triangle(j), r.tmin, r.tmax)
+                                            .is_some()
+                                        {
+                                            open &= !(1 << i);
+                                        }
                                     }
                                 }
                             }
                             if open == 0 {
                                 break 'walk;
                             }
+                            continue;
+                        }
+                        let mut who = m;
+                        while who != 0 {
+                            let i = who.trailing_zeros() as usize;
+                            who &= who - 1;
+                            let r = &rays[i];
+                            for pack in leaf {
+                                if pre[i]
+                                    .triangles(pack, r.tmin, r.tmax)
+                                    .is_some_and(|h| h.0 != 0)
+                                {
+                                    open &= !(1 << i);
+                                    break;
+                                }
+                            }
+                        }
+                        if open == 0 {
+                            break 'walk;
                         }
                     }
                     // In lane order, as one by one: the first lane pops first.
@@ -1301,6 +1541,43 @@ impl PacketPre {
         }
         let slack = f32x4::splat(SLAB_SLACK);
         (near, near.cmp_le(far * slack).move_mask() as u32)
+    }
+}
+
+/// A pack's corners relative to a ray origin, in the triangle test's axis order
+/// ([`WidePre::relative`]).
+type Corners = [[f32x4; 3]; 3];
+
+/// The closest-hit packet's triangle test of `pack` (corners `rel`) for each ray of the mask
+/// `who`, one ray at a time: its hits in `[tmin, best.t]` that beat its best so far replace it.
+#[inline(always)]
+fn pack_rays(
+    pre: &[WidePre; PACKET_RAYS],
+    pack: &TriPack,
+    rel: &Corners,
+    mut who: u32,
+    best: &mut [Hit; PACKET_RAYS],
+) {
+    while who != 0 {
+        let i = who.trailing_zeros() as usize;
+        who &= who - 1;
+        let b = &mut best[i];
+        let Some((mut mask, t, u, v)) = pre[i].triangles_from(pack, rel, pre[i].ray.tmin, b.t)
+        else {
+            continue;
+        };
+        while mask != 0 {
+            let j = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            if Hit::beats(t[j], pack.ids[j], b) {
+                *b = Hit {
+                    t: t[j],
+                    triangle: pack.ids[j],
+                    u: u[j],
+                    v: v[j],
+                };
+            }
+        }
     }
 }
 
