@@ -884,16 +884,15 @@ impl<const K: usize> WideBvh<K> {
             OCCLUSION_STACK.with_borrow_mut(|stack| {
                 let mut i = 0;
                 while i < rays.len() {
-                    let n = any_packet_run(&rays[i..], eight::RAYS);
+                    let end = rays.len().min(i + eight::RAYS);
                     #[allow(unsafe_code)]
                     // SAFETY: `occlusion_packet` only needs AVX, which the CPU has (checked
                     // above).
-                    let traced = n >= MIN_PACKET_RAYS
-                        && unsafe {
-                            self.occlusion_packet(&rays[i..i + n], &mut occluded[i..i + n], stack)
-                        };
-                    if traced {
-                        i += n;
+                    let traced = unsafe {
+                        self.occlusion_packet(&rays[i..end], &mut occluded[i..end], stack)
+                    };
+                    if traced > 0 {
+                        i += traced;
                     } else {
                         occluded[i] = self.any_hit(&rays[i]);
                         i += 1;
@@ -1110,14 +1109,6 @@ fn packet_run(rays: &[Ray]) -> usize {
     })
 }
 
-/// How many of the first rays of `rays` (at most `max`) can be one any-hit packet: they share
-/// the first ray's direction signs and largest direction component (so the watertight test's
-/// axes; origins and intervals may differ), each fitting a packet.
-#[cfg(target_arch = "x86_64")]
-fn any_packet_run(rays: &[Ray], max: usize) -> usize {
-    run_of(rays, max, |r, r0| major_axis(r.dir) == major_axis(r0.dir))
-}
-
 /// How many of the first rays of `rays` (at most `max`) have the first ray's direction signs,
 /// are `alike` it, and fit a packet: a finite origin and finite nonzero direction components (so
 /// that every slab distance is a number, never NaN, once the packet has checked that the
@@ -1181,6 +1172,156 @@ mod eight {
     /// their intervals, the rays on one of its edges (an edge function of exactly zero, to be
     /// redone by the scalar test), and per ray `t`, `u`, `v`.
     pub(super) type RayHits = (u32, u32, __m256, __m256, __m256);
+
+    /// Eight rays, one register per component of theirs (lane `i`: ray `i`), and what a
+    /// packet derives from them.
+    pub(super) struct Packet {
+        origin: [__m256; 3],
+        tmin: __m256,
+        dir: [__m256; 3],
+        tmax: __m256,
+        /// `1 / dir`, one IEEE division per lane (the value of [`WidePre::inv_dir`]).
+        inv: [__m256; 3],
+        /// The first ray's direction signs ([`WidePre::sign`]).
+        sign: [usize; 3],
+        /// Per ray (bit `i`) whether it fits a packet: not a skip ray, a finite origin, finite
+        /// nonzero direction components with finite reciprocals.
+        fits: u32,
+        /// Per ray whether its direction signs and largest component (so the triangle test's
+        /// axes) are the first ray's.
+        alike: u32,
+        /// The first ray's triangle-test axes ([`WidePre::k`]).
+        k: [usize; 3],
+    }
+
+    impl Packet {
+        /// The first rays of `rays` (1 to 8 of them; lanes past them repeat the last ray),
+        /// read as eight rows of eight `f32` and transposed.
+        #[target_feature(enable = "avx")]
+        #[inline]
+        pub(super) fn load(rays: &[Ray]) -> Packet {
+            let row = |i: usize| {
+                let r = bytemuck::cast::<Ray, [f32; 8]>(rays[i.min(rays.len() - 1)]);
+                bytemuck::cast::<[f32; 8], __m256>(r)
+            };
+            let r: [__m256; 8] = std::array::from_fn(row);
+            // The 8x8 transpose: pairs, quads, then the 128-bit halves.
+            let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+            let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+            let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+            let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+            let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+            let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+            let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+            let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+            let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+            let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+            let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+            let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+            let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+            let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+            let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+            let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+            let col = |lo, hi, imm: bool| {
+                if imm {
+                    _mm256_permute2f128_ps::<0x31>(lo, hi)
+                } else {
+                    _mm256_permute2f128_ps::<0x20>(lo, hi)
+                }
+            };
+            // Words 0..8 of `Ray`: origin x, y, z, tmin, dir x, y, z, tmax.
+            let c = [
+                col(u0, u4, false),
+                col(u1, u5, false),
+                col(u2, u6, false),
+                col(u3, u7, false),
+                col(u0, u4, true),
+                col(u1, u5, true),
+                col(u2, u6, true),
+                col(u3, u7, true),
+            ];
+            let origin = [c[0], c[1], c[2]];
+            let dir = [c[4], c[5], c[6]];
+            let one = _mm256_set1_ps(1.0);
+            let inv = dir.map(|d| _mm256_div_ps(one, d));
+            let abs = |x: __m256| _mm256_andnot_ps(_mm256_set1_ps(-0.0), x);
+            let finite = |x: __m256| {
+                _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(
+                    abs(x),
+                    _mm256_set1_ps(f32::INFINITY),
+                )) as u32
+            };
+            let nonzero = |x: __m256| {
+                _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_OQ>(x, _mm256_setzero_ps())) as u32
+            };
+            // `!is_skip`: `tmin <= tmax`, neither NaN.
+            let mut fits = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(c[3], c[7])) as u32;
+            for a in 0..3 {
+                fits &= finite(origin[a]) & finite(dir[a]) & nonzero(dir[a]) & finite(inv[a]);
+            }
+            let neg = dir.map(|d| _mm256_movemask_ps(d) as u32);
+            let sign = neg.map(|m| (m & 1) as usize);
+            let mut alike = u32::MAX;
+            for a in 0..3 {
+                alike &= if sign[a] == 1 { neg[a] } else { !neg[a] };
+            }
+            // The largest magnitude's axis (`largest`: ties to the lower axis).
+            let ad = dir.map(abs);
+            let ge = |x, y| _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(x, y)) as u32;
+            let x_largest = ge(ad[0], ad[1]) & ge(ad[0], ad[2]);
+            let y_largest = !x_largest & ge(ad[1], ad[2]);
+            let z_largest = !x_largest & !y_largest;
+            let axis_masks = [x_largest, y_largest, z_largest];
+            let kz = axis_masks.iter().position(|m| m & 1 != 0).unwrap_or(2);
+            alike &= axis_masks[kz];
+            let next = if kz == 2 { 0 } else { kz + 1 };
+            let after = if kz == 0 { 2 } else { kz - 1 };
+            let negative = rays[0].dir[kz] < 0.0;
+            let k = if negative {
+                [after, next, kz]
+            } else {
+                [next, after, kz]
+            };
+            Packet {
+                origin,
+                tmin: c[3],
+                dir,
+                tmax: c[7],
+                inv,
+                sign,
+                fits,
+                alike,
+                k,
+            }
+        }
+
+        /// How many of the first `len` rays are one packet: the first ray and those after it
+        /// that fit and are alike it, up to the first that is not.
+        #[target_feature(enable = "avx")]
+        #[inline]
+        pub(super) fn run(&self, len: usize) -> usize {
+            let ok = self.fits & self.alike & ((1u32 << len) - 1);
+            ok.trailing_ones() as usize
+        }
+
+        /// The triangle test's constants of the rays ([`WidePre::shear`], `origin_k`).
+        #[target_feature(enable = "avx")]
+        #[inline]
+        pub(super) fn rays(&self) -> Rays {
+            let [kx, ky, kz] = self.k;
+            let sz = self.inv[kz];
+            Rays {
+                k: self.k,
+                origin_k: [self.origin[kx], self.origin[ky], self.origin[kz]],
+                shear: [
+                    _mm256_mul_ps(self.dir[kx], sz),
+                    _mm256_mul_ps(self.dir[ky], sz),
+                    sz,
+                ],
+                tmin: self.tmin,
+            }
+        }
+    }
 
     impl Rays {
         /// The rays of `pre` (lanes past `n` repeat the last ray), which share their axes `k`.
@@ -1343,35 +1484,34 @@ mod eight {
             })
         }
 
-        /// The packet traversal of [`WideBvh::any_hits`] (`rays` pass [`any_packet_run`], at
-        /// most [`RAYS`]); false, tracing nothing, when a ray's reciprocal direction is not
-        /// finite. Every box is tested for each ray still without a hit that entered its
-        /// parent, by the operations of [`WidePre::slab`] (the box's planes less the ray's
-        /// origin, times its reciprocal; the same NaN rule and slack), one ray per lane: each
-        /// ray enters the very boxes it enters alone, and tests their triangles alone.
+        /// The packet traversal of [`WideBvh::any_hits`] for the first rays of `rays` (at most
+        /// [`RAYS`]) that can be one packet ([`Packet::run`]); how many it traced, 0 (tracing
+        /// nothing) when fewer than [`MIN_PACKET_RAYS`] can. Every box is tested for each ray
+        /// still without a hit that entered its parent, by the operations of
+        /// [`WidePre::slab`] (the box's planes less the ray's origin, times its reciprocal; the
+        /// same NaN rule and slack), one ray per lane: each ray enters the very boxes it enters
+        /// alone, and tests their triangles ([`Rays::triangle`]) by the operations of its own
+        /// test.
         #[target_feature(enable = "avx")]
         pub(super) fn occlusion_packet(
             &self,
             rays: &[Ray],
             occluded: &mut [bool],
             stack: &mut Vec<(u32, u32)>,
-        ) -> bool {
-            let n = rays.len();
-            debug_assert!((1..=RAYS).contains(&n));
-            let pre: [WidePre; RAYS] = std::array::from_fn(|i| WidePre::new(&rays[i.min(n - 1)]));
-            if !pre[..n].iter().all(WidePre::finite_reciprocals) {
-                return false;
+        ) -> usize {
+            let p = Packet::load(rays);
+            let n = p.run(rays.len());
+            if n < MIN_PACKET_RAYS {
+                return 0;
             }
-            let inv = |i: usize, a: usize| pre[i.min(n - 1)].inv_dir[a].as_array_ref()[0];
-            let ray = |i: usize| &rays[i.min(n - 1)];
-            let org: [__m256; 3] = std::array::from_fn(|a| lanes(|i| ray(i).origin[a]));
-            let inv8: [__m256; 3] = std::array::from_fn(|a| lanes(|i| inv(i, a)));
-            let tmin8 = lanes(|i| ray(i).tmin);
+            let org = p.origin;
+            let inv8 = p.inv;
+            let tmin8 = p.tmin;
             let slack = _mm256_set1_ps(SLAB_SLACK);
-            let limit8 = _mm256_mul_ps(lanes(|i| ray(i).tmax), slack);
-            let sign = pre[0].sign;
-            let tri = Rays::new(&pre, n);
-            let tmax8 = lanes(|i| ray(i).tmax);
+            let limit8 = _mm256_mul_ps(p.tmax, slack);
+            let sign = p.sign;
+            let tri = p.rays();
+            let tmax8 = p.tmax;
             // The rays still without a hit.
             let mut open: u32 = (1 << n) - 1;
             stack.clear();
@@ -1424,52 +1564,31 @@ mod eight {
                             continue;
                         }
                         let leaf = &self.packs[child as usize..(child + packs) as usize];
-                        if m.count_ones() >= RAY_PARALLEL_MIN {
-                            'packs: for pack in leaf {
-                                for j in 0..LANES {
-                                    let live = m & open;
-                                    if live == 0 {
-                                        break 'packs;
-                                    }
-                                    if pack.ids[j] == Hit::NO_TRIANGLE {
-                                        break;
-                                    }
-                                    let corners = tri.corners(pack, j);
-                                    let Some((hit, edge, ..)) = tri.triangle(corners, tmax8) else {
-                                        continue;
-                                    };
-                                    open &= !(hit & live);
-                                    let mut redo = edge & live;
-                                    while redo != 0 {
-                                        let i = redo.trailing_zeros() as usize;
-                                        redo &= redo - 1;
-                                        let r = &rays[i];
-                                        if RayPre::new(r)
-                                            .triangle(&pack.triangle(j), r.tmin, r.tmax)
-                                            .is_some()
-                                        {
-                                            open &= !(1 << i);
-                                        }
-                                    }
+                        'packs: for pack in leaf {
+                            for j in 0..LANES {
+                                let live = m & open;
+                                if live == 0 {
+                                    break 'packs;
                                 }
-                            }
-                            if open == 0 {
-                                break 'walk;
-                            }
-                            continue;
-                        }
-                        let mut who = m;
-                        while who != 0 {
-                            let i = who.trailing_zeros() as usize;
-                            who &= who - 1;
-                            let r = &rays[i];
-                            for pack in leaf {
-                                if pre[i]
-                                    .triangles(pack, r.tmin, r.tmax)
-                                    .is_some_and(|h| h.0 != 0)
-                                {
-                                    open &= !(1 << i);
+                                if pack.ids[j] == Hit::NO_TRIANGLE {
                                     break;
+                                }
+                                let corners = tri.corners(pack, j);
+                                let Some((hit, edge, ..)) = tri.triangle(corners, tmax8) else {
+                                    continue;
+                                };
+                                open &= !(hit & live);
+                                let mut redo = edge & live;
+                                while redo != 0 {
+                                    let i = redo.trailing_zeros() as usize;
+                                    redo &= redo - 1;
+                                    let r = &rays[i];
+                                    if RayPre::new(r)
+                                        .triangle(&pack.triangle(j), r.tmin, r.tmax)
+                                        .is_some()
+                                    {
+                                        open &= !(1 << i);
+                                    }
                                 }
                             }
                         }
@@ -1485,10 +1604,10 @@ mod eight {
                     None => break,
                 }
             }
-            for (i, o) in occluded.iter_mut().enumerate() {
+            for (i, o) in occluded[..n].iter_mut().enumerate() {
                 *o = open & (1 << i) == 0;
             }
-            true
+            n
         }
     }
 }
