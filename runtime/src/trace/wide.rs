@@ -666,38 +666,50 @@ impl<const K: usize> WideBvh<K> {
     /// When `hits` is not as long as `rays`.
     pub fn closest_hits(&self, rays: &[Ray], hits: &mut [Hit]) {
         assert_eq!(rays.len(), hits.len(), "one hit per ray");
-        #[cfg(target_arch = "x86_64")]
-        let avx = std::arch::is_x86_feature_detected!("avx");
-        #[cfg(not(target_arch = "x86_64"))]
-        let avx = false;
         PACKET_STACK.with_borrow_mut(|stack| {
-            let mut i = 0;
-            while i < rays.len() {
-                let n = packet_run(&rays[i..]);
-                let (r, h) = (&rays[i..i + n], &mut hits[i..i + n]);
-                if n >= MIN_PACKET_RAYS
-                    && !self.blocks.is_empty()
-                    && if avx {
-                        #[cfg(target_arch = "x86_64")]
-                        #[allow(unsafe_code)]
-                        // SAFETY: `closest_packet` only needs AVX, which the CPU has (checked
-                        // above).
-                        unsafe {
-                            self.closest_packet(r, h, stack)
-                        }
-                        #[cfg(not(target_arch = "x86_64"))]
-                        unreachable!()
-                    } else {
-                        self.trace_packet(r, h, stack)
-                    }
-                {
-                    i += n;
-                } else {
-                    hits[i] = self.closest_hit(&rays[i]);
-                    i += 1;
+            if self.blocks.is_empty() {
+                for (r, h) in rays.iter().zip(hits.iter_mut()) {
+                    *h = self.closest_hit(r);
                 }
+                return;
             }
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx") {
+                let mut i = 0;
+                while i < rays.len() {
+                    let end = rays.len().min(i + PACKET_RAYS);
+                    #[allow(unsafe_code)]
+                    // SAFETY: `closest_packet` only needs AVX, which the CPU has (checked
+                    // above).
+                    let traced =
+                        unsafe { self.closest_packet(&rays[i..end], &mut hits[i..end], stack) };
+                    if traced > 0 {
+                        i += traced;
+                    } else {
+                        hits[i] = self.closest_hit(&rays[i]);
+                        i += 1;
+                    }
+                }
+                return;
+            }
+            self.closest_hits_portable(rays, hits, stack);
         });
+    }
+
+    /// [`WideBvh::closest_hits`] without AVX: packets of [`WideBvh::trace_packet`].
+    fn closest_hits_portable(&self, rays: &[Ray], hits: &mut [Hit], stack: &mut Vec<(u32, f32)>) {
+        let mut i = 0;
+        while i < rays.len() {
+            let n = packet_run(&rays[i..]);
+            if n >= MIN_PACKET_RAYS
+                && self.trace_packet(&rays[i..i + n], &mut hits[i..i + n], stack)
+            {
+                i += n;
+            } else {
+                hits[i] = self.closest_hit(&rays[i]);
+                i += 1;
+            }
+        }
     }
 
     /// The packet traversal of [`WideBvh::closest_hits`] (`rays` pass [`packet_run`]); false,
@@ -705,23 +717,6 @@ impl<const K: usize> WideBvh<K> {
     /// that `1 / d` overflows). Each ray tests the triangles of the leaves it enters with its
     /// own test, four triangles at a time.
     fn trace_packet(&self, rays: &[Ray], hits: &mut [Hit], stack: &mut Vec<(u32, f32)>) -> bool {
-        self.trace_packet_with(rays, hits, stack, |pre, pack, rel, who, best| {
-            pack_rays(pre, pack, rel, who, best)
-        })
-    }
-
-    /// [`WideBvh::trace_packet`] with the triangle tests of a pack done by `leaf(pre, pack,
-    /// rel, who, best)`: the rays of the bit mask `who` (their constants `pre`, their closest
-    /// hits so far `best`) against `pack`, whose corners relative to the shared origin, in the
-    /// triangle test's axis order, are `rel`; it leaves in `best` what [`pack_rays`] would.
-    #[inline(always)]
-    fn trace_packet_with(
-        &self,
-        rays: &[Ray],
-        hits: &mut [Hit],
-        stack: &mut Vec<(u32, f32)>,
-        mut leaf: impl FnMut(&[WidePre; PACKET_RAYS], &TriPack, &Corners, u32, &mut [Hit; PACKET_RAYS]),
-    ) -> bool {
         let n = rays.len();
         debug_assert!((1..=PACKET_RAYS).contains(&n));
         let pre: [WidePre; PACKET_RAYS] =
@@ -729,25 +724,53 @@ impl<const K: usize> WideBvh<K> {
         if !pre[..n].iter().all(WidePre::finite_reciprocals) {
             return false;
         }
+        let setup = PacketSetup {
+            first: pre[0],
+            interval: PacketPre::new(&pre[..n]),
+            inv4: std::array::from_fn(|g| {
+                std::array::from_fn(|a| {
+                    f32x4::from(std::array::from_fn::<f32, LANES, _>(|j| {
+                        pre[(LANES * g + j).min(n - 1)].inv_dir[a].as_array_ref()[0]
+                    }))
+                })
+            }),
+        };
+        self.trace_packet_with(rays, hits, stack, &setup, |pack, rel, mut who, best| {
+            while who != 0 {
+                let i = who.trailing_zeros() as usize;
+                who &= who - 1;
+                pack_ray(&pre[i], pack, rel, &mut best[i]);
+            }
+        });
+        true
+    }
+
+    /// The traversal of a packet of closest-hit rays (`rays` pass [`packet_run`], what they
+    /// share and their reciprocals in `setup`), with the triangle tests of a pack done by
+    /// `leaf(pack, rel, who, best)`: the rays of the bit mask `who` (their closest hits so far
+    /// `best`) against `pack`, whose corners relative to the shared origin, in the triangle
+    /// test's axis order, are `rel`; it leaves in `best` what [`pack_ray`] would for each.
+    #[inline(always)]
+    fn trace_packet_with(
+        &self,
+        rays: &[Ray],
+        hits: &mut [Hit],
+        stack: &mut Vec<(u32, f32)>,
+        setup: &PacketSetup,
+        mut leaf: impl FnMut(&TriPack, &Corners, u32, &mut [Hit; PACKET_RAYS]),
+    ) {
+        let n = rays.len();
         let mut best: [Hit; PACKET_RAYS] = std::array::from_fn(|i| Hit {
             t: rays[i.min(n - 1)].tmax,
             ..Hit::MISS
         });
-        let ia = PacketPre::new(&pre[..n]);
+        let ia = &setup.interval;
         let tmin = rays[0].tmin;
         let tmin_v = f32x4::splat(tmin);
         let slack = f32x4::splat(SLAB_SLACK);
         let origin = rays[0].origin;
-        // The rays' reciprocal directions four rays to a register (the last ray repeated to
-        // fill the last group; its lanes past `n` are masked off).
         let groups = n.div_ceil(LANES);
-        let inv4: [[f32x4; 3]; PACKET_RAYS / LANES] = std::array::from_fn(|g| {
-            std::array::from_fn(|a| {
-                f32x4::from(std::array::from_fn::<f32, LANES, _>(|j| {
-                    pre[(LANES * g + j).min(n - 1)].inv_dir[a].as_array_ref()[0]
-                }))
-            })
-        });
+        let inv4 = &setup.inv4;
         let all_rays = (1u32 << n) - 1;
         let limit_of = |best: &[Hit; PACKET_RAYS]| {
             best[..n].iter().fold(f32::NEG_INFINITY, |m, h| m.max(h.t)) * SLAB_SLACK
@@ -820,7 +843,7 @@ impl<const K: usize> WideBvh<K> {
                         let first = block.child[lane] as usize;
                         let count = block.packs[lane] as usize;
                         for pack in &self.packs[first..first + count] {
-                            leaf(&pre, pack, &pre[0].relative(pack), rays_in[lane], &mut best);
+                            leaf(pack, &setup.first.relative(pack), rays_in[lane], &mut best);
                         }
                     }
                 }
@@ -863,7 +886,6 @@ impl<const K: usize> WideBvh<K> {
         for (h, b) in hits.iter_mut().zip(&best) {
             *h = finish(*b);
         }
-        true
     }
 
     /// Whether each ray of `rays` meets a triangle in its interval, into `occluded`: the answers
@@ -1187,9 +1209,11 @@ mod eight {
         /// Per ray (bit `i`) whether it fits a packet: not a skip ray, a finite origin, finite
         /// nonzero direction components with finite reciprocals.
         fits: u32,
-        /// Per ray whether its direction signs and largest component (so the triangle test's
-        /// axes) are the first ray's.
-        alike: u32,
+        /// Per axis the rays whose direction component has its sign bit set.
+        negative: [u32; 3],
+        /// Per axis the rays whose direction is largest in magnitude along it (ties to the
+        /// lower axis, as [`largest`]).
+        largest_along: [u32; 3],
         /// The first ray's triangle-test axes ([`WidePre::k`]).
         k: [usize; 3],
     }
@@ -1259,25 +1283,17 @@ mod eight {
             for a in 0..3 {
                 fits &= finite(origin[a]) & finite(dir[a]) & nonzero(dir[a]) & finite(inv[a]);
             }
-            let neg = dir.map(|d| _mm256_movemask_ps(d) as u32);
-            let sign = neg.map(|m| (m & 1) as usize);
-            let mut alike = u32::MAX;
-            for a in 0..3 {
-                alike &= if sign[a] == 1 { neg[a] } else { !neg[a] };
-            }
-            // The largest magnitude's axis (`largest`: ties to the lower axis).
+            let negative = dir.map(|d| _mm256_movemask_ps(d) as u32);
+            let sign = negative.map(|m| (m & 1) as usize);
             let ad = dir.map(abs);
             let ge = |x, y| _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(x, y)) as u32;
             let x_largest = ge(ad[0], ad[1]) & ge(ad[0], ad[2]);
             let y_largest = !x_largest & ge(ad[1], ad[2]);
-            let z_largest = !x_largest & !y_largest;
-            let axis_masks = [x_largest, y_largest, z_largest];
-            let kz = axis_masks.iter().position(|m| m & 1 != 0).unwrap_or(2);
-            alike &= axis_masks[kz];
+            let largest_along = [x_largest, y_largest, !x_largest & !y_largest];
+            let kz = largest_along.iter().position(|m| m & 1 != 0).unwrap_or(2);
             let next = if kz == 2 { 0 } else { kz + 1 };
             let after = if kz == 0 { 2 } else { kz - 1 };
-            let negative = rays[0].dir[kz] < 0.0;
-            let k = if negative {
+            let k = if rays[0].dir[kz] < 0.0 {
                 [after, next, kz]
             } else {
                 [next, after, kz]
@@ -1290,9 +1306,26 @@ mod eight {
                 inv,
                 sign,
                 fits,
-                alike,
+                negative,
+                largest_along,
                 k,
             }
+        }
+
+        /// The rays that fit a packet and have the direction signs and the largest direction
+        /// component (so the triangle test's axes) of the first ray of `like`.
+        #[target_feature(enable = "avx")]
+        #[inline]
+        pub(super) fn fitting_like(&self, like: &Packet) -> u32 {
+            let mut ok = self.fits & self.largest_along[like.k[2]];
+            for a in 0..3 {
+                ok &= if like.sign[a] == 1 {
+                    self.negative[a]
+                } else {
+                    !self.negative[a]
+                };
+            }
+            ok & 0xff
         }
 
         /// How many of the first `len` rays are one packet: the first ray and those after it
@@ -1300,7 +1333,7 @@ mod eight {
         #[target_feature(enable = "avx")]
         #[inline]
         pub(super) fn run(&self, len: usize) -> usize {
-            let ok = self.fits & self.alike & ((1u32 << len) - 1);
+            let ok = self.fitting_like(self) & ((1u32 << len) - 1);
             ok.trailing_ones() as usize
         }
 
@@ -1324,19 +1357,6 @@ mod eight {
     }
 
     impl Rays {
-        /// The rays of `pre` (lanes past `n` repeat the last ray), which share their axes `k`.
-        #[target_feature(enable = "avx")]
-        pub(super) fn new(pre: &[WidePre], n: usize) -> Rays {
-            let p = |i: usize| &pre[i.min(n - 1)];
-            debug_assert!(pre[..n].iter().all(|w| w.k == pre[0].k));
-            Rays {
-                k: pre[0].k,
-                origin_k: std::array::from_fn(|a| lanes(|i| p(i).origin_k[a].as_array_ref()[0])),
-                shear: std::array::from_fn(|a| lanes(|i| p(i).shear[a].as_array_ref()[0])),
-                tmin: lanes(|i| p(i).ray.tmin),
-            }
-        }
-
         /// The corners of triangle `j` of `pack` relative to each ray's origin, in the
         /// triangle test's axis order (per ray what [`WidePre::relative`] gives).
         #[target_feature(enable = "avx")]
@@ -1413,27 +1433,81 @@ mod eight {
     }
 
     impl<const K: usize> WideBvh<K> {
-        /// [`WideBvh::trace_packet`] on AVX: where at least [`RAY_PARALLEL_MIN`] of a group of
+        /// [`WideBvh::trace_packet`] on AVX, for the first rays of `rays` (at most
+        /// [`PACKET_RAYS`]) that pass [`packet_run`]; how many it traced, 0 (tracing nothing)
+        /// when fewer than [`MIN_PACKET_RAYS`] do. The rays are read and their reciprocals
+        /// made in registers ([`Packet`]); where at least [`RAY_PARALLEL_MIN`] of a group of
         /// eight rays reach a pack, each of its triangles is tested against the group at once
-        /// ([`Rays::triangle`], the same operations per ray), else ray by ray as there.
+        /// ([`Rays::triangle`], the same operations per ray), else ray by ray.
         #[target_feature(enable = "avx")]
         pub(super) fn closest_packet(
             &self,
             rays: &[Ray],
             hits: &mut [Hit],
             stack: &mut Vec<(u32, f32)>,
-        ) -> bool {
-            let n = rays.len();
-            let mut groups: [Option<Rays>; PACKET_RAYS / RAYS] = [None, None];
-            self.trace_packet_with(rays, hits, stack, |pre, pack, rel, who, best| {
-                for (g, group) in groups.iter_mut().enumerate() {
+        ) -> usize {
+            let len = rays.len();
+            let p = [
+                Packet::load(&rays[..len.min(RAYS)]),
+                Packet::load(if len > RAYS { &rays[RAYS..] } else { rays }),
+            ];
+            // `packet_run`: one origin and `tmin`, bit for bit; the direction signs and axes.
+            let key = |r: &Ray| {
+                bytemuck::cast::<Ray, [u32; 8]>(*r)[..4]
+                    == bytemuck::cast::<Ray, [u32; 8]>(rays[0])[..4]
+            };
+            let shared = rays
+                .iter()
+                .enumerate()
+                .fold(0u32, |m, (i, r)| m | (key(r) as u32) << i);
+            let fitting = p[0].fitting_like(&p[0]) | p[1].fitting_like(&p[0]) << RAYS;
+            let n = (fitting & shared).trailing_ones() as usize;
+            if n < MIN_PACKET_RAYS {
+                return 0;
+            }
+            let (rays, hits) = (&rays[..n], &mut hits[..n]);
+            let inv: [[f32; PACKET_RAYS]; 3] = std::array::from_fn(|a| {
+                bytemuck::cast::<[__m256; 2], [f32; PACKET_RAYS]>([p[0].inv[a], p[1].inv[a]])
+            });
+            let range = |a: usize| {
+                inv[a][..n]
+                    .iter()
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &x| {
+                        (lo.min(x), hi.max(x))
+                    })
+            };
+            let r = [range(0), range(1), range(2)];
+            let first = WidePre::new(&rays[0]);
+            let setup = PacketSetup {
+                interval: PacketPre {
+                    origin: first.origin,
+                    inv_lo: r.map(|(lo, _)| f32x4::splat(lo)),
+                    inv_hi: r.map(|(_, hi)| f32x4::splat(hi)),
+                    sign: first.sign,
+                },
+                first,
+                inv4: std::array::from_fn(|g| {
+                    std::array::from_fn(|a| {
+                        bytemuck::cast::<__m256, [f32x4; 2]>(p[g / 2].inv[a])[g % 2]
+                    })
+                }),
+            };
+            let groups = [p[0].rays(), p[1].rays()];
+            let mut single: [Option<WidePre>; PACKET_RAYS] = [None; PACKET_RAYS];
+            self.trace_packet_with(rays, hits, stack, &setup, |pack, rel, who, best| {
+                for (g, tri) in groups.iter().enumerate() {
                     let base = g * RAYS;
                     let sub = who >> base & 0xff;
                     if sub.count_ones() < RAY_PARALLEL_MIN {
-                        pack_rays(pre, pack, rel, sub << base, best);
+                        let mut who = sub << base;
+                        while who != 0 {
+                            let i = who.trailing_zeros() as usize;
+                            who &= who - 1;
+                            let pre = single[i].get_or_insert_with(|| WidePre::new(&rays[i]));
+                            pack_ray(pre, pack, rel, &mut best[i]);
+                        }
                         continue;
                     }
-                    let tri = group.get_or_insert_with(|| Rays::new(&pre[base..], n - base));
                     let tmax = lanes(|i| best[base + i].t);
                     for j in 0..LANES {
                         if pack.ids[j] == Hit::NO_TRIANGLE {
@@ -1465,7 +1539,7 @@ mod eight {
                             let i = redo.trailing_zeros() as usize;
                             redo &= redo - 1;
                             let b = &mut best[base + i];
-                            let r = pre[base + i].ray;
+                            let r = &rays[base + i];
                             if let Some((t, u, v)) =
                                 RayPre::new(r).triangle(&pack.triangle(j), r.tmin, b.t)
                             {
@@ -1481,7 +1555,8 @@ mod eight {
                         }
                     }
                 }
-            })
+            });
+            n
         }
 
         /// The packet traversal of [`WideBvh::any_hits`] for the first rays of `rays` (at most
@@ -1667,35 +1742,35 @@ impl PacketPre {
 /// ([`WidePre::relative`]).
 type Corners = [[f32x4; 3]; 3];
 
-/// The closest-hit packet's triangle test of `pack` (corners `rel`) for each ray of the mask
-/// `who`, one ray at a time: its hits in `[tmin, best.t]` that beat its best so far replace it.
+/// What a closest-hit packet derives from its rays before its traversal.
+struct PacketSetup<'a> {
+    /// The first ray's constants: the pack corners relative to its origin serve every ray.
+    first: WidePre<'a>,
+    /// The inner nodes' interval test.
+    interval: PacketPre,
+    /// The rays' reciprocal directions four rays to a register, for the leaf lanes' slab tests
+    /// (lanes past the packet's rays hold any finite or infinite values; they are masked off).
+    inv4: [[f32x4; 3]; PACKET_RAYS / LANES],
+}
+
+/// The closest-hit packet's triangle test of `pack` (corners `rel`) for the ray of `pre`, one
+/// ray against the pack's four triangles: its hits in `[tmin, best.t]` that beat its best so
+/// far replace it.
 #[inline(always)]
-fn pack_rays(
-    pre: &[WidePre; PACKET_RAYS],
-    pack: &TriPack,
-    rel: &Corners,
-    mut who: u32,
-    best: &mut [Hit; PACKET_RAYS],
-) {
-    while who != 0 {
-        let i = who.trailing_zeros() as usize;
-        who &= who - 1;
-        let b = &mut best[i];
-        let Some((mut mask, t, u, v)) = pre[i].triangles_from(pack, rel, pre[i].ray.tmin, b.t)
-        else {
-            continue;
-        };
-        while mask != 0 {
-            let j = mask.trailing_zeros() as usize;
-            mask &= mask - 1;
-            if Hit::beats(t[j], pack.ids[j], b) {
-                *b = Hit {
-                    t: t[j],
-                    triangle: pack.ids[j],
-                    u: u[j],
-                    v: v[j],
-                };
-            }
+fn pack_ray(pre: &WidePre, pack: &TriPack, rel: &Corners, best: &mut Hit) {
+    let Some((mut mask, t, u, v)) = pre.triangles_from(pack, rel, pre.ray.tmin, best.t) else {
+        return;
+    };
+    while mask != 0 {
+        let j = mask.trailing_zeros() as usize;
+        mask &= mask - 1;
+        if Hit::beats(t[j], pack.ids[j], best) {
+            *best = Hit {
+                t: t[j],
+                triangle: pack.ids[j],
+                u: u[j],
+                v: v[j],
+            };
         }
     }
 }
@@ -1721,6 +1796,7 @@ fn pack(ids: impl IntoIterator<Item = u32>, mesh: &TriangleMesh) -> TriPack {
 
 /// The per-ray constants of [`RayPre`], splatted across the lanes and computed straight from
 /// the ray (the same values: one IEEE division per component, the same axis rule).
+#[derive(Clone, Copy)]
 struct WidePre<'a> {
     /// The ray, for the scalar test of a lane on an edge.
     ray: &'a Ray,
@@ -2136,6 +2212,11 @@ mod tests {
             w4.closest_hits(&rays, &mut packed);
             for (r, p) in rays.iter().zip(&packed) {
                 assert_eq!(bits(p), bits(&w4.closest_hit(r)), "wide4, {r:?}");
+            }
+            // The packets of CPUs without AVX.
+            w8.closest_hits_portable(&rays, &mut packed, &mut Vec::new());
+            for (r, p) in rays.iter().zip(&packed) {
+                assert_eq!(bits(p), bits(&w8.closest_hit(r)), "wide8 portable, {r:?}");
             }
             // Shadow rays from the hits towards a light (any-hit packets where there is AVX).
             let light = [0.3, 1.2, 0.6];
