@@ -655,12 +655,13 @@ impl<const K: usize> WideBvh<K> {
     }
 
     /// The closest hit of each ray of `rays` into `hits`, as [`WideBvh::closest_hit`] finds it
-    /// (bit for bit). Runs of consecutive rays that share their origin, their `tmin` and the
-    /// signs of their direction (a pinhole camera's rays in image order), at most
-    /// [`PACKET_RAYS`] of them, are traced as one packet: the packet walks the inner nodes once,
-    /// culled by an interval test that bounds every ray's own slab test, and each ray tests the
-    /// leaves the packet reaches with its own slab and triangle tests. Other rays are traced
-    /// one by one.
+    /// (bit for bit). Runs of consecutive rays that share their origin, their `tmin`, the
+    /// signs of their direction and its largest component (a pinhole camera's rays in image
+    /// order), at most [`PACKET_RAYS`] of them, are traced as one packet: the packet walks the
+    /// inner nodes once, culled by an interval test that bounds every ray's own slab test, and
+    /// each ray tests the leaves the packet reaches with its own slab and triangle tests (on an
+    /// x86-64 CPU with AVX, detected at run time, eight rays per SIMD test where enough of them
+    /// reach a pack). Other rays are traced one by one.
     ///
     /// # Panics
     /// When `hits` is not as long as `rays`.
@@ -675,21 +676,15 @@ impl<const K: usize> WideBvh<K> {
             }
             #[cfg(target_arch = "x86_64")]
             if std::arch::is_x86_feature_detected!("avx") {
-                let mut i = 0;
-                while i < rays.len() {
-                    let end = rays.len().min(i + PACKET_RAYS);
+                let packet = |r: &[Ray], h: &mut [Hit]| {
                     #[allow(unsafe_code)]
                     // SAFETY: `closest_packet` only needs AVX, which the CPU has (checked
                     // above).
-                    let traced =
-                        unsafe { self.closest_packet(&rays[i..end], &mut hits[i..end], stack) };
-                    if traced > 0 {
-                        i += traced;
-                    } else {
-                        hits[i] = self.closest_hit(&rays[i]);
-                        i += 1;
+                    unsafe {
+                        self.closest_packet(r, h, stack)
                     }
-                }
+                };
+                in_packets(rays, hits, PACKET_RAYS, packet, |r| self.closest_hit(r));
                 return;
             }
             self.closest_hits_portable(rays, hits, stack);
@@ -698,18 +693,15 @@ impl<const K: usize> WideBvh<K> {
 
     /// [`WideBvh::closest_hits`] without AVX: packets of [`WideBvh::trace_packet`].
     fn closest_hits_portable(&self, rays: &[Ray], hits: &mut [Hit], stack: &mut Vec<(u32, f32)>) {
-        let mut i = 0;
-        while i < rays.len() {
-            let n = packet_run(&rays[i..]);
-            if n >= MIN_PACKET_RAYS
-                && self.trace_packet(&rays[i..i + n], &mut hits[i..i + n], stack)
-            {
-                i += n;
+        let packet = |r: &[Ray], h: &mut [Hit]| {
+            let n = packet_run(r);
+            if n >= MIN_PACKET_RAYS && self.trace_packet(&r[..n], &mut h[..n], stack) {
+                n
             } else {
-                hits[i] = self.closest_hit(&rays[i]);
-                i += 1;
+                0
             }
-        }
+        };
+        in_packets(rays, hits, PACKET_RAYS, packet, |r| self.closest_hit(r));
     }
 
     /// The packet traversal of [`WideBvh::closest_hits`] (`rays` pass [`packet_run`]); false,
@@ -904,22 +896,15 @@ impl<const K: usize> WideBvh<K> {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx") && !self.blocks.is_empty() {
             OCCLUSION_STACK.with_borrow_mut(|stack| {
-                let mut i = 0;
-                while i < rays.len() {
-                    let end = rays.len().min(i + eight::RAYS);
+                let packet = |r: &[Ray], o: &mut [bool]| {
                     #[allow(unsafe_code)]
                     // SAFETY: `occlusion_packet` only needs AVX, which the CPU has (checked
                     // above).
-                    let traced = unsafe {
-                        self.occlusion_packet(&rays[i..end], &mut occluded[i..end], stack)
-                    };
-                    if traced > 0 {
-                        i += traced;
-                    } else {
-                        occluded[i] = self.any_hit(&rays[i]);
-                        i += 1;
+                    unsafe {
+                        self.occlusion_packet(r, o, stack)
                     }
-                }
+                };
+                in_packets(rays, occluded, eight::RAYS, packet, |r| self.any_hit(r));
             });
             return;
         }
@@ -1735,6 +1720,29 @@ impl PacketPre {
         }
         let slack = f32x4::splat(SLAB_SLACK);
         (near, near.cmp_le(far * slack).move_mask() as u32)
+    }
+}
+
+/// Traces `rays` into `out`: from each ray on, `packet` traces the packet that starts there (it
+/// is handed at most `max` rays and says how many it traced; 0: none), else `one` that ray alone.
+#[inline(always)]
+fn in_packets<T>(
+    rays: &[Ray],
+    out: &mut [T],
+    max: usize,
+    mut packet: impl FnMut(&[Ray], &mut [T]) -> usize,
+    one: impl Fn(&Ray) -> T,
+) {
+    let mut i = 0;
+    while i < rays.len() {
+        let end = rays.len().min(i + max);
+        let traced = packet(&rays[i..end], &mut out[i..end]);
+        if traced > 0 {
+            i += traced;
+        } else {
+            out[i] = one(&rays[i]);
+            i += 1;
+        }
     }
 }
 
