@@ -1056,9 +1056,7 @@ impl<const K: usize> WideBvh<K> {
                     if ANY {
                         return hit;
                     }
-                    if Hit::beats(hit.t, hit.triangle, &best) {
-                        best = hit;
-                    }
+                    keep_closer(&mut best, hit);
                 }
             }
             match pop::<ANY>(stack, &mut sp, best.t) {
@@ -1160,10 +1158,11 @@ mod eight {
         _mm256_setr_ps(f(0), f(1), f(2), f(3), f(4), f(5), f(6), f(7))
     }
 
-    /// Rays of a leaf lane from which on the triangles are tested one triangle against eight
-    /// rays ([`Rays::triangle`]) rather than one ray against a pack of four
-    /// ([`WidePre::triangles`]): with fewer rays, the four triangles of a pack cost more
-    /// tests than the rays do.
+    /// Rays of a group of eight in a camera packet from which on a pack's triangles are tested
+    /// one triangle against eight rays ([`Rays::triangle`]) rather than one ray against the
+    /// pack's four ([`WidePre::triangles`]): with fewer rays, the four triangles cost more
+    /// tests than the rays do. (The any-hit packets, with no per-ray setup left to save, always
+    /// test a triangle against the packet.)
     pub(super) const RAY_PARALLEL_MIN: u32 = 4;
 
     /// What the watertight test needs of eight rays that share the sheared space's axes, one
@@ -1509,15 +1508,13 @@ mod eight {
                             while hit != 0 {
                                 let i = hit.trailing_zeros() as usize;
                                 hit &= hit - 1;
-                                let b = &mut best[base + i];
-                                if Hit::beats(tuv[0][i], pack.ids[j], b) {
-                                    *b = Hit {
-                                        t: tuv[0][i],
-                                        triangle: pack.ids[j],
-                                        u: tuv[1][i],
-                                        v: tuv[2][i],
-                                    };
-                                }
+                                let hit = Hit {
+                                    t: tuv[0][i],
+                                    triangle: pack.ids[j],
+                                    u: tuv[1][i],
+                                    v: tuv[2][i],
+                                };
+                                keep_closer(&mut best[base + i], hit);
                             }
                         }
                         while redo != 0 {
@@ -1528,14 +1525,8 @@ mod eight {
                             if let Some((t, u, v)) =
                                 RayPre::new(r).triangle(&pack.triangle(j), r.tmin, b.t)
                             {
-                                if Hit::beats(t, pack.ids[j], b) {
-                                    *b = Hit {
-                                        t,
-                                        triangle: pack.ids[j],
-                                        u,
-                                        v,
-                                    };
-                                }
+                                let triangle = pack.ids[j];
+                                keep_closer(b, Hit { t, triangle, u, v });
                             }
                         }
                     }
@@ -1772,14 +1763,21 @@ fn pack_ray(pre: &WidePre, pack: &TriPack, rel: &Corners, best: &mut Hit) {
     while mask != 0 {
         let j = mask.trailing_zeros() as usize;
         mask &= mask - 1;
-        if Hit::beats(t[j], pack.ids[j], best) {
-            *best = Hit {
-                t: t[j],
-                triangle: pack.ids[j],
-                u: u[j],
-                v: v[j],
-            };
-        }
+        let hit = Hit {
+            t: t[j],
+            triangle: pack.ids[j],
+            u: u[j],
+            v: v[j],
+        };
+        keep_closer(best, hit);
+    }
+}
+
+/// `hit` replaces `best` where it beats it ([`Hit::beats`]).
+#[inline(always)]
+fn keep_closer(best: &mut Hit, hit: Hit) {
+    if Hit::beats(hit.t, hit.triangle, best) {
+        *best = hit;
     }
 }
 
