@@ -1041,18 +1041,10 @@ impl<const K: usize> WideBvh<K> {
             }
             let first = cur.child as usize;
             for pack in &self.packs[first..first + cur.packs as usize] {
-                let Some((mut mask, t, u, v)) = w.triangles(pack, tmin, best.t) else {
+                let Some(found) = w.triangles(pack, tmin, best.t) else {
                     continue;
                 };
-                while mask != 0 {
-                    let i = mask.trailing_zeros() as usize;
-                    mask &= mask - 1;
-                    let hit = Hit {
-                        t: t[i],
-                        triangle: pack.ids[i],
-                        u: u[i],
-                        v: v[i],
-                    };
+                for hit in pack_hits(pack, found) {
                     if ANY {
                         return hit;
                     }
@@ -1757,20 +1749,28 @@ struct PacketSetup<'a> {
 /// far replace it.
 #[inline(always)]
 fn pack_ray(pre: &WidePre, pack: &TriPack, rel: &Corners, best: &mut Hit) {
-    let Some((mut mask, t, u, v)) = pre.triangles_from(pack, rel, pre.ray.tmin, best.t) else {
-        return;
-    };
-    while mask != 0 {
-        let j = mask.trailing_zeros() as usize;
-        mask &= mask - 1;
-        let hit = Hit {
-            t: t[j],
-            triangle: pack.ids[j],
-            u: u[j],
-            v: v[j],
-        };
-        keep_closer(best, hit);
+    if let Some(found) = pre.triangles_from(pack, rel, pre.ray.tmin, best.t) {
+        for hit in pack_hits(pack, found) {
+            keep_closer(best, hit);
+        }
     }
+}
+
+/// The hits a triangle test found in `pack` ([`WidePre::triangles`]), lane by lane.
+#[inline(always)]
+fn pack_hits(pack: &TriPack, (mut mask, t, u, v): PackHits) -> impl Iterator<Item = Hit> + '_ {
+    std::iter::from_fn(move || {
+        (mask != 0).then(|| {
+            let i = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            Hit {
+                t: t[i],
+                triangle: pack.ids[i],
+                u: u[i],
+                v: v[i],
+            }
+        })
+    })
 }
 
 /// `hit` replaces `best` where it beats it ([`Hit::beats`]).
