@@ -161,21 +161,30 @@ fn search_of_refs_with<const N: usize>(
     }
     let mut search = SplitSearch::new(bins, false);
     search.add_round_with(n as u32, |axis| {
-        let occupied = occupied[axis];
-        let n_used = occupied.count_ones() as usize;
+        // A bin's place among the used bins is the number of used bins below it: no sort
+        // (an insertion sort by bin was about a third of the search, and mispredicted). The
+        // places are numbered once per used bin: x86-64's baseline has no `popcnt`, and a
+        // population count per reference was a twentieth of the build.
+        let mut place = [0u8; rules::MAX_BINS as usize];
+        let mut used = [0u8; N];
+        let mut n_used = 0;
+        let mut rest = occupied[axis];
+        while rest != 0 {
+            let k = rest.trailing_zeros() as u8;
+            place[k as usize] = n_used as u8;
+            used[n_used] = k;
+            n_used += 1;
+            rest &= rest - 1;
+        }
         if n_used < 2 {
             return None;
         }
         let mut bin_grid = [GridBox4::EMPTY; N];
         let mut counts = [0u32; N];
-        let mut used = [0u8; N];
-        // A bin's place among the used bins is the number of used bins below it: no sort
-        // (an insertion sort by bin was about a third of the search, and mispredicted).
         for (i, &k) in bin_of[axis][..n].iter().enumerate() {
-            let u = (occupied & ((1u64 << k) - 1)).count_ones() as usize;
+            let u = place[k as usize] as usize;
             bin_grid[u].merge(&grid[i]);
             counts[u] += 1;
-            used[u] = k;
         }
         Some(sweep::<N>(
             &bin_grid[..n_used],
