@@ -69,12 +69,16 @@ impl<'a> Stream<'a> {
     #[inline(always)]
     pub(crate) fn for_each(self, mut f: impl FnMut(&PrimRef)) {
         let mut touched = 0u32;
-        for (i, r) in self.refs.iter().enumerate() {
-            if let Some(x) = self.ahead.get(i + TOUCH_AHEAD) {
+        // One load ahead per pair of references: a 64-byte cache line holds two.
+        let mut pairs = self.refs.chunks_exact(2);
+        for (i, pair) in pairs.by_ref().enumerate() {
+            if let Some(x) = self.ahead.get(2 * i + TOUCH_AHEAD) {
                 touched |= x.triangle;
             }
-            f(r);
+            f(&pair[0]);
+            f(&pair[1]);
         }
+        pairs.remainder().iter().for_each(f);
         // The loads ahead must happen; their value does not matter.
         std::hint::black_box(touched);
     }
