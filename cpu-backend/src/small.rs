@@ -31,10 +31,10 @@ struct Built {
     prims: Vec<u32>,
 }
 
-/// Per-job scratch: the subtree's references in two buffers (a node's references are in one,
+/// Per-job scratch: two buffers for the subtree's references (a node's references are in one,
 /// at the node's place, and partitioned into the other at the same place, where its children
-/// find them: no copy to partition from), the bins (a refined node's previous and current
-/// round).
+/// find them: no copy to partition from; the root's are read where the levels left them), the
+/// bins (a refined node's previous and current round).
 #[derive(Default)]
 struct Scratch {
     refs: [Vec<PrimRef>; 2],
@@ -116,24 +116,33 @@ fn build_subtree(
     scratch: &mut Scratch,
 ) -> Result<Built, NoProgress> {
     let root = kept.subtree.record;
-    let range = root.start as usize..(root.start + root.count) as usize;
+    let root_refs = &refs[root.start as usize..(root.start + root.count) as usize];
+    // Every place a node reads was written by its parent's partition (the root's by the
+    // levels), so what the buffers hold before does not matter: they are only grown.
     for buffer in &mut scratch.refs {
-        buffer.clear();
-        buffer.extend_from_slice(&refs[range.clone()]);
+        if buffer.len() < root_refs.len() {
+            buffer.resize(root_refs.len(), bytemuck::Zeroable::zeroed());
+        }
     }
     let stride = 3 * config.bins as usize;
     let weight = traversal_weight(config.k_t, config.k_i);
     let mut block: Vec<GpuNode> = Vec::with_capacity(2 * root.count as usize);
     let mut prims = vec![0u32; root.count as usize];
     // Pending inner nodes in block order: the record, the block position (None: the root), the
-    // depth and the buffer holding the node's references.
-    let mut queue: VecDeque<(NodeRecord, Option<usize>, u32, usize)> = VecDeque::new();
-    queue.push_back((root, None, kept.depth, 0));
+    // depth and the buffer holding the node's references (None: the levels' buffer, for the
+    // root).
+    let mut queue: VecDeque<(NodeRecord, Option<usize>, u32, Option<usize>)> = VecDeque::new();
+    queue.push_back((root, None, kept.depth, None));
     while let Some((r, position, depth, buffer)) = queue.pop_front() {
         let local = (r.start - root.start) as usize;
         let n = r.count as usize;
         let [a, b] = &mut scratch.refs;
-        let (from, to) = if buffer == 0 { (a, b) } else { (b, a) };
+        let (from, to): (&[PrimRef], _) = match buffer {
+            None => (root_refs, b),
+            Some(0) => (a, b),
+            Some(_) => (b, a),
+        };
+        let to_buffer = if buffer == Some(1) { 0 } else { 1 };
         let node_refs = &from[local..local + n];
         let tri_bounds = r.tri_bounds();
         let search = if config.refine > 0 && r.count >= config.refine_from {
@@ -195,7 +204,7 @@ fn build_subtree(
             } else {
                 block.push(node_of(&sides[side], 0, 0));
                 let record = sides[side].record(0, start, count as u32);
-                queue.push_back((record, Some(first_child + side), depth + 1, 1 - buffer));
+                queue.push_back((record, Some(first_child + side), depth + 1, Some(to_buffer)));
             }
         }
     }
