@@ -90,10 +90,25 @@ impl SideBounds {
 /// backend; returns the left count. Branch-free: the side of a reference is data, and the
 /// branch mispredicted.
 pub(crate) fn partition_into(src: Stream, out: &mut [PrimRef], side: SideTest) -> usize {
+    // One loop per kind of test: a match per reference was a tenth of the partition.
+    match side {
+        SideTest::Plane { .. } => partition_into_by(src, out, |p| side.left_of_plane(p)),
+        SideTest::IndexBit(bit) => {
+            partition_into_by(src, out, |p| rules::index_bit_goes_left(p.triangle, bit))
+        }
+    }
+}
+
+#[inline(always)]
+fn partition_into_by(
+    src: Stream,
+    out: &mut [PrimRef],
+    goes_left: impl Fn(&PrimRef) -> bool,
+) -> usize {
     debug_assert_eq!(src.refs.len(), out.len());
     let (mut l, mut r) = (0, out.len());
     src.for_each(|p| {
-        let left = side.goes_left(p);
+        let left = goes_left(p);
         let at = if left { l } else { r - 1 };
         out[at] = *p;
         l += left as usize;
@@ -114,6 +129,21 @@ pub(crate) fn partition_apart(
     right: &mut [PrimRef],
     side: SideTest,
 ) -> [SideBounds; 2] {
+    match side {
+        SideTest::Plane { .. } => partition_apart_by(src, left, right, |p| side.left_of_plane(p)),
+        SideTest::IndexBit(bit) => partition_apart_by(src, left, right, |p| {
+            rules::index_bit_goes_left(p.triangle, bit)
+        }),
+    }
+}
+
+#[inline(always)]
+fn partition_apart_by(
+    src: Stream,
+    left: &mut [PrimRef],
+    right: &mut [PrimRef],
+    goes_left: impl Fn(&PrimRef) -> bool,
+) -> [SideBounds; 2] {
     assert!(
         src.refs.len() == left.len() + right.len(),
         "partition window mismatch"
@@ -121,7 +151,7 @@ pub(crate) fn partition_apart(
     let (mut l, mut r) = (0usize, right.len());
     let mut windows = [&mut *left, &mut *right];
     src.for_each(|p| {
-        let goes_right = !side.goes_left(p) as usize;
+        let goes_right = !goes_left(p) as usize;
         // `r - 1` only taken while the right window has room.
         let at = if goes_right == 0 {
             l
@@ -165,17 +195,27 @@ impl SideTest {
         }
     }
 
-    /// The side of a reference: its centroid on the axis computed as
-    /// [`rules::centroid_quarter`] does.
+    /// The side of a reference.
     #[inline(always)]
     pub(crate) fn goes_left(self, p: &PrimRef) -> bool {
         match self {
-            SideTest::Plane {
-                axis,
-                origin,
-                threshold,
-            } => p.min[axis] * 0.25 + p.max[axis] * 0.25 - origin < threshold,
+            SideTest::Plane { .. } => self.left_of_plane(p),
             SideTest::IndexBit(bit) => rules::index_bit_goes_left(p.triangle, bit),
         }
+    }
+
+    /// The side of a reference under [`SideTest::Plane`] (`false` under the other kind): its
+    /// centroid on the axis computed as [`rules::centroid_quarter`] does.
+    #[inline(always)]
+    fn left_of_plane(self, p: &PrimRef) -> bool {
+        let SideTest::Plane {
+            axis,
+            origin,
+            threshold,
+        } = self
+        else {
+            return false;
+        };
+        p.min[axis] * 0.25 + p.max[axis] * 0.25 - origin < threshold
     }
 }
