@@ -86,9 +86,20 @@ impl<'a> Stream<'a> {
 
 /// Bins `refs` into `out` (`3 * B` bins, axis-major).
 pub(crate) fn bin_refs(binner: &Binner, refs: Stream, out: &mut [Bin]) {
+    // The kind of binning is asked once, not per reference (the test was some 2% of the
+    // build's instructions): round 0 is the common case.
+    match binner.whole_offset() {
+        Some(offset) => bin_refs_by(|c| binner.bins_of_whole(c, offset), refs, out),
+        None => bin_refs_by(|c| binner.bins_of(c), refs, out),
+    }
+}
+
+/// [`bin_refs`] with the binning's bin function.
+#[inline(always)]
+fn bin_refs_by(bins_of: impl Fn(f32x4) -> [u32; 4], refs: Stream, out: &mut [Bin]) {
     let b = out.len() / 3;
     refs.for_each(|r| {
-        let k = binner.bins_of(Binner::centroid(r));
+        let k = bins_of(Binner::centroid(r));
         let (min, max) = Binner::corners(r);
         let (min, max) = (min.to_array(), max.to_array());
         bin_add(&mut out[k[0] as usize], min, max);

@@ -248,27 +248,40 @@ impl Binner {
     /// compute the two thresholds around the guess instead.
     #[inline(always)]
     pub fn bins_of(&self, c: f32x4) -> [u32; 4] {
-        if let Some(offset) = self.whole_offset {
-            // Clamped to half a bin above the last bin's start: a guess beyond it lies in the
-            // last bin, far from its lower boundary. The clamp keeps a NaN (`minps` returns
-            // its second operand when either is NaN), which fails the check.
-            let top = self.last + f32x4::splat(0.5);
-            let g = top.fast_min((c - self.origin) * self.guess_scale + offset);
-            // `g >= 0`: the truncation is the floor.
-            let k = g.fast_trunc_int();
-            let kf = k.round_float();
-            let frac = g - kf;
-            let lo_ok = kf.cmp_eq(f32x4::ZERO) | frac.cmp_ge(f32x4::splat(GUESS_MARGIN));
-            let hi_ok = kf.cmp_eq(self.last) | frac.cmp_le(f32x4::splat(1.0 - GUESS_MARGIN));
-            return if (lo_ok & hi_ok).move_mask() == 0b1111 {
-                bytemuck::cast(k)
-            } else {
-                // Near a boundary, or exactly on one: coordinates on a coarse float grid put
-                // one reference in a hundred there on conference.
-                self.bins_near_boundary(c)
-            };
+        match self.whole_offset {
+            Some(offset) => self.bins_of_whole(c, offset),
+            None => self.bins_by_thresholds(c),
         }
-        self.bins_by_thresholds(c)
+    }
+
+    /// Round 0's offset of the guess checked by distance ([`Binner::bins_of_whole`]); `None`
+    /// in a refinement round. A pass over many references asks once.
+    #[inline(always)]
+    pub(crate) fn whole_offset(&self) -> Option<f32x4> {
+        self.whole_offset
+    }
+
+    /// [`Binner::bins_of`] in round 0, `offset` being [`Binner::whole_offset`].
+    #[inline(always)]
+    pub(crate) fn bins_of_whole(&self, c: f32x4, offset: f32x4) -> [u32; 4] {
+        // Clamped to half a bin above the last bin's start: a guess beyond it lies in the
+        // last bin, far from its lower boundary. The clamp keeps a NaN (`minps` returns
+        // its second operand when either is NaN), which fails the check.
+        let top = self.last + f32x4::splat(0.5);
+        let g = top.fast_min((c - self.origin) * self.guess_scale + offset);
+        // `g >= 0`: the truncation is the floor.
+        let k = g.fast_trunc_int();
+        let kf = k.round_float();
+        let frac = g - kf;
+        let lo_ok = kf.cmp_eq(f32x4::ZERO) | frac.cmp_ge(f32x4::splat(GUESS_MARGIN));
+        let hi_ok = kf.cmp_eq(self.last) | frac.cmp_le(f32x4::splat(1.0 - GUESS_MARGIN));
+        if (lo_ok & hi_ok).move_mask() == 0b1111 {
+            bytemuck::cast(k)
+        } else {
+            // Near a boundary, or exactly on one: coordinates on a coarse float grid put
+            // one reference in a hundred there on conference.
+            self.bins_near_boundary(c)
+        }
     }
 
     /// [`Binner::bins_by_thresholds`] out of line, for the round-0 guesses that fail the check
