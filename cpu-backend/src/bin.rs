@@ -172,22 +172,12 @@ pub(crate) fn bin_refs_windowed(
     };
     let lo = bound(|w| w.lo, f32::INFINITY);
     let hi = bound(|w| w.hi, f32::NEG_INFINITY);
-    let origin = binner.origin4();
-    refs.for_each(|r| {
-        let cv = Binner::centroid(r);
-        let d = cv - origin;
-        let inside = (d.cmp_ge(lo) & d.cmp_lt(hi)).move_mask();
-        if inside != 0 {
-            let k = binner.bins_of(cv);
-            let (min, max) = Binner::corners(r);
-            let (min, max) = (min.to_array(), max.to_array());
-            for a in 0..3 {
-                if inside & (1 << a) != 0 {
-                    bin_add(&mut out[a * b + k[a] as usize], min, max);
-                }
-            }
-        }
-    });
+    let window = (binner.origin4(), lo, hi);
+    // The kind of thresholds is asked once, not per reference.
+    match binner.premultiplied_extent() {
+        Some(e) => bin_inside(|c| binner.bins_premultiplied(c, e), window, refs, out),
+        None => bin_inside(|c| binner.bins_of(c), window, refs, out),
+    }
     for (a, w) in axes.iter().enumerate() {
         let Some(w) = w else { continue };
         let prev_axis = &prev[a * b..(a + 1) * b];
@@ -199,4 +189,31 @@ pub(crate) fn bin_refs_windowed(
             bin_merge(&mut out[a * b + b - 1], x);
         }
     }
+}
+
+/// The binning of [`bin_refs_windowed`]: each reference inside the window `(origin, lo, hi)`
+/// on some axis is binned on those axes by `bins_of`.
+#[inline(always)]
+fn bin_inside(
+    bins_of: impl Fn(f32x4) -> [u32; 4],
+    (origin, lo, hi): (f32x4, f32x4, f32x4),
+    refs: Stream,
+    out: &mut [Bin],
+) {
+    let b = out.len() / 3;
+    refs.for_each(|r| {
+        let cv = Binner::centroid(r);
+        let d = cv - origin;
+        let inside = (d.cmp_ge(lo) & d.cmp_lt(hi)).move_mask();
+        if inside != 0 {
+            let k = bins_of(cv);
+            let (min, max) = Binner::corners(r);
+            let (min, max) = (min.to_array(), max.to_array());
+            for a in 0..3 {
+                if inside & (1 << a) != 0 {
+                    bin_add(&mut out[a * b + k[a] as usize], min, max);
+                }
+            }
+        }
+    });
 }

@@ -175,11 +175,13 @@ impl Binner {
         }))
     }
 
-    /// The thresholds `extent * F` of the numerators `n` and `n + 1` (see [`Fractions`]).
+    /// The thresholds `extent * F` of the numerators `n` and `n + 1` under `fractions` (this
+    /// binning's, see [`Fractions`]; a pass that knows their kind hands them in as a constant
+    /// kind: [`Binner::bins_premultiplied`]).
     #[inline(always)]
-    fn thresholds(&self, n: f32x4) -> (f32x4, f32x4) {
+    fn thresholds(&self, n: f32x4, fractions: Fractions) -> (f32x4, f32x4) {
         let m = n + f32x4::ONE;
-        match self.fractions {
+        match fractions {
             Fractions::Premultiplied { scaled_extent, .. } => {
                 (n * scaled_extent, m * scaled_extent)
             }
@@ -292,9 +294,38 @@ impl Binner {
         self.bins_by_thresholds(c)
     }
 
+    /// Where this binning's thresholds are one product each ([`Fractions::Premultiplied`]),
+    /// the extent they multiply: a pass over many references asks once and bins with
+    /// [`Binner::bins_premultiplied`].
+    #[inline(always)]
+    pub(crate) fn premultiplied_extent(&self) -> Option<f32x4> {
+        match (self.whole_offset, self.fractions) {
+            (None, Fractions::Premultiplied { scaled_extent, .. }) => Some(scaled_extent),
+            _ => None,
+        }
+    }
+
+    /// [`Binner::bins_of`] of a binning whose [`Binner::premultiplied_extent`] is
+    /// `scaled_extent`.
+    #[inline(always)]
+    pub(crate) fn bins_premultiplied(&self, c: f32x4, scaled_extent: f32x4) -> [u32; 4] {
+        // The thresholds read only the scaled extent.
+        let fractions = Fractions::Premultiplied {
+            reciprocal: f32x4::ZERO,
+            scaled_extent,
+        };
+        self.bins_by_thresholds_under(c, fractions)
+    }
+
     /// The bins of `c` from a guess checked against the two thresholds around it.
     #[inline(always)]
     fn bins_by_thresholds(&self, c: f32x4) -> [u32; 4] {
+        self.bins_by_thresholds_under(c, self.fractions)
+    }
+
+    /// [`Binner::bins_by_thresholds`] under `fractions` (this binning's).
+    #[inline(always)]
+    fn bins_by_thresholds_under(&self, c: f32x4, fractions: Fractions) -> [u32; 4] {
         let d = c - self.origin;
         let guess = (d * self.guess_scale + self.guess_offset)
             .fast_max(f32x4::ZERO)
@@ -304,7 +335,7 @@ impl Binner {
         let k = guess.fast_trunc_int();
         let kf = k.round_float();
         let n = kf + self.base;
-        let (t_lo, t_hi) = self.thresholds(n);
+        let (t_lo, t_hi) = self.thresholds(n, fractions);
         let lo_ok = kf.cmp_eq(f32x4::ZERO) | d.cmp_ge(t_lo);
         let hi_ok = kf.cmp_eq(self.last) | d.cmp_lt(t_hi);
         let k: [u32; 4] = bytemuck::cast(k);
