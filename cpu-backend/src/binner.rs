@@ -175,15 +175,13 @@ impl Binner {
         }))
     }
 
-    /// The thresholds `extent * F` of the numerators `n` and `n + 1` under `fractions` (this
-    /// binning's, see [`Fractions`]; a pass that knows their kind hands them in as a constant
-    /// kind: [`Binner::bins_premultiplied`]).
+    /// The thresholds `extent * F` of the numerators `n` and `n + 1` (see [`Fractions`]).
     #[inline(always)]
-    fn thresholds(&self, n: f32x4, fractions: Fractions) -> (f32x4, f32x4) {
+    fn thresholds(&self, n: f32x4) -> (f32x4, f32x4) {
         let m = n + f32x4::ONE;
-        match fractions {
+        match self.fractions {
             Fractions::Premultiplied { scaled_extent, .. } => {
-                (n * scaled_extent, m * scaled_extent)
+                premultiplied_thresholds(n, scaled_extent)
             }
             Fractions::Scaled(r) => (self.extent * (n * r), self.extent * (m * r)),
             Fractions::Divided(d) => (self.extent * (n / d), self.extent * (m / d)),
@@ -309,23 +307,19 @@ impl Binner {
     /// `scaled_extent`.
     #[inline(always)]
     pub(crate) fn bins_premultiplied(&self, c: f32x4, scaled_extent: f32x4) -> [u32; 4] {
-        // The thresholds read only the scaled extent.
-        let fractions = Fractions::Premultiplied {
-            reciprocal: f32x4::ZERO,
-            scaled_extent,
-        };
-        self.bins_by_thresholds_under(c, fractions)
+        self.bins_by(c, |n| premultiplied_thresholds(n, scaled_extent))
     }
 
     /// The bins of `c` from a guess checked against the two thresholds around it.
     #[inline(always)]
     fn bins_by_thresholds(&self, c: f32x4) -> [u32; 4] {
-        self.bins_by_thresholds_under(c, self.fractions)
+        self.bins_by(c, |n| self.thresholds(n))
     }
 
-    /// [`Binner::bins_by_thresholds`] under `fractions` (this binning's).
+    /// [`Binner::bins_by_thresholds`] with this binning's [`Binner::thresholds`] given as
+    /// `thresholds`.
     #[inline(always)]
-    fn bins_by_thresholds_under(&self, c: f32x4, fractions: Fractions) -> [u32; 4] {
+    fn bins_by(&self, c: f32x4, thresholds: impl Fn(f32x4) -> (f32x4, f32x4)) -> [u32; 4] {
         let d = c - self.origin;
         let guess = (d * self.guess_scale + self.guess_offset)
             .fast_max(f32x4::ZERO)
@@ -335,7 +329,7 @@ impl Binner {
         let k = guess.fast_trunc_int();
         let kf = k.round_float();
         let n = kf + self.base;
-        let (t_lo, t_hi) = self.thresholds(n, fractions);
+        let (t_lo, t_hi) = thresholds(n);
         let lo_ok = kf.cmp_eq(f32x4::ZERO) | d.cmp_ge(t_lo);
         let hi_ok = kf.cmp_eq(self.last) | d.cmp_lt(t_hi);
         let k: [u32; 4] = bytemuck::cast(k);
@@ -360,6 +354,12 @@ impl Binner {
                 .count() as u32
         })
     }
+}
+
+/// The thresholds of the numerators `n` and `n + 1` under [`Fractions::Premultiplied`].
+#[inline(always)]
+fn premultiplied_thresholds(n: f32x4, scaled_extent: f32x4) -> (f32x4, f32x4) {
+    (n * scaled_extent, (n + f32x4::ONE) * scaled_extent)
 }
 
 /// The guess scale `denominator / extent`, or 0 where that is not a usable finite number.
