@@ -90,7 +90,9 @@ impl SideBounds {
 /// backend; returns the left count. Branch-free: the side of a reference is data, and the
 /// branch mispredicted.
 pub(crate) fn partition_into(src: Stream, out: &mut [PrimRef], side: SideTest) -> usize {
-    // One loop per kind of test: a match per reference was a tenth of the partition.
+    // One loop per kind of test: a match per reference was a tenth of the partition. (The
+    // plane's closure reads the test through `left_of_plane`: closing over its destructured
+    // fields compiled to more instructions in `partition_apart`.)
     match side {
         SideTest::Plane { .. } => partition_into_by(src, out, |p| side.left_of_plane(p)),
         SideTest::IndexBit(bit) => {
