@@ -164,7 +164,7 @@ fn search_of_refs_with<const N: usize>(
         // A bin's place among the used bins is the number of used bins below it: no sort
         // (an insertion sort by bin was about a third of the search, and mispredicted). The
         // places are numbered once per used bin: x86-64's baseline has no `popcnt`, and a
-        // population count per reference was a twentieth of the build.
+        // population count per reference was some 3.5% of the build's instructions.
         let mut place = [0u8; rules::MAX_BINS as usize];
         let mut used = [0u8; N];
         let mut n_used = 0;
