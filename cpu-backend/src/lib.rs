@@ -8,6 +8,14 @@
 //! | [`hybrid`] | LBVH top levels, binned SAH below a cutoff |
 //!
 //! The binned builder produces the same canonical tree as the GPU backend, bit for bit.
+//!
+//! # CPU dispatch
+//! The levels' passes over the references (binning, refinement binning, partition) are compiled
+//! twice, for baseline x86-64 and for AVX2 with BMI, POPCNT and LZCNT, and the second runs where
+//! the CPU has those (the `multiversion` crate checks once). They are the same source and the
+//! same IEEE operations: the VEX encoding only drops register copies (about 13% of the build's
+//! instructions on conference). Fused multiply-add is not among the features, so no product and
+//! sum is ever contracted into one rounding, and the tree does not depend on the CPU.
 
 mod bin;
 pub mod binned;

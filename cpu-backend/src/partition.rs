@@ -4,6 +4,7 @@
 
 use crate::bin::{key, Stream};
 use crate::binner::Binner;
+use multiversion::multiversion;
 use sahbvh_kernels::rules;
 use sahbvh_kernels::{NodeRecord, PrimRef, SplitDecision};
 use wide::{f32x4, i32x4};
@@ -124,7 +125,8 @@ fn partition_into_by(
 /// its start, the right one from its end backwards, the window picked by index (branch-free,
 /// as in [`partition_into`]); then the bounds of both sides, still in cache. (Through a
 /// contiguous scratch buffer copied to the windows, the copies were about a fifth of its
-/// instructions.)
+/// instructions.) Compiled for AVX2 too (see the crate's *CPU dispatch*).
+#[multiversion(targets("x86_64+avx2+bmi1+bmi2+popcnt+lzcnt"))]
 pub(crate) fn partition_apart(
     src: Stream,
     left: &mut [PrimRef],
