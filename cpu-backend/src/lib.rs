@@ -15,7 +15,8 @@
 //! the CPU has those (the `multiversion` crate checks once). They are the same source and the
 //! same IEEE operations: the VEX encoding only drops register copies (about 13% of the build's
 //! instructions on conference). Fused multiply-add is not among the features, so no product and
-//! sum is ever contracted into one rounding, and the tree does not depend on the CPU.
+//! sum is ever contracted into one rounding, and the tree does not depend on the CPU. CI runs
+//! this crate's tests and the scene snapshots on an emulated CPU without AVX as well.
 
 mod bin;
 pub mod binned;
