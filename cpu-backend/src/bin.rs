@@ -85,7 +85,8 @@ impl<'a> Stream<'a> {
     }
 }
 
-/// Bins `refs` into `out` (`3 * B` bins, axis-major). Compiled for AVX2 too (see the crate's *CPU dispatch*).
+/// Bins `refs` into `out` (`3 * B` bins, axis-major). Compiled for AVX2 too (see the crate's
+/// *CPU dispatch*).
 #[multiversion(targets("x86_64+avx2+bmi1+bmi2+popcnt+lzcnt"))]
 pub(crate) fn bin_refs(binner: &Binner, refs: Stream, out: &mut [Bin]) {
     // The kind of binning is asked once, not per reference (the test was some 2% of the
@@ -152,7 +153,8 @@ impl WindowedAxis {
 /// then the previous round's bins below and above the window are merged into the first and the
 /// last bin. The same bins as binning every reference (the window's outer thresholds are, bit
 /// for bit, the previous round's: `rules::BinWindow`), for the work of the references near the
-/// plane. Axes out of the search (`None`) are left empty. Compiled for AVX2 too (see the crate's *CPU dispatch*).
+/// plane. Axes out of the search (`None`) are left empty. Compiled for AVX2 too (see the
+/// crate's *CPU dispatch*).
 #[multiversion(targets("x86_64+avx2+bmi1+bmi2+popcnt+lzcnt"))]
 pub(crate) fn bin_refs_windowed(
     binner: &Binner,
