@@ -101,6 +101,9 @@ pub(crate) fn bin_refs(binner: &Binner, refs: Stream, out: &mut [Bin]) {
 #[inline(always)]
 fn bin_refs_by(bins_of: impl Fn(f32x4) -> [u32; 4], refs: Stream, out: &mut [Bin]) {
     let b = out.len() / 3;
+    if b == 16 {
+        return bin_refs_by_pow2::<16>(bins_of, refs, out);
+    }
     refs.for_each(|r| {
         let k = bins_of(Binner::centroid(r));
         let (min, max) = Binner::corners(r);
@@ -108,6 +111,30 @@ fn bin_refs_by(bins_of: impl Fn(f32x4) -> [u32; 4], refs: Stream, out: &mut [Bin
         bin_add(&mut out[k[0] as usize], min, max);
         bin_add(&mut out[b + k[1] as usize], min, max);
         bin_add(&mut out[2 * b + k[2] as usize], min, max);
+    });
+}
+
+/// [`bin_refs_by`] for `B` bins per axis, `B` a power of two (the default 16): every bin index
+/// is below `B`, so masking it with `B - 1` changes nothing, and lets the compiler drop the
+/// three bounds checks per reference (a tenth of the loop's instructions).
+#[inline(always)]
+fn bin_refs_by_pow2<const B: usize>(
+    bins_of: impl Fn(f32x4) -> [u32; 4],
+    refs: Stream,
+    out: &mut [Bin],
+) {
+    let (x, rest) = out.split_at_mut(B);
+    let (y, z) = rest.split_at_mut(B);
+    let axes: [&mut [Bin; B]; 3] = [x, y, z].map(|a| a.try_into().expect("3 * B bins"));
+    let [x, y, z] = axes;
+    refs.for_each(|r| {
+        let k = bins_of(Binner::centroid(r));
+        debug_assert!(k[..3].iter().all(|&k| (k as usize) < B));
+        let (min, max) = Binner::corners(r);
+        let (min, max) = (min.to_array(), max.to_array());
+        bin_add(&mut x[k[0] as usize & (B - 1)], min, max);
+        bin_add(&mut y[k[1] as usize & (B - 1)], min, max);
+        bin_add(&mut z[k[2] as usize & (B - 1)], min, max);
     });
 }
 
