@@ -97,44 +97,41 @@ pub(crate) fn bin_refs(binner: &Binner, refs: Stream, out: &mut [Bin]) {
     }
 }
 
-/// [`bin_refs`] with the binning's bin function.
+/// [`bin_refs`] with the binning's bin function. With 16 bins per axis (the default) each bin
+/// index is masked with 15, which changes nothing (every index is below 16) and lets the
+/// compiler drop the three bounds checks per reference (a tenth of the loop's instructions).
 #[inline(always)]
 fn bin_refs_by(bins_of: impl Fn(f32x4) -> [u32; 4], refs: Stream, out: &mut [Bin]) {
     let b = out.len() / 3;
+    let (x, rest) = out.split_at_mut(b);
+    let (y, z) = rest.split_at_mut(b);
     if b == 16 {
-        return bin_refs_by_pow2::<16>(bins_of, refs, out);
+        fn axis(a: &mut [Bin]) -> &mut [Bin; 16] {
+            a.try_into().expect("3 * 16 bins")
+        }
+        bin_axes(bins_of, refs, [axis(x), axis(y), axis(z)], 15);
+    } else {
+        bin_axes(bins_of, refs, [x, y, z], usize::MAX);
     }
-    refs.for_each(|r| {
-        let k = bins_of(Binner::centroid(r));
-        let (min, max) = Binner::corners(r);
-        let (min, max) = (min.to_array(), max.to_array());
-        bin_add(&mut out[k[0] as usize], min, max);
-        bin_add(&mut out[b + k[1] as usize], min, max);
-        bin_add(&mut out[2 * b + k[2] as usize], min, max);
-    });
 }
 
-/// [`bin_refs_by`] for `B` bins per axis, `B` a power of two (the default 16): every bin index
-/// is below `B`, so masking it with `B - 1` changes nothing, and lets the compiler drop the
-/// three bounds checks per reference (a tenth of the loop's instructions).
+/// The loop of [`bin_refs_by`] over the three axes' bins, each bin index masked with `mask`
+/// (a constant that keeps every index as it is).
 #[inline(always)]
-fn bin_refs_by_pow2<const B: usize>(
+fn bin_axes<A: std::ops::IndexMut<usize, Output = Bin> + ?Sized>(
     bins_of: impl Fn(f32x4) -> [u32; 4],
     refs: Stream,
-    out: &mut [Bin],
+    [x, y, z]: [&mut A; 3],
+    mask: usize,
 ) {
-    let (x, rest) = out.split_at_mut(B);
-    let (y, z) = rest.split_at_mut(B);
-    let axes: [&mut [Bin; B]; 3] = [x, y, z].map(|a| a.try_into().expect("3 * B bins"));
-    let [x, y, z] = axes;
     refs.for_each(|r| {
-        let k = bins_of(Binner::centroid(r));
-        debug_assert!(k[..3].iter().all(|&k| (k as usize) < B));
+        let k = bins_of(Binner::centroid(r)).map(|k| k as usize);
+        debug_assert!(k[..3].iter().all(|&k| k & mask == k));
         let (min, max) = Binner::corners(r);
         let (min, max) = (min.to_array(), max.to_array());
-        bin_add(&mut x[k[0] as usize & (B - 1)], min, max);
-        bin_add(&mut y[k[1] as usize & (B - 1)], min, max);
-        bin_add(&mut z[k[2] as usize & (B - 1)], min, max);
+        bin_add(&mut x[k[0] & mask], min, max);
+        bin_add(&mut y[k[1] & mask], min, max);
+        bin_add(&mut z[k[2] & mask], min, max);
     });
 }
 
