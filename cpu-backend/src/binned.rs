@@ -6,7 +6,9 @@
 //! [`sahbvh_kernels::plan::LevelExecutor`] and [`sahbvh_kernels::rules`].
 
 //!
-//! A level runs the steps of the GPU's kernels, in their order; the helpers of each step live
+//! A level runs the steps of the GPU's kernels, in their order (each step for all the large
+//! tasks at once, as the GPU; where the level has enough tasks, a medium task's steps in one
+//! job, `medium_split`); the helpers of each step live
 //! in the module named like its kernel: [`crate::bin`], [`crate::reduce`], the split search in
 //! [`crate::split_simd`], [`crate::partition`], [`crate::emit`]; the references come from
 //! [`crate::prepare`], the small subtrees are [`crate::small`]'s.
@@ -117,6 +119,114 @@ fn filled_in_parallel<T: Copy + Send + Sync>(value: T, n: usize) -> Vec<T> {
     v
 }
 
+/// A medium task's scratch: per binning round, its groups' bins; the node's bins.
+#[derive(Default)]
+struct MediumScratch {
+    rounds: Vec<Vec<Bin>>,
+    node: Vec<Bin>,
+}
+
+thread_local! {
+    /// Each thread's [`MediumScratch`], kept from task to task and build to build so that a
+    /// level's jobs allocate nothing: per round the bins of the largest medium task's groups it
+    /// has run (with the default tiers and rounds at most 64 groups, 3 rounds: 288 KB).
+    static MEDIUM_SCRATCH: std::cell::RefCell<MediumScratch> = Default::default();
+}
+
+/// The split of a medium task (record `r`, its references in `refs`) in one job: per round, each
+/// work group's bins (round 0 over the whole centroid extent, the refinement rounds over the
+/// windows), merged in group order into the node's, and the round of the split search; then
+/// the decision and each group's left count (from its bins of the winning round, or counted for
+/// the index-bit fallback). The steps of the level, for one task.
+fn medium_split(
+    refs: &[PrimRef],
+    r: &NodeRecord,
+    config: &BuildConfig,
+    scratch: &mut MediumScratch,
+) -> (SplitDecision, Vec<u32>) {
+    let bins = config.bins;
+    let stride = 3 * bins as usize;
+    let tpg = config.triangles_per_group;
+    let groups = r.count.div_ceil(tpg) as usize;
+    let range = |g: usize| {
+        let s = r.start + g as u32 * tpg;
+        s as usize..(r.start + r.count).min(s + tpg) as usize
+    };
+    let refined = config.refine > 0 && r.count >= config.refine_from;
+    let mut search = rules::SplitSearch::new(bins, refined).within(config.refine_within);
+    let cb = r.centroid_bounds();
+    let tri_bounds = r.tri_bounds();
+    let mut binner = Binner::whole(&cb, bins);
+    let rounds = &mut scratch.rounds;
+    if rounds.len() <= config.refine as usize {
+        rounds.resize_with(config.refine as usize + 1, Vec::new);
+    }
+    for round in 0..=config.refine as usize {
+        let windows = search.windows();
+        if round > 0 && windows.iter().all(Option::is_none) {
+            break;
+        }
+        let (done, rest) = rounds.split_at_mut(round);
+        let current = &mut rest[0];
+        current.clear();
+        current.resize(groups * stride, Bin::EMPTY);
+        if round == 0 {
+            for (g, out) in current.chunks_exact_mut(stride).enumerate() {
+                bin_refs(&binner, Stream::of(refs, range(g)), out);
+            }
+        } else {
+            let next = Binner::windowed(&cb, &windows, bins);
+            let splits = search.last_splits();
+            let axes = std::array::from_fn(|a| {
+                windows[a].map(|_| WindowedAxis::new(&binner, a, splits[a], bins))
+            });
+            let prev = &done[round - 1];
+            for (g, (out, prev)) in current
+                .chunks_exact_mut(stride)
+                .zip(prev.chunks_exact(stride))
+                .enumerate()
+            {
+                bin_refs_windowed(&next, &axes, prev, Stream::of(refs, range(g)), out);
+            }
+            binner = next;
+        }
+        scratch.node.clear();
+        scratch.node.resize(stride, Bin::EMPTY);
+        for g in 0..groups {
+            merge_bin_set(&mut scratch.node, current, g);
+        }
+        search.add_round_by(
+            &scratch.node,
+            &tri_bounds,
+            r.count,
+            split_simd::best_on_axis,
+        );
+    }
+    let task_refs = &refs[r.start as usize..(r.start + r.count) as usize];
+    let mut d = search.decision(r.count, 0);
+    if d.axis == SplitDecision::INDEX_BIT {
+        d = search.decision(r.count, index_bits(task_refs, r.min_triangle));
+    }
+    let lefts = if d.axis == SplitDecision::INDEX_BIT {
+        let side = SideTest::of(r, &d);
+        (0..groups)
+            .map(|g| refs[range(g)].iter().filter(|p| side.goes_left(p)).count() as u32)
+            .collect()
+    } else {
+        let won = &rounds[d.round as usize];
+        let axis = d.axis as usize * bins as usize;
+        won.chunks_exact(stride)
+            .map(|g| {
+                g[axis..=axis + d.split as usize]
+                    .iter()
+                    .map(|b| b.count)
+                    .sum()
+            })
+            .collect()
+    };
+    (d, lefts)
+}
+
 impl LevelExecutor for CpuExecutor<'_> {
     /// The CPU steps cannot fail; only the schedule's progress check can stop a build.
     type Error = NoProgress;
@@ -173,12 +283,24 @@ impl LevelExecutor for CpuExecutor<'_> {
             let e = (r.start + r.count).min(r.start + (g + 1) * tpg) as usize;
             s..e
         };
-        // Every task of a level is medium or large: several work groups share it.
-        let shared_tasks: Vec<usize> = (0..task_count).collect();
-        let mut owner = vec![(0u32, 0u32); plan.total_groups as usize];
+        // Every task of a level is medium or large: several work groups share it. The large
+        // tasks run each step for all of them at once, as the GPU runs them (a few tasks of
+        // many groups, whose groups keep every thread busy). Where a level has enough tasks to
+        // keep the threads busy, each medium task runs its rounds, split search and partition
+        // in one job instead (`medium_split`): the refinement rounds and the partition then
+        // read its references (1 MB at most with the default tiers) from cache, where the
+        // first binning left them, instead of streaming the whole level's from memory once
+        // more per step. The same steps on the same groups: the same bins, the same tree.
+        let one_job = |t: usize| {
+            plan.tiers[t] == Tier::Medium && task_count >= 2 * rayon::current_num_threads()
+        };
+        let shared_tasks: Vec<usize> = (0..task_count).filter(|&t| !one_job(t)).collect();
+        let mut owner = vec![None; plan.total_groups as usize];
         for ga in plan.medium.groups.iter().chain(&plan.large.groups) {
-            owner[(plan.tasks[ga.task as usize].group_base + ga.group_in_task) as usize] =
-                (ga.task, ga.group_in_task);
+            if !one_job(ga.task as usize) {
+                owner[(plan.tasks[ga.task as usize].group_base + ga.group_in_task) as usize] =
+                    Some((ga.task, ga.group_in_task));
+            }
         }
         // Refinement depends on the node's size, never on the tier it runs in.
         let refined =
@@ -199,7 +321,7 @@ impl LevelExecutor for CpuExecutor<'_> {
         let mut round_group_bins: Vec<Vec<Bin>> = Vec::new();
         let mut prev_binnings: Vec<Binner> = Vec::new();
         for round in 0..=self.config.refine {
-            if round > 0 && shared_tasks.is_empty() {
+            if shared_tasks.is_empty() {
                 break;
             }
             // Binnings of this round: the whole centroid extent, then each axis' window (an
@@ -244,7 +366,9 @@ impl LevelExecutor for CpuExecutor<'_> {
             group_bins
                 .par_chunks_mut(stride)
                 .zip(owner.par_iter().enumerate())
-                .for_each(|(out, (slot, &(t, g)))| {
+                .for_each(|(out, (slot, &owner))| {
+                    // A group of a task run in one job: binned there.
+                    let Some((t, g)) = owner else { return };
                     let t = t as usize;
                     let refs = Stream::of(refs_in, group_range(t, g));
                     match prev_group_bins {
@@ -365,14 +489,19 @@ impl LevelExecutor for CpuExecutor<'_> {
             .map(|(t, ((out, prims, parent), slots))| {
                 let r = &records[t];
                 let tri_bounds = r.tri_bounds();
-                let d = decisions[search_of[t] as usize];
-                let (sides, n_left) = {
+                let (d, lefts) = if one_job(t) {
+                    MEDIUM_SCRATCH
+                        .with_borrow_mut(|scratch| medium_split(refs_in, r, &self.config, scratch))
+                } else {
+                    let d = decisions[search_of[t] as usize];
                     let groups = plan.tasks[t].group_count;
+                    (d, (0..groups).map(|g| group_left(t, &d, g)).collect())
+                };
+                let (sides, n_left) = {
                     let side = SideTest::of(r, &d);
-                    let lefts: Vec<u32> = (0..groups).map(|g| group_left(t, &d, g)).collect();
                     let n_left: u32 = lefts.iter().sum();
                     let (mut lrest, mut rrest) = out.split_at_mut(n_left as usize);
-                    let mut jobs = Vec::with_capacity(groups as usize);
+                    let mut jobs = Vec::with_capacity(lefts.len());
                     for (g, &nl) in lefts.iter().enumerate() {
                         let src = Stream::of(refs_in, group_range(t, g as u32));
                         let nr = src.refs.len() - nl as usize;
@@ -712,6 +841,37 @@ pub(crate) mod tests {
                     prev_binning = binning;
                     prev_bins = all;
                 }
+            }
+        }
+    }
+
+    /// A level's medium tasks run in one job each where it has at least two tasks per thread:
+    /// on one thread at nearly every level, on 64 threads at none for these scenes (at most 78
+    /// tasks a level). Both give the same trees, refined or not, and with the index-bit
+    /// fallback (identical centroids).
+    #[test]
+    fn medium_tasks_in_one_job_give_the_stepwise_tree() {
+        let (p, t) = soup(20_000, 7);
+        let soup = TriangleMesh::new(&p, &t);
+        let flat = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let same = vec![[0, 1, 2]; 4000];
+        let coincident = TriangleMesh::new(&flat, &same);
+        let (one, many) = (pool(1), pool(64));
+        let configs = [
+            BuildConfig::paper(),
+            BuildConfig::standard(),
+            BuildConfig {
+                bins: 64,
+                refine: 3,
+                refine_from: 256,
+                ..BuildConfig::standard()
+            },
+        ];
+        for mesh in [&soup, &coincident] {
+            for cfg in &configs {
+                let a = one.install(|| build(mesh, cfg).unwrap().0);
+                let b = many.install(|| build(mesh, cfg).unwrap().0);
+                assert_eq!(a, b, "{cfg:?}");
             }
         }
     }
