@@ -5,6 +5,7 @@
 use crate::binner::Binner;
 use crate::lanes::{max4, min4, min4_count};
 use multiversion::multiversion;
+use sahbvh_kernels::rules::SplitSearch;
 use sahbvh_kernels::{Bin, PrimRef};
 use wide::{f32x4, CmpGe, CmpLt};
 
@@ -155,6 +156,17 @@ pub(crate) struct WindowedAxis {
 }
 
 impl WindowedAxis {
+    /// The windows of `search`'s next round on the axes still in it, over `prev`, the binning
+    /// of its last round.
+    pub(crate) fn of_search(
+        prev: &Binner,
+        search: &SplitSearch,
+        bins: u32,
+    ) -> [Option<WindowedAxis>; 3] {
+        let (windows, splits) = (search.windows(), search.last_splits());
+        std::array::from_fn(|a| windows[a].map(|_| WindowedAxis::new(prev, a, splits[a], bins)))
+    }
+
     pub(crate) fn new(prev: &Binner, axis: usize, split: u32, bins: u32) -> WindowedAxis {
         WindowedAxis {
             lo: if split == 0 {

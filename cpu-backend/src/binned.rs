@@ -13,10 +13,10 @@
 //! [`crate::split_simd`], [`crate::partition`], [`crate::emit`]; the references come from
 //! [`crate::prepare`], the small subtrees are [`crate::small`]'s.
 
-use crate::bin::{bin_refs, bin_refs_windowed, index_bits, Stream, WindowedAxis};
+use crate::bin::{bin_refs, bin_refs_windowed, Stream, WindowedAxis};
 use crate::binner::Binner;
 use crate::emit::task_outputs;
-use crate::partition::{partition_apart, SideBounds, SideTest};
+use crate::partition::{group_left_count, partition_apart, SideBounds, SideTest};
 use crate::prepare::reference_pass;
 use crate::reduce::merge_bin_set;
 use crate::small::{build_small_subtrees, KeptRoot};
@@ -176,10 +176,7 @@ fn medium_split(
             }
         } else {
             let next = Binner::windowed(&cb, &windows, bins);
-            let splits = search.last_splits();
-            let axes = std::array::from_fn(|a| {
-                windows[a].map(|_| WindowedAxis::new(&binner, a, splits[a], bins))
-            });
+            let axes = WindowedAxis::of_search(&binner, &search, bins);
             let prev = &done[round - 1];
             for (g, (out, prev)) in current
                 .chunks_exact_mut(stride)
@@ -202,28 +199,17 @@ fn medium_split(
             split_simd::best_on_axis,
         );
     }
-    let task_refs = &refs[r.start as usize..(r.start + r.count) as usize];
-    let mut d = search.decision(r.count, 0);
-    if d.axis == SplitDecision::INDEX_BIT {
-        d = search.decision(r.count, index_bits(task_refs, r.min_triangle));
-    }
-    let lefts = if d.axis == SplitDecision::INDEX_BIT {
-        let side = SideTest::of(r, &d);
-        (0..groups)
-            .map(|g| refs[range(g)].iter().filter(|p| side.goes_left(p)).count() as u32)
-            .collect()
-    } else {
-        let won = &rounds[d.round as usize];
-        let axis = d.axis as usize * bins as usize;
-        won.chunks_exact(stride)
-            .map(|g| {
-                g[axis..=axis + d.split as usize]
-                    .iter()
-                    .map(|b| b.count)
-                    .sum()
-            })
-            .collect()
-    };
+    let d = split_simd::decide(
+        &search,
+        r,
+        &refs[r.start as usize..(r.start + r.count) as usize],
+    );
+    let (side, won) = (SideTest::of(r, &d), &rounds[d.round as usize]);
+    let lefts = won
+        .chunks_exact(stride)
+        .enumerate()
+        .map(|(g, bins)| group_left_count(bins, &d, side, &refs[range(g)]))
+        .collect();
     (d, lefts)
 }
 
@@ -347,12 +333,7 @@ impl LevelExecutor for CpuExecutor<'_> {
                 searches
                     .iter()
                     .zip(&prev_binnings)
-                    .map(|(search, prev)| {
-                        let (w, splits) = (search.windows(), search.last_splits());
-                        std::array::from_fn(|a| {
-                            w[a].map(|_| WindowedAxis::new(prev, a, splits[a], self.config.bins))
-                        })
-                    })
+                    .map(|(search, prev)| WindowedAxis::of_search(prev, search, self.config.bins))
                     .collect()
             };
             let binning = |t: usize| &binnings[search_of[t] as usize];
@@ -443,30 +424,22 @@ impl LevelExecutor for CpuExecutor<'_> {
             .zip(&searches)
             .map(|(&t, search)| {
                 let r = &records[t];
-                let d = search.decision(r.count, 0);
-                if d.axis != SplitDecision::INDEX_BIT {
-                    return d;
-                }
-                let refs = &refs_in[r.start as usize..(r.start + r.count) as usize];
-                search.decision(r.count, index_bits(refs, r.min_triangle))
+                split_simd::decide(
+                    search,
+                    r,
+                    &refs_in[r.start as usize..(r.start + r.count) as usize],
+                )
             })
             .collect();
 
         // 4. Partition: each group's left count (from its own bins for a binned split; counted
         //    for the index-bit fallback), offsets in group order (what the GPU's one atomic per
         //    group yields, made deterministic), left from the node's start, right from its end.
-        let count_left = |side: SideTest, refs: &[PrimRef]| {
-            refs.iter().filter(|p| side.goes_left(p)).count() as u32
-        };
         let group_left = |t: usize, d: &SplitDecision, g: u32| -> u32 {
-            if d.axis == SplitDecision::INDEX_BIT {
-                count_left(SideTest::of(&records[t], d), &refs_in[group_range(t, g)])
-            } else {
-                let slot = (plan.tasks[t].group_base + g) as usize;
-                let group_bins = &round_group_bins[d.round as usize];
-                let axis_bins = &group_bins[slot * stride + d.axis as usize * nb..];
-                axis_bins[..=d.split as usize].iter().map(|b| b.count).sum()
-            }
+            let slot = (plan.tasks[t].group_base + g) as usize;
+            let bins = &round_group_bins[d.round as usize][slot * stride..(slot + 1) * stride];
+            let side = SideTest::of(&records[t], d);
+            group_left_count(bins, d, side, &refs_in[group_range(t, g)])
         };
         // 5. (in the same job as the task's partition) Child records and node emission: a task
         //    writes its parent node, its two child slots and records, and the triangle numbers

@@ -170,6 +170,23 @@ fn partition_apart_by(
     [SideBounds::of(left), SideBounds::of(right)]
 }
 
+/// How many of a work group's references (`refs`, binned into `bins` in the round of the
+/// decision `d`) go left: the counts of the bins up to the split on its axis, or for the
+/// index-bit fallback (`side` of that test) counted one by one.
+pub(crate) fn group_left_count(
+    bins: &[sahbvh_kernels::Bin],
+    d: &SplitDecision,
+    side: SideTest,
+    refs: &[PrimRef],
+) -> u32 {
+    if d.axis == SplitDecision::INDEX_BIT {
+        return refs.iter().filter(|p| side.goes_left(p)).count() as u32;
+    }
+    let b = bins.len() / 3;
+    let axis = &bins[d.axis as usize * b..];
+    axis[..=d.split as usize].iter().map(|b| b.count).sum()
+}
+
 /// A split decision as the partition applies it: one compare per reference.
 #[derive(Clone, Copy)]
 pub(crate) enum SideTest {

@@ -4,15 +4,13 @@
 //! `small` (one work group per subtree), `small_offsets` and `small_place`; the block layout is
 //! that of [`sahbvh_kernels::SmallSubtree`].
 
-use crate::bin::{bin_refs, bin_refs_windowed, index_bits, Stream, WindowedAxis};
+use crate::bin::{bin_refs, bin_refs_windowed, Stream, WindowedAxis};
 use crate::binner::Binner;
 use crate::partition::{partition_into, SideBounds, SideTest};
 use crate::split_simd;
 use rayon::prelude::*;
 use sahbvh_kernels::rules::{sah_leaf, traversal_weight, SplitSearch};
-use sahbvh_kernels::{
-    Bin, BuildConfig, GpuNode, NoProgress, NodeRecord, PrimRef, SmallSubtree, SplitDecision,
-};
+use sahbvh_kernels::{Bin, BuildConfig, GpuNode, NoProgress, NodeRecord, PrimRef, SmallSubtree};
 use std::collections::VecDeque;
 
 /// A small subtree kept for the final phase: its root and the depth of that root in the tree
@@ -67,11 +65,8 @@ fn refined_search(
         if windows.iter().all(Option::is_none) {
             break;
         }
-        let splits = search.last_splits();
         let next = Binner::windowed(&cb, &windows, bins);
-        let axes = std::array::from_fn(|a| {
-            windows[a].map(|_| WindowedAxis::new(&binner, a, splits[a], bins))
-        });
+        let axes = WindowedAxis::of_search(&binner, &search, bins);
         next_bins.clear();
         next_bins.resize(stride, Bin::EMPTY);
         bin_refs_windowed(&next, &axes, round_bins, Stream::cached(refs), next_bins);
@@ -158,10 +153,7 @@ fn build_subtree(
             bin_refs(&binner, Stream::cached(node_refs), &mut scratch.bins);
             split_simd::search_of_bins(&scratch.bins, &tri_bounds)
         };
-        let mut d = search.decision(r.count, 0);
-        if d.axis == SplitDecision::INDEX_BIT {
-            d = search.decision(r.count, index_bits(node_refs, r.min_triangle));
-        }
+        let d = split_simd::decide(&search, &r, node_refs);
         if sah_leaf(r.count, config.max_leaf, &tri_bounds, &d, weight) {
             if let Some(p) = position {
                 block[p].child_or_first = r.start;

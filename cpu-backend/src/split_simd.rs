@@ -6,7 +6,7 @@ use crate::binner::Binner;
 use sahbvh_kernels::rules::{
     self, split_cost_of_areas, AxisBest, Quantizer, SplitSearch, QUANT_FLUSH_BELOW, QUANT_LEVELS,
 };
-use sahbvh_kernels::{Aabb, Bin, PrimRef};
+use sahbvh_kernels::{Aabb, Bin, NodeRecord, PrimRef, SplitDecision};
 use wide::{f32x4, CmpLt};
 
 /// [`rules::best_on_axis`], by the SIMD sweep; scratch on the stack, sized to the bin count.
@@ -28,6 +28,17 @@ pub(crate) fn search_of_bins(bins: &[Bin], tri_bounds: &Aabb) -> SplitSearch {
     let mut search = SplitSearch::new(b as u32, false);
     search.add_round_by(bins, tri_bounds, total, best_on_axis);
     search
+}
+
+/// The decision of `search` after its rounds for the node of record `r`, whose references are
+/// `refs`: for a node without any valid plane, the index-bit fallback's bit from its references
+/// (the OR over them is computed for those nodes only).
+pub(crate) fn decide(search: &SplitSearch, r: &NodeRecord, refs: &[PrimRef]) -> SplitDecision {
+    let d = search.decision(r.count, 0);
+    if d.axis != SplitDecision::INDEX_BIT {
+        return d;
+    }
+    search.decision(r.count, crate::bin::index_bits(refs, r.min_triangle))
 }
 
 /// [`best_on_axis`] with scratch for `N >= B` bins (only entries written here are read).
