@@ -126,10 +126,24 @@ struct MediumScratch {
     node: Vec<Bin>,
 }
 
+/// The most scratch a thread keeps after a medium task: the default tiers' largest medium task
+/// (64 groups, 3 rounds of 48 bins: 288 KB) fits; the scratch of a larger one (a `large`
+/// threshold above the default) is freed after it rather than held by the thread.
+const KEPT_SCRATCH_BYTES: usize = 512 * 1024;
+
+impl MediumScratch {
+    /// Frees the groups' bins when they hold more than [`KEPT_SCRATCH_BYTES`].
+    fn trim(&mut self) {
+        let bins: usize = self.rounds.iter().map(Vec::capacity).sum();
+        if bins * std::mem::size_of::<Bin>() > KEPT_SCRATCH_BYTES {
+            self.rounds = Vec::new();
+        }
+    }
+}
+
 thread_local! {
     /// Each thread's [`MediumScratch`], kept from task to task and build to build so that a
-    /// level's jobs allocate nothing: per round the bins of the largest medium task's groups it
-    /// has run (with the default tiers and rounds at most 64 groups, 3 rounds: 288 KB).
+    /// level's jobs allocate nothing (up to [`KEPT_SCRATCH_BYTES`]).
     static MEDIUM_SCRATCH: std::cell::RefCell<MediumScratch> = Default::default();
 }
 
@@ -463,8 +477,11 @@ impl LevelExecutor for CpuExecutor<'_> {
                 let r = &records[t];
                 let tri_bounds = r.tri_bounds();
                 let (d, lefts) = if one_job(t) {
-                    MEDIUM_SCRATCH
-                        .with_borrow_mut(|scratch| medium_split(refs_in, r, &self.config, scratch))
+                    MEDIUM_SCRATCH.with_borrow_mut(|scratch| {
+                        let split = medium_split(refs_in, r, &self.config, scratch);
+                        scratch.trim();
+                        split
+                    })
                 } else {
                     let d = decisions[search_of[t] as usize];
                     let groups = plan.tasks[t].group_count;
@@ -847,6 +864,21 @@ pub(crate) mod tests {
                 assert_eq!(a, b, "{cfg:?}");
             }
         }
+    }
+
+    /// A thread keeps the scratch of the default tiers' largest medium task, not a larger one's.
+    #[test]
+    fn threads_keep_at_most_the_default_tiers_scratch() {
+        let default_largest = 32768 / 512 * 48;
+        let mut scratch = MediumScratch {
+            rounds: vec![vec![Bin::EMPTY; default_largest]; 3],
+            node: Vec::new(),
+        };
+        scratch.trim();
+        assert_eq!(scratch.rounds.len(), 3);
+        scratch.rounds[0] = vec![Bin::EMPTY; 4 * default_largest];
+        scratch.trim();
+        assert!(scratch.rounds.is_empty());
     }
 
     #[test]
