@@ -291,9 +291,8 @@ impl LevelExecutor for CpuExecutor<'_> {
         // read its references (1 MB at most with the default tiers) from cache, where the
         // first binning left them, instead of streaming the whole level's from memory once
         // more per step. The same steps on the same groups: the same bins, the same tree.
-        let one_job = |t: usize| {
-            plan.tiers[t] == Tier::Medium && task_count >= 2 * rayon::current_num_threads()
-        };
+        let many_tasks = task_count >= 2 * rayon::current_num_threads();
+        let one_job = |t: usize| many_tasks && plan.tiers[t] == Tier::Medium;
         let shared_tasks: Vec<usize> = (0..task_count).filter(|&t| !one_job(t)).collect();
         let mut owner = vec![None; plan.total_groups as usize];
         for ga in plan.medium.groups.iter().chain(&plan.large.groups) {
@@ -449,10 +448,9 @@ impl LevelExecutor for CpuExecutor<'_> {
         // 4. Partition: each group's left count (from its own bins for a binned split; counted
         //    for the index-bit fallback), offsets in group order (what the GPU's one atomic per
         //    group yields, made deterministic), left from the node's start, right from its end.
-        let group_left = |t: usize, d: &SplitDecision, g: u32| -> u32 {
+        let group_left = |t: usize, d: &SplitDecision, side: SideTest, g: u32| -> u32 {
             let slot = (plan.tasks[t].group_base + g) as usize;
             let bins = &round_group_bins[d.round as usize][slot * stride..(slot + 1) * stride];
-            let side = SideTest::of(&records[t], d);
             group_left_count(bins, d, side, &refs_in[group_range(t, g)])
         };
         // 5. (in the same job as the task's partition) Child records and node emission: a task
@@ -484,8 +482,8 @@ impl LevelExecutor for CpuExecutor<'_> {
                     })
                 } else {
                     let d = decisions[search_of[t] as usize];
-                    let groups = plan.tasks[t].group_count;
-                    (d, (0..groups).map(|g| group_left(t, &d, g)).collect())
+                    let (groups, side) = (plan.tasks[t].group_count, SideTest::of(r, &d));
+                    (d, (0..groups).map(|g| group_left(t, &d, side, g)).collect())
                 };
                 let (sides, n_left) = {
                     let side = SideTest::of(r, &d);
