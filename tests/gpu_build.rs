@@ -109,7 +109,8 @@ fn soups_across_tiers_bins_and_leaf_sizes() {
 /// Refinement rounds (the default config has two) on both level tiers and in the small
 /// subtrees (nodes below `small_below` from `refine_from`), with several partials per large
 /// task, bin counts from 4 to 64, and identical centroids (the index-bit fallback, whose
-/// decision later rounds must keep), on both planning modes.
+/// decision later rounds must keep), and the `frame` preset's leaves of 16, on both planning
+/// modes.
 #[test]
 fn refinement_rounds_give_the_cpu_tree() {
     use sahbvh::gpu::Planning;
@@ -139,6 +140,14 @@ fn refinement_rounds_give_the_cpu_tree() {
                 },
             ));
         }
+        scenes.push((
+            "soup of 3000, frame preset, large above 1024".into(),
+            soup(3000, 61),
+            BuildConfig {
+                large_above: 1024,
+                ..BuildConfig::frame()
+            },
+        ));
         scenes.push((
             "1500 copies, default config refined from 8".into(),
             (p.clone(), copies.clone()),

@@ -124,12 +124,12 @@ fn shadow_runs(scene: &Scene, runs: usize, seed: u64) -> Vec<Ray> {
 }
 
 /// Checks the CPU tracer over every layout (binary, 4- and 8-wide) against brute force on
-/// `rays`, with the paper's leaves of 4 and with leaves of 8 (two triangle packs per leaf);
-/// returns how many rays hit.
+/// `rays`, with the paper's leaves of 4, with leaves of 8 (two triangle packs per leaf) and
+/// with the `frame` preset's leaves of 16 (four packs); returns how many rays hit.
 fn check_against_brute_force(scene: &Scene, rays: &[Ray]) -> usize {
     let mut hit_count = 0;
-    for leaf_size in [4, 8] {
-        let config = BuildConfig::paper().with_leaf_size(leaf_size);
+    let paper = BuildConfig::paper();
+    for config in [paper, paper.with_leaf_size(8), BuildConfig::frame()] {
         for layout in TraceBvh::ALL {
             hit_count = check_layout(scene, rays, &config, layout);
         }
@@ -492,8 +492,8 @@ fn gpu_collapse_matches_the_host_reference() {
         let mut trees = Vec::new();
         for scene in [fixtures::cornell_box(), soup, fixtures::sphere_field(2)] {
             let mesh = scene.mesh();
-            for leaf_size in [1, 4] {
-                let config = BuildConfig::paper().with_leaf_size(leaf_size);
+            let paper = BuildConfig::paper();
+            for config in [paper.with_leaf_size(1), paper, BuildConfig::frame()] {
                 let (bvh, _) = sahbvh_cpu::build(&mesh, &config).unwrap();
                 trees.push((scene.clone(), bvh));
             }

@@ -569,38 +569,56 @@ fn embree_scene_tracing_target(out: &mut String, res: &Results, scene: &str) {
                 row_detail.join(", "),
                 if met { "met" } else { "NOT met" }
             );
-            let frame = res
-                .paired_frame
-                .iter()
-                .find(|p| p.scene == scene && p.a == d.builder)
-                .map(|p| p.paired);
-            let (faster, how) = match frame {
-                Some(p) => (
-                    p.median_ratio < 1.0,
-                    format!(
-                        "{} frames each in alternation: ours {:.1} ms vs Embree {:.1} ms, median ratio {:.3}x \
-                         ({:.2}–{:.2}x)",
-                        p.pairs, p.a_median_ms, p.b_median_ms, p.median_ratio, p.min_ratio, p.max_ratio
+            // The default config's frame, and the frame preset's (the configuration for
+            // scenes rebuilt every frame), each against Embree's scene.
+            let frame_of = |r: &Row, what: &str| -> Option<(bool, String)> {
+                let t = r.trace?;
+                let paired = res
+                    .paired_frame
+                    .iter()
+                    .find(|p| p.scene == scene && p.a == r.builder)
+                    .map(|p| p.paired);
+                let (faster, how) = match paired {
+                    Some(p) => (
+                        p.median_ratio < 1.0,
+                        format!(
+                            "{} frames each in alternation: ours {:.1} ms vs Embree {:.1} ms, median ratio \
+                             **{:.3}x** ({:.2}–{:.2}x)",
+                            p.pairs, p.a_median_ms, p.b_median_ms, p.median_ratio, p.min_ratio, p.max_ratio
+                        ),
                     ),
-                ),
-                None => (
-                    dt.frame_ms < et.frame_ms,
-                    "rows only".to_string(),
-                ),
+                    None => (t.frame_ms < et.frame_ms, "rows only".to_string()),
+                };
+                Some((
+                    faster,
+                    format!(
+                        "{what} ({}): {how} (the rows, at their rates: ours {:.1} ms (build {:.1} + setup \
+                         {:.1}) vs Embree {:.1} ms (build {:.1}))",
+                        r.builder, t.frame_ms, r.timing.median_ms, t.setup_ms, et.frame_ms, e.timing.median_ms
+                    ),
+                ))
+            };
+            let frame_preset = Ours::Binned(BuildConfig::frame()).name();
+            let frames: Vec<(bool, String)> = [
+                frame_of(d, "default config"),
+                named_row(&res.rows, scene, &frame_preset)
+                    .and_then(|r| frame_of(r, "frame preset")),
+            ]
+            .into_iter()
+            .flatten()
+            .collect();
+            let verdict = match (frames.first(), frames.get(1)) {
+                (Some((true, _)), _) => "met",
+                (_, Some((true, _))) => "met by the frame preset",
+                _ => "NOT met",
             };
             let _ = writeln!(
                 out,
                 "- Frame target on {scene} (build + tracer setup + {}x{} primary and shadow rays, all threads), \
-                 below Embree's scene: {how} (the rows, at their rates: ours {:.1} ms (build {:.1} + setup {:.1}) \
-                 vs Embree {:.1} ms (build {:.1})) — {}.",
+                 below Embree's scene: {} — {verdict}.",
                 crate::run::FRAME.0,
                 crate::run::FRAME.1,
-                dt.frame_ms,
-                d.timing.median_ms,
-                dt.setup_ms,
-                et.frame_ms,
-                e.timing.median_ms,
-                if faster { "met" } else { "NOT met" }
+                frames.iter().map(|(_, s)| s.as_str()).collect::<Vec<_>>().join("; "),
             );
         }
     }

@@ -299,6 +299,8 @@ pub fn our_builders(plan: &Plan) -> Vec<Box<dyn Builder>> {
         ..BuildConfig::default()
     })));
     v.push(Box::new(Ours::Binned(BuildConfig::quality())));
+    // The preset for scenes rebuilt every frame: its row, and its frames against Embree's.
+    v.push(Box::new(Ours::Binned(BuildConfig::frame())));
     let tiers: Vec<(u32, u32)> = if plan.all_tiers {
         [128, 256, 512]
             .iter()
@@ -617,8 +619,10 @@ pub fn run(args: &Args) -> Result<(), String> {
         let sets = RaySets::new(&bounds, plan.image, &reference);
         // The frames timed in alternation are the frame of the target, 1024x768.
         let default = builders.iter().find(|b| b.is_default());
+        let frame_preset_name = Ours::Binned(BuildConfig::frame()).name();
+        let frame_preset = builders.iter().find(|b| b.name() == frame_preset_name);
         let embree_scene = builders.iter().find(|b| b.name() == EMBREE_SCENE);
-        let frame_sets = (default.is_some() && embree_scene.is_some())
+        let frame_sets = ((default.is_some() || frame_preset.is_some()) && embree_scene.is_some())
             .then(|| RaySets::new(&bounds, FRAME, &reference));
         drop(reference);
         for b in &builders {
@@ -694,27 +698,36 @@ pub fn run(args: &Args) -> Result<(), String> {
                 paired: p,
             });
         }
+        // Whole frames, build to shadow rays, of our default config and of the frame preset,
+        // each alternating with Embree's scene.
+        if let (Some(b), Some(frame_sets)) = (embree_scene, &frame_sets) {
+            for a in [default, frame_preset].into_iter().flatten() {
+                let builders = [a.as_ref(), b.as_ref()];
+                let inputs = builders.map(|b| b.prepare(&scene));
+                let p = frame_paired(builders, &inputs, &scene, frame_sets, plan.pairs());
+                eprintln!(
+                    "  {} / {}, frames alternating: {:.1} vs {:.1} ms, {:.3}x ({} pairs)",
+                    a.name(),
+                    b.name(),
+                    p.a_median_ms,
+                    p.b_median_ms,
+                    p.median_ratio,
+                    p.pairs,
+                );
+                paired_frame.push(PairedRow {
+                    scene: scene.name.clone(),
+                    a: a.name(),
+                    b: b.name(),
+                    paired: p,
+                });
+            }
+        }
         // The same for tracing: our default tree and Embree's scene, every ray set traced by
-        // one and the other in turn; then whole frames, build to shadow rays.
-        if let (Some(a), Some(b), Some(frame_sets)) = (default, embree_scene, &frame_sets) {
+        // one and the other in turn.
+        if let (Some(a), Some(b)) = (default, embree_scene) {
             let pairs = plan.pairs();
             let builders = [a.as_ref(), b.as_ref()];
             let inputs = builders.map(|b| b.prepare(&scene));
-            let p = frame_paired(builders, &inputs, &scene, frame_sets, pairs);
-            eprintln!(
-                "  {} / {}, frames alternating: {:.1} vs {:.1} ms, {:.3}x ({pairs} pairs)",
-                a.name(),
-                b.name(),
-                p.a_median_ms,
-                p.b_median_ms,
-                p.median_ratio,
-            );
-            paired_frame.push(PairedRow {
-                scene: scene.name.clone(),
-                a: a.name(),
-                b: b.name(),
-                paired: p,
-            });
             if let Some(row) = trace_paired(builders, &inputs, &scene, &sets, pairs) {
                 eprintln!(
                     "  {} / {}, tracing alternating: primary {:.3}x (one by one {:.3}x), shadow {:.3}x (one by one {:.3}x), random {:.3}x its speed ({pairs} pairs)",

@@ -126,16 +126,40 @@ impl BuildConfig {
         }
     }
 
-    /// The preset of that name (`default`, `paper`, `fast`, `quality`).
+    /// The fastest frame (build, collapse to the wide tracing layout, trace) of a scene rebuilt
+    /// every frame: the paper's 16 bins, fixed leaves of up to 16 triangles and the default's
+    /// two refinement rounds for nodes of at least 1024 triangles. The wide layouts close every
+    /// subtree of at most eight triangles into one lane of at most two triangle packs, so
+    /// splitting below that is work the tracer undoes; leaves of 16 (four packs) drop the
+    /// bottom levels of the build, and the rounds on the large nodes keep the tracing speed of
+    /// the default tree. Its SAH (which counts every triangle of a leaf as one intersection)
+    /// is far above the default's (conference: 46.2 against 35.0), yet the wide tracer traces
+    /// it as fast; measured in `benches/RESULTS.md`.
+    pub const fn frame() -> BuildConfig {
+        BuildConfig {
+            leaf_size: 16,
+            max_leaf: 16,
+            refine: 2,
+            refine_from: 1024,
+            refine_within: 5,
+            ..BuildConfig::paper()
+        }
+    }
+
+    /// The preset of that name (one of [`BuildConfig::PRESETS`]).
     pub fn preset(name: &str) -> Option<BuildConfig> {
         match name {
             "default" => Some(BuildConfig::standard()),
             "paper" => Some(BuildConfig::paper()),
             "fast" => Some(BuildConfig::fast()),
             "quality" => Some(BuildConfig::quality()),
+            "frame" => Some(BuildConfig::frame()),
             _ => None,
         }
     }
+
+    /// The names [`BuildConfig::preset`] knows.
+    pub const PRESETS: [&'static str; 5] = ["default", "paper", "fast", "quality", "frame"];
 
     /// Checks every field; the error names the field, its value and the allowed range.
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -239,7 +263,8 @@ impl BuildConfig {
             let Some((k, v)) = item.split_once('=') else {
                 c = BuildConfig::preset(item).ok_or_else(|| {
                     ConfigError::Syntax(format!(
-                        "unknown preset `{item}` (known: default, paper, fast, quality)"
+                        "unknown preset `{item}` (known: {})",
+                        BuildConfig::PRESETS.join(", ")
                     ))
                 })?;
                 (leaf, max_leaf) = (None, None);
@@ -351,7 +376,7 @@ mod tests {
 
     #[test]
     fn presets_are_valid_and_round_trip() {
-        for name in ["default", "paper", "fast", "quality"] {
+        for name in BuildConfig::PRESETS {
             let c = BuildConfig::preset(name).unwrap();
             c.validate().unwrap();
             assert_eq!(BuildConfig::parse(&c.to_config_string()).unwrap(), c);

@@ -18,7 +18,7 @@ pub struct ConfigArgs {
     /// 0..=3 (overrides --config; the default config has 2, the paper 0).
     #[arg(long)]
     pub refine: Option<u32>,
-    /// Build parameters: a preset (default, paper, fast, quality) and/or key=value pairs on top
+    /// Build parameters: a preset (default, paper, fast, quality, frame) and/or key=value pairs on top
     /// of the default, e.g. `bins=8,leaf=4,small=256,large=32768,refine=2` (the format
     /// `sahbvh tune` prints).
     #[arg(long, default_value = "default")]
