@@ -598,10 +598,9 @@ fn embree_scene_tracing_target(out: &mut String, res: &Results, scene: &str) {
                     ),
                 ))
             };
-            let frame_preset = Ours::Binned(BuildConfig::frame()).name();
             let frames: Vec<(bool, String)> = [
                 frame_of(d, "default config"),
-                named_row(&res.rows, scene, &frame_preset)
+                named_row(&res.rows, scene, &crate::run::frame_preset_name())
                     .and_then(|r| frame_of(r, "frame preset")),
             ]
             .into_iter()

@@ -215,6 +215,11 @@ pub struct PairedTraceRow {
 /// The label of Embree's scene rows (its own BVH and traversal).
 pub const EMBREE_SCENE: &str = "embree scene (BVH4/8, medium)";
 
+/// The label of the `frame` preset's rows (its frames are also timed against Embree's scene).
+pub fn frame_preset_name() -> String {
+    Ours::Binned(BuildConfig::frame()).name()
+}
+
 /// Two builders' build times on one scene, measured in alternation ([`measure_paired`]).
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct PairedRow {
@@ -619,7 +624,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         let sets = RaySets::new(&bounds, plan.image, &reference);
         // The frames timed in alternation are the frame of the target, 1024x768.
         let default = builders.iter().find(|b| b.is_default());
-        let frame_preset_name = Ours::Binned(BuildConfig::frame()).name();
+        let frame_preset_name = frame_preset_name();
         let frame_preset = builders.iter().find(|b| b.name() == frame_preset_name);
         let embree_scene = builders.iter().find(|b| b.name() == EMBREE_SCENE);
         let frame_sets = ((default.is_some() || frame_preset.is_some()) && embree_scene.is_some())
