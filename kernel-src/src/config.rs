@@ -126,9 +126,10 @@ impl BuildConfig {
         }
     }
 
-    /// The fastest frame (build, collapse to the wide tracing layout, trace) of a scene rebuilt
-    /// every frame: the paper's 16 bins, fixed leaves of up to 16 triangles and the default's
-    /// two refinement rounds for nodes of at least 1024 triangles. The wide layouts close every
+    /// A fast frame (build, collapse to the wide tracing layout, trace) of a scene rebuilt every
+    /// frame, at the default tree's tracing speed: the paper's 16 bins, fixed leaves of up to 16
+    /// triangles and the default's two refinement rounds for nodes of at least 1024 triangles.
+    /// The wide layouts close every
     /// subtree of at most eight triangles into one lane of at most two triangle packs, so
     /// splitting below that is work the tracer undoes; leaves of 16 (four packs) drop the
     /// bottom levels of the build, and the rounds on the large nodes keep the tracing speed of
