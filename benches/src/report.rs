@@ -491,6 +491,17 @@ fn targets(out: &mut String, res: &Results) {
     tracing_target(out, res, scene, ours);
 }
 
+/// The frame target's verdict from whether our default config's frame beat Embree's scene's
+/// and whether the frame preset's did (`None`: not measured): the default's frame is the
+/// target; the preset, made for frames, is named where only it meets it.
+fn frame_verdict(default_faster: bool, preset_faster: Option<bool>) -> &'static str {
+    match (default_faster, preset_faster) {
+        (true, _) => "met",
+        (false, Some(true)) => "met by the frame preset",
+        _ => "NOT met",
+    }
+}
+
 /// The wide-BVH tracing targets on `scene`: our default tree traced at >= 0.8x Embree's scene
 /// on every ray kind (judged on the alternating runs where they exist, else on the rows), faster
 /// than every traced Rust peer on every kind, and a frame (build, tracer setup, 1024x768 primary
@@ -598,26 +609,25 @@ fn embree_scene_tracing_target(out: &mut String, res: &Results, scene: &str) {
                     ),
                 ))
             };
-            let frames: Vec<(bool, String)> = [
-                frame_of(d, "default config"),
-                named_row(&res.rows, scene, &crate::run::frame_preset_name())
-                    .and_then(|r| frame_of(r, "frame preset")),
-            ]
-            .into_iter()
-            .flatten()
-            .collect();
-            let verdict = match (frames.first(), frames.get(1)) {
-                (Some((true, _)), _) => "met",
-                (_, Some((true, _))) => "met by the frame preset",
-                _ => "NOT met",
-            };
+            let default_frame = frame_of(d, "default config");
+            let preset_frame = named_row(&res.rows, scene, &crate::run::frame_preset_name())
+                .and_then(|r| frame_of(r, "frame preset"));
+            let verdict = frame_verdict(
+                default_frame.as_ref().is_some_and(|f| f.0),
+                preset_frame.as_ref().map(|f| f.0),
+            );
+            let frames: Vec<&str> = [&default_frame, &preset_frame]
+                .into_iter()
+                .flatten()
+                .map(|(_, s)| s.as_str())
+                .collect();
             let _ = writeln!(
                 out,
                 "- Frame target on {scene} (build + tracer setup + {}x{} primary and shadow rays, all threads), \
                  below Embree's scene: {} — {verdict}.",
                 crate::run::FRAME.0,
                 crate::run::FRAME.1,
-                frames.iter().map(|(_, s)| s.as_str()).collect::<Vec<_>>().join("; "),
+                frames.join("; "),
             );
         }
     }
@@ -908,6 +918,15 @@ mod tests {
         let tail = &pasted[pasted.find(KEPT_MARKER).unwrap()..];
         assert!(second.ends_with(tail), "{second}");
         assert_eq!(second.matches(KEPT_MARKER).count(), 1);
+    }
+
+    #[test]
+    fn the_frame_verdict_names_which_config_meets_it() {
+        assert_eq!(frame_verdict(true, Some(true)), "met");
+        assert_eq!(frame_verdict(true, None), "met");
+        assert_eq!(frame_verdict(false, Some(true)), "met by the frame preset");
+        assert_eq!(frame_verdict(false, Some(false)), "NOT met");
+        assert_eq!(frame_verdict(false, None), "NOT met");
     }
 
     #[test]
