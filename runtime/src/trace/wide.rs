@@ -1332,6 +1332,15 @@ mod eight {
         }
     }
 
+    /// The reduction of the eight lanes of `x` by `op` (`_mm_min_ps` or `_mm_max_ps`).
+    #[target_feature(enable = "avx")]
+    #[inline]
+    fn horizontal(x: __m256, op: impl Fn(__m128, __m128) -> __m128) -> f32 {
+        let m = op(_mm256_castps256_ps128(x), _mm256_extractf128_ps::<1>(x));
+        let m = op(m, _mm_movehl_ps(m, m));
+        _mm_cvtss_f32(op(m, _mm_shuffle_ps::<0b01>(m, m)))
+    }
+
     impl Rays {
         /// The corners of triangle `j` of `pack` relative to each ray's origin, in the
         /// triangle test's axis order (per ray what [`WidePre::relative`] gives).
@@ -1442,15 +1451,31 @@ mod eight {
                 return 0;
             }
             let (rays, hits) = (&rays[..n], &mut hits[..n]);
-            let inv: [[f32; PACKET_RAYS]; 3] = std::array::from_fn(|a| {
-                bytemuck::cast::<[__m256; 2], [f32; PACKET_RAYS]>([p[0].inv[a], p[1].inv[a]])
-            });
+            // Per axis the least and the greatest reciprocal of the packet's rays, in registers
+            // (a scalar fold over the rays was some 8% of the camera rays' instructions); the
+            // lanes of rays past the packet are masked off. Every reciprocal is finite and
+            // nonzero (`fitting`), so min and max are exact and NaN-free.
+            let n_lanes = _mm256_set1_ps(n as f32);
+            let in_packet = [
+                _mm256_cmp_ps::<_CMP_LT_OQ>(
+                    _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0),
+                    n_lanes,
+                ),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(
+                    _mm256_setr_ps(8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0),
+                    n_lanes,
+                ),
+            ];
             let range = |a: usize| {
-                inv[a][..n]
-                    .iter()
-                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &x| {
-                        (lo.min(x), hi.max(x))
-                    })
+                let only = |g: usize, outside: f32| {
+                    _mm256_blendv_ps(_mm256_set1_ps(outside), p[g].inv[a], in_packet[g])
+                };
+                let lo = _mm256_min_ps(only(0, f32::INFINITY), only(1, f32::INFINITY));
+                let hi = _mm256_max_ps(only(0, f32::NEG_INFINITY), only(1, f32::NEG_INFINITY));
+                (
+                    horizontal(lo, |x, y| _mm_min_ps(x, y)),
+                    horizontal(hi, |x, y| _mm_max_ps(x, y)),
+                )
             };
             let r = [range(0), range(1), range(2)];
             let first = WidePre::new(&rays[0]);
