@@ -63,7 +63,8 @@ pub struct Args {
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,
     /// Only these rows of the scene tables: each item is a library (`sahbvh`, `embree`, `obvhs`,
-    /// `bvh`, `parry3d`), `default` (our default configuration's row) or a part of a row's label
+    /// `bvh`, `parry3d`), `default` (our default configuration's row), `frame` (the `frame`
+    /// preset's row) or a part of a row's label
     /// (`refine=2`, `binary trace`, `fast_build`, `embree scene`); a row runs when any item matches.
     #[arg(long, value_delimiter = ',', value_name = "LIST")]
     pub builders: Vec<String>,

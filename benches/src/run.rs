@@ -808,6 +808,8 @@ fn selected(b: &dyn Builder, items: &[String]) -> bool {
                 item == library
             } else if item == "default" {
                 b.is_default()
+            } else if item == "frame" {
+                b.name() == frame_preset_name()
             } else {
                 b.name().contains(item)
             }
