@@ -1456,16 +1456,9 @@ mod eight {
             // lanes of rays past the packet are masked off. Every reciprocal is finite and
             // nonzero (`fitting`), so min and max are exact and NaN-free.
             let n_lanes = _mm256_set1_ps(n as f32);
-            let in_packet = [
-                _mm256_cmp_ps::<_CMP_LT_OQ>(
-                    _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0),
-                    n_lanes,
-                ),
-                _mm256_cmp_ps::<_CMP_LT_OQ>(
-                    _mm256_setr_ps(8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0),
-                    n_lanes,
-                ),
-            ];
+            let in_packet: [__m256; 2] = std::array::from_fn(|g| {
+                _mm256_cmp_ps::<_CMP_LT_OQ>(lanes(|i| (g * RAYS + i) as f32), n_lanes)
+            });
             let range = |a: usize| {
                 let only = |g: usize, outside: f32| {
                     _mm256_blendv_ps(_mm256_set1_ps(outside), p[g].inv[a], in_packet[g])
