@@ -92,6 +92,24 @@ pub trait Builder: Sync {
     /// Converts the scene into the builder's input, untimed: the form a user of that library
     /// would keep their triangles in. Anything the library derives from it is timed.
     fn prepare(&self, scene: &BenchScene) -> Box<dyn std::any::Any + Send + Sync>;
+    /// The library's frame loop of a dynamic scene over `input` (from [`Builder::prepare`]),
+    /// its first frame built, untimed; `None` where the bench times no frames of it.
+    fn frame_loop<'a>(
+        &self,
+        _input: &'a (dyn std::any::Any + Send + Sync),
+    ) -> Option<Box<dyn FrameLoop + 'a>> {
+        None
+    }
+}
+
+/// A dynamic scene's frames as a library's own frame loop runs them: what it keeps from one
+/// frame to the next (our tracer's arrays, Embree's scene and geometry) is kept, and every frame
+/// rebuilds the tree from the geometry, as after a change to every vertex.
+pub trait FrameLoop {
+    /// One frame's build and tracer setup.
+    fn rebuild(&mut self);
+    /// The tracer over the last rebuild.
+    fn tracer(&self) -> &dyn Tracer;
 }
 
 /// A finished build.

@@ -1,7 +1,7 @@
 //! Our builders as benchmark entries: the binned builder in every configuration, the
 //! full-sweep reference, the LBVH and the hybrid.
 
-use crate::builders::{Builder, Built, Family, Tracer, COHERENT_RUN};
+use crate::builders::{Builder, Built, Family, FrameLoop, Tracer, COHERENT_RUN};
 use crate::rays::Ray;
 use crate::scenes::BenchScene;
 use sahbvh::trace::{CpuTracer, Hit, Ray as TraceRay, TraceBvh};
@@ -225,5 +225,41 @@ impl Builder for Ours {
         let input: &Input = input.downcast_ref().expect("prepared by Ours::prepare");
         let mesh = TriangleMesh::new(&input.positions, &input.triangles);
         Box::new(OurTree(self.build_mesh(&mesh), TraceBvh::default()))
+    }
+
+    fn frame_loop<'a>(
+        &self,
+        input: &'a (dyn Any + Send + Sync),
+    ) -> Option<Box<dyn FrameLoop + 'a>> {
+        let input: &Input = input.downcast_ref().expect("prepared by Ours::prepare");
+        let mesh = TriangleMesh::new(&input.positions, &input.triangles);
+        let tree = self.build_mesh(&mesh);
+        let tracer = OurTracer(CpuTracer::new(&tree, &mesh));
+        Some(Box::new(OurFrames {
+            builder: *self,
+            mesh,
+            tree,
+            tracer,
+        }))
+    }
+}
+
+/// Our frame loop, as `sahbvh::render::SceneTracer` runs it on the CPU: a new tree each frame,
+/// the tracer kept and updated ([`CpuTracer::update`]: its arrays reused).
+struct OurFrames<'a> {
+    builder: Ours,
+    mesh: TriangleMesh<'a>,
+    /// The last frame's tree, kept until the next replaces it, as the scene tracer keeps it.
+    tree: Bvh,
+    tracer: OurTracer,
+}
+
+impl FrameLoop for OurFrames<'_> {
+    fn rebuild(&mut self) {
+        self.tree = self.builder.build_mesh(&self.mesh);
+        self.tracer.0.update(&self.tree, &self.mesh);
+    }
+    fn tracer(&self) -> &dyn Tracer {
+        &self.tracer
     }
 }

@@ -198,7 +198,10 @@ pub fn markdown(res: &Results, args: &Args) -> String {
          each scene's rows our tracer over the default tree and Embree's scene trace every ray set once more \
          in alternation ({} pairs per set, all threads), and the tracing target reads the median of the pairs' \
          speed ratios; whole frames (build, tracer setup, 1024x768 primary and shadow rays) are timed the \
-         same way for the frame target.",
+         same way for the frame target, each in its library's frame loop of a dynamic scene: ours rebuilds \
+         the tree and updates a kept tracer (`CpuTracer::update`, its arrays reused, as `SceneTracer` does), \
+         Embree's scene is kept and, its vertex buffer marked changed (`rtcUpdateGeometryBuffer`), committed \
+         again.",
         res.plan.image.0,
         res.plan.image.1,
         res.plan.pairs()

@@ -1,6 +1,6 @@
 //! The benchmark run: which builders on which scenes, how often, and what is recorded.
 
-use crate::builders::{Builder, Built, Family, Tracer, COHERENT_RUN};
+use crate::builders::{Builder, Built, Family, FrameLoop, Tracer, COHERENT_RUN};
 use crate::ours::Ours;
 use crate::peers;
 use crate::rays::{Ray, RaySets};
@@ -180,8 +180,9 @@ pub struct Results {
     /// Per scene, our tracer over the default config's tree against Embree's scene, traced in
     /// alternation.
     pub paired_trace: Vec<PairedTraceRow>,
-    /// Per scene, a whole frame (build, tracer setup, [`FRAME`] primary and shadow rays) with
-    /// our default config against Embree's scene, timed in alternation.
+    /// Per scene, whole frames (build, tracer setup, [`FRAME`] primary and shadow rays) of our
+    /// default config and of the frame preset against Embree's scene, each library's frame loop
+    /// ([`Builder::frame_loop`]) timed in alternation.
     pub paired_frame: Vec<PairedRow>,
 }
 
@@ -521,25 +522,28 @@ fn trace_paired(
     Some(row)
 }
 
-/// Times whole frames with `a` and `b` in turn, `pairs` times: the build, the tracer's setup
-/// (our collapse), and the primary and shadow rays of `sets` on all threads.
+/// Times whole frames of each builder's frame loop ([`Builder::frame_loop`]) in turn, `pairs`
+/// times: the build, the tracer's setup (our collapse), and the primary and shadow rays of
+/// `sets` on all threads.
 fn frame_paired(
     [a, b]: [&dyn Builder; 2],
     [ia, ib]: &Inputs,
-    scene: &BenchScene,
     sets: &RaySets,
     pairs: usize,
 ) -> Paired {
-    let frame = |builder: &dyn Builder, input: &(dyn std::any::Any + Send + Sync)| {
-        let built = builder.build(input);
-        if let Some(t) = built.tracer(scene) {
-            std::hint::black_box(count_coherent(&sets.primary, t.as_ref()));
-            std::hint::black_box(count_coherent_occluded(&sets.shadow, t.as_ref()));
-        }
-        // Freeing the tree is left out of the frame, as a frame loop keeps its memory.
-        built
+    let frames = |builder: &dyn Builder, input| {
+        builder
+            .frame_loop(input)
+            .unwrap_or_else(|| panic!("{} has no frame loop", builder.name()))
     };
-    measure_paired(pairs, || frame(a, ia.as_ref()), || frame(b, ib.as_ref()))
+    let (mut fa, mut fb) = (frames(a, ia.as_ref()), frames(b, ib.as_ref()));
+    let frame = |frames: &mut Box<dyn FrameLoop + '_>| {
+        frames.rebuild();
+        let t = frames.tracer();
+        std::hint::black_box(count_coherent(&sets.primary, t));
+        std::hint::black_box(count_coherent_occluded(&sets.shadow, t));
+    };
+    measure_paired(pairs, || frame(&mut fa), || frame(&mut fb))
 }
 
 /// A built tree together with input buffers it borrows (Embree's shared geometry buffers).
@@ -709,7 +713,7 @@ pub fn run(args: &Args) -> Result<(), String> {
             for a in [default, frame_preset].into_iter().flatten() {
                 let builders = [a.as_ref(), b.as_ref()];
                 let inputs = builders.map(|b| b.prepare(&scene));
-                let p = frame_paired(builders, &inputs, &scene, frame_sets, plan.pairs());
+                let p = frame_paired(builders, &inputs, frame_sets, plan.pairs());
                 eprintln!(
                     "  {} / {}, frames alternating: {:.1} vs {:.1} ms, {:.3}x ({} pairs)",
                     a.name(),

@@ -36,7 +36,7 @@ pub fn builders() -> Vec<Box<dyn crate::builders::Builder>> {
 #[cfg(embree)]
 #[allow(unsafe_code)] // FFI to a C library; every block states what it relies on
 mod imp {
-    use crate::builders::{Builder, Built, Family, Tracer};
+    use crate::builders::{Builder, Built, Family, FrameLoop, Tracer};
     use crate::peers::{collect_tree, PeerNode};
     use crate::rays::Ray;
     use crate::scenes::BenchScene;
@@ -205,6 +205,7 @@ mod imp {
             item_count: usize,
         );
         fn rtcCommitGeometry(geometry: *mut c_void);
+        fn rtcUpdateGeometryBuffer(geometry: *mut c_void, kind: u32, slot: u32);
         fn rtcAttachGeometry(scene: *mut c_void, geometry: *mut c_void) -> u32;
         fn rtcReleaseGeometry(geometry: *mut c_void);
         fn rtcCommitScene(scene: *mut c_void);
@@ -625,39 +626,112 @@ mod imp {
             let input: &SceneInput = input
                 .downcast_ref()
                 .expect("prepared by EmbreeScene::prepare");
-            // SAFETY: shared buffers outlive the scene (the Built keeps no reference to them,
-            // but every scene is dropped before its input: see main's per-scene loop).
+            let (scene, g) = new_scene(input);
+            // SAFETY: the scene and its geometry are valid; the scene holds its own reference
+            // to the geometry.
             unsafe {
-                let scene = rtcNewScene(device());
-                let g = rtcNewGeometry(device(), GEOMETRY_TRIANGLE);
-                rtcSetSharedGeometryBuffer(
-                    g,
-                    BUFFER_VERTEX,
-                    0,
-                    FORMAT_FLOAT3,
-                    input.vertices.as_ptr() as *const c_void,
-                    0,
-                    16,
-                    input.vertices.len(),
-                );
-                rtcSetSharedGeometryBuffer(
-                    g,
-                    BUFFER_INDEX,
-                    0,
-                    FORMAT_UINT3,
-                    input.indices.as_ptr() as *const c_void,
-                    0,
-                    16,
-                    input.indices.len(),
-                );
-                rtcCommitGeometry(g);
-                rtcAttachGeometry(scene, g);
                 rtcReleaseGeometry(g);
-                rtcCommitScene(scene);
-                let err = rtcGetDeviceError(device());
-                assert!(err == 0, "rtcCommitScene failed: Embree error {err}");
-                Box::new(SceneTree { scene })
+                rtcCommitScene(scene.scene);
             }
+            check("rtcCommitScene");
+            Box::new(scene)
+        }
+
+        fn frame_loop<'a>(
+            &self,
+            input: &'a (dyn Any + Send + Sync),
+        ) -> Option<Box<dyn FrameLoop + 'a>> {
+            let input: &SceneInput = input
+                .downcast_ref()
+                .expect("prepared by EmbreeScene::prepare");
+            let (scene, geometry) = new_scene(input);
+            let mut frames = SceneFrames {
+                scene,
+                geometry,
+                _input: input,
+            };
+            // SAFETY: the scene is valid and holds its geometry.
+            unsafe { rtcCommitScene(frames.scene.scene) };
+            check("rtcCommitScene");
+            frames.rebuild();
+            Some(Box::new(frames))
+        }
+    }
+
+    /// Panics with Embree's error code if the last call on the device failed (the bench's
+    /// inputs are valid, so an error is a misuse of the API here).
+    fn check(call: &str) {
+        // SAFETY: the device is valid for the whole run.
+        let err = unsafe { rtcGetDeviceError(device()) };
+        assert!(err == 0, "{call} failed: Embree error {err}");
+    }
+
+    /// Embree's frame loop of a deforming mesh (its API manual, "rtcUpdateGeometryBuffer"):
+    /// the scene and its geometry kept, the vertex buffer marked changed, the geometry and the
+    /// scene committed again, which rebuilds the BVH in the memory of the last one.
+    struct SceneFrames<'a> {
+        scene: SceneTree,
+        /// The scene's geometry (this frame loop's own reference, released on drop).
+        geometry: *mut c_void,
+        /// The shared buffers the geometry reads.
+        _input: &'a SceneInput,
+    }
+
+    impl FrameLoop for SceneFrames<'_> {
+        fn rebuild(&mut self) {
+            // SAFETY: the geometry is valid (referenced until drop) and its shared buffers
+            // live as long as `_input`.
+            unsafe {
+                rtcUpdateGeometryBuffer(self.geometry, BUFFER_VERTEX, 0);
+                rtcCommitGeometry(self.geometry);
+                rtcCommitScene(self.scene.scene);
+            }
+            check("rtcCommitScene");
+        }
+        fn tracer(&self) -> &dyn Tracer {
+            &self.scene
+        }
+    }
+
+    impl Drop for SceneFrames<'_> {
+        fn drop(&mut self) {
+            // SAFETY: this frame loop's reference, released once; the scene holds its own.
+            unsafe { rtcReleaseGeometry(self.geometry) }
+        }
+    }
+
+    /// A new scene holding one triangle geometry over `input`'s shared buffers, committed
+    /// geometry, uncommitted scene; the geometry handle is returned with a reference of its own.
+    fn new_scene(input: &SceneInput) -> (SceneTree, *mut c_void) {
+        // SAFETY: shared buffers outlive the scene (every scene is dropped before its input:
+        // see main's per-scene loop; a frame loop borrows its input).
+        unsafe {
+            let scene = rtcNewScene(device());
+            let g = rtcNewGeometry(device(), GEOMETRY_TRIANGLE);
+            rtcSetSharedGeometryBuffer(
+                g,
+                BUFFER_VERTEX,
+                0,
+                FORMAT_FLOAT3,
+                input.vertices.as_ptr() as *const c_void,
+                0,
+                16,
+                input.vertices.len(),
+            );
+            rtcSetSharedGeometryBuffer(
+                g,
+                BUFFER_INDEX,
+                0,
+                FORMAT_UINT3,
+                input.indices.as_ptr() as *const c_void,
+                0,
+                16,
+                input.indices.len(),
+            );
+            rtcCommitGeometry(g);
+            rtcAttachGeometry(scene, g);
+            check("rtcAttachGeometry");
+            (SceneTree { scene }, g)
         }
     }
 
