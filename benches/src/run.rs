@@ -899,3 +899,62 @@ fn scaling(plan: &Plan, no_peers: bool) -> Vec<ScalingRow> {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every frame of a builder's frame loop traces what a fresh build of the same input
+    /// traces, ray for ray: the frame target times the same trees as the rows.
+    fn frames_trace_as_fresh_builds(builder: &dyn Builder) {
+        let scene = scenes::soup(4000);
+        let input = builder.prepare(&scene);
+        let fresh = builder.build(input.as_ref());
+        let fresh = fresh.tracer(&scene).expect("a traced builder");
+        let sets = RaySets::new(&scene.mesh().bounds(), (48, 32), fresh.as_ref());
+        let mut frames = builder
+            .frame_loop(input.as_ref())
+            .unwrap_or_else(|| panic!("{} has a frame loop", builder.name()));
+        for frame in 0..3 {
+            frames.rebuild();
+            let t = frames.tracer();
+            for r in sets.primary.iter().chain(&sets.random) {
+                let bits = |d: Option<f32>| d.map(f32::to_bits);
+                assert_eq!(bits(t.closest(r)), bits(fresh.closest(r)), "frame {frame}");
+            }
+            for r in &sets.shadow {
+                assert_eq!(t.occluded(r), fresh.occluded(r), "frame {frame}");
+            }
+            let coherent: usize = sets
+                .primary
+                .chunks(COHERENT_RUN)
+                .map(|c| t.closest_coherent(c))
+                .sum();
+            let expected: usize = sets
+                .primary
+                .chunks(COHERENT_RUN)
+                .map(|c| fresh.closest_coherent(c))
+                .sum();
+            assert_eq!(coherent, expected, "frame {frame}");
+        }
+    }
+
+    #[test]
+    fn our_frame_loops_trace_as_fresh_builds() {
+        for config in [BuildConfig::default(), BuildConfig::frame()] {
+            frames_trace_as_fresh_builds(&Ours::Binned(config));
+        }
+    }
+
+    #[test]
+    fn embree_scene_frame_loop_traces_as_fresh_scenes() {
+        let Some(scene) = peer_builders()
+            .into_iter()
+            .find(|b| b.name() == EMBREE_SCENE)
+        else {
+            eprintln!("Embree not linked: its frame loop is not tested");
+            return;
+        };
+        frames_trace_as_fresh_builds(scene.as_ref());
+    }
+}
