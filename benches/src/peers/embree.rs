@@ -650,9 +650,7 @@ mod imp {
                 geometry,
                 _input: input,
             };
-            // SAFETY: the scene is valid and holds its geometry.
-            unsafe { rtcCommitScene(frames.scene.scene) };
-            check("rtcCommitScene");
+            // The first frame's commit is the scene's first.
             frames.rebuild();
             Some(Box::new(frames))
         }
