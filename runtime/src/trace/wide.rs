@@ -160,7 +160,7 @@ fn reserve(blocks: &mut Vec<NodeBlock>, lanes: usize) -> u32 {
 /// coordinate of the four triangles. Lanes past the leaf's end are NaN, which every comparison
 /// of the triangle test rejects, and carry [`Hit::NO_TRIANGLE`].
 #[repr(C, align(16))]
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, bytemuck::Zeroable)]
 pub struct TriPack {
     /// Corner coordinates: `v[corner][axis]`, lane `i` is the pack's `i`-th triangle.
     pub v: [[f32x4; 3]; 3],
@@ -191,6 +191,49 @@ const NO_ENTRY: Entry = Entry {
 
 /// A pack's slots in `prim_indices` (the last one repeated past its end) and how many it has.
 type PackSource = ([u32; LANES], u32);
+
+/// Where the collapse's fill puts the packs of the leaf lanes it makes, in the order it makes
+/// them: numbered from `next`, so that a lane can name its first pack.
+trait PackSink {
+    /// The number the next pack gets.
+    fn next(&self) -> u32;
+    /// The pack of the triangles in `slots` (at most [`LANES`] slots of `prim_indices`).
+    fn push(&mut self, slots: &[u32]);
+}
+
+/// The top's packs: their sources, gathered once the segments' packs are placed behind them.
+impl PackSink for Vec<PackSource> {
+    fn next(&self) -> u32 {
+        self.len() as u32
+    }
+    fn push(&mut self, slots: &[u32]) {
+        let padded = std::array::from_fn(|i| slots[i.min(slots.len() - 1)]);
+        Vec::push(self, (padded, slots.len() as u32));
+    }
+}
+
+/// A segment's packs, gathered as the fill meets them, straight into the segment's own run of
+/// the packs array (its length known beforehand from the binary tree: [`WideBvh::collapse`]),
+/// while the leaf's slots are at hand.
+struct PackWriter<'a, 'm> {
+    out: &'a mut [TriPack],
+    /// Global number of `out[0]`.
+    first: u32,
+    len: usize,
+    prim: &'a [u32],
+    mesh: &'a TriangleMesh<'m>,
+}
+
+impl PackSink for PackWriter<'_, '_> {
+    fn next(&self) -> u32 {
+        self.first + self.len as u32
+    }
+    fn push(&mut self, slots: &[u32]) {
+        let prim = self.prim;
+        self.out[self.len] = pack(slots.iter().map(|&s| prim[s as usize]), self.mesh);
+        self.len += 1;
+    }
+}
 
 /// Binary subtrees of at most this many triangles are collapsed apart, in parallel, each as a
 /// segment of consecutive blocks (on conference some two hundred of them); the wide nodes above
@@ -224,17 +267,23 @@ struct Filled {
 #[derive(Clone, Debug, Default)]
 struct Segment {
     blocks: Vec<NodeBlock>,
-    pack_src: Vec<PackSource>,
     work: Vec<Pending>,
     filled: Filled,
 }
 
+/// The triangles under a binary node, and the packs they take in the wide tree (each leaf lane
+/// takes its triangles' count over [`LANES`], rounded up).
+#[derive(Clone, Copy, Debug, Default)]
+struct Subtree {
+    tris: u32,
+    packs: u32,
+}
+
 /// How a segment's blocks move behind the top: local blocks from `local_first` on (those
-/// below its root) to `block` on, its packs to `pack` on.
+/// below its root) to `block` on. Its packs are numbered in place already.
 struct Shift {
     local_first: u32,
     block: u32,
-    pack: u32,
 }
 
 impl Shift {
@@ -242,9 +291,7 @@ impl Shift {
         let mut b = *b;
         for i in 0..LANES {
             let w = b.child[i];
-            if b.packs[i] > 0 {
-                b.child[i] = w + self.pack;
-            } else if w != EMPTY {
+            if b.packs[i] == 0 && w != EMPTY {
                 b.child[i] = ((w & !TWO_BLOCKS) - self.local_first + self.block) | (w & TWO_BLOCKS);
             }
         }
@@ -267,19 +314,20 @@ pub struct WideBvh<const K: usize> {
     stack_bound: usize,
     /// Work list of the collapse's top, kept for its memory.
     work: Vec<Pending>,
-    /// Per pack: its slots in `prim_indices` and how many there are.
+    /// Per pack of the top's leaf lanes: its slots in `prim_indices` and how many there are.
     pack_src: Vec<PackSource>,
-    /// The wide roots of the subtrees left to segments, in the order they were met.
-    deferred: Vec<Pending>,
+    /// The wide roots of the subtrees left to segments, in the order they were met, with the
+    /// packs under each.
+    deferred: Vec<(Pending, u32)>,
     /// The segments' scratch, kept for its memory.
     segments: Vec<Segment>,
-    /// Per binary node: the triangles under it (kept for its memory).
-    subtree_tris: Vec<u32>,
+    /// Per binary node: the triangles and the packs under it (kept for its memory).
+    subtree: Vec<Subtree>,
     /// Whether subtrees of at most [`LANES`] triangles become one leaf lane (the CPU tree);
     /// off, the wide nodes are exactly the GPU layout's ([`open_lanes`]).
     merge_small: bool,
     /// Subtrees of at most this many triangles are collapsed as segments
-    /// ([`SEGMENT_TRIANGLES`]; `u32::MAX` in a test: all on one thread, one depth-first order).
+    /// ([`SEGMENT_TRIANGLES`]; 0 in a test: none, all on one thread in one depth-first order).
     segment_triangles: u32,
 }
 
@@ -377,7 +425,7 @@ impl<const K: usize> WideBvh<K> {
             pack_src: Vec::new(),
             deferred: Vec::new(),
             segments: Vec::new(),
-            subtree_tris: Vec::new(),
+            subtree: Vec::new(),
             merge_small: true,
             segment_triangles: SEGMENT_TRIANGLES,
         }
@@ -398,7 +446,7 @@ impl<const K: usize> WideBvh<K> {
     #[cfg(test)]
     fn unsegmented() -> WideBvh<K> {
         WideBvh {
-            segment_triangles: u32::MAX,
+            segment_triangles: 0,
             ..WideBvh::new()
         }
     }
@@ -443,34 +491,45 @@ impl<const K: usize> WideBvh<K> {
         self.blocks.clear();
         self.root = EMPTY;
         self.node_count = 0;
-        self.packs.clear();
         self.work.clear();
         self.pack_src.clear();
         self.stack_bound = 1;
         let bin = &bvh.nodes;
         if bin.is_empty() {
+            self.packs.clear();
             return;
         }
-        // Triangles per subtree, children after parents in the canonical order.
-        self.subtree_tris.clear();
-        self.subtree_tris.resize(bin.len(), 0);
-        for i in (0..bin.len()).rev() {
-            let n = &bin[i];
-            self.subtree_tris[i] = if n.is_leaf() {
-                n.count
-            } else {
-                let l = n.child_or_first as usize;
-                self.subtree_tris[l].saturating_add(self.subtree_tris[l + 1])
-            };
-        }
-        let sub = &self.subtree_tris;
         let merge = self.merge_small;
-        let segment_triangles = self.segment_triangles;
         // A subtree of at most two packs' triangles costs two pack tests as a leaf lane, against
         // a wide node's box tests and a pack or more per leaf entered as a subtree (and its lane
         // in the parent is free for opening another node).
-        let closed =
-            |c: u32| bin[c as usize].is_leaf() || (merge && sub[c as usize] <= MERGE_MAX as u32);
+        let closes = |n: &GpuNode, tris: u32| n.is_leaf() || (merge && tris <= MERGE_MAX as u32);
+        // Triangles and packs per subtree, children after parents in the canonical order: the
+        // packs under a node are the same whichever wide nodes open it, so every segment's run
+        // of packs is known before any is filled.
+        self.subtree.clear();
+        self.subtree.resize(bin.len(), Subtree::default());
+        for i in (0..bin.len()).rev() {
+            let n = &bin[i];
+            let tris = if n.is_leaf() {
+                n.count
+            } else {
+                let l = n.child_or_first as usize;
+                self.subtree[l]
+                    .tris
+                    .saturating_add(self.subtree[l + 1].tris)
+            };
+            let packs = if closes(n, tris) {
+                tris.div_ceil(LANES as u32)
+            } else {
+                let l = n.child_or_first as usize;
+                self.subtree[l].packs + self.subtree[l + 1].packs
+            };
+            self.subtree[i] = Subtree { tris, packs };
+        }
+        let sub = &self.subtree;
+        let segment_triangles = self.segment_triangles;
+        let closed = |c: u32| closes(&bin[c as usize], sub[c as usize].tris);
         let (lanes, len) = open_lanes_until(bin, 0, width, closed);
         self.root = reserve(&mut self.blocks, len);
         let root = Pending {
@@ -492,68 +551,96 @@ impl<const K: usize> WideBvh<K> {
             &mut self.pack_src,
             &mut self.work,
             &mut |p: &Pending, c: u32| {
-                let defer = sub[c as usize] <= segment_triangles;
+                let defer = sub[c as usize].tris <= segment_triangles;
                 if defer {
-                    deferred.push(*p);
+                    deferred.push((*p, sub[c as usize].packs));
                 }
                 defer
             },
         );
         self.node_count = 1 + top.nodes;
         let mut max_depth = top.max_depth;
-        // The segments in parallel, each numbered from 0 (its root's blocks first) ...
+        // The packs: the top's first, then each segment's run, in the order the segments were
+        // met (as one depth-first fill would number them). Memory kept from the last collapse
+        // is overwritten; fresh memory comes zeroed from the allocator, not written twice.
+        let total = sub[0].packs as usize;
+        if self.packs.capacity() < total {
+            self.packs = bytemuck::zeroed_vec(total);
+        } else {
+            self.packs.resize(total, bytemuck::Zeroable::zeroed());
+        }
+        let (top_packs, mut rest) = self.packs.split_at_mut(self.pack_src.len());
+        let mut runs = Vec::with_capacity(deferred.len());
+        let mut first = top_packs.len() as u32;
+        for &(_, packs) in &deferred {
+            let (run, tail) = rest.split_at_mut(packs as usize);
+            runs.push((run, first));
+            first += packs;
+            rest = tail;
+        }
+        assert!(
+            rest.is_empty(),
+            "the packs under the root are the top's and the segments'"
+        );
+        // The segments in parallel, each numbered from 0 (its root's blocks first) and
+        // gathering its triangles as it goes; the top's few packs beside them.
         if self.segments.len() < deferred.len() {
             self.segments.resize_with(deferred.len(), Segment::default);
         }
         let segments = &mut self.segments[..deferred.len()];
-        segments
-            .par_iter_mut()
-            .zip(&deferred)
-            .for_each(|(seg, &p)| {
-                seg.blocks.clear();
-                seg.pack_src.clear();
-                seg.work.clear();
-                reserve(&mut seg.blocks, p.len);
-                seg.filled = Self::fill(
-                    bin,
-                    &closed,
-                    Pending { block: 0, ..p },
-                    &mut seg.blocks,
-                    &mut seg.pack_src,
-                    &mut seg.work,
-                    &mut |_: &Pending, _: u32| false,
+        let prim = &bvh.prim_indices;
+        let pack_src = &self.pack_src;
+        rayon::join(
+            || {
+                for (out, (slots, n)) in top_packs.iter_mut().zip(pack_src) {
+                    *out = pack(slots[..*n as usize].iter().map(|&s| prim[s as usize]), mesh);
+                }
+            },
+            || {
+                segments.par_iter_mut().zip(runs).zip(&deferred).for_each(
+                    |((seg, (out, first)), &(p, _))| {
+                        seg.blocks.clear();
+                        seg.work.clear();
+                        reserve(&mut seg.blocks, p.len);
+                        let mut writer = PackWriter {
+                            out,
+                            first,
+                            len: 0,
+                            prim,
+                            mesh,
+                        };
+                        seg.filled = Self::fill(
+                            bin,
+                            &closed,
+                            Pending { block: 0, ..p },
+                            &mut seg.blocks,
+                            &mut writer,
+                            &mut seg.work,
+                            &mut |_: &Pending, _: u32| false,
+                        );
+                        assert_eq!(writer.len, writer.out.len(), "a segment fills its run");
+                    },
                 );
-            });
+            },
+        );
         // ... then moved behind the top in order: the root's blocks into the slot its parent
-        // reserved, the rest appended, child words and pack numbers shifted on the way.
-        for (seg, p) in segments.iter().zip(&deferred) {
+        // reserved, the rest appended, child words shifted on the way.
+        for (seg, (p, _)) in segments.iter().zip(&deferred) {
             let root_blocks = blocks_for(p.len);
             let shift = Shift {
                 local_first: root_blocks as u32,
                 block: self.blocks.len() as u32,
-                pack: self.pack_src.len() as u32,
             };
             for (k, b) in seg.blocks[..root_blocks].iter().enumerate() {
                 self.blocks[p.block as usize + k] = shift.apply(b);
             }
             self.blocks
                 .extend(seg.blocks[root_blocks..].iter().map(|b| shift.apply(b)));
-            self.pack_src.extend_from_slice(&seg.pack_src);
             self.node_count += seg.filled.nodes;
             max_depth = max_depth.max(seg.filled.max_depth);
         }
         self.deferred = deferred;
         self.stack_bound = (width - 1) * max_depth as usize + 1;
-        // The triangles' gather is the bulk of the collapse: in parallel, pack by pack.
-        let prim = &bvh.prim_indices;
-        self.packs.par_extend(
-            self.pack_src
-                .par_iter()
-                .with_min_len(1024)
-                .map(|(slots, n)| {
-                    pack(slots[..*n as usize].iter().map(|&s| prim[s as usize]), mesh)
-                }),
-        );
     }
 
     /// Fills the wide node `start` (its blocks already reserved in `blocks`) and, depth first,
@@ -565,7 +652,7 @@ impl<const K: usize> WideBvh<K> {
         closed: &impl Fn(u32) -> bool,
         start: Pending,
         blocks: &mut Vec<NodeBlock>,
-        pack_src: &mut Vec<PackSource>,
+        packs: &mut impl PackSink,
         work: &mut Vec<Pending>,
         defer: &mut impl FnMut(&Pending, u32) -> bool,
     ) -> Filled {
@@ -583,15 +670,14 @@ impl<const K: usize> WideBvh<K> {
             for (lane, &c) in p.lanes[..p.len].iter().enumerate() {
                 let n = &bin[c as usize];
                 if n.is_leaf() {
-                    let first_pack = pack_src.len() as u32;
+                    let first_pack = packs.next();
                     let (first, count) = (n.child_or_first, n.count);
                     for start in (first..first + count).step_by(LANES) {
                         let len = (first + count - start).min(LANES as u32);
-                        let slots = std::array::from_fn(|i| start + (i as u32).min(len - 1));
-                        pack_src.push((slots, len));
+                        let slots: [u32; LANES] = std::array::from_fn(|i| start + i as u32);
+                        packs.push(&slots[..len as usize]);
                     }
-                    let packs = pack_src.len() as u32 - first_pack;
-                    node.set_lane(lane, n, first_pack, packs);
+                    node.set_lane(lane, n, first_pack, packs.next() - first_pack);
                 } else if closed(c) {
                     // A small subtree: its leaves' triangles in at most two packs, under its
                     // box, left leaf first.
@@ -614,13 +700,11 @@ impl<const K: usize> WideBvh<K> {
                             top += 2;
                         }
                     }
-                    let first_pack = pack_src.len() as u32;
+                    let first_pack = packs.next();
                     for chunk in slots[..len].chunks(LANES) {
-                        let slots = std::array::from_fn(|i| chunk[i.min(chunk.len() - 1)]);
-                        pack_src.push((slots, chunk.len() as u32));
+                        packs.push(chunk);
                     }
-                    let packs = pack_src.len() as u32 - first_pack;
-                    node.set_lane(lane, n, first_pack, packs);
+                    node.set_lane(lane, n, first_pack, packs.next() - first_pack);
                 } else {
                     // The child's lanes now, so that its block count is in this node's word.
                     let (lanes, len) = open_lanes_until(bin, c, width, closed);
@@ -2117,14 +2201,20 @@ mod tests {
                 assert_eq!(bits(x), bits(y), "lane {l} of node {wa} / {wb}");
                 assert_eq!(x.packs[l], y.packs[l]);
                 if x.packs[l] > 0 {
-                    let ids = |w: &WideBvh<K>, n: &NodeBlock| {
+                    // Triangle numbers and corners, bit for bit.
+                    let packs = |w: &WideBvh<K>, n: &NodeBlock| {
                         let first = n.child[l] as usize;
                         w.packs()[first..first + n.packs[l] as usize]
                             .iter()
-                            .map(|p| p.ids)
+                            .map(|p| {
+                                (
+                                    p.ids,
+                                    p.v.map(|c| c.map(|v| v.to_array().map(f32::to_bits))),
+                                )
+                            })
                             .collect::<Vec<_>>()
                     };
-                    assert_eq!(ids(a, x), ids(b, y));
+                    assert_eq!(packs(a, x), packs(b, y));
                     leaves += 1;
                 } else if x.child[l] != EMPTY {
                     assert_eq!(x.child[l] & TWO_BLOCKS, y.child[l] & TWO_BLOCKS);
@@ -2145,11 +2235,16 @@ mod tests {
         let mesh = scene.mesh();
         let (bvh, _) =
             sahbvh_cpu::build(&mesh, &sahbvh_kernels::BuildConfig::default()).expect("build");
-        fn check<const K: usize>(bvh: &Bvh, mesh: &TriangleMesh) {
+        fn check<const K: usize>(
+            bvh: &Bvh,
+            mesh: &TriangleMesh,
+            others: &[(Bvh, crate::scene::Scene)],
+        ) {
             let mut one = WideBvh::<K>::unsegmented();
             one.collapse(bvh, mesh);
             let mut seg = WideBvh::<K>::new();
             seg.collapse(bvh, mesh);
+            assert!(one.deferred.is_empty(), "{} segments", one.deferred.len());
             assert!(seg.deferred.len() > 4, "{} segments", seg.deferred.len());
             assert_eq!(seg.node_count(), one.node_count());
             assert_eq!(seg.blocks().len(), one.blocks().len());
@@ -2157,14 +2252,28 @@ mod tests {
             assert_eq!(seg.stack_bound, one.stack_bound);
             let leaves = same_structure(&seg, seg.root(), &one, one.root());
             assert!(leaves > 1000, "{leaves} leaf lanes");
-            // Again over the kept arrays: the same tree.
+            // Again over the kept arrays: the same tree, also where they last held a larger
+            // tree (more packs than this one needs) or a smaller one (fewer, in memory that
+            // holds more).
             let blocks = seg.blocks().len();
-            seg.collapse(bvh, mesh);
-            assert_eq!(seg.blocks().len(), blocks);
-            same_structure(&seg, seg.root(), &one, one.root());
+            for other in others {
+                seg.collapse(&other.0, &other.1.mesh());
+                assert_ne!(seg.packs().len(), one.packs().len());
+                seg.collapse(bvh, mesh);
+                assert_eq!(seg.blocks().len(), blocks);
+                assert_eq!(seg.packs().len(), one.packs().len());
+                same_structure(&seg, seg.root(), &one, one.root());
+            }
         }
-        check::<1>(&bvh, &mesh);
-        check::<2>(&bvh, &mesh);
+        let others = [60_000, 5_000].map(|n| {
+            let scene = crate::procedural::soup(n, 4);
+            let (bvh, _) =
+                sahbvh_cpu::build(&scene.mesh(), &sahbvh_kernels::BuildConfig::default())
+                    .expect("build");
+            (bvh, scene)
+        });
+        check::<1>(&bvh, &mesh, &others);
+        check::<2>(&bvh, &mesh, &others);
     }
 
     /// A packet is a run of rays with one origin, one `tmin` and one sign per axis, each with
