@@ -562,10 +562,13 @@ impl<const K: usize> WideBvh<K> {
         let mut max_depth = top.max_depth;
         // The packs: the top's first, then each segment's run, in the order the segments were
         // met (as one depth-first fill would number them). Memory kept from the last collapse
-        // is overwritten; fresh memory comes zeroed from the allocator, not written twice.
+        // is overwritten; fresh memory comes zeroed from the allocator, not written twice, with
+        // an eighth to spare, so that frames whose trees need a few more packs than any before
+        // do not allocate again (pages never written are never touched).
         let total = sub[0].packs as usize;
         if self.packs.capacity() < total {
-            self.packs = bytemuck::zeroed_vec(total);
+            self.packs = bytemuck::zeroed_vec(total + total / 8);
+            self.packs.truncate(total);
         } else {
             self.packs.resize(total, bytemuck::Zeroable::zeroed());
         }
