@@ -110,6 +110,11 @@ pub trait FrameLoop {
     fn rebuild(&mut self);
     /// The tracer over the last rebuild.
     fn tracer(&self) -> &dyn Tracer;
+    /// Of the last rebuild, the milliseconds the tracer's setup took apart from the build (our
+    /// collapse into the wide layout), where the library has such a step.
+    fn setup_ms(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// A finished build.

@@ -262,4 +262,7 @@ impl FrameLoop for OurFrames<'_> {
     fn tracer(&self) -> &dyn Tracer {
         &self.tracer
     }
+    fn setup_ms(&self) -> Option<f64> {
+        Some(self.tracer.0.collapse_ms())
+    }
 }

@@ -590,17 +590,26 @@ fn embree_scene_tracing_target(out: &mut String, res: &Results, scene: &str) {
                 let paired = res
                     .paired_frame
                     .iter()
-                    .find(|p| p.scene == scene && p.a == r.builder)
-                    .map(|p| p.paired);
+                    .find(|p| p.scene == scene && p.a == r.builder);
                 let (faster, how) = match paired {
-                    Some(p) => (
-                        p.median_ratio < 1.0,
-                        format!(
-                            "{} frames each in alternation: ours {:.1} ms vs Embree {:.1} ms, median ratio \
-                             **{:.3}x** ({:.2}–{:.2}x)",
-                            p.pairs, p.a_median_ms, p.b_median_ms, p.median_ratio, p.min_ratio, p.max_ratio
-                        ),
-                    ),
+                    Some(f) => {
+                        let p = f.paired;
+                        (
+                            p.median_ratio < 1.0,
+                            format!(
+                                "{} frames each in alternation: ours {:.1} ms vs Embree {:.1} ms, median ratio \
+                                 **{:.3}x** ({:.2}–{:.2}x; by part, medians: ours {}, Embree {})",
+                                p.pairs,
+                                p.a_median_ms,
+                                p.b_median_ms,
+                                p.median_ratio,
+                                p.min_ratio,
+                                p.max_ratio,
+                                f.parts[0],
+                                f.parts[1]
+                            ),
+                        )
+                    }
                     None => (t.frame_ms < et.frame_ms, "rows only".to_string()),
                 };
                 Some((

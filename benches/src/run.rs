@@ -5,7 +5,7 @@ use crate::ours::Ours;
 use crate::peers;
 use crate::rays::{Ray, RaySets};
 use crate::scenes::{self, BenchScene};
-use crate::timing::{measure, measure_paired, Paired, Repeats, Timing};
+use crate::timing::{measure, measure_paired, median, Paired, Repeats, Timing};
 use crate::Args;
 use rayon::prelude::*;
 use sahbvh_kernels::{BuildConfig, TreeStats};
@@ -183,7 +183,7 @@ pub struct Results {
     /// Per scene, whole frames (build, tracer setup, [`FRAME`] primary and shadow rays) of our
     /// default config and of the frame preset against Embree's scene, each library's frame loop
     /// ([`Builder::frame_loop`]) timed in alternation.
-    pub paired_frame: Vec<PairedRow>,
+    pub paired_frame: Vec<PairedFrameRow>,
 }
 
 /// The image of the frame target: one primary ray per pixel, one shadow ray per primary hit.
@@ -219,6 +219,70 @@ pub const EMBREE_SCENE: &str = "embree scene (BVH4/8, medium)";
 /// The label of the `frame` preset's rows (its frames are also timed against Embree's scene).
 pub fn frame_preset_name() -> String {
     Ours::Binned(BuildConfig::frame()).name()
+}
+
+/// Two frame loops' whole frames on one scene, timed in alternation ([`frame_paired`]).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct PairedFrameRow {
+    /// Scene name.
+    pub scene: String,
+    /// Our builder's row label (the ratio's numerator).
+    pub a: String,
+    /// The other frame loop's row label.
+    pub b: String,
+    /// The whole frames and their ratio.
+    pub paired: Paired,
+    /// `a`'s frames by part, and `b`'s.
+    pub parts: [FrameParts; 2],
+}
+
+/// One frame loop's frames by part, each the median over the measured frames (the unmeasured
+/// first frame left out), in milliseconds: where one library's frame gains or loses on another's.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct FrameParts {
+    /// The rebuild: the build and the tracer's setup.
+    pub rebuild_ms: f64,
+    /// Of the rebuild, the tracer's setup apart from the build (our collapse; Embree's build
+    /// makes its own tracing layout, so it has none).
+    pub setup_ms: Option<f64>,
+    /// The primary rays.
+    pub primary_ms: f64,
+    /// The shadow rays.
+    pub shadow_ms: f64,
+}
+
+impl FrameParts {
+    /// The medians of the parts timed frame by frame (`[rebuild, setup, primary, shadow]`; a NaN
+    /// setup where the frame loop has none), the first frame left out.
+    fn of(frames: &[[f64; 4]]) -> FrameParts {
+        let median_of = |i: usize| {
+            let mut v: Vec<f64> = frames.iter().skip(1).map(|f| f[i]).collect();
+            v.sort_by(f64::total_cmp);
+            median(&v)
+        };
+        let setup = median_of(1);
+        FrameParts {
+            rebuild_ms: median_of(0),
+            setup_ms: (!setup.is_nan()).then_some(setup),
+            primary_ms: median_of(2),
+            shadow_ms: median_of(3),
+        }
+    }
+}
+
+impl std::fmt::Display for FrameParts {
+    /// `rebuild 61.4 ms (setup 3.6), primary 23.4, shadow 17.2`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "rebuild {:.1} ms", self.rebuild_ms)?;
+        if let Some(s) = self.setup_ms {
+            write!(f, " (setup {s:.1})")?;
+        }
+        write!(
+            f,
+            ", primary {:.1}, shadow {:.1}",
+            self.primary_ms, self.shadow_ms
+        )
+    }
 }
 
 /// Two builders' build times on one scene, measured in alternation ([`measure_paired`]).
@@ -524,26 +588,41 @@ fn trace_paired(
 
 /// Times whole frames of each builder's frame loop ([`Builder::frame_loop`]) in turn, `pairs`
 /// times: the build, the tracer's setup (our collapse), and the primary and shadow rays of
-/// `sets` on all threads.
+/// `sets` on all threads; each frame's parts are timed too.
 fn frame_paired(
     [a, b]: [&dyn Builder; 2],
     [ia, ib]: &Inputs,
     sets: &RaySets,
     pairs: usize,
-) -> Paired {
+) -> (Paired, [FrameParts; 2]) {
     let frames = |builder: &dyn Builder, input| {
         builder
             .frame_loop(input)
             .unwrap_or_else(|| panic!("{} has no frame loop", builder.name()))
     };
     let (mut fa, mut fb) = (frames(a, ia.as_ref()), frames(b, ib.as_ref()));
-    let frame = |frames: &mut Box<dyn FrameLoop + '_>| {
+    let (mut parts_a, mut parts_b) = (Vec::new(), Vec::new());
+    let frame = |frames: &mut Box<dyn FrameLoop + '_>, parts: &mut Vec<[f64; 4]>| {
+        let since = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+        let start = Instant::now();
         frames.rebuild();
+        let rebuild = since(start);
         let t = frames.tracer();
+        let start = Instant::now();
         std::hint::black_box(count_coherent(&sets.primary, t));
+        let primary = since(start);
+        let start = Instant::now();
         std::hint::black_box(count_coherent_occluded(&sets.shadow, t));
+        let shadow = since(start);
+        let setup = frames.setup_ms().unwrap_or(f64::NAN);
+        parts.push([rebuild, setup, primary, shadow]);
     };
-    measure_paired(pairs, || frame(&mut fa), || frame(&mut fb))
+    let paired = measure_paired(
+        pairs,
+        || frame(&mut fa, &mut parts_a),
+        || frame(&mut fb, &mut parts_b),
+    );
+    (paired, [FrameParts::of(&parts_a), FrameParts::of(&parts_b)])
 }
 
 /// A built tree together with input buffers it borrows (Embree's shared geometry buffers).
@@ -713,21 +792,24 @@ pub fn run(args: &Args) -> Result<(), String> {
             for a in [default, frame_preset].into_iter().flatten() {
                 let builders = [a.as_ref(), b.as_ref()];
                 let inputs = builders.map(|b| b.prepare(&scene));
-                let p = frame_paired(builders, &inputs, frame_sets, plan.pairs());
+                let (p, parts) = frame_paired(builders, &inputs, frame_sets, plan.pairs());
                 eprintln!(
-                    "  {} / {}, frames alternating: {:.1} vs {:.1} ms, {:.3}x ({} pairs)",
+                    "  {} / {}, frames alternating: {:.1} vs {:.1} ms, {:.3}x ({} pairs); {} vs {}",
                     a.name(),
                     b.name(),
                     p.a_median_ms,
                     p.b_median_ms,
                     p.median_ratio,
                     p.pairs,
+                    parts[0],
+                    parts[1],
                 );
-                paired_frame.push(PairedRow {
+                paired_frame.push(PairedFrameRow {
                     scene: scene.name.clone(),
                     a: a.name(),
                     b: b.name(),
                     paired: p,
+                    parts,
                 });
             }
         }
