@@ -119,53 +119,37 @@ fn filled_in_parallel<T: Copy + Send + Sync>(value: T, n: usize) -> Vec<T> {
     v
 }
 
-/// A medium task's scratch: per binning round, its groups' bins; the node's bins.
+/// A medium task's scratch: its bins of each binning round (a round's windowed binning merges
+/// the round before's bins outside its windows).
 #[derive(Default)]
 struct MediumScratch {
     rounds: Vec<Vec<Bin>>,
-    node: Vec<Bin>,
-}
-
-/// The most scratch a thread keeps after a medium task: the default tiers' largest medium task
-/// (64 groups, 3 rounds of 48 bins: 288 KB) fits; the scratch of a larger one (a `large`
-/// threshold above the default) is freed after it rather than held by the thread.
-const KEPT_SCRATCH_BYTES: usize = 512 * 1024;
-
-impl MediumScratch {
-    /// Frees the groups' bins when they hold more than [`KEPT_SCRATCH_BYTES`].
-    fn trim(&mut self) {
-        let bins: usize = self.rounds.iter().map(Vec::capacity).sum();
-        if bins * std::mem::size_of::<Bin>() > KEPT_SCRATCH_BYTES {
-            self.rounds = Vec::new();
-        }
-    }
 }
 
 thread_local! {
     /// Each thread's [`MediumScratch`], kept from task to task and build to build so that a
-    /// level's jobs allocate nothing (up to [`KEPT_SCRATCH_BYTES`]).
+    /// level's jobs allocate nothing.
     static MEDIUM_SCRATCH: std::cell::RefCell<MediumScratch> = Default::default();
 }
 
-/// The split of a medium task (record `r`, its references in `refs`) in one job: per round, each
-/// work group's bins (round 0 over the whole centroid extent, the refinement rounds over the
-/// windows), merged in group order into the node's, and the round of the split search; then
-/// the decision and each group's left count (from its bins of the winning round, or counted for
-/// the index-bit fallback). The steps of the level, for one task.
+/// The split of a medium task (record `r`, its references in `refs`) in one job: per round the
+/// node's bins (round 0 over the whole centroid extent, the refinement rounds over the windows)
+/// and the round of the split search; then the decision and the task's left count (from its
+/// bins of the winning round, or counted for the index-bit fallback). The level's steps for one
+/// task, but over one group of all its references where the shared steps have one per
+/// `triangles_per_group`: bins merge exactly (min, max and counts), so the node's bins do not
+/// depend on how its references are grouped, and one stable partition of the task (its
+/// caller's) places them as its groups' stable partitions in group order do. The same tree,
+/// without a set of bins per group to clear, fill and merge in every round.
 fn medium_split(
     refs: &[PrimRef],
     r: &NodeRecord,
     config: &BuildConfig,
     scratch: &mut MediumScratch,
-) -> (SplitDecision, Vec<u32>) {
+) -> (SplitDecision, u32) {
     let bins = config.bins;
     let stride = 3 * bins as usize;
-    let tpg = config.triangles_per_group;
-    let groups = r.count.div_ceil(tpg) as usize;
-    let range = |g: usize| {
-        let s = r.start + g as u32 * tpg;
-        s as usize..(r.start + r.count).min(s + tpg) as usize
-    };
+    let task = r.start as usize..(r.start + r.count) as usize;
     let refined = config.refine > 0 && r.count >= config.refine_from;
     let mut search = rules::SplitSearch::new(bins, refined).within(config.refine_within);
     let cb = r.centroid_bounds();
@@ -183,48 +167,22 @@ fn medium_split(
         let (done, rest) = rounds.split_at_mut(round);
         let current = &mut rest[0];
         current.clear();
-        current.resize(groups * stride, Bin::EMPTY);
+        current.resize(stride, Bin::EMPTY);
         if round == 0 {
-            for (g, out) in current.chunks_exact_mut(stride).enumerate() {
-                bin_refs(&binner, Stream::of(refs, range(g)), out);
-            }
+            bin_refs(&binner, Stream::of(refs, task.clone()), current);
         } else {
             let next = Binner::windowed(&cb, &windows, bins);
             let axes = WindowedAxis::of_search(&binner, &search, bins);
             let prev = &done[round - 1];
-            for (g, (out, prev)) in current
-                .chunks_exact_mut(stride)
-                .zip(prev.chunks_exact(stride))
-                .enumerate()
-            {
-                bin_refs_windowed(&next, &axes, prev, Stream::of(refs, range(g)), out);
-            }
+            bin_refs_windowed(&next, &axes, prev, Stream::of(refs, task.clone()), current);
             binner = next;
         }
-        scratch.node.clear();
-        scratch.node.resize(stride, Bin::EMPTY);
-        for g in 0..groups {
-            merge_bin_set(&mut scratch.node, current, g);
-        }
-        search.add_round_by(
-            &scratch.node,
-            &tri_bounds,
-            r.count,
-            split_simd::best_on_axis,
-        );
+        search.add_round_by(current, &tri_bounds, r.count, split_simd::best_on_axis);
     }
-    let d = split_simd::decide(
-        &search,
-        r,
-        &refs[r.start as usize..(r.start + r.count) as usize],
-    );
-    let (side, won) = (SideTest::of(r, &d), &rounds[d.round as usize]);
-    let lefts = won
-        .chunks_exact(stride)
-        .enumerate()
-        .map(|(g, bins)| group_left_count(bins, &d, side, &refs[range(g)]))
-        .collect();
-    (d, lefts)
+    let d = split_simd::decide(&search, r, &refs[task.clone()]);
+    let side = SideTest::of(r, &d);
+    let left = group_left_count(&rounds[d.round as usize], &d, side, &refs[task]);
+    (d, left)
 }
 
 impl LevelExecutor for CpuExecutor<'_> {
@@ -290,7 +248,9 @@ impl LevelExecutor for CpuExecutor<'_> {
         // in one job instead (`medium_split`): the refinement rounds and the partition then
         // read its references (1 MB at most with the default tiers) from cache, where the
         // first binning left them, instead of streaming the whole level's from memory once
-        // more per step. The same steps on the same groups: the same bins, the same tree.
+        // more per step. Its references are binned and partitioned as one group there: the
+        // node's bins are those of its groups merged, and one stable partition places the
+        // references as the groups' do (`medium_split`), so the tree is the same.
         let many_tasks = task_count >= 2 * rayon::current_num_threads();
         let one_job = |t: usize| many_tasks && plan.tiers[t] == Tier::Medium;
         let shared_tasks: Vec<usize> = (0..task_count).filter(|&t| !one_job(t)).collect();
@@ -474,24 +434,28 @@ impl LevelExecutor for CpuExecutor<'_> {
             .map(|(t, ((out, prims, parent), slots))| {
                 let r = &records[t];
                 let tri_bounds = r.tri_bounds();
-                let (d, lefts) = if one_job(t) {
-                    MEDIUM_SCRATCH.with_borrow_mut(|scratch| {
-                        let split = medium_split(refs_in, r, &self.config, scratch);
-                        scratch.trim();
-                        split
-                    })
+                // The partition's sources with their left counts: the task's groups, or the
+                // whole task where it ran in one job (see `medium_split`).
+                let (d, lefts): (_, Vec<_>) = if one_job(t) {
+                    let (d, left) = MEDIUM_SCRATCH
+                        .with_borrow_mut(|scratch| medium_split(refs_in, r, &self.config, scratch));
+                    let task = r.start as usize..(r.start + r.count) as usize;
+                    (d, vec![(task, left)])
                 } else {
                     let d = decisions[search_of[t] as usize];
                     let (groups, side) = (plan.tasks[t].group_count, SideTest::of(r, &d));
-                    (d, (0..groups).map(|g| group_left(t, &d, side, g)).collect())
+                    let lefts = (0..groups)
+                        .map(|g| (group_range(t, g), group_left(t, &d, side, g)))
+                        .collect();
+                    (d, lefts)
                 };
                 let (sides, n_left) = {
                     let side = SideTest::of(r, &d);
-                    let n_left: u32 = lefts.iter().sum();
+                    let n_left: u32 = lefts.iter().map(|(_, nl)| nl).sum();
                     let (mut lrest, mut rrest) = out.split_at_mut(n_left as usize);
                     let mut jobs = Vec::with_capacity(lefts.len());
-                    for (g, &nl) in lefts.iter().enumerate() {
-                        let src = Stream::of(refs_in, group_range(t, g as u32));
+                    for (range, nl) in lefts {
+                        let src = Stream::of(refs_in, range);
                         let nr = src.refs.len() - nl as usize;
                         let (lw, lt) = std::mem::take(&mut lrest).split_at_mut(nl as usize);
                         let keep = rrest.len() - nr;
@@ -864,19 +828,28 @@ pub(crate) mod tests {
         }
     }
 
-    /// A thread keeps the scratch of the default tiers' largest medium task, not a larger one's.
+    /// The grouping never shows in the tree: bins merge exactly and the partition is stable, so
+    /// a task's references binned and partitioned in groups of any size (as the levels' shared
+    /// steps do, on 64 threads) or as one group (as a medium task in one job does, on one
+    /// thread) give the same tree, bit for bit.
     #[test]
-    fn threads_keep_at_most_the_default_tiers_scratch() {
-        let default_largest = 32768 / 512 * 48;
-        let mut scratch = MediumScratch {
-            rounds: vec![vec![Bin::EMPTY; default_largest]; 3],
-            node: Vec::new(),
-        };
-        scratch.trim();
-        assert_eq!(scratch.rounds.len(), 3);
-        scratch.rounds[0] = vec![Bin::EMPTY; 4 * default_largest];
-        scratch.trim();
-        assert!(scratch.rounds.is_empty());
+    fn the_work_group_size_never_changes_the_tree() {
+        let (p, t) = soup(40_000, 11);
+        let mesh = TriangleMesh::new(&p, &t);
+        let (one, many) = (pool(1), pool(64));
+        for base in [BuildConfig::paper(), BuildConfig::standard()] {
+            let reference = many.install(|| build(&mesh, &base).unwrap().0);
+            for group in [256, 512, 4096] {
+                let cfg = BuildConfig {
+                    triangles_per_group: group,
+                    ..base
+                };
+                for threads in [&one, &many] {
+                    let tree = threads.install(|| build(&mesh, &cfg).unwrap().0);
+                    assert!(tree == reference, "groups of {group}: {cfg:?}");
+                }
+            }
+        }
     }
 
     #[test]
