@@ -189,32 +189,10 @@ const NO_ENTRY: Entry = Entry {
     dist: 0.0,
 };
 
-/// A pack's slots in `prim_indices` (the last one repeated past its end) and how many it has.
-type PackSource = ([u32; LANES], u32);
-
 /// Where the collapse's fill puts the packs of the leaf lanes it makes, in the order it makes
-/// them: numbered from `next`, so that a lane can name its first pack.
-trait PackSink {
-    /// The number the next pack gets.
-    fn next(&self) -> u32;
-    /// The pack of the triangles in `slots` (at most [`LANES`] slots of `prim_indices`).
-    fn push(&mut self, slots: &[u32]);
-}
-
-/// The top's packs: their sources, gathered once the segments' packs are placed behind them.
-impl PackSink for Vec<PackSource> {
-    fn next(&self) -> u32 {
-        self.len() as u32
-    }
-    fn push(&mut self, slots: &[u32]) {
-        let padded = std::array::from_fn(|i| slots[i.min(slots.len() - 1)]);
-        Vec::push(self, (padded, slots.len() as u32));
-    }
-}
-
-/// A segment's packs, gathered as the fill meets them, straight into the segment's own run of
-/// the packs array (its length known beforehand from the binary tree: [`WideBvh::collapse`]),
-/// while the leaf's slots are at hand.
+/// them, each gathered from the mesh while the leaf's slots are at hand: the top's into the
+/// start of the packs array, each segment's into its own run of it (the runs' lengths known
+/// beforehand from the binary tree: [`WideBvh::collapse`]).
 struct PackWriter<'a, 'm> {
     out: &'a mut [TriPack],
     /// Global number of `out[0]`.
@@ -224,10 +202,13 @@ struct PackWriter<'a, 'm> {
     mesh: &'a TriangleMesh<'m>,
 }
 
-impl PackSink for PackWriter<'_, '_> {
+impl PackWriter<'_, '_> {
+    /// The number the next pack gets, so that a lane can name its first pack.
     fn next(&self) -> u32 {
         self.first + self.len as u32
     }
+
+    /// The pack of the triangles in `slots` (at most [`LANES`] slots of `prim_indices`).
     fn push(&mut self, slots: &[u32]) {
         let prim = self.prim;
         self.out[self.len] = pack(slots.iter().map(|&s| prim[s as usize]), self.mesh);
@@ -314,8 +295,6 @@ pub struct WideBvh<const K: usize> {
     stack_bound: usize,
     /// Work list of the collapse's top, kept for its memory.
     work: Vec<Pending>,
-    /// Per pack of the top's leaf lanes: its slots in `prim_indices` and how many there are.
-    pack_src: Vec<PackSource>,
     /// The wide roots of the subtrees left to segments, in the order they were met, with the
     /// packs under each.
     deferred: Vec<(Pending, u32)>,
@@ -422,7 +401,6 @@ impl<const K: usize> WideBvh<K> {
             packs: Vec::new(),
             stack_bound: 0,
             work: Vec::new(),
-            pack_src: Vec::new(),
             deferred: Vec::new(),
             segments: Vec::new(),
             subtree: Vec::new(),
@@ -492,7 +470,6 @@ impl<const K: usize> WideBvh<K> {
         self.root = EMPTY;
         self.node_count = 0;
         self.work.clear();
-        self.pack_src.clear();
         self.stack_bound = 1;
         let bin = &bvh.nodes;
         if bin.is_empty() {
@@ -543,24 +520,7 @@ impl<const K: usize> WideBvh<K> {
         // here, in its parent's run of children).
         let mut deferred = std::mem::take(&mut self.deferred);
         deferred.clear();
-        let top = Self::fill(
-            bin,
-            &closed,
-            root,
-            &mut self.blocks,
-            &mut self.pack_src,
-            &mut self.work,
-            &mut |p: &Pending, c: u32| {
-                let defer = sub[c as usize].tris <= segment_triangles;
-                if defer {
-                    deferred.push((*p, sub[c as usize].packs));
-                }
-                defer
-            },
-        );
-        self.node_count = 1 + top.nodes;
-        let mut max_depth = top.max_depth;
-        // The packs: the top's first, then each segment's run, in the order the segments were
+        // The packs: the top's first, then each segment's run, in the order the segments are
         // met (as one depth-first fill would number them). Memory kept from the last collapse
         // is overwritten; fresh memory comes zeroed from the allocator, not written twice, with
         // an eighth to spare, so that frames whose trees need a few more packs than any before
@@ -572,11 +532,37 @@ impl<const K: usize> WideBvh<K> {
         } else {
             self.packs.resize(total, bytemuck::Zeroable::zeroed());
         }
-        let (top_packs, mut rest) = self.packs.split_at_mut(self.pack_src.len());
+        let prim = &bvh.prim_indices;
+        let mut top_packs = PackWriter {
+            out: &mut self.packs,
+            first: 0,
+            len: 0,
+            prim,
+            mesh,
+        };
+        let top = Self::fill(
+            bin,
+            &closed,
+            root,
+            &mut self.blocks,
+            &mut top_packs,
+            &mut self.work,
+            &mut |p: &Pending, c: u32| {
+                let defer = sub[c as usize].tris <= segment_triangles;
+                if defer {
+                    deferred.push((*p, sub[c as usize].packs));
+                }
+                defer
+            },
+        );
+        self.node_count = 1 + top.nodes;
+        let mut max_depth = top.max_depth;
+        let top_len = top_packs.len;
+        let mut rest = &mut self.packs[top_len..];
         let mut runs = Vec::with_capacity(deferred.len());
-        let mut first = top_packs.len() as u32;
+        let mut first = top_len as u32;
         for &(_, packs) in &deferred {
-            let (run, tail) = rest.split_at_mut(packs as usize);
+            let (run, tail) = std::mem::take(&mut rest).split_at_mut(packs as usize);
             runs.push((run, first));
             first += packs;
             rest = tail;
@@ -586,44 +572,33 @@ impl<const K: usize> WideBvh<K> {
             "the packs under the root are the top's and the segments'"
         );
         // The segments in parallel, each numbered from 0 (its root's blocks first) and
-        // gathering its triangles as it goes; the top's few packs beside them.
+        // gathering its triangles as it goes.
         if self.segments.len() < deferred.len() {
             self.segments.resize_with(deferred.len(), Segment::default);
         }
         let segments = &mut self.segments[..deferred.len()];
-        let prim = &bvh.prim_indices;
-        let pack_src = &self.pack_src;
-        rayon::join(
-            || {
-                for (out, (slots, n)) in top_packs.iter_mut().zip(pack_src) {
-                    *out = pack(slots[..*n as usize].iter().map(|&s| prim[s as usize]), mesh);
-                }
-            },
-            || {
-                segments.par_iter_mut().zip(runs).zip(&deferred).for_each(
-                    |((seg, (out, first)), &(p, _))| {
-                        seg.blocks.clear();
-                        seg.work.clear();
-                        reserve(&mut seg.blocks, p.len);
-                        let mut writer = PackWriter {
-                            out,
-                            first,
-                            len: 0,
-                            prim,
-                            mesh,
-                        };
-                        seg.filled = Self::fill(
-                            bin,
-                            &closed,
-                            Pending { block: 0, ..p },
-                            &mut seg.blocks,
-                            &mut writer,
-                            &mut seg.work,
-                            &mut |_: &Pending, _: u32| false,
-                        );
-                        assert_eq!(writer.len, writer.out.len(), "a segment fills its run");
-                    },
+        segments.par_iter_mut().zip(runs).zip(&deferred).for_each(
+            |((seg, (out, first)), &(p, _))| {
+                seg.blocks.clear();
+                seg.work.clear();
+                reserve(&mut seg.blocks, p.len);
+                let mut writer = PackWriter {
+                    out,
+                    first,
+                    len: 0,
+                    prim,
+                    mesh,
+                };
+                seg.filled = Self::fill(
+                    bin,
+                    &closed,
+                    Pending { block: 0, ..p },
+                    &mut seg.blocks,
+                    &mut writer,
+                    &mut seg.work,
+                    &mut |_: &Pending, _: u32| false,
                 );
+                assert_eq!(writer.len, writer.out.len(), "a segment fills its run");
             },
         );
         // ... then moved behind the top in order: the root's blocks into the slot its parent
@@ -655,7 +630,7 @@ impl<const K: usize> WideBvh<K> {
         closed: &impl Fn(u32) -> bool,
         start: Pending,
         blocks: &mut Vec<NodeBlock>,
-        packs: &mut impl PackSink,
+        packs: &mut PackWriter,
         work: &mut Vec<Pending>,
         defer: &mut impl FnMut(&Pending, u32) -> bool,
     ) -> Filled {
